@@ -1,0 +1,51 @@
+"""The hopper-fw exception tree.
+
+Every error a user can cause or meet derives from :class:`HopperError` and
+also from the matching built-in exception (as python-can does with
+``CanTimeoutError(CanError, TimeoutError)``), so callers may catch either.
+Each class carries the process exit status the CLI maps it to.
+"""
+
+from __future__ import annotations
+
+
+class HopperError(Exception):
+    """Base of every hopper-fw error; ``exit_code`` is the CLI's exit status."""
+
+    exit_code = 1
+
+
+class InputError(HopperError, ValueError):
+    """Bad input: a file or argument that cannot be used as given (exit 2)."""
+
+    exit_code = 2
+
+
+class ProfileError(InputError):
+    """A profile (YAML) that is malformed, incomplete or non-physical."""
+
+
+class PlanFileError(InputError):
+    """A plan file (JSON) that is missing, damaged or of another format."""
+
+
+class PlanningError(HopperError, RuntimeError):
+    """The planner could not reach the goal within the limits (exit 3)."""
+
+    exit_code = 3
+
+
+class CompileError(InputError):
+    """A plan that cannot be compiled as configured, e.g. a value overflows its type."""
+
+
+class VerifyError(HopperError, AssertionError):
+    """A verification check on a compiled artifact failed (exit 4)."""
+
+    exit_code = 4
+
+
+class StreamError(HopperError, RuntimeError):
+    """Streaming was aborted (exit 5)."""
+
+    exit_code = 5

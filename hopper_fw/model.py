@@ -1,0 +1,189 @@
+"""The flight-phase model of a one-legged hopper (Yang 2017, eqs. 1-3).
+
+A body of inertia ``I`` carries a leg of mass ``m`` concentrated at the foot,
+at distance ``l + d`` from the hip.  The configuration is
+``q = (psi, l, theta)``: leg angle relative to the body (rad), leg extension
+(m), body angle (rad).  With zero angular momentum (eq. 2)::
+
+    theta_dot = -k(l) * psi_dot,    k(l) = m (l + d)^2 / (I + m (l + d)^2)
+
+and the controls are the motor velocities ``u = (psi_dot, l_dot)`` (eq. 3).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from hopper_fw.errors import InputError
+
+AXES = ("psi", "l")
+"""The driven axes, in control order: leg angle (rad), leg extension (m)."""
+
+STATE_NAMES = ("psi", "l", "theta")
+
+
+def _check_finite(name: str, value: float) -> float:
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{name}: expected a number, got {value!r}") from None
+    if not math.isfinite(value):
+        raise InputError(f"{name}: must be finite, got {value!r}")
+    return value
+
+
+@dataclass(frozen=True)
+class Robot:
+    """Mass geometry: body inertia (kg m^2), leg mass (kg), upper leg length d (m)."""
+
+    body_inertia: float
+    leg_mass: float
+    upper_leg_length: float
+
+    def __post_init__(self) -> None:
+        for name in ("body_inertia", "leg_mass", "upper_leg_length"):
+            value = _check_finite(name, getattr(self, name))
+            if value <= 0.0:
+                raise InputError(f"{name}: must be > 0, got {value!r}")
+            object.__setattr__(self, name, value)
+
+    def k(self, l):
+        """Coupling k(l) in [0, 1) of eq. 2; ``l`` any array shape (m)."""
+        s = np.asarray(l) + self.upper_leg_length
+        ms2 = self.leg_mass * s * s
+        return ms2 / (self.body_inertia + ms2)
+
+    def dk(self, l):
+        """dk/dl (1/m), same shape as ``l``."""
+        s = np.asarray(l) + self.upper_leg_length
+        den = self.body_inertia + self.leg_mass * s * s
+        return 2.0 * self.body_inertia * self.leg_mass * s / (den * den)
+
+    def B(self, q) -> np.ndarray:
+        """Input matrix B(q) of eq. 3, shape (3, 2), so that q_dot = B(q) u."""
+        return np.array([[1.0, 0.0], [0.0, 1.0], [-float(self.k(q[1])), 0.0]])
+
+    def as_dict(self) -> dict:
+        return {
+            "body_inertia": self.body_inertia,
+            "leg_mass": self.leg_mass,
+            "upper_leg_length": self.upper_leg_length,
+        }
+
+
+@dataclass(frozen=True)
+class State:
+    """A configuration q = (psi rad, l m, theta rad)."""
+
+    psi: float = 0.0
+    l: float = 0.0
+    theta: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in STATE_NAMES:
+            object.__setattr__(self, name, _check_finite(name, getattr(self, name)))
+
+    def as_array(self) -> np.ndarray:
+        """Shape (3,)."""
+        return np.array([self.psi, self.l, self.theta])
+
+    def as_dict(self) -> dict:
+        return {"psi": self.psi, "l": self.l, "theta": self.theta}
+
+    @classmethod
+    def from_array(cls, q) -> State:
+        return cls(float(q[0]), float(q[1]), float(q[2]))
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Optional limits: |u1| <= psi_rate (rad/s), |u2| <= l_rate (m/s), l in l_range (m)."""
+
+    psi_rate: float | None = None
+    l_rate: float | None = None
+    l_range: tuple[float, float] | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("psi_rate", "l_rate"):
+            value = getattr(self, name)
+            if value is not None:
+                value = _check_finite(name, value)
+                if value <= 0.0:
+                    raise InputError(f"{name}: must be > 0, got {value!r}")
+                object.__setattr__(self, name, value)
+        if self.l_range is not None:
+            lo, hi = (_check_finite("l_range", v) for v in self.l_range)
+            if not lo < hi:
+                raise InputError(f"l_range: lower bound must be below upper, got [{lo}, {hi}]")
+            object.__setattr__(self, "l_range", (lo, hi))
+
+    @property
+    def any(self) -> bool:
+        return self.psi_rate is not None or self.l_rate is not None or self.l_range is not None
+
+    def as_dict(self) -> dict:
+        return {
+            "psi_rate": self.psi_rate,
+            "l_rate": self.l_rate,
+            "l_range": None if self.l_range is None else list(self.l_range),
+        }
+
+
+@dataclass(frozen=True)
+class Maneuver:
+    """Drive the robot from ``start`` to ``goal`` in ``duration`` seconds."""
+
+    robot: Robot
+    duration: float
+    start: State
+    goal: State
+    limits: Limits = Limits()
+
+    def __post_init__(self) -> None:
+        duration = _check_finite("duration", self.duration)
+        if duration <= 0.0:
+            raise InputError(f"duration: must be > 0, got {duration!r}")
+        object.__setattr__(self, "duration", duration)
+        d = self.robot.upper_leg_length
+        for which in ("start", "goal"):
+            if getattr(self, which).l <= -d:
+                raise InputError(f"{which}.l: leg length l + d must stay > 0 (d = {d})")
+        rng = self.limits.l_range
+        if rng is not None:
+            if rng[0] <= -d:
+                raise InputError(f"l_range: lower bound must exceed -upper_leg_length = {-d}")
+            for which in ("start", "goal"):
+                l = getattr(self, which).l
+                if not rng[0] <= l <= rng[1]:
+                    raise InputError(f"{which}.l = {l} lies outside l_range [{rng[0]}, {rng[1]}]")
+
+
+def simulate(
+    robot: Robot,
+    control: Callable[[float], np.ndarray],
+    duration: float,
+    q0,
+    *,
+    t_eval=None,
+    rtol: float = 1e-12,
+    atol: float = 1e-14,
+):
+    """Reference simulation of eq. 3 with :func:`scipy.integrate.solve_ivp`.
+
+    ``control(t)`` returns u = (psi_dot rad/s, l_dot m/s), shape (2,).
+    Returns the ``solve_ivp`` result; ``y[:, -1]`` is q(duration), shape (3,).
+    """
+
+    def rhs(t, q):
+        u = control(t)
+        return (u[0], u[1], -robot.k(q[1]) * u[0])
+
+    return solve_ivp(
+        rhs, (0.0, duration), np.asarray(q0, dtype=float), method="DOP853",
+        t_eval=t_eval, rtol=rtol, atol=atol,
+    )

@@ -1,0 +1,175 @@
+"""Zero-boundary control parametrisations in normalised time tau = t / T.
+
+Every control is ``u(tau) = w(tau) * p(tau)`` with ``w = tau (1 - tau)``, or
+``w = tau^2 (1 - tau)^2`` with smooth ends (du/dtau also zero at both ends),
+so the ends are zero by construction, whatever ``p`` is.  ``p`` is expanded in
+the polynomials orthonormal for the weight ``w^2`` on [0, 1] (Jacobi
+polynomials, built here by Cholesky orthonormalisation of shifted Legendre
+polynomials), so ``integral_0^1 u^2 dtau = |a|^2`` for coefficients ``a``:
+the energy is closed form and the basis is perfectly conditioned for it.
+
+The decision vector the swarm searches is either the paper's interior knot
+values (``basis="knots"``: interpolation when ``degree == segments``,
+least squares when ``degree < segments``) or the coefficients ``a`` directly
+(``basis="legendre"``).  Both are linear maps ``a = M x``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+from math import comb
+
+import numpy as np
+from numpy.polynomial import legendre as npleg
+
+from hopper_fw.errors import InputError
+
+MAX_DEGREE = 11
+BASES = ("knots", "legendre")
+
+
+def shifted_legendre_to_monomial(degree: int) -> np.ndarray:
+    """Integer matrix S, shape (degree+1, degree+1): P_n(2 tau - 1) = sum_k S[n, k] tau^k."""
+    s = np.zeros((degree + 1, degree + 1))
+    for n in range(degree + 1):
+        for k in range(n + 1):
+            s[n, k] = (-1) ** (n + k) * comb(n, k) * comb(n + k, k)
+    return s
+
+
+def _tau_to_x(tau) -> np.ndarray:
+    return 2.0 * np.asarray(tau, dtype=float) - 1.0
+
+
+@dataclass(frozen=True)
+class ZeroEndBasis:
+    """Basis functions u_i(tau) = w(tau) psi_i(tau), i < size, of total degree ``degree``."""
+
+    degree: int
+    smooth_ends: bool = False
+
+    def __post_init__(self) -> None:
+        low = 4 if self.smooth_ends else 2
+        if not low <= self.degree <= MAX_DEGREE:
+            ends = "smooth_ends needs" if self.smooth_ends else "zero ends need"
+            raise InputError(
+                f"degree: {ends} {low} <= degree <= {MAX_DEGREE}, got {self.degree}"
+            )
+
+    @property
+    def zero_order(self) -> int:
+        """Multiplicity of the zero at each end: 1, or 2 with smooth ends."""
+        return 2 if self.smooth_ends else 1
+
+    @property
+    def size(self) -> int:
+        """Number of coefficients per control."""
+        return self.degree + 1 - 2 * self.zero_order
+
+    @cached_property
+    def legendre(self) -> np.ndarray:
+        """Legendre coefficients in x = 2 tau - 1 of each u_i, shape (size, degree + 1)."""
+        # tau (1 - tau) = (1 - x^2) / 4 = (P0 - P2) / 6
+        w = np.array([1.0, 0.0, -1.0]) / 6.0
+        if self.smooth_ends:
+            w = npleg.legmul(w, w)
+        n = self.size
+        wp = np.zeros((n, self.degree + 1))
+        for j in range(n):
+            c = npleg.legmul(w, np.eye(n)[j])
+            wp[j, : len(c)] = c
+        # Gram of w P_j on [0, 1], exact with Gauss-Legendre (degree 2 * degree).
+        x, wx = npleg.leggauss(self.degree + 2)
+        vals = npleg.legvander(x, self.degree) @ wp.T  # (nodes, n)
+        gram = 0.5 * (vals.T * wx) @ vals
+        chol = np.linalg.cholesky(gram)
+        return np.linalg.solve(chol, wp)
+
+    def values(self, tau) -> np.ndarray:
+        """u_i(tau), shape (len(tau), size)."""
+        return npleg.legvander(_tau_to_x(tau), self.degree) @ self.legendre.T
+
+    def derivatives(self, tau) -> np.ndarray:
+        """du_i/dtau, shape (len(tau), size)."""
+        d = npleg.legder(self.legendre.T, axis=0, scl=2.0)
+        return npleg.legvander(_tau_to_x(tau), self.degree - 1) @ d
+
+    def integrals(self, tau) -> np.ndarray:
+        """integral_0^tau u_i, shape (len(tau), size)."""
+        c = npleg.legint(self.legendre.T, lbnd=-1.0, scl=0.5, axis=0)
+        return npleg.legvander(_tau_to_x(tau), self.degree + 1) @ c
+
+    @cached_property
+    def monomial(self) -> np.ndarray:
+        """Ascending monomial coefficients in tau of each u_i, shape (size, degree + 1).
+
+        Kept in extended precision (``np.longdouble``): monomial coefficients of
+        high degree cancel heavily, and the conversion should not add to that.
+        """
+        s = shifted_legendre_to_monomial(self.degree).astype(np.longdouble)
+        return self.legendre.astype(np.longdouble) @ s
+
+
+@dataclass(frozen=True)
+class Parametrization:
+    """How a decision vector becomes the two controls.
+
+    ``basis="knots"`` (the paper): decision = control values at the
+    ``segments - 1`` interior knots tau_j = j / segments (the end knots are
+    fixed to 0); ``basis="legendre"``: decision = the coefficients ``a``.
+    """
+
+    basis: str = "knots"
+    segments: int | None = 5
+    degree: int = 5
+    smooth_ends: bool = False
+
+    def __post_init__(self) -> None:
+        if self.basis not in BASES:
+            raise InputError(f"basis: expected one of {', '.join(BASES)}, got {self.basis!r}")
+        zero_end = ZeroEndBasis(self.degree, self.smooth_ends)  # validates the degree
+        if self.basis == "knots":
+            if self.segments is None or self.segments < 2:
+                raise InputError(f"segments: must be an integer >= 2, got {self.segments!r}")
+            if self.degree > self.segments:
+                raise InputError(
+                    f"degree: must be <= segments ({self.segments}) to fit through the knots,"
+                    f" got {self.degree}"
+                )
+        if self.basis == "knots" and zero_end.size > self.segments - 1:
+            raise InputError("degree: too high for the number of knots")  # unreachable guard
+
+    @cached_property
+    def zero_end(self) -> ZeroEndBasis:
+        return ZeroEndBasis(self.degree, self.smooth_ends)
+
+    @property
+    def dim(self) -> int:
+        """Decision variables per control."""
+        return self.segments - 1 if self.basis == "knots" else self.zero_end.size
+
+    @cached_property
+    def decode(self) -> np.ndarray:
+        """M, shape (size, dim): coefficients a = M @ x for a decision x of one control."""
+        if self.basis == "legendre":
+            return np.eye(self.zero_end.size)
+        knots = np.arange(1, self.segments) / self.segments
+        a = self.zero_end.values(knots)  # (segments - 1, size)
+        if a.shape[0] == a.shape[1]:
+            return np.linalg.solve(a, np.eye(a.shape[0]))
+        return np.linalg.pinv(a)
+
+    @property
+    def mode(self) -> str:
+        if self.basis == "legendre":
+            return "direct"
+        return "interpolating" if self.zero_end.size == self.segments - 1 else "least-squares"
+
+    def as_dict(self) -> dict:
+        return {
+            "basis": self.basis,
+            "segments": self.segments,
+            "degree": self.degree,
+            "smooth_ends": self.smooth_ends,
+        }

@@ -1,0 +1,230 @@
+"""Fast batch evaluation of q(T) and the energy, without an ODE solver.
+
+For coefficients ``a1``, ``a2`` (see :mod:`hopper_fw.planner.basis`), with
+tau = t / T::
+
+    psi(T)   = psi0 + T * e . a1                      (closed form)
+    l(tau)   = l0 + T * C(tau) . a2                   (closed form)
+    theta(T) = theta0 - T * sum_q w_q k(l(tau_q)) u1(tau_q)   (Gauss-Legendre)
+    energy   = T * (|a1|^2 + |a2|^2)                  (orthonormal basis)
+
+All of it is one matrix product per axis followed by a few element-wise
+operations, so a whole swarm (any leading batch shape) costs one call.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.polynomial import legendre as npleg
+
+from hopper_fw.planner.basis import ZeroEndBasis
+
+DEFAULT_NODES = 48
+"""Gauss-Legendre nodes for theta(T); agrees with solve_ivp to ~1e-13 on the shipped profiles."""
+
+
+def gauss_legendre_01(nodes: int) -> tuple[np.ndarray, np.ndarray]:
+    """Nodes and weights of Gauss-Legendre quadrature on [0, 1], shapes (nodes,)."""
+    x, w = npleg.leggauss(nodes)
+    return 0.5 * (x + 1.0), 0.5 * w
+
+
+@dataclass(frozen=True)
+class Physics:
+    """Per-maneuver numbers, each a float or an array broadcastable to the batch shape."""
+
+    duration: object
+    start: object  # (..., 3) psi0, l0, theta0
+    inertia: object
+    mass: object
+    d: object
+
+    @classmethod
+    def of(cls, maneuvers) -> Physics:
+        """Stack maneuvers into arrays of shape (K, 1) for a (K, P, D) batch."""
+        col = lambda values: np.asarray(values, dtype=float)[:, None]  # noqa: E731
+        return cls(
+            duration=col([m.duration for m in maneuvers]),
+            start=np.array([m.start.as_array() for m in maneuvers])[:, None, :],
+            inertia=col([m.robot.body_inertia for m in maneuvers]),
+            mass=col([m.robot.leg_mass for m in maneuvers]),
+            d=col([m.robot.upper_leg_length for m in maneuvers]),
+        )
+
+    @classmethod
+    def single(cls, maneuver) -> Physics:
+        return cls(
+            duration=maneuver.duration,
+            start=maneuver.start.as_array(),
+            inertia=maneuver.robot.body_inertia,
+            mass=maneuver.robot.leg_mass,
+            d=maneuver.robot.upper_leg_length,
+        )
+
+
+class FastPath:
+    """Evaluates decision vectors ``x`` of shape (..., 2 * dim) in one pass.
+
+    ``decode`` (shape (size, dim)) maps one control's decision to its basis
+    coefficients; the identity works on the coefficients themselves.
+    """
+
+    def __init__(self, basis: ZeroEndBasis, decode: np.ndarray | None = None,
+                 nodes: int = DEFAULT_NODES) -> None:
+        self.basis = basis
+        m = np.eye(basis.size) if decode is None else np.asarray(decode, dtype=float)
+        self.dim = m.shape[1]
+        self.nodes = nodes
+        tau, self.weights = gauss_legendre_01(nodes)
+        values = basis.values(tau) @ m  # (nodes, dim): u at the nodes
+        cumulative = basis.integrals(tau) @ m  # (nodes, dim): integral_0^tau u
+        total = basis.integrals([1.0])[0] @ m  # (dim,)
+        # One product per axis: [quadrature values | end integral | energy factor]
+        self._z1 = np.hstack([values.T, total[:, None], m.T])
+        self._z2 = np.hstack([cumulative.T, total[:, None], m.T])
+        self._values = values
+        self._values_decode = m
+        self._cumulative = cumulative
+        self._total = total
+
+    def evaluate(self, x: np.ndarray, phys: Physics) -> tuple[np.ndarray, np.ndarray]:
+        """Final state q(T) (shape (..., 3)) and energy (shape (...,)) for x (..., 2 * dim)."""
+        n, dim = self.nodes, self.dim
+        y1 = x[..., :dim] @ self._z1
+        y2 = x[..., dim:] @ self._z2
+        T = phys.duration
+        start = phys.start
+        s = start[..., 1:2] + phys.d + T * y2[..., :n]  # l + d at the nodes
+        ms2 = phys.mass * (s * s)
+        ku = (ms2 / (phys.inertia + ms2)) * y1[..., :n]
+        final = np.empty(x.shape[:-1] + (3,))
+        final[..., 0] = start[..., 0] + T * y1[..., n]
+        final[..., 1] = start[..., 1] + T * y2[..., n]
+        final[..., 2] = start[..., 2] - T * (ku @ self.weights)
+        energy = T * ((y1[..., n + 1:] ** 2).sum(-1) + (y2[..., n + 1:] ** 2).sum(-1))
+        return final, energy
+
+    def theta_gradient(self, x: np.ndarray, phys: Physics) -> np.ndarray:
+        """d theta(T) / dx for one decision x (shape (2 * dim,)), shape (2 * dim,)."""
+        dim = self.dim
+        T = phys.duration
+        u1 = self._values @ x[:dim]
+        l = phys.start[1] + T * (self._cumulative @ x[dim:])
+        s = l + phys.d
+        den = phys.inertia + phys.mass * s * s
+        k = phys.mass * s * s / den
+        dk = 2.0 * phys.inertia * phys.mass * s / (den * den)
+        g1 = -T * (self.weights * k) @ self._values
+        g2 = -T * T * (self.weights * dk * u1) @ self._cumulative
+        return np.concatenate([g1, g2])
+
+    def linear_rows(self) -> np.ndarray:
+        """Rows r with psi(T) - psi0 = T r0 . x and l(T) - l0 = T r1 . x, shape (2, 2 * dim)."""
+        z = np.zeros(self.dim)
+        return np.array([np.concatenate([self._total, z]), np.concatenate([z, self._total])])
+
+    def energy_matrix(self) -> np.ndarray:
+        """H with energy = T x^T H x, shape (2 * dim, 2 * dim)."""
+        m = self._z1[:, self.nodes + 1:]
+        h1 = m @ m.T
+        z = np.zeros_like(h1)
+        return np.block([[h1, z], [z, h1]])
+
+
+class PenaltyObjective:
+    """The paper's eq. 9, fused for speed: energy + mu |q(T) - qf|^2 (+ limit penalties).
+
+    Everything linear in ``x`` (energy, psi and l errors, the linear part of
+    theta) is folded into one matrix per maneuver, so one evaluation of a
+    swarm is a single matrix product and a dozen element-wise operations.
+    Works for one maneuver (x: (P, 2 dim)) or a batch (x: (K, P, 2 dim)).
+    """
+
+    def __init__(self, path: FastPath, maneuvers, penalty: float, limit_grid: int = 33) -> None:
+        single = not isinstance(maneuvers, (list, tuple))
+        ms = [maneuvers] if single else list(maneuvers)
+        n, dim = path.nodes, path.dim
+        w = path.weights
+        z = np.zeros((dim, n))
+        zero = np.zeros(dim)
+        mats, offsets, consts = [], [], []
+        self.limits = any(m.limits.any for m in ms)
+        tau_g = 0.5 - 0.5 * np.cos(np.pi * np.arange(limit_grid) / (limit_grid - 1))
+        grid_u = path.basis.values(tau_g) @ (path._values_decode)
+        grid_l = path.basis.integrals(tau_g) @ (path._values_decode)
+        for m in ms:
+            T = m.duration
+            I, mass, d = m.robot.body_inertia, m.robot.leg_mass, m.robot.upper_leg_length
+            q0, qf = m.start.as_array(), m.goal.as_array()
+            sq = np.sqrt(mass)
+            lin1 = np.concatenate([path._total, zero])
+            lin2 = np.concatenate([zero, path._total])
+            h = path.energy_matrix()
+            dpsi, dl = qf[0] - q0[0], qf[1] - q0[1]
+            q = T * h + penalty * T * T * (np.outer(lin1, lin1) + np.outer(lin2, lin2))
+            b = -2.0 * penalty * T * (dpsi * lin1 + dl * lin2)
+            cols = [
+                np.vstack([z, sq * T * path._cumulative.T]),  # sqrt(m) (l - l0) at the nodes
+                np.vstack([(path._values * w[:, None]).T, z]),  # w_q u1(tau_q)
+                (T * lin1)[:, None],  # psi(T) - psi0
+                q,
+            ]
+            if self.limits:
+                gz = np.zeros_like(grid_u.T)
+                cols += [np.vstack([grid_u.T, gz]), np.vstack([gz, grid_u.T]),
+                         np.vstack([gz, T * grid_l.T])]
+            mats.append(np.hstack(cols))
+            off = np.zeros(mats[-1].shape[1])
+            off[:n] = sq * (q0[1] + d)
+            off[2 * n + 1: 2 * n + 1 + 2 * dim] = b
+            offsets.append(off)
+            lim = m.limits
+            inf = np.inf
+            consts.append([
+                q0[2] - qf[2], T * I, I, penalty * (dpsi * dpsi + dl * dl), penalty,
+                inf if lim.psi_rate is None else lim.psi_rate,
+                inf if lim.l_rate is None else lim.l_rate,
+                -inf if lim.l_range is None else lim.l_range[0] - q0[1],
+                inf if lim.l_range is None else lim.l_range[1] - q0[1],
+            ])
+        self.n, self.dim, self.grid = n, dim, limit_grid
+        if single:
+            self._z, self._off = mats[0], offsets[0]
+            self._c = [np.float64(c) for c in consts[0]]
+        else:
+            self._z, self._off = np.stack(mats), np.stack(offsets)[:, None, :]
+            self._c = [np.asarray(c)[:, None] for c in zip(*consts)]
+            # per-node quantities broadcast over (K, P, nodes)
+            self._c[2] = self._c[2][..., None]
+            self._c[5:] = [c[..., None] for c in self._c[5:]]
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        """Cost of each candidate, shape x.shape[:-1]."""
+        n, dim = self.n, self.dim
+        y = x @ self._z
+        y += self._off
+        dth0, TI, I, c0, mu = self._c[:5]
+        den = y[..., :n] * y[..., :n]
+        den += I
+        s = (y[..., n:2 * n] / den).sum(-1)
+        dtheta = dth0 - y[..., 2 * n] + TI * s
+        end = 2 * n + 1 + 2 * dim
+        cost = (y[..., 2 * n + 1: end] * x).sum(-1)
+        cost += c0 + mu * dtheta * dtheta
+        if self.limits:
+            cost += mu * self._limit_violation(y[..., end:])
+        return cost
+
+    def _limit_violation(self, g: np.ndarray) -> np.ndarray:
+        k = self.grid
+        psi_rate, l_rate, l_lo, l_hi = self._c[5:]
+        v = np.maximum(np.abs(g[..., :k]) - psi_rate, 0.0)
+        total = (v * v).sum(-1)
+        v = np.maximum(np.abs(g[..., k:2 * k]) - l_rate, 0.0)
+        total += (v * v).sum(-1)
+        l = g[..., 2 * k:]
+        v = np.maximum(l_lo - l, 0.0) + np.maximum(l - l_hi, 0.0)
+        total += (v * v).sum(-1)
+        return total

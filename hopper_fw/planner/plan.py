@@ -1,0 +1,318 @@
+"""The planner: a paper-faithful PSO, then exact refinement to the goal.
+
+:func:`plan` plans one maneuver, :func:`plan_many` plans K maneuvers with
+one vectorised swarm of shape (K, particles, D).  Both return
+:class:`PlanResult`, whose trajectory has zero ends exactly.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hopper_fw.errors import InputError, PlanningError
+from hopper_fw.model import Maneuver
+from hopper_fw.planner.basis import Parametrization
+from hopper_fw.planner.fastpath import FastPath, PenaltyObjective, gauss_legendre_01
+from hopper_fw.planner.poly import exact_zero_ends, grid_step, zero_end_moves
+from hopper_fw.planner.pso import PSOOptions, SwarmState, minimize_pso
+from hopper_fw.planner.refine import RefineOptions, Refiner
+from hopper_fw.planner.result import SolverResult
+from hopper_fw.planner.trajectory import Trajectory
+
+METHODS = ("refined", "paper")
+GOAL_TOLERANCE = 1e-9
+"""Largest |q(T) - qf| (rad, m) a refined plan may have, checked on its final polynomials."""
+
+Progress = Callable[[float, str], None]
+"""progress(fraction done in [0, 1], stage name)."""
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """How to plan: method, parametrisation, swarm, penalty mu of eq. 9, refinement."""
+
+    method: str = "refined"
+    parametrization: Parametrization = field(default_factory=Parametrization)
+    pso: PSOOptions = field(default_factory=PSOOptions)
+    penalty: float = 1.0e4
+    refine: RefineOptions = field(default_factory=RefineOptions)
+    nodes: int = 32
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise InputError(f"planner.method: expected one of {', '.join(METHODS)},"
+                             f" got {self.method!r}")
+        if not (np.isfinite(self.penalty) and self.penalty > 0):
+            raise InputError(f"planner.penalty: must be a finite number > 0, got {self.penalty!r}")
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """A planned maneuver.
+
+    ``x``: coefficients (a1, a2) of the family, shape (2 * size,);
+    ``final``: q(T) of the emitted polynomials, shape (3,);
+    ``swarm``: the PSO's result (with its best-cost history);
+    ``refinement``: the SLSQP multi-start's result, None for the paper method;
+    ``optima``: energies of the distinct local optima the multi-start found.
+    """
+
+    maneuver: Maneuver
+    config: PlannerConfig
+    trajectory: Trajectory
+    x: np.ndarray
+    success: bool
+    message: str
+    energy: float
+    final: np.ndarray
+    swarm: SolverResult
+    refinement: SolverResult | None = None
+    optima: tuple[float, ...] = ()
+
+    @property
+    def terminal_error(self) -> float:
+        """max |q(T) - qf| (rad or m)."""
+        return float(np.max(np.abs(self.final - self.maneuver.goal.as_array())))
+
+    @property
+    def nfev(self) -> int:
+        return self.swarm.nfev + (self.refinement.nfev if self.refinement else 0)
+
+
+def _block_decode(par: Parametrization) -> np.ndarray:
+    m = par.decode
+    z = np.zeros_like(m)
+    return np.block([[m, z], [z, m]])
+
+
+def trajectory_of(maneuver: Maneuver, par: Parametrization, z: np.ndarray,
+                  refiner: Refiner | None = None) -> Trajectory:
+    """Exact-zero-end monomial polynomials for coefficients z, shape (2 * size,).
+
+    With a ``refiner``, the monomials are also corrected by Newton steps on
+    the goal, so that the conversion from the basis to monomials (whose
+    coefficients grow with the degree) does not cost the goal accuracy.
+    """
+    basis = par.zero_end
+    n = basis.size
+    mono = basis.monomial  # (size, degree + 1), extended precision
+
+    def monomial(coef: np.ndarray) -> np.ndarray:
+        return (coef.astype(np.longdouble) @ mono).astype(float)
+
+    c1 = exact_zero_ends(monomial(z[:n]), par.smooth_ends)
+    c2 = exact_zero_ends(monomial(z[n:]), par.smooth_ends)
+    goal = maneuver.goal.as_array()
+    for _ in range(4 if refiner is not None else 0):
+        traj = Trajectory(maneuver.robot, maneuver.duration, maneuver.start, tuple(c1), tuple(c2))
+        error = traj.final_state() - goal
+        if np.max(np.abs(error)) <= 1e-12:
+            break
+        j = refiner.constraint_jacobian(z)
+        dz = -j.T @ np.linalg.solve(j @ j.T, error)
+        z = z + dz
+        c1 = exact_zero_ends(c1 + monomial(dz[:n]), par.smooth_ends)
+        c2 = exact_zero_ends(c2 + monomial(dz[n:]), par.smooth_ends)
+    if refiner is not None:
+        c1, c2 = _lattice_round(maneuver, par.smooth_ends, c1, c2)
+    return Trajectory(maneuver.robot, maneuver.duration, maneuver.start,
+                      tuple(float(c) for c in c1), tuple(float(c) for c in c2))
+
+
+def _lattice_round(maneuver: Maneuver, smooth: bool, c1: np.ndarray, c2: np.ndarray,
+                   passes: int = 400):
+    """Moves the monomials by whole grid steps (ends stay exactly zero) towards the goal.
+
+    At high degree the grid of :func:`exact_zero_ends` is coarse enough
+    (~1e-10) for its rounding to show in q(T); a greedy search over moves of
+    single grid steps, predicted with the linearised q(T), takes that back.
+    """
+    traj = Trajectory(maneuver.robot, maneuver.duration, maneuver.start, tuple(c1), tuple(c2))
+    error = traj.final_state() - maneuver.goal.as_array()
+    jac1, jac2 = _monomial_jacobian(traj)
+    moves = []
+    for coef, jac, axis in ((c1, jac1, 0), (c2, jac2, 1)):
+        step = grid_step(coef)
+        for move in zero_end_moves(len(coef), smooth):
+            effect = sum(n * jac[:, k] for k, n in move.items()) * step
+            moves.append((axis, move, step, effect))
+    if not moves:
+        return c1, c2
+    effects = np.array([m[3] for m in moves])  # (moves, 3)
+    coefs = [c1.copy(), c2.copy()]
+    for _ in range(passes):
+        norm = float(error @ error)
+        plus = ((error + effects) ** 2).sum(1)
+        minus = ((error - effects) ** 2).sum(1)
+        i_p, i_m = int(np.argmin(plus)), int(np.argmin(minus))
+        sign, i = (1, i_p) if plus[i_p] <= minus[i_m] else (-1, i_m)
+        if min(plus[i_p], minus[i_m]) >= norm:
+            break
+        axis, move, step, effect = moves[i]
+        for k, n in move.items():
+            coefs[axis][k] += sign * n * step
+        error = error + sign * effect
+    return coefs[0], coefs[1]
+
+
+def _monomial_jacobian(traj: Trajectory, nodes: int = 64):
+    """d q(T) / d c for the monomial coefficients of u1 and u2, shapes (3, len)."""
+    c1, c2 = (np.asarray(c) for c in (traj.psi_poly, traj.l_poly))
+    T = traj.duration
+    tau, w = gauss_legendre_01(nodes)
+    (q, u) = traj.at_time(tau * T)
+    k = traj.robot.k(q[:, 1])
+    dk = traj.robot.dk(q[:, 1])
+    j1 = np.zeros((3, len(c1)))
+    j2 = np.zeros((3, len(c2)))
+    powers1 = tau[:, None] ** np.arange(len(c1))
+    powers2 = tau[:, None] ** np.arange(1, len(c2) + 1) / np.arange(1, len(c2) + 1)
+    j1[0] = T / np.arange(1, len(c1) + 1)
+    j1[2] = -T * (w * k) @ powers1
+    j2[1] = T / np.arange(1, len(c2) + 1)
+    j2[2] = -T * T * (w * dk * u[:, 0]) @ powers2
+    return j1, j2
+
+
+def _limit_report(refiner: Refiner, z: np.ndarray) -> str:
+    parts = []
+    for name, _tau, value, limit in refiner.extrema(z):
+        if name in ("l_min", "l_max"):
+            parts.append(f"{name} {'active' if value > -1e-6 else 'inactive'}")
+        else:
+            parts.append(f"{name} {value:.4g}/{limit:.4g}")
+    return ", ".join(parts) if parts else "no limits"
+
+
+def _starts(par: Parametrization, state: SwarmState, best: np.ndarray,
+            options: RefineOptions, rng: np.random.Generator) -> list[np.ndarray]:
+    """Refinement starts: the swarm's best, the best distinct particles, then random draws."""
+    decode = _block_decode(par)
+    order = np.argsort(state.best_cost)
+    starts = [decode @ best]
+    for i in order:
+        z = decode @ state.best_position[i]
+        if len(starts) >= max(1, options.starts // 2):
+            break
+        if all(np.max(np.abs(z - s)) > 1e-6 for s in starts):
+            starts.append(z)
+    scale = float(np.sqrt(np.mean(starts[0] ** 2))) or 0.1
+    while len(starts) < options.starts:
+        starts.append(rng.normal(0.0, scale, starts[0].shape))
+    return starts
+
+
+def _refine(maneuver: Maneuver, config: PlannerConfig, state: SwarmState,
+            best: np.ndarray, rng: np.random.Generator):
+    par = config.parametrization
+    refiner = Refiner(par.zero_end, maneuver, config.refine)
+    result, found = refiner.run(_starts(par, state, best, config.refine, rng))
+    optima: list[float] = []
+    for energy, _ in found:
+        if all(abs(energy - e) > 1e-7 * max(1.0, e) for e in optima):
+            optima.append(energy)
+    if not result.success:
+        residual = refiner.residual(result.x)
+        raise PlanningError(
+            f"goal unreachable: residual |q(T) - qf| = {np.max(np.abs(residual)):.3g}"
+            f" (psi {residual[0]:+.3g} rad, l {residual[1]:+.3g} m, theta {residual[2]:+.3g} rad)"
+            f" after {len(found) or 'no'} feasible starts; limits: {_limit_report(refiner, result.x)}"
+        )
+    return refiner, result, tuple(optima)
+
+
+def _finish(maneuver: Maneuver, config: PlannerConfig, z: np.ndarray, swarm: SolverResult,
+            refiner: Refiner | None, refinement: SolverResult | None,
+            optima: tuple[float, ...]) -> PlanResult:
+    par = config.parametrization
+    if refiner is None:
+        refiner = Refiner(par.zero_end, maneuver, config.refine)
+    traj = trajectory_of(maneuver, par, z, refiner if config.method == "refined" else None)
+    final = traj.final_state()
+    error = float(np.max(np.abs(final - maneuver.goal.as_array())))
+    bad = refiner.violations(z)
+    if bad:
+        name, tau, excess = bad[0]
+        raise PlanningError(
+            f"{config.method} plan violates {name} by {excess:.3g} at t = "
+            f"{tau * maneuver.duration:.3f} s; limits: {_limit_report(refiner, z)}"
+        )
+    if config.method == "refined" and error > GOAL_TOLERANCE:
+        raise PlanningError(f"goal missed after refinement: |q(T) - qf| = {error:.3g}")
+    message = (refinement.message if refinement is not None
+               else f"penalty PSO (mu = {config.penalty:g}); goal not enforced")
+    return PlanResult(
+        maneuver=maneuver, config=config, trajectory=traj, x=z, success=True, message=message,
+        energy=traj.energy(), final=final, swarm=swarm, refinement=refinement, optima=optima,
+    )
+
+
+def plan(maneuver: Maneuver, config: PlannerConfig | None = None,
+         progress: Progress | None = None) -> PlanResult:
+    """Plans one maneuver; raises :class:`PlanningError` when the goal is unreachable."""
+    config = config or PlannerConfig()
+    par = config.parametrization
+    rng = np.random.default_rng(config.pso.seed)
+    path = FastPath(par.zero_end, par.decode, nodes=config.nodes)
+    objective = PenaltyObjective(path, maneuver, config.penalty)
+    swarm, state = minimize_pso(objective, 2 * par.dim, config.pso, rng,
+                                callback=_swarm_progress(progress, config.pso.iterations))
+    if config.method == "paper":
+        z = _block_decode(par) @ swarm.x
+        return _finish(maneuver, config, z, swarm, None, None, ())
+    if progress:
+        progress(1.0, "refine")
+    refiner, refinement, optima = _refine(maneuver, config, state, swarm.x, rng)
+    return _finish(maneuver, config, refinement.x, swarm, refiner, refinement, optima)
+
+
+def plan_many(maneuvers: Sequence[Maneuver], config: PlannerConfig | None = None,
+              progress: Progress | None = None) -> list[PlanResult]:
+    """Plans K maneuvers with one vectorised swarm of shape (K, particles, D).
+
+    The refined method then refines each maneuver from its own swarm.  A
+    maneuver that cannot be planned raises :class:`PlanningError` naming its index.
+    """
+    config = config or PlannerConfig()
+    maneuvers = list(maneuvers)
+    if not maneuvers:
+        return []
+    par = config.parametrization
+    rng = np.random.default_rng(config.pso.seed)
+    path = FastPath(par.zero_end, par.decode, nodes=config.nodes)
+    objective = PenaltyObjective(path, maneuvers, config.penalty)
+    swarm, state = minimize_pso(objective, 2 * par.dim, config.pso, rng, batch=(len(maneuvers),),
+                                callback=_swarm_progress(progress, config.pso.iterations))
+    results = []
+    decode = _block_decode(par)
+    for k, maneuver in enumerate(maneuvers):
+        one = SolverResult(swarm.x[k], float(swarm.fun[k]), True, swarm.message, swarm.nit,
+                           swarm.nfev, swarm.history[:, k])
+        try:
+            if config.method == "paper":
+                results.append(_finish(maneuver, config, decode @ swarm.x[k], one, None, None, ()))
+                continue
+            sub = SwarmState(*(getattr(state, f)[k] for f in SwarmState.__dataclass_fields__))
+            refiner, refinement, optima = _refine(maneuver, config, sub, swarm.x[k], rng)
+            results.append(_finish(maneuver, config, refinement.x, one, refiner, refinement,
+                                   optima))
+        except PlanningError as exc:
+            raise PlanningError(f"maneuver {k}: {exc}") from None
+        if progress:
+            progress((k + 1) / len(maneuvers), "refine")
+    return results
+
+
+def _swarm_progress(progress: Progress | None, iterations: int):
+    if progress is None:
+        return None
+    step = max(1, iterations // 100)
+
+    def callback(i: int, _state: SwarmState) -> None:
+        if i % step == 0 or i == iterations:
+            progress(i / iterations, "swarm")
+
+    return callback

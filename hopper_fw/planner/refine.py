@@ -35,8 +35,8 @@ class RefineOptions:
     starts: int = 12
     maxiter: int = 300
     tolerance: float = 1e-11
-    grid: int = 65
-    exchange_rounds: int = 6
+    grid: int = 129
+    exchange_rounds: int = 8
 
 
 class Refiner:
@@ -83,8 +83,12 @@ class Refiner:
         """d q(T) / dz, shape (3, 2 * size)."""
         return self._equality()["jac"](z)
 
-    def _limit_rows(self, tau: np.ndarray):
-        """Linear inequality rows G z + h >= 0 for the limits at ``tau``, or None."""
+    def _limit_rows(self, tau: np.ndarray, shrink: dict[str, float]):
+        """Linear inequality rows G z + h >= 0 for the limits at ``tau``, or None.
+
+        ``shrink`` tightens a limit (by name) on the grid, to cover the
+        overshoot of the polynomial between grid points.
+        """
         lim = self.maneuver.limits
         if not lim.any:
             return None
@@ -96,22 +100,23 @@ class Refiner:
         if lim.psi_rate is not None:
             u1 = np.hstack([values, zero])
             rows += [-u1, u1]
-            rhs += [np.full(len(tau), keep * lim.psi_rate)] * 2
+            rhs += [np.full(len(tau), keep * lim.psi_rate - shrink.get("psi_rate", 0.0))] * 2
         if lim.l_rate is not None:
             u2 = np.hstack([zero, values])
             rows += [-u2, u2]
-            rhs += [np.full(len(tau), keep * lim.l_rate)] * 2
+            rhs += [np.full(len(tau), keep * lim.l_rate - shrink.get("l_rate", 0.0))] * 2
         if lim.l_range is not None:
             lo, hi = lim.l_range
             l0 = self.maneuver.start.l
             span = (hi - lo) * LIMIT_MARGIN
             cum = np.hstack([np.zeros((len(tau), n)), self.T * self.basis.integrals(tau)])
             rows += [cum, -cum]
-            rhs += [np.full(len(tau), l0 - lo - span), np.full(len(tau), hi - l0 - span)]
+            rhs += [np.full(len(tau), l0 - lo - span - shrink.get("l_min", 0.0)),
+                    np.full(len(tau), hi - l0 - span - shrink.get("l_max", 0.0))]
         return np.vstack(rows), np.concatenate(rhs)
 
-    def _inequality(self, tau):
-        rows = self._limit_rows(tau)
+    def _inequality(self, tau, shrink):
+        rows = self._limit_rows(tau, shrink)
         if rows is None:
             return None
         g, h = rows
@@ -129,9 +134,10 @@ class Refiner:
             z = z - j.T @ np.linalg.solve(j @ j.T, c)
         return z
 
-    def solve_from(self, z0: np.ndarray, tau: np.ndarray) -> tuple[np.ndarray, int, int, str]:
+    def solve_from(self, z0: np.ndarray, tau: np.ndarray, shrink: dict[str, float] | None = None,
+                   ) -> tuple[np.ndarray, int, int, str]:
         cons = [self._equality()]
-        ineq = self._inequality(tau)
+        ineq = self._inequality(tau, shrink or {})
         if ineq is not None:
             cons.append(ineq)
         with warnings.catch_warnings():
@@ -185,14 +191,19 @@ class Refiner:
         for z0 in starts:
             tau = self.grid
             z = z0
+            shrink: dict[str, float] = {}
             for _ in range(self.options.exchange_rounds):
-                z, it, fe, msg = self.solve_from(z, tau)
+                z, it, fe, msg = self.solve_from(z, tau, shrink)
                 nit += it
                 nfev += fe
                 bad = self.violations(z)
                 if not bad:
                     break
+                # exchange: the worst points join the grid, and the limit is
+                # tightened by the overshoot seen between grid points
                 tau = np.unique(np.concatenate([tau, [b[1] for b in bad]]))
+                for name, _tau, excess in bad:
+                    shrink[name] = shrink.get(name, 0.0) + 1.5 * excess
             messages.append(msg)
             res = np.max(np.abs(self.residual(z)))
             if res <= tol and not self.violations(z):

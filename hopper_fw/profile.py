@@ -1,0 +1,315 @@
+"""Profiles: the YAML files in ``profiles/`` that describe robot, maneuver and planner.
+
+:func:`load_profile` reads and validates one.  Every problem is a
+:class:`~hopper_fw.errors.ProfileError` with one line of the form
+``FILE:LINE: key.path: what is wrong``.  Numbers are SI; angles and angular
+rates also accept strings such as ``-45 deg``, ``pi/12``, ``30 deg/s``.
+"""
+
+from __future__ import annotations
+
+import difflib
+import hashlib
+import math
+import re
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import yaml
+
+from hopper_fw.errors import InputError, ProfileError
+from hopper_fw.model import Limits, Maneuver, Robot, State
+from hopper_fw.planner.basis import Parametrization
+from hopper_fw.planner.plan import PlannerConfig
+from hopper_fw.planner.pso import PSOOptions
+from hopper_fw.planner.refine import RefineOptions
+
+NAME_RE = re.compile(r"[a-z][a-z0-9_]*\Z")
+_NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+_QUANTITY = re.compile(
+    rf"\s*(?P<sign>[-+]?)\s*(?:(?P<num>{_NUMBER})\s*\*?\s*)?(?P<pi>pi)?"
+    rf"(?:\s*/\s*(?P<den>{_NUMBER}))?\s*(?P<unit>[a-z°/]+)?\s*\Z"
+)
+ANGLE_UNITS = {None: 1.0, "rad": 1.0, "deg": math.pi / 180.0, "°": math.pi / 180.0}
+RATE_UNITS = {None: 1.0, "rad/s": 1.0, "deg/s": math.pi / 180.0, "°/s": math.pi / 180.0}
+
+
+@dataclass(frozen=True)
+class Profile:
+    """A validated profile; ``sha256`` is the hash of the file's bytes."""
+
+    name: str
+    maneuver: Maneuver
+    planner: PlannerConfig
+    source: str
+    sha256: str
+    description: str = ""
+
+    def with_overrides(self, seed: int | None = None, method: str | None = None) -> Profile:
+        cfg = self.planner
+        if seed is not None:
+            cfg = replace(cfg, pso=replace(cfg.pso, seed=seed))
+        if method is not None:
+            cfg = replace(cfg, method=method)
+        return replace(self, planner=cfg)
+
+
+class _Reader:
+    """Walks a composed YAML node tree, reporting errors with file and line."""
+
+    def __init__(self, source: str) -> None:
+        self.source = source
+        self._constructor = yaml.constructor.SafeConstructor()
+
+    def fail(self, node, path: str, message: str):
+        line = node.start_mark.line + 1 if node is not None else 1
+        where = f"{path}: " if path else ""
+        raise ProfileError(f"{self.source}:{line}: {where}{message}")
+
+    def mapping(self, node, path: str, required: tuple[str, ...], optional: tuple[str, ...] = ()):
+        if not isinstance(node, yaml.MappingNode):
+            self.fail(node, path, f"expected a mapping of keys, got {self._describe(node)}")
+        known = required + optional
+        found: dict[str, object] = {}
+        for key_node, value_node in node.value:
+            key = key_node.value if isinstance(key_node, yaml.ScalarNode) else None
+            sub = f"{path}.{key}" if path else str(key)
+            if key not in known:
+                close = difflib.get_close_matches(str(key), known, n=1, cutoff=0.6)
+                hint = f" (did you mean '{close[0]}'?)" if close else ""
+                self.fail(key_node, sub, f"unknown key{hint}; expected one of {', '.join(known)}")
+            if key in found:
+                self.fail(key_node, sub, "key given twice")
+            found[key] = value_node
+        for key in required:
+            if key not in found:
+                sub = f"{path}.{key}" if path else key
+                self.fail(node, sub, "missing (required)")
+        return found
+
+    def _describe(self, node) -> str:
+        if isinstance(node, yaml.MappingNode):
+            return "a mapping"
+        if isinstance(node, yaml.SequenceNode):
+            return "a list"
+        return f"{node.value!r}" if node.value != "" else "nothing"
+
+    def scalar(self, node, path: str):
+        if not isinstance(node, yaml.ScalarNode):
+            self.fail(node, path, f"expected a single value, got {self._describe(node)}")
+        return self._constructor.construct_object(node)
+
+    def is_null(self, node) -> bool:
+        return isinstance(node, yaml.ScalarNode) and node.tag == "tag:yaml.org,2002:null"
+
+    def number(self, node, path: str, *, units=None, positive=False, nonneg=False) -> float:
+        value = self.scalar(node, path)
+        if isinstance(value, bool) or value is None:
+            self.fail(node, path, f"expected a number, got {node.value or 'nothing'!r}")
+        if isinstance(value, str):
+            value = self._quantity(node, path, value, units or {None: 1.0})
+        value = float(value)
+        if not math.isfinite(value):
+            self.fail(node, path, f"must be finite, got {node.value}")
+        if positive and value <= 0.0:
+            self.fail(node, path, f"must be > 0, got {node.value}")
+        if nonneg and value < 0.0:
+            self.fail(node, path, f"must be >= 0, got {node.value}")
+        return value
+
+    def _quantity(self, node, path: str, text: str, units: dict) -> float:
+        m = _QUANTITY.match(text.lower())
+        if m is None or (m["num"] is None and m["pi"] is None):
+            self.fail(node, path, f"expected a number, got {text!r}")
+        if m["unit"] not in units:
+            allowed = ", ".join(u for u in units if u)
+            what = f"unknown unit {m['unit']!r}" if m["unit"] else "a unit is required"
+            self.fail(node, path, f"{what} in {text!r}" + (f"; use {allowed}" if allowed else
+                                                           "; give a plain number (SI)"))
+        value = float(m["num"]) if m["num"] is not None else 1.0
+        if m["pi"]:
+            value *= math.pi
+        if m["den"] is not None:
+            den = float(m["den"])
+            if den == 0.0:
+                self.fail(node, path, f"division by zero in {text!r}")
+            value /= den
+        if m["sign"] == "-":
+            value = -value
+        return value * units[m["unit"]]
+
+    def integer(self, node, path: str, low: int, high: int | None = None) -> int:
+        value = self.scalar(node, path)
+        if isinstance(value, bool) or not isinstance(value, int):
+            self.fail(node, path, f"expected a whole number, got {node.value!r}")
+        if value < low or (high is not None and value > high):
+            bound = f">= {low}" if high is None else f"in [{low}, {high}]"
+            self.fail(node, path, f"must be {bound}, got {value}")
+        return value
+
+    def boolean(self, node, path: str) -> bool:
+        value = self.scalar(node, path)
+        if not isinstance(value, bool):
+            self.fail(node, path, f"expected true or false, got {node.value!r}")
+        return value
+
+    def choice(self, node, path: str, options: tuple[str, ...]) -> str:
+        value = self.scalar(node, path)
+        if value not in options:
+            close = difflib.get_close_matches(str(value), options, n=1)
+            hint = f" (did you mean '{close[0]}'?)" if close else ""
+            self.fail(node, path, f"expected one of {', '.join(options)}, got {value!r}{hint}")
+        return value
+
+    def pair(self, node, path: str, **kw) -> tuple[float, float]:
+        if not isinstance(node, yaml.SequenceNode) or len(node.value) != 2:
+            self.fail(node, path, f"expected a list of two numbers [low, high], got "
+                                  f"{self._describe(node)}")
+        lo, hi = (self.number(v, f"{path}[{i}]", **kw) for i, v in enumerate(node.value))
+        return lo, hi
+
+
+def parse_profile(text: str, source: str = "<profile>") -> Profile:
+    """Validates profile text; raises :class:`ProfileError` naming file, line and key."""
+    try:
+        root = yaml.compose(text, Loader=yaml.SafeLoader)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"{source}:{mark.line + 1}:{mark.column + 1}" if mark else source
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise ProfileError(f"{where}: YAML syntax error: {problem}") from None
+    r = _Reader(source)
+    if root is None:
+        raise ProfileError(f"{source}:1: the profile is empty")
+    top = r.mapping(root, "", ("name", "robot", "maneuver"),
+                    ("description", "limits", "planner"))
+    name = r.scalar(top["name"], "name")
+    if not isinstance(name, str) or not NAME_RE.match(name):
+        r.fail(top["name"], "name", f"must be a C identifier in lower case ([a-z][a-z0-9_]*), "
+                                    f"got {top['name'].value!r}")
+    description = ""
+    if "description" in top:
+        description = str(r.scalar(top["description"], "description"))
+
+    rb = r.mapping(top["robot"], "robot", ("body_inertia", "leg_mass", "upper_leg_length"))
+    robot = Robot(*(r.number(rb[k], f"robot.{k}", positive=True)
+                    for k in ("body_inertia", "leg_mass", "upper_leg_length")))
+
+    mv = r.mapping(top["maneuver"], "maneuver", ("duration", "start", "goal"))
+    duration = r.number(mv["duration"], "maneuver.duration", positive=True)
+    states = {}
+    for which in ("start", "goal"):
+        st = r.mapping(mv[which], f"maneuver.{which}", ("psi", "l", "theta"))
+        states[which] = State(
+            psi=r.number(st["psi"], f"maneuver.{which}.psi", units=ANGLE_UNITS),
+            l=r.number(st["l"], f"maneuver.{which}.l"),
+            theta=r.number(st["theta"], f"maneuver.{which}.theta", units=ANGLE_UNITS),
+        )
+    limits = _limits(r, top.get("limits"))
+    planner = _planner(r, top.get("planner"))
+    try:
+        maneuver = Maneuver(robot, duration, states["start"], states["goal"], limits)
+    except InputError as exc:
+        node = top.get("limits") if "l_range" in str(exc) else top["maneuver"]
+        r.fail(node, "limits" if node is top.get("limits") else "maneuver", str(exc))
+    digest = hashlib.sha256(text.encode()).hexdigest()
+    return Profile(name, maneuver, planner, source, digest, description)
+
+
+def _limits(r: _Reader, node) -> Limits:
+    if node is None or r.is_null(node):
+        return Limits()
+    lm = r.mapping(node, "limits", (), ("psi_rate", "l_rate", "l_range"))
+    psi_rate = l_rate = l_range = None
+    if "psi_rate" in lm and not r.is_null(lm["psi_rate"]):
+        psi_rate = r.number(lm["psi_rate"], "limits.psi_rate", units=RATE_UNITS, positive=True)
+    if "l_rate" in lm and not r.is_null(lm["l_rate"]):
+        l_rate = r.number(lm["l_rate"], "limits.l_rate", positive=True)
+    if "l_range" in lm and not r.is_null(lm["l_range"]):
+        l_range = r.pair(lm["l_range"], "limits.l_range")
+        if not l_range[0] < l_range[1]:
+            r.fail(lm["l_range"], "limits.l_range", f"low must be below high, got {list(l_range)}")
+    return Limits(psi_rate, l_rate, l_range)
+
+
+def _planner(r: _Reader, node) -> PlannerConfig:
+    if node is None or r.is_null(node):
+        return PlannerConfig()
+    pl = r.mapping(node, "planner", (), ("method", "parametrization", "pso", "penalty", "refine"))
+    kw = {}
+    if "method" in pl:
+        kw["method"] = r.choice(pl["method"], "planner.method", ("refined", "paper"))
+    if "penalty" in pl:
+        kw["penalty"] = r.number(pl["penalty"], "planner.penalty", positive=True)
+    if "parametrization" in pl:
+        kw["parametrization"] = _parametrization(r, pl["parametrization"])
+    if "pso" in pl:
+        kw["pso"] = _pso(r, pl["pso"])
+    if "refine" in pl:
+        rf = r.mapping(pl["refine"], "planner.refine", (), ("starts",))
+        if "starts" in rf:
+            kw["refine"] = RefineOptions(starts=r.integer(rf["starts"], "planner.refine.starts", 1,
+                                                          200))
+    return PlannerConfig(**kw)
+
+
+def _parametrization(r: _Reader, node) -> Parametrization:
+    path = "planner.parametrization"
+    pm = r.mapping(node, path, (), ("basis", "segments", "degree", "smooth_ends"))
+    basis = r.choice(pm["basis"], f"{path}.basis", ("knots", "legendre")) if "basis" in pm \
+        else "knots"
+    smooth = r.boolean(pm["smooth_ends"], f"{path}.smooth_ends") if "smooth_ends" in pm else False
+    if basis == "legendre":
+        if "segments" in pm and not r.is_null(pm["segments"]):
+            r.fail(pm["segments"], f"{path}.segments", "applies only to basis: knots")
+        segments = None
+    else:
+        segments = r.integer(pm["segments"], f"{path}.segments", 2, 64) if "segments" in pm else 5
+    degree = r.integer(pm["degree"], f"{path}.degree", 0) if "degree" in pm else 5
+    try:
+        return Parametrization(basis, segments, degree, smooth)
+    except InputError as exc:
+        key = str(exc).split(":", 1)[0]
+        r.fail(pm.get(key, node), f"{path}.{key}", str(exc).split(": ", 1)[1])
+
+
+def _pso(r: _Reader, node) -> PSOOptions:
+    path = "planner.pso"
+    fields = ("particles", "iterations", "c1", "c2", "inertia", "bounds", "velocity_clamp", "seed")
+    ps = r.mapping(node, path, (), fields)
+    kw: dict[str, object] = {}
+    if "particles" in ps:
+        kw["particles"] = r.integer(ps["particles"], f"{path}.particles", 2, 100000)
+    if "iterations" in ps:
+        kw["iterations"] = r.integer(ps["iterations"], f"{path}.iterations", 1, 10**7)
+    if "seed" in ps:
+        kw["seed"] = r.integer(ps["seed"], f"{path}.seed", 0, 2**63 - 1)
+    for key in ("c1", "c2"):
+        if key in ps:
+            kw[key] = r.number(ps[key], f"{path}.{key}", nonneg=True)
+    if "inertia" in ps:
+        kw["inertia"] = r.pair(ps["inertia"], f"{path}.inertia", nonneg=True)
+    if "bounds" in ps:
+        kw["bounds"] = r.pair(ps["bounds"], f"{path}.bounds")
+    if "velocity_clamp" in ps and not r.is_null(ps["velocity_clamp"]):
+        kw["velocity_clamp"] = r.number(ps["velocity_clamp"], f"{path}.velocity_clamp",
+                                        positive=True)
+    try:
+        return PSOOptions(**kw)
+    except InputError as exc:
+        key = str(exc).split(":", 1)[0].split(".")[-1]
+        r.fail(ps.get(key, node), f"{path}.{key}", str(exc).split(": ", 1)[1])
+
+
+def load_profile(path: str | Path) -> Profile:
+    """Reads and validates a profile file."""
+    p = Path(path)
+    try:
+        data = p.read_bytes()
+    except OSError as exc:
+        raise ProfileError(f"{path}: cannot read profile: {exc.strerror or exc}") from None
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError:
+        raise ProfileError(f"{path}: not a UTF-8 text file") from None
+    return parse_profile(text, str(path))

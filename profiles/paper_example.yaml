@@ -1,0 +1,16 @@
+# The example of Yang (2017), section 5, exactly as published.
+# The paper also lists "l = 5 m" among the mass-geometry parameters; l is the
+# leg-extension state, which starts at 0 here, so that value is read as a typo.
+name: paper_example
+description: Yang 2017 section 5 example (I = 16.66 kg m^2, m = 10 kg, d = 0.5 m, T = 5 s)
+robot: {body_inertia: 16.66, leg_mass: 10.0, upper_leg_length: 0.5}
+maneuver:
+  duration: 5.0
+  start: {psi: 0, l: 0, theta: 0}
+  goal:  {psi: -45 deg, l: 0.25, theta: 15 deg}
+limits: {psi_rate: null, l_rate: null, l_range: null}
+planner:
+  method: refined
+  parametrization: {segments: 5, degree: 5, smooth_ends: false}
+  pso: {particles: 15, iterations: 600, c1: 1.49, c2: 1.49, inertia: [0.9, 0.4], bounds: [-1.0, 1.0], seed: 1}
+  penalty: 1.0e4

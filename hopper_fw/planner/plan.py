@@ -178,13 +178,17 @@ def _monomial_jacobian(traj: Trajectory, nodes: int = 64):
 
 
 def _limit_report(refiner: Refiner, z: np.ndarray) -> str:
+    """e.g. 'psi_rate 0.2041 > 0.2 (violated), l_max 0.4 = 0.4 (active)'."""
     parts = []
-    for name, _tau, value, limit in refiner.extrema(z):
-        if name in ("l_min", "l_max"):
-            parts.append(f"{name} {'active' if value > -1e-6 else 'inactive'}")
+    for name, _tau, value, limit, excess in refiner.extrema(z):
+        scale = max(abs(limit), 1e-3)
+        if excess > 0.0:
+            parts.append(f"{name} {value:.4g} beyond {limit:.4g} (violated)")
+        elif excess > -1e-6 * scale:
+            parts.append(f"{name} {value:.4g} at {limit:.4g} (active)")
         else:
-            parts.append(f"{name} {value:.4g}/{limit:.4g}")
-    return ", ".join(parts) if parts else "no limits"
+            parts.append(f"{name} {value:.4g} within {limit:.4g}")
+    return ", ".join(parts) if parts else "none set"
 
 
 def _starts(par: Parametrization, state: SwarmState, best: np.ndarray,

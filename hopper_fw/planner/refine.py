@@ -152,14 +152,14 @@ class Refiner:
 
     def violations(self, z: np.ndarray) -> list[tuple[str, float, float]]:
         """Exact limit violations of coefficients z: (name, tau, excess) per limit."""
-        found = []
-        for name, tau, value, limit in self.extrema(z):
-            if limit is not None and value > limit:
-                found.append((name, tau, value - limit))
-        return found
+        return [(name, tau, excess) for name, tau, _v, _lim, excess in self.extrema(z)
+                if excess > 0.0]
 
-    def extrema(self, z: np.ndarray):
-        """(name, tau, worst value, limit) for each limited quantity, from the exact extrema."""
+    def extrema(self, z: np.ndarray) -> list[tuple[str, float, float, float, float]]:
+        """(name, tau, extreme value, limit, excess over the limit) per limited quantity.
+
+        Extremes are exact (roots of the derivative polynomial), not sampled.
+        """
         lim = self.maneuver.limits
         mono = self.basis.monomial.T.astype(float)  # (degree + 1, n)
         n = self.n
@@ -168,18 +168,18 @@ class Refiner:
         out = []
         if lim.psi_rate is not None:
             tau, value = abs_max(u1)
-            out.append(("psi_rate", tau, value, lim.psi_rate))
+            out.append(("psi_rate", tau, value, lim.psi_rate, value - lim.psi_rate))
         if lim.l_rate is not None:
             tau, value = abs_max(u2)
-            out.append(("l_rate", tau, value, lim.l_rate))
+            out.append(("l_rate", tau, value, lim.l_rate, value - lim.l_rate))
         if lim.l_range is not None:
             ramp = np.arange(1, len(u2) + 1)
             lpoly = np.concatenate([[self.maneuver.start.l], self.T * u2 / ramp])
             lo, hi = lim.l_range
             tau_min, vmin = poly_min(lpoly)
-            tau_max, vmax = poly_min(-lpoly)
-            out.append(("l_min", tau_min, lo - vmin, 0.0))
-            out.append(("l_max", tau_max, -vmax - hi, 0.0))
+            tau_max, neg_max = poly_min(-lpoly)
+            out.append(("l_min", tau_min, vmin, lo, lo - vmin))
+            out.append(("l_max", tau_max, -neg_max, hi, -neg_max - hi))
         return out
 
     def run(self, starts: list[np.ndarray]) -> tuple[SolverResult, list[tuple[float, np.ndarray]]]:

@@ -45,10 +45,14 @@ def test_maneuver_validation():
         Limits(psi_rate=-1.0)
 
 
-robots = st.builds(Robot, st.floats(0.05, 30.0), st.floats(0.1, 20.0), st.floats(0.1, 1.0))
+@st.composite
+def robots(draw):
+    """Robots of the fast path's stated domain: I / m >= 0.05 m^2 (see DEFAULT_NODES)."""
+    m = draw(st.floats(0.1, 20.0))
+    return Robot(draw(st.floats(0.05 * m, max(30.0, 0.05 * m))), m, draw(st.floats(0.1, 1.0)))
 
 
-@given(robots, st.floats(0.3, 8.0), st.integers(2, 11),
+@given(robots(), st.floats(0.3, 8.0), st.integers(2, 11),
        st.lists(st.floats(-0.5, 0.5), min_size=20, max_size=20), st.floats(-0.05, 0.05))
 def test_fast_path_agrees_with_solve_ivp(robot, duration, degree, raw, l0):
     basis = ZeroEndBasis(degree)
@@ -61,7 +65,7 @@ def test_fast_path_agrees_with_solve_ivp(robot, duration, degree, raw, l0):
         v = basis.values([t / duration])[0]
         return np.array([v @ z[:n], v @ z[n:]])
 
-    sim = simulate(robot, u, duration, man.start.as_array())
+    sim = simulate(robot, u, duration, man.start.as_array(), rtol=1e-13, atol=1e-15)
     assert np.max(np.abs(final - sim.y[:, -1])) <= 1e-10
     numeric = quad(lambda t: float(u(t) @ u(t)), 0.0, duration, epsabs=1e-14, epsrel=1e-13,
                    limit=200)[0]

@@ -21,8 +21,16 @@ from numpy.polynomial import legendre as npleg
 
 from hopper_fw.planner.basis import ZeroEndBasis
 
-DEFAULT_NODES = 48
-"""Gauss-Legendre nodes for theta(T); agrees with solve_ivp to ~1e-13 on the shipped profiles."""
+DEFAULT_NODES = 64
+"""Gauss-Legendre nodes for theta(T).
+
+The integrand k(l(tau)) u1(tau) is analytic; its nearest singularities are
+the poles of k at l + d = +-i sqrt(I / m), so the error falls geometrically
+at a rate set by sqrt(I / m) against the swing of l.  Measured against
+solve_ivp (rtol 1e-13) over random robots with I / m >= 0.05 m^2 and
+degrees up to 11: 48 nodes 5e-11, 64 nodes 4e-12 (the integrator's floor).
+The swarm, which only ranks candidates, uses 32 (``PlannerConfig.nodes``).
+"""
 
 
 def gauss_legendre_01(nodes: int) -> tuple[np.ndarray, np.ndarray]:

@@ -53,9 +53,17 @@ class Trajectory:
         theta = self.start.theta - self.duration * tau * (ku @ w)
         return np.stack([psi, l, theta], axis=-1), self.controls(t)
 
-    def final_state(self) -> np.ndarray:
-        """q(T), shape (3,), by 128-node quadrature."""
-        return self.at_time(self.duration, nodes=128)[0]
+    def final_state(self, tol: float = 1e-14) -> np.ndarray:
+        """q(T), shape (3,): quadrature with the node count doubled until it settles."""
+        nodes = 64
+        q = self.at_time(self.duration, nodes=nodes)[0]
+        while nodes < 2048:
+            nodes *= 2
+            q_next = self.at_time(self.duration, nodes=nodes)[0]
+            if abs(q_next[2] - q[2]) <= tol:
+                return q_next
+            q = q_next
+        return q
 
     def energy(self) -> float:
         """integral_0^T |u|^2 dt, exact (Gauss-Legendre of sufficient order)."""

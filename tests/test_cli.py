@@ -1,0 +1,154 @@
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from hopper_fw.cli import main
+from hopper_fw.planner.paper import PAPER_GOAL, published_result
+from hopper_fw.planner.planfile import read_plan
+
+from .conftest import PROFILES, ROOT
+
+PAPER = os.path.join(PROFILES, "paper_example.yaml")
+GOOD = open(PAPER).read()
+
+
+def run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "hopper_fw.cli", *args], capture_output=True,
+                          text=True, cwd=ROOT)
+
+
+def _edit(old, new):
+    assert old in GOOD, old
+    return GOOD.replace(old, new)
+
+
+# (profile text, words the one-line message must contain)
+BROKEN = [
+    ("name: [unclosed\n", ["YAML syntax error", ":1:"]),
+    (_edit("robot: {", "robot: {colour: red, "), ["robot.colour", "unknown key"]),
+    (_edit("duration: 5.0", "duraton: 5.0"), ["maneuver.duraton", "did you mean 'duration'"]),
+    (_edit("body_inertia: 16.66", "body_inertia: 0"), ["robot.body_inertia", "> 0"]),
+    (_edit("leg_mass: 10.0", "leg_mass: -1"), ["robot.leg_mass", "> 0"]),
+    (_edit("duration: 5.0", "duration: -5"), ["maneuver.duration", "> 0"]),
+    (_edit("duration: 5.0", "duration: .nan"), ["maneuver.duration", "finite"]),
+    (_edit("duration: 5.0", "duration: five"), ["maneuver.duration", "number"]),
+    (_edit("degree: 5,", "degree: 6,"), ["parametrization.degree", "segments"]),
+    (_edit("degree: 5,", "degree: 12,"), ["parametrization.degree"]),
+    (_edit("name: paper_example", "name: Paper-Example"), ["name", "C identifier"]),
+    (_edit("psi: -45 deg", "psi: -45 grad"), ["maneuver.goal.psi", "unit"]),
+    (_edit("method: refined", "method: refind"), ["planner.method", "did you mean 'refined'"]),
+    (_edit("particles: 15", "particles: 1"), ["planner.pso.particles"]),
+    (_edit("particles: 15", "particles: 15.5"), ["planner.pso.particles", "whole number"]),
+    (_edit("bounds: [-1.0, 1.0]", "bounds: [1.0, -1.0]"), ["planner.pso.bounds"]),
+    (_edit("inertia: [0.9, 0.4]", "inertia: 0.9"), ["planner.pso.inertia", "two numbers"]),
+    (_edit("smooth_ends: false", "smooth_ends: maybe"), ["smooth_ends", "true or false"]),
+    (_edit("l_range: null", "l_range: [0.3, 0.1]"), ["limits.l_range"]),
+    (_edit("l_range: null", "l_range: [0.1, 0.3]"), ["l_range", "start.l"]),
+    (_edit("psi_rate: null", "psi_rate: -1"), ["limits.psi_rate", "> 0"]),
+    (_edit("penalty: 1.0e4", "penalty: 0"), ["planner.penalty", "> 0"]),
+    (_edit("  goal:  {psi: -45 deg, l: 0.25, theta: 15 deg}\n", ""), ["maneuver.goal", "missing"]),
+    (_edit("start: {psi: 0, l: 0, theta: 0}", "start: {psi: 0, l: -0.6, theta: 0}"),
+     ["start.l", "l + d"]),
+    ("", ["empty"]),
+    ("- just\n- a list\n", ["mapping"]),
+]
+
+
+@pytest.mark.parametrize("text,words", BROKEN, ids=[str(i) for i in range(len(BROKEN))])
+def test_broken_profile_gives_exit_2_and_one_line(tmp_path, capsys, text, words):
+    prof = tmp_path / "broken.yaml"
+    prof.write_text(text)
+    out = tmp_path / "plan.json"
+    assert main(["plan", str(prof), "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1, err
+    assert "Traceback" not in err
+    for w in words:
+        assert w in err, (w, err)
+    assert not out.exists()
+    assert list(tmp_path.iterdir()) == [prof]
+
+
+def test_broken_profile_through_the_real_process(tmp_path):
+    prof = tmp_path / "p.yaml"
+    prof.write_text(BROKEN[2][0])
+    r = run_cli("plan", str(prof), "-o", str(tmp_path / "x.json"))
+    assert r.returncode == 2
+    assert r.stderr.startswith("hopper-fw plan: error: ") and r.stderr.count("\n") == 1
+    assert f"{prof}:" in r.stderr  # file and line
+    r = run_cli("plan", str(tmp_path / "missing.yaml"))
+    assert r.returncode == 2 and "cannot read" in r.stderr
+
+
+def test_plan_command_writes_a_valid_plan(tmp_path):
+    out = tmp_path / "plan.json"
+    r = run_cli("plan", PAPER, "-o", str(out))
+    assert r.returncode == 0, r.stderr
+    for word in ("energy", "terminal error", "peak |u|", "l range", "ms"):
+        assert word in r.stdout
+    assert r.stderr == ""  # no progress bar when stderr is not a terminal
+    plan = read_plan(out)
+    doc = json.loads(out.read_text())
+    assert doc["format"] == "hopper-plan/1" and doc["name"] == "paper_example"
+    assert doc["controls"]["psi"]["poly_tau"][0] == 0.0
+    sim = plan.trajectory.simulate()
+    assert np.max(np.abs(sim.y[:, -1] - PAPER_GOAL.as_array())) <= 1e-9
+    # identical input, identical bytes
+    out2 = tmp_path / "plan2.json"
+    assert run_cli("plan", PAPER, "-o", str(out2)).returncode == 0
+    assert out.read_bytes() == out2.read_bytes()
+
+
+def test_overrides_and_paper_method(tmp_path, capsys):
+    out = tmp_path / "p.json"
+    assert main(["plan", PAPER, "-o", str(out), "--method", "paper", "--seed", "3"]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["planner"]["method"] == "paper" and doc["planner"]["pso"]["seed"] == 3
+    assert doc["result"]["terminal_error"] > 1e-6
+
+
+def test_unwritable_output_is_bad_input_and_leaves_nothing(tmp_path, capsys):
+    assert main(["plan", PAPER, "-o", str(tmp_path / "no" / "such" / "dir.json")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+
+
+def test_planning_failure_is_exit_3(tmp_path, capsys):
+    prof = tmp_path / "tight.yaml"
+    prof.write_text(_edit("psi_rate: null", "psi_rate: 0.05").replace("iterations: 600",
+                                                                       "iterations: 50"))
+    out = tmp_path / "plan.json"
+    assert main(["plan", str(prof), "-o", str(out)]) == 3
+    err = capsys.readouterr().err
+    assert "residual" in err and "psi_rate" in err and err.count("\n") == 1
+    assert not out.exists()
+
+
+def test_plot(tmp_path, capsys):
+    out = tmp_path / "plan.json"
+    assert main(["plan", PAPER, "-o", str(out)]) == 0
+    png = tmp_path / "plan.png"
+    assert main(["plot", str(out), "-o", str(png)]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize("profile", sorted(os.listdir(PROFILES)))
+def test_every_shipped_profile_plans(tmp_path, profile):
+    out = tmp_path / "plan.json"
+    assert main(["plan", os.path.join(PROFILES, profile), "-o", str(out)]) == 0
+    plan = read_plan(out)
+    sim = plan.trajectory.simulate()
+    assert np.max(np.abs(sim.y[:, -1] - plan.goal.as_array())) <= 1e-9
+    if plan.limits.psi_rate:
+        assert plan.document["result"]["peak_rate"]["psi"] <= plan.limits.psi_rate
+
+
+def test_published_coefficients_miss_the_goal():
+    r = published_result()
+    # simulated under the stated model, the printed quintics end here
+    assert np.allclose(r["final"], [-0.7733, 0.1398, 0.1421], atol=5e-4)
+    assert r["u_end"][1] == pytest.approx(-0.1245, abs=5e-4)  # u2(T) is not zero
+    assert np.max(np.abs(r["goal_error"])) > 0.1

@@ -19,7 +19,7 @@ def plot_plan(plan, fmt: str = "png", samples: int = 501) -> bytes:
     goal = plan.goal.as_array()
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(8, 7), sharex=True)
     labels = (r"$\psi$ (rad)", r"$l$ (m)", r"$\theta$ (rad)")
-    for i, (label, colour) in enumerate(zip(labels, ("C0", "C1", "C2"))):
+    for i, (label, colour) in enumerate(zip(labels, ("C0", "C1", "C2"), strict=True)):
         ax1.plot(t, q[:, i], color=colour, label=label)
         ax1.plot([plan.duration], [goal[i]], "o", color=colour, mfc="none", ms=9)
         ax1.axhline(goal[i], color=colour, lw=0.6, ls=":")

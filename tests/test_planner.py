@@ -11,7 +11,7 @@ from hopper_fw.planner.basis import Parametrization
 from hopper_fw.planner.fastpath import FastPath, PenaltyObjective, Physics
 from hopper_fw.planner.planfile import dumps_plan
 from hopper_fw.planner.pso import minimize_pso
-from hopper_fw.planner.refine import Refiner, RefineOptions
+from hopper_fw.planner.refine import RefineOptions, Refiner
 
 
 def test_paper_example_reaches_the_goal_exactly(paper_plan, paper_maneuver):
@@ -103,7 +103,7 @@ def test_plan_many_reaches_every_goal():
     cfg = PlannerConfig(pso=PSOOptions(iterations=200), refine=RefineOptions(starts=6))
     results = plan_many(mans, cfg)
     assert len(results) == 6
-    for man, res in zip(mans, results):
+    for man, res in zip(mans, results, strict=True):
         assert res.maneuver is man
         assert res.terminal_error <= 1e-9
         assert np.max(np.abs(res.trajectory.simulate().y[:, -1] - man.goal.as_array())) <= 1e-9

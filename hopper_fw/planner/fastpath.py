@@ -203,7 +203,7 @@ class PenaltyObjective:
             self._c = [np.float64(c) for c in consts[0]]
         else:
             self._z, self._off = np.stack(mats), np.stack(offsets)[:, None, :]
-            self._c = [np.asarray(c)[:, None] for c in zip(*consts)]
+            self._c = [np.asarray(c)[:, None] for c in zip(*consts, strict=True)]
             # per-node quantities broadcast over (K, P, nodes)
             self._c[2] = self._c[2][..., None]
             self._c[5:] = [c[..., None] for c in self._c[5:]]

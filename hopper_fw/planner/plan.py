@@ -223,7 +223,8 @@ def _refine(maneuver: Maneuver, config: PlannerConfig, state: SwarmState,
         raise PlanningError(
             f"goal unreachable: residual |q(T) - qf| = {np.max(np.abs(residual)):.3g}"
             f" (psi {residual[0]:+.3g} rad, l {residual[1]:+.3g} m, theta {residual[2]:+.3g} rad)"
-            f" after {len(found) or 'no'} feasible starts; limits: {_limit_report(refiner, result.x)}"
+            f" from the best of {config.refine.starts} starts;"
+            f" limits: {_limit_report(refiner, result.x)}"
         )
     return refiner, result, tuple(optima)
 

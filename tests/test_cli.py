@@ -152,3 +152,39 @@ def test_published_coefficients_miss_the_goal():
     assert np.allclose(r["final"], [-0.7733, 0.1398, 0.1421], atol=5e-4)
     assert r["u_end"][1] == pytest.approx(-0.1245, abs=5e-4)  # u2(T) is not zero
     assert np.max(np.abs(r["goal_error"])) > 0.1
+
+
+def test_plot_without_matplotlib_says_how_to_install(tmp_path, capsys, monkeypatch):
+    out = tmp_path / "plan.json"
+    assert main(["plan", PAPER, "-o", str(out)]) == 0
+    capsys.readouterr()
+    monkeypatch.setitem(sys.modules, "matplotlib", None)
+    monkeypatch.delitem(sys.modules, "hopper_fw.plot", raising=False)
+    assert main(["plot", str(out), "-o", str(tmp_path / "p.png")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "pip install 'hopper-fw[plot]'" in err
+    assert not (tmp_path / "p.png").exists()
+
+
+def test_progress_bar_only_on_a_terminal(tmp_path):
+    import pty
+
+    out = tmp_path / "plan.json"
+    pid, fd = pty.fork()
+    if pid == 0:  # child: stderr is the pseudo-terminal
+        os.chdir(ROOT)
+        os.execv(sys.executable, [sys.executable, "-m", "hopper_fw.cli", "plan", PAPER, "-o",
+                                  str(out)])
+    chunks = []
+    while True:
+        try:
+            data = os.read(fd, 4096)
+        except OSError:
+            break
+        if not data:
+            break
+        chunks.append(data)
+    _, status = os.waitpid(pid, 0)
+    text = b"".join(chunks).decode(errors="replace")
+    assert os.waitstatus_to_exitcode(status) == 0
+    assert "swarm [" in text and "100%" in text and "energy" in text

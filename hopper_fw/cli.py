@@ -83,6 +83,108 @@ def _cmd_plot(args) -> int:
     return 0
 
 
+def _write_build(outdir: str, files: dict[str, str]) -> None:
+    from pathlib import Path
+
+    from hopper_fw.errors import InputError
+    from hopper_fw.fileio import write_atomic
+
+    out = Path(outdir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"{outdir}: cannot create output directory: {exc.strerror}") from None
+    for name, text in files.items():
+        write_atomic(out / name, text)
+
+
+def _print_compile_summary(build, outdir: str) -> None:
+    print(f"{build.name}: {len(build.files)} files written to {outdir}/ "
+          f"({', '.join(sorted(build.files))})")
+    print(f"  ticks           N = {build.ticks} at {build.rate_hz} Hz, CRC32 0x{build.crc32:08x}")
+    for a in build.axes:
+        dt = 1.0 / build.rate_hz
+        err = int(a.table.sum()) * a.lsb * dt - a.displacement
+        print(f"  {a.name:<4} {a.fmt.type:<6} lsb {a.lsb:g}: max |entry - u| {a.max_error_lsb:.3f}"
+              f" LSB, sum error {err:+.2e} (limit {0.5 * a.lsb * dt:.1e}),"
+              f" coefficient form Q{a.form.frac_bits} within {a.form_diff_lsb} LSB")
+
+
+def _load_plan_and_profile(plan_path: str, profile_path: str):
+    from hopper_fw.errors import InputError
+    from hopper_fw.planner.planfile import read_plan
+    from hopper_fw.profile import load_profile
+
+    plan = read_plan(plan_path)
+    profile = load_profile(profile_path)
+    if plan.name != profile.name:
+        raise InputError(f"{plan_path}: plan is for profile {plan.name!r}, not {profile.name!r}")
+    return plan, profile
+
+
+def _cmd_compile(args) -> int:
+    from hopper_fw.compiler import compile_plan
+
+    plan, profile = _load_plan_and_profile(args.plan, args.profile)
+    build = compile_plan(plan, profile.firmware, profile.name, profile.sha256, args.header_only,
+                         profile.description)
+    _write_build(args.output, build.files)
+    _print_compile_summary(build, args.output)
+    return 0
+
+
+def _print_report(report) -> None:
+    width = max(len(c.name) for c in report.checks)
+    print(f"verify {report.build}:")
+    for c in report.checks:
+        print(f"  {'PASS' if c.passed else 'FAIL'}  {c.name:<{width}}  {c.detail}")
+
+
+def _cmd_verify(args) -> int:
+    from hopper_fw.compiler import verify_build
+    from hopper_fw.errors import VerifyError
+    from hopper_fw.planner.planfile import read_plan
+
+    plan = read_plan(args.plan) if args.plan else None
+    report = verify_build(args.build, plan, args.theta_tol)
+    _print_report(report)
+    if not report.ok:
+        raise VerifyError(f"{len(report.failed)} check(s) failed: {', '.join(report.failed)}")
+    print(f"all {len(report.checks)} checks passed")
+    return 0
+
+
+def _cmd_build(args) -> int:
+    from hopper_fw.compiler import compile_plan, verify_build
+    from hopper_fw.errors import VerifyError
+    from hopper_fw.planner import plan_profile
+    from hopper_fw.planner.planfile import loads_plan
+    from hopper_fw.profile import load_profile
+
+    profile = load_profile(args.profile).with_overrides(seed=args.seed)
+    progress = _Progress()
+    try:
+        result, plan_text = plan_profile(profile, progress)
+    finally:
+        progress.close()
+    plan = loads_plan(plan_text, f"{profile.name}.plan.json")
+    build = compile_plan(plan, profile.firmware, profile.name, profile.sha256, args.header_only,
+                         profile.description)
+    files = {f"{profile.name}.plan.json": plan_text, **build.files}
+    _write_build(args.output, files)
+    print(f"{profile.name}: planned (energy {result.energy:.10g}, terminal error "
+          f"{result.terminal_error:.2g})")
+    _print_compile_summary(build, args.output)
+    report = verify_build(args.output, plan)
+    _print_report(report)
+    if not report.ok:
+        raise VerifyError(f"{len(report.failed)} check(s) failed: {', '.join(report.failed)}")
+    h = f"{args.output}/{profile.name}.h"
+    c = "" if args.header_only else f" and {args.output}/{profile.name}.c"
+    print(f"firmware sources: {h}{c}; manifest {args.output}/{profile.name}.json")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="hopper-fw",
@@ -104,6 +206,28 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("plan", help="plan file (JSON)")
     p.add_argument("-o", "--output", metavar="PLOT.png", help="image to write (default NAME.png)")
     p.set_defaults(func=_cmd_plot)
+
+    p = sub.add_parser("compile", help="compile a plan into fixed-point tables and C sources")
+    p.add_argument("plan", help="plan file (JSON) from hopper-fw plan")
+    p.add_argument("--profile", required=True, help="the profile (its firmware section)")
+    p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output directory")
+    p.add_argument("--header-only", action="store_true",
+                   help="one header with static const definitions instead of .h + .c")
+    p.set_defaults(func=_cmd_compile)
+
+    p = sub.add_parser("verify", help="check a build through the C compiler (exit 4 on failure)")
+    p.add_argument("build", metavar="OUTDIR", help="build directory from hopper-fw compile")
+    p.add_argument("--plan", help="the plan file the build was made from")
+    p.add_argument("--theta-tol", type=float, default=1e-5, metavar="RAD",
+                   help="largest accepted theta(T) error of the ZOH re-simulation (1e-5)")
+    p.set_defaults(func=_cmd_verify)
+
+    p = sub.add_parser("build", help="plan, compile and verify a profile in one go")
+    p.add_argument("profile", help="profile YAML file")
+    p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output directory")
+    p.add_argument("--seed", type=int, help="override planner.pso.seed")
+    p.add_argument("--header-only", action="store_true", help="single-header output")
+    p.set_defaults(func=_cmd_build)
     return parser
 
 
@@ -120,6 +244,11 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"hopper-fw {args.command}: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except BrokenPipeError:  # e.g. `hopper-fw verify build | head`: stop quietly, like SIGPIPE
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
 
 
 if __name__ == "__main__":

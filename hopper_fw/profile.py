@@ -17,6 +17,7 @@ from pathlib import Path
 
 import yaml
 
+from hopper_fw.compiler.config import AxisFormat, FirmwareConfig
 from hopper_fw.errors import InputError, ProfileError
 from hopper_fw.model import Limits, Maneuver, Robot, State
 from hopper_fw.planner.basis import Parametrization
@@ -44,6 +45,7 @@ class Profile:
     source: str
     sha256: str
     description: str = ""
+    firmware: FirmwareConfig = FirmwareConfig()
 
     def with_overrides(self, seed: int | None = None, method: str | None = None) -> Profile:
         cfg = self.planner
@@ -182,7 +184,7 @@ def parse_profile(text: str, source: str = "<profile>") -> Profile:
     if root is None:
         raise ProfileError(f"{source}:1: the profile is empty")
     top = r.mapping(root, "", ("name", "robot", "maneuver"),
-                    ("description", "limits", "planner"))
+                    ("description", "limits", "planner", "firmware"))
     name = r.scalar(top["name"], "name")
     if not isinstance(name, str) or not NAME_RE.match(name):
         r.fail(top["name"], "name", f"must be a C identifier in lower case ([a-z][a-z0-9_]*), "
@@ -212,8 +214,30 @@ def parse_profile(text: str, source: str = "<profile>") -> Profile:
     except InputError as exc:
         node = top.get("limits") if "l_range" in str(exc) else top["maneuver"]
         r.fail(node, "limits" if node is top.get("limits") else "maneuver", str(exc))
+    firmware = _firmware(r, top.get("firmware"))
     digest = hashlib.sha256(text.encode()).hexdigest()
-    return Profile(name, maneuver, planner, source, digest, description)
+    return Profile(name, maneuver, planner, source, digest, description, firmware)
+
+
+def _firmware(r: _Reader, node) -> FirmwareConfig:
+    if node is None or r.is_null(node):
+        return FirmwareConfig()
+    fw = r.mapping(node, "firmware", (), ("rate_hz", "axes"))
+    rate = r.integer(fw["rate_hz"], "firmware.rate_hz", 1, 10**6) if "rate_hz" in fw else 1000
+    axes = {}
+    if "axes" in fw:
+        ax = r.mapping(fw["axes"], "firmware.axes", (), ("psi", "l"))
+        for name, sub in ax.items():
+            path = f"firmware.axes.{name}"
+            spec = r.mapping(sub, path, (), ("type", "lsb"))
+            ctype = r.choice(spec["type"], f"{path}.type", ("int16", "int32")) if "type" in spec \
+                else "int16"
+            lsb = None
+            if "lsb" in spec and not (isinstance(spec["lsb"], yaml.ScalarNode)
+                                      and spec["lsb"].value == "auto"):
+                lsb = r.number(spec["lsb"], f"{path}.lsb", positive=True)
+            axes[name] = AxisFormat(ctype, lsb)
+    return FirmwareConfig(rate, **axes)
 
 
 def _limits(r: _Reader, node) -> Limits:

@@ -16,3 +16,8 @@ planner:
   parametrization: {basis: legendre, degree: 9, smooth_ends: true}
   pso: {particles: 20, iterations: 600, bounds: [-5.0, 5.0], seed: 3}
   penalty: 1.0e4
+firmware:
+  rate_hz: 1000
+  axes:
+    psi: {type: int32, lsb: 1.0e-5}
+    l:   {type: int16, lsb: auto}

@@ -14,3 +14,8 @@ planner:
   parametrization: {segments: 5, degree: 5, smooth_ends: false}
   pso: {particles: 15, iterations: 600, c1: 1.49, c2: 1.49, inertia: [0.9, 0.4], bounds: [-1.0, 1.0], seed: 1}
   penalty: 1.0e4
+firmware:
+  rate_hz: 1000                       # setpoint ticks per second
+  axes:
+    psi: {type: int16, lsb: 1.0e-4}   # rad/s per LSB
+    l:   {type: int16, lsb: 1.0e-5}   # m/s per LSB

@@ -15,3 +15,8 @@ planner:
   parametrization: {basis: legendre, degree: 9, smooth_ends: false}
   pso: {particles: 30, iterations: 400, bounds: [-3.0, 3.0], seed: 7}
   penalty: 1.0e5
+firmware:
+  rate_hz: 2000
+  axes:
+    psi: {type: int16, lsb: auto}
+    l:   {type: int16, lsb: auto}

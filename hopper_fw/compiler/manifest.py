@@ -1,0 +1,130 @@
+"""The build manifest (``hopper-build/1``, JSON): the contract with the CAN streamer.
+
+This module is the only place that writes or reads it.  It carries the
+tables themselves (so the streamer never parses C), their formats, the
+CRC, the quantisation figures and the hashes of the generated sources.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from hopper_fw.compiler.config import INT_TYPES
+from hopper_fw.errors import InputError
+
+FORMAT = "hopper-build/1"
+AXES = ("psi", "l")
+
+
+def table_crc32(tables: list[tuple[np.ndarray, str]]) -> int:
+    """CRC-32 (zlib) of the tables in order, each as little-endian bytes of its type."""
+    crc = 0
+    for values, ctype in tables:
+        dtype = {"int16": "<i2", "int32": "<i4"}[ctype]
+        crc = zlib.crc32(np.asarray(values, dtype=dtype).tobytes(), crc)
+    return crc & 0xFFFFFFFF
+
+
+def _checksum(doc: dict) -> str:
+    body = {k: v for k, v in doc.items() if k != "checksum"}
+    canon = json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return "sha256:" + hashlib.sha256(canon.encode()).hexdigest()
+
+
+def dumps_manifest(doc: dict) -> str:
+    doc = dict(doc)
+    doc["format"] = FORMAT
+    doc["checksum"] = _checksum(doc)
+    return json.dumps(doc, indent=1, allow_nan=False) + "\n"
+
+
+@dataclass(frozen=True)
+class AxisBuild:
+    """One axis of a build: its table (int64 array, shape (N + 1,)) and format."""
+
+    name: str
+    type: str
+    lsb: float
+    unit: str
+    table: np.ndarray
+
+
+@dataclass(frozen=True)
+class Manifest:
+    """A loaded, validated build manifest."""
+
+    name: str
+    rate_hz: int
+    ticks: int
+    crc32: int
+    axes: dict[str, AxisBuild]
+    header_only: bool
+    plan_checksum: str
+    document: dict
+    directory: Path
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.rate_hz
+
+
+class ManifestError(InputError):
+    """A build directory whose manifest is missing, damaged or of another format."""
+
+
+def loads_manifest(text: str, source: str = "<manifest>", directory: Path | None = None
+                   ) -> Manifest:
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ManifestError(f"{source}:{exc.lineno}: not valid JSON: {exc.msg}") from None
+    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+        got = doc.get("format") if isinstance(doc, dict) else type(doc).__name__
+        raise ManifestError(f"{source}: format is {got!r}, expected {FORMAT!r}")
+    if doc.get("checksum") != _checksum(doc):
+        raise ManifestError(f"{source}: checksum does not match: the manifest was edited")
+    try:
+        ticks = int(doc["ticks"])
+        axes = {}
+        for name in AXES:
+            a = doc["axes"][name]
+            if a["type"] not in INT_TYPES or not (math.isfinite(a["lsb"]) and a["lsb"] > 0):
+                raise ManifestError(f"{source}: axes.{name}: bad type or lsb")
+            table = np.array(a["table"], dtype=np.int64)
+            if table.shape != (ticks + 1,):
+                raise ManifestError(f"{source}: axes.{name}.table: expected {ticks + 1} entries")
+            axes[name] = AxisBuild(name, a["type"], float(a["lsb"]), a["unit"], table)
+        return Manifest(
+            name=str(doc["name"]), rate_hz=int(doc["rate_hz"]), ticks=ticks,
+            crc32=int(doc["crc32"]), axes=axes, header_only=bool(doc["header_only"]),
+            plan_checksum=str(doc["plan"]["checksum"]), document=doc,
+            directory=directory or Path("."),
+        )
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ManifestError(f"{source}: missing or malformed field ({exc})") from None
+
+
+def read_manifest(build_dir: str | Path) -> Manifest:
+    """The manifest of a build directory (the one ``*.json`` with format hopper-build/1)."""
+    d = Path(build_dir)
+    if not d.is_dir():
+        raise ManifestError(f"{d}: not a build directory")
+    found = []
+    for p in sorted(d.glob("*.json")):
+        try:
+            text = p.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError):
+            continue
+        if f'"format": "{FORMAT}"' in text:
+            found.append((p, text))
+    if len(found) != 1:
+        raise ManifestError(f"{d}: expected one {FORMAT} manifest, found {len(found)}")
+    path, text = found[0]
+    return loads_manifest(text, str(path), d)

@@ -1,0 +1,209 @@
+"""``hopper-fw verify``: checks what firmware will link, through the C compiler.
+
+A small host harness is compiled with gcc against the generated sources; it
+prints every table entry, every value of the coefficient form and the
+macros as the compiler sees them.  The checks run on those printed values,
+not on Python's copy of the numbers.
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from hopper_fw.compiler.manifest import AXES, Manifest, read_manifest, table_crc32
+from hopper_fw.errors import InputError
+from hopper_fw.model import Robot
+from hopper_fw.planner.planfile import PlanFile
+
+GCC_FLAGS = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-Wconversion",
+             "-Wsign-conversion"]
+THETA_TOLERANCE = 1e-5
+"""Largest |theta_zoh(T) - theta_goal| (rad) verify accepts."""
+
+HARNESS = """\
+#include <stdio.h>
+#include "{name}.h"
+
+int main(void)
+{{
+    unsigned long k;
+    printf("CRC32 %lu\\n", (unsigned long){PREFIX}_CRC32);
+    printf("RATE %lu TICKS %lu\\n", (unsigned long){PREFIX}_RATE_HZ,
+           (unsigned long){PREFIX}_TICKS);
+{axes}    return 0;
+}}
+"""
+
+HARNESS_AXIS = """\
+    printf("AXIS {axis} %lu %.17g\\n", (unsigned long){PREFIX}_{AXIS}_VEL_LEN, \
+(double){PREFIX}_{AXIS}_VEL_LSB);
+    for (k = 0; k < {PREFIX}_{AXIS}_VEL_LEN; k++) {{
+        printf("%ld %ld\\n", (long){prefix}_{axis}_vel[k],
+               (long){prefix}_{axis}_vel_at((uint32_t)k));
+    }}
+    printf("AFTER %ld\\n", (long){prefix}_{axis}_vel_at((uint32_t)({PREFIX}_TICKS + 1u)));
+"""
+
+
+@dataclass(frozen=True)
+class Check:
+    name: str
+    passed: bool
+    detail: str
+
+
+@dataclass
+class VerifyReport:
+    """The checks run on a build, in order; ``figures`` holds the measured numbers."""
+
+    build: str
+    checks: list[Check] = field(default_factory=list)
+    figures: dict = field(default_factory=dict)
+
+    def add(self, name: str, passed: bool, detail: str) -> None:
+        self.checks.append(Check(name, bool(passed), detail))
+
+    @property
+    def ok(self) -> bool:
+        return all(c.passed for c in self.checks)
+
+    @property
+    def failed(self) -> list[str]:
+        return [c.name for c in self.checks if not c.passed]
+
+
+def _harness_source(man: Manifest) -> str:
+    prefix, PREFIX = man.name, man.name.upper()
+    axes = "".join(HARNESS_AXIS.format(prefix=prefix, PREFIX=PREFIX, axis=a, AXIS=a.upper())
+                   for a in AXES)
+    return HARNESS.format(name=man.name, PREFIX=PREFIX, axes=axes)
+
+
+def _run_harness(man: Manifest, compiler: str = "gcc") -> tuple[str | None, str]:
+    """Compiles and runs the harness; (its output, or None, and the compiler's message)."""
+    if shutil.which(compiler) is None:
+        raise InputError(f"verify needs {compiler} on PATH (Debian: apt-get install gcc)")
+    with tempfile.TemporaryDirectory(prefix="hopper-verify-") as tmp:
+        src = Path(tmp) / "harness.c"
+        src.write_text(_harness_source(man))
+        sources = [str(src)]
+        if not man.header_only:
+            sources.append(str(man.directory / f"{man.name}.c"))
+        exe = Path(tmp) / "harness"
+        cmd = [compiler, *GCC_FLAGS, "-I", str(man.directory), *sources, "-o", str(exe)]
+        res = subprocess.run(cmd, capture_output=True, text=True)
+        if res.returncode != 0:
+            return None, (res.stderr.strip().splitlines() or ["compiler failed"])[0]
+        out = subprocess.run([str(exe)], capture_output=True, text=True, timeout=60)
+        if out.returncode != 0:
+            return None, f"harness exited {out.returncode}"
+        return out.stdout, " ".join(GCC_FLAGS)
+
+
+def _parse(output: str) -> dict:
+    lines = output.splitlines()
+    crc = int(lines[0].split()[1])
+    parts = lines[1].split()
+    data = {"crc": crc, "rate": int(parts[1]), "ticks": int(parts[3]), "axes": {}}
+    i = 2
+    while i < len(lines):
+        head = lines[i].split()
+        name, length, lsb = head[1], int(head[2]), float(head[3])
+        rows = np.array([[int(v) for v in row.split()] for row in lines[i + 1:i + 1 + length]],
+                        dtype=np.int64)
+        after = int(lines[i + 1 + length].split()[1])
+        data["axes"][name] = {"lsb": lsb, "table": rows[:, 0], "form": rows[:, 1],
+                              "after": after}
+        i += length + 2
+    return data
+
+
+def zoh_final_state(robot: Robot, start, u1: np.ndarray, u2: np.ndarray, dt: float
+                    ) -> np.ndarray:
+    """q(T) when u1, u2 (SI, shape (N,)) are each held for dt (exact per tick up to ~1e-16)."""
+    l_start = start[1] + np.concatenate([[0.0], np.cumsum(u2 * dt)])[:-1]
+    x, w = np.polynomial.legendre.leggauss(4)
+    frac = 0.5 * (x + 1.0) * dt  # nodes inside a tick
+    l_nodes = l_start[:, None] + u2[:, None] * frac[None, :]
+    k_int = (robot.k(l_nodes) @ (0.5 * w)) * dt  # integral of k(l) over each tick
+    return np.array([start[0] + np.sum(u1) * dt, start[1] + np.sum(u2) * dt,
+                     start[2] - np.sum(k_int * u1)])
+
+
+def verify_build(build_dir: str | Path, plan: PlanFile | None = None,
+                 theta_tolerance: float = THETA_TOLERANCE) -> VerifyReport:
+    """Runs every check on a build directory; bad input raises InputError (exit 2)."""
+    man = read_manifest(build_dir)
+    doc = man.document
+    report = VerifyReport(str(build_dir))
+    for fn in [f"{man.name}.h"] + ([] if man.header_only else [f"{man.name}.c"]):
+        if not (man.directory / fn).is_file():
+            raise InputError(f"{build_dir}: {fn} is missing")
+    if plan is not None:
+        report.add("plan matches build", plan.checksum == man.plan_checksum,
+                   f"plan {plan.checksum[:19]}..., build made from {man.plan_checksum[:19]}...")
+    output, message = _run_harness(man)
+    report.add("harness compiles warning-free (gcc)", output is not None, message)
+    if output is None:
+        return report
+    got = _parse(output)
+    n = man.ticks
+    report.add("ticks and rate", got["ticks"] == n and got["rate"] == man.rate_hz,
+               f"N = {got['ticks']}, {got['rate']} Hz")
+    tables = []
+    for a in AXES:
+        c = got["axes"][a]
+        tables.append((c["table"], man.axes[a].type))
+    crc = table_crc32(tables)
+    report.add("CRC32 macro matches table bytes", crc == got["crc"] == man.crc32,
+               f"macro 0x{got['crc']:08x}, tables 0x{crc:08x}, manifest 0x{man.crc32:08x}")
+    goal = (plan.goal if plan is not None else None)
+    start = np.array([doc["start"][k] for k in ("psi", "l", "theta")])
+    goal_q = (goal.as_array() if goal is not None
+              else np.array([doc["goal"][k] for k in ("psi", "l", "theta")]))
+    dt = 1.0 / got["rate"]
+    limits = doc["limits"]
+    si = {}
+    for i, a in enumerate(AXES):
+        c = got["axes"][a]
+        table, form = c["table"], c["form"]
+        lsb = c["lsb"]
+        report.add(f"{a}: table matches manifest", np.array_equal(table, man.axes[a].table),
+                   f"{int(np.count_nonzero(table != man.axes[a].table))} entries differ")
+        report.add(f"{a}: ends exactly zero", table[0] == 0 and table[n] == 0,
+                   f"table[0] = {table[0]}, table[{n}] = {table[n]}")
+        diff = int(np.max(np.abs(form - table)))
+        report.add(f"{a}: coefficient form within 1 LSB", diff <= 1 and form[0] == 0
+                   and form[n] == 0 and c["after"] == 0,
+                   f"max |form - table| = {diff} LSB; form(0) = {form[0]}, form(N) = {form[n]}")
+        played = float(np.sum(table[:n])) * lsb * dt
+        err = played - (goal_q[i] - start[i])
+        report.add(f"{a}: playback displacement", abs(err) <= 0.5 * lsb * dt * (1 + 1e-9),
+                   f"{played:.9g} vs goal {goal_q[i] - start[i]:.9g}: error {err:.2e}"
+                   f" (limit {0.5 * lsb * dt:.1e})")
+        report.figures[f"{a}_displacement_error"] = err
+        rate = limits.get(f"{a}_rate")
+        peak = float(np.max(np.abs(table))) * lsb
+        report.figures[f"{a}_peak"] = peak
+        if rate is not None:
+            report.add(f"{a}: rate limit", peak <= rate, f"peak {peak:.6g} <= {rate:.6g}")
+        si[a] = table[:n].astype(float) * lsb
+    robot = Robot(**doc["model"])
+    final = zoh_final_state(robot, start, si["psi"], si["l"], dt)
+    theta_err = float(final[2] - goal_q[2])
+    report.figures["theta_error"] = theta_err
+    report.add("theta(T), zero-order-hold re-simulation", abs(theta_err) <= theta_tolerance,
+               f"theta(T) - goal = {theta_err:.2e} rad (limit {theta_tolerance:.0e})")
+    if limits.get("l_range") is not None:
+        lo, hi = limits["l_range"]
+        path = start[1] + np.concatenate([[0.0], np.cumsum(si["l"] * dt)])
+        tol = 1e-6
+        report.add("l within l_range (ZOH)", path.min() >= lo - tol and path.max() <= hi + tol,
+                   f"l in [{path.min():.6g}, {path.max():.6g}], limit [{lo}, {hi}] +- {tol:.0e}")
+    return report

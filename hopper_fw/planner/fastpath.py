@@ -21,15 +21,17 @@ from numpy.polynomial import legendre as npleg
 
 from hopper_fw.planner.basis import ZeroEndBasis
 
-DEFAULT_NODES = 64
+DEFAULT_NODES = 96
 """Gauss-Legendre nodes for theta(T).
 
 The integrand k(l(tau)) u1(tau) is analytic; its nearest singularities are
 the poles of k at l + d = +-i sqrt(I / m), so the error falls geometrically
 at a rate set by sqrt(I / m) against the swing of l.  Measured against
 solve_ivp (rtol 1e-13) over random robots with I / m >= 0.05 m^2 and
-degrees up to 11: 48 nodes 5e-11, 64 nodes 4e-12 (the integrator's floor).
-The swarm, which only ranks candidates, uses 32 (``PlannerConfig.nodes``).
+degrees up to 11: 48 nodes 5e-11, 64 nodes 1e-10 at worst (hypothesis found
+I/m = 0.055 m^2, degree 10), 96 nodes 1e-12 (the integrator's floor).  The
+refinement uses 64 and the final polynomials are checked with adaptive
+quadrature; the swarm, which only ranks candidates, uses 32.
 """
 
 

@@ -43,7 +43,7 @@ class Refiner:
     """Solves the equality-constrained minimum-energy problem for one maneuver."""
 
     def __init__(self, basis: ZeroEndBasis, maneuver: Maneuver, options: RefineOptions,
-                 nodes: int = 64) -> None:
+                 nodes: int = 64) -> None:  # 64: see fastpath.DEFAULT_NODES
         self.basis = basis
         self.maneuver = maneuver
         self.options = options

@@ -257,7 +257,8 @@ def _match_sum(table: np.ndarray, x: np.ndarray, target: int, rate_limit, lsb: f
     order = ok[np.lexsort((ok, -(rem[ok] * step)))]
     if len(order) < abs(missing):
         raise CompileError(f"firmware.axes.{name}: cannot match the planned displacement "
-                           f"within 1 LSB per entry ({abs(missing)} moves needed, "
-                           f"{len(order)} possible)")
+                           f"within 1 LSB per entry ({abs(missing)} one-LSB moves needed, "
+                           f"{len(order)} possible): the held samples miss the integral by more"
+                           f" than the entries can absorb; raise rate_hz or use a coarser lsb")
     table[order[: abs(missing)]] += step
     return table

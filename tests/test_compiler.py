@@ -1,0 +1,344 @@
+import json
+import math
+import os
+import shutil
+import subprocess
+from fractions import Fraction
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from hopper_fw.cli import main
+from hopper_fw.compiler import AxisFormat, FirmwareConfig, compile_plan, verify_build
+from hopper_fw.compiler.manifest import read_manifest
+from hopper_fw.compiler.quantize import (
+    eval_tick,
+    mul_q31,
+    p_coefficients,
+    quantize_axis,
+    round_half_away,
+)
+from hopper_fw.compiler.toolchain import ARM_FLAGS, cortex_m4_sizes
+from hopper_fw.compiler.verify import GCC_FLAGS, _parse, _run_harness
+from hopper_fw.errors import CompileError
+from hopper_fw.planner.planfile import read_plan
+from hopper_fw.planner.poly import exact_zero_ends, horner
+
+from .conftest import PROFILES, ROOT
+
+GOLDEN = os.path.join(ROOT, "tests", "golden")
+GOLDEN_PLAN = os.path.join(GOLDEN, "paper_example.plan.json")
+PAPER_PROFILE = os.path.join(PROFILES, "paper_example.yaml")
+GXX_FLAGS = ["-std=c++11", "-Wall", "-Wextra", "-Werror", "-pedantic"]
+
+
+@pytest.fixture(scope="module")
+def paper_build(tmp_path_factory):
+    out = tmp_path_factory.mktemp("build")
+    assert main(["compile", GOLDEN_PLAN, "--profile", PAPER_PROFILE, "-o", str(out)]) == 0
+    return out
+
+
+def test_golden_files_are_byte_identical(paper_build):
+    for name in ("paper_example.h", "paper_example.c", "paper_example.json"):
+        got = (paper_build / name).read_bytes()
+        want = open(os.path.join(GOLDEN, name), "rb").read()
+        assert got == want, f"{name} differs from the golden file (tools/regen-golden)"
+    header = (paper_build / "paper_example.h").read_text()
+    for line in ("#define PAPER_EXAMPLE_RATE_HZ          1000u",
+                 "#define PAPER_EXAMPLE_PSI_VEL_LEN      5001u",
+                 "#define PAPER_EXAMPLE_PSI_VEL_LSB      1.0e-4      /* rad/s per LSB */",
+                 "extern const int16_t paper_example_psi_vel[PAPER_EXAMPLE_PSI_VEL_LEN];",
+                 "#define PAPER_EXAMPLE_L_VEL_LSB        1.0e-5      /* m/s per LSB */"
+                 .replace("L_VEL_LSB        ", "L_VEL_LSB      "),
+                 "extern const int16_t paper_example_l_vel[PAPER_EXAMPLE_L_VEL_LEN];",
+                 '#ifdef __cplusplus\nextern "C" {', "#ifndef PAPER_EXAMPLE_H"):
+        assert line in header, line
+    assert "DO NOT EDIT" in header and "20" + "26" not in header  # no date anywhere
+
+
+@st.composite
+def plans(draw):
+    smooth = draw(st.booleans())
+    degree = draw(st.integers(4 if smooth else 2, 11))
+    raw = draw(st.lists(st.floats(-3.0, 3.0), min_size=degree + 1, max_size=degree + 1))
+    coef = exact_zero_ends(np.array(raw), smooth)
+    rate = draw(st.sampled_from([100, 250, 1000, 2000]))
+    ticks = draw(st.integers(1000, 4000))
+    return coef, smooth, ticks / rate, rate, ticks
+
+
+def _peak(coef):
+    t = np.linspace(0, 1, 4001)
+    return float(np.max(np.abs(horner(coef, t))))
+
+
+@given(plans(), st.floats(1.2, 40.0), st.sampled_from(["int16", "int32"]))
+def test_quantisation_invariants(plan, headroom, ctype):
+    coef, smooth, duration, rate, ticks = plan
+    peak = _peak(coef)
+    if peak < 1e-6:
+        return
+    top = 2**15 - 1 if ctype == "int16" else 2**24  # int32 within the evaluator's precision
+    # Zero-order-hold samples miss the integral by ~ (dt / 12) (u'(T) - u'(0)), which the
+    # one-LSB moves can absorb only while peak / lsb stays below ~0.75 N^2 (see
+    # test_too_coarse_a_rate_cannot_match_the_sum_and_says_so): keep to that regime.
+    lsb = max(peak * headroom / top, peak / (0.3 * ticks * ticks))
+    a = quantize_axis("psi", tuple(coef), smooth, duration, ticks, AxisFormat(ctype, lsb),
+                      peak, None)
+    assert a.table[0] == 0 and a.table[-1] == 0
+    assert np.max(np.abs(a.table - a.exact)) < 1.0
+    integral = Fraction(duration) * sum(Fraction(float(c)) / (i + 1) for i, c in enumerate(coef))
+    played = Fraction(int(a.table[:-1].sum())) * Fraction(lsb) * Fraction(duration) / ticks
+    assert abs(played - integral) <= Fraction(lsb) * Fraction(duration) / ticks / 2
+    assert a.form_values[0] == 0 and a.form_values[-1] == 0
+    assert np.max(np.abs(a.form_values - a.table)) <= 1
+    # the exact samples agree with the plan's own polynomial
+    k = np.arange(ticks + 1)
+    assert np.allclose(a.exact * lsb, horner(coef, k / ticks), atol=1e-9 * max(1, peak))
+
+
+def test_too_coarse_a_rate_cannot_match_the_sum_and_says_so():
+    coef = (0.0, -1.0, 1.0)  # u = -tau (1 - tau): 20 ticks lose ~1/(6 N^2) of the integral
+    with pytest.raises(CompileError, match="cannot match the planned displacement"):
+        quantize_axis("psi", coef, False, 0.2, 20, AxisFormat("int16", 0.25 * 2 / 32767), 0.25,
+                      None)
+
+
+@given(st.integers(-(2**61), 2**61), st.integers(-(2**31), 2**31))
+def test_mul_q31_is_exact_rounding(a, b):
+    want = round_half_away(Fraction(a * b, 2**31))
+    assert mul_q31(a, b) == want
+
+
+def test_p_coefficients_reconstruct_the_control():
+    coef = exact_zero_ends(np.array([0, 0.3, -1.2, 2.0, -0.7, 0.1]), False)
+    d = p_coefficients(tuple(coef), False)
+    for tau in (Fraction(1, 7), Fraction(1, 2), Fraction(5, 6)):
+        s = 2 * tau - 1
+        p = sum(dj * s**j for j, dj in enumerate(d))
+        exact = sum(Fraction(float(c)) * tau**i for i, c in enumerate(coef))
+        assert tau * (1 - tau) * p == exact
+
+
+def test_c_evaluator_is_bit_identical_to_the_mirror(tmp_path):
+    rng = np.random.default_rng(4)
+    plan = read_plan(GOLDEN_PLAN)
+    for trial in range(3):
+        smooth = trial == 2
+        degree = 9 if smooth else 7
+        coef = tuple(exact_zero_ends(rng.uniform(-2, 2, degree + 1), smooth))
+        ticks = int(rng.integers(1000, 2000))
+        a = quantize_axis("psi", coef, smooth, ticks / 1000, ticks, AxisFormat("int32", 1e-5),
+                          _peak(np.array(coef)), None)
+        assert [eval_tick(a.form, k) for k in (0, ticks)] == [0, 0]
+        fake = plan.__class__(**{**plan.__dict__, "psi_poly": coef, "l_poly": coef,
+                                 "smooth_ends": smooth, "duration": ticks / 1000})
+        build = compile_plan(fake, FirmwareConfig(1000, AxisFormat("int32", 1e-5),
+                                                  AxisFormat("int32", 1e-5)), "rnd")
+        d = tmp_path / f"t{trial}"
+        d.mkdir()
+        for name, text in build.files.items():
+            (d / name).write_text(text)
+        out, msg = _run_harness(read_manifest(d))
+        assert out is not None, msg
+        got = _parse(out)["axes"]["psi"]
+        assert np.array_equal(got["form"], build.axes[0].form_values)
+        assert np.array_equal(got["table"], build.axes[0].table)
+
+
+def _compile(cmd, cwd):
+    res = subprocess.run(cmd, capture_output=True, text=True, cwd=cwd)
+    assert res.returncode == 0, res.stderr
+    assert res.stderr == "", res.stderr  # warning-free
+
+
+@pytest.mark.parametrize("header_only", [False, True])
+def test_compiles_warning_free_with_gcc_gxx_and_arm(tmp_path, header_only):
+    out = tmp_path / "b"
+    args = ["compile", GOLDEN_PLAN, "--profile", PAPER_PROFILE, "-o", str(out)]
+    assert main(args + (["--header-only"] if header_only else [])) == 0
+    user = tmp_path / "user.c"
+    user.write_text('#include "paper_example.h"\nint main(void) { return 0; }\n')
+    srcs = [str(user)] + ([] if header_only else [str(out / "paper_example.c")])
+    _compile(["gcc", *GCC_FLAGS, "-I", str(out), *srcs, "-o", str(tmp_path / "a")], tmp_path)
+    _compile(["g++", *GXX_FLAGS, "-x", "c++", "-I", str(out), *srcs, "-o",
+              str(tmp_path / "b.out")], tmp_path)
+    for src in srcs:
+        _compile(["arm-none-eabi-gcc", *ARM_FLAGS, "-I", str(out), "-c", src, "-o",
+                  str(tmp_path / "x.o")], tmp_path)
+    if not header_only:
+        sizes = cortex_m4_sizes(out / "paper_example.c", out)
+        assert sizes[".rodata.paper_example_psi_vel"] == 2 * 5001
+        assert sizes[".rodata.paper_example_l_vel"] == 2 * 5001
+        assert not any(k.startswith(".data") and v for k, v in sizes.items())  # all in flash
+
+
+def test_verify_passes_and_reports_the_figures(paper_build, capsys):
+    assert main(["verify", str(paper_build), "--plan", GOLDEN_PLAN]) == 0
+    out = capsys.readouterr().out
+    assert "FAIL" not in out and "theta(T)" in out
+    report = verify_build(paper_build, read_plan(GOLDEN_PLAN))
+    assert report.ok
+    assert abs(report.figures["theta_error"]) <= 1e-5
+
+
+def _copy(src, dst):
+    shutil.copytree(src, dst)
+    return dst
+
+
+def test_a_flipped_entry_fails_verify_with_exit_4(paper_build, tmp_path, capsys):
+    d = _copy(paper_build, tmp_path / "b")
+    c = (d / "paper_example.c").read_text()
+    start = c.index("paper_example_psi_vel[PAPER_EXAMPLE_PSI_VEL_LEN] = {")
+    row = c.index("\n", start) + 1
+    first = c[row:c.index("\n", row)]
+    values = first.strip().rstrip(",").split(", ")
+    values[5] = str(int(values[5]) + 1)
+    c = c[:row] + "    " + ", ".join(values) + "," + c[c.index("\n", row):]
+    (d / "paper_example.c").write_text(c)
+    assert main(["verify", str(d)]) == 4
+    captured = capsys.readouterr()
+    assert "FAIL  CRC32" in captured.out and "table matches manifest" in captured.err
+    assert captured.err.count("\n") == 1
+
+
+def test_a_zeroed_end_change_fails(paper_build, tmp_path, capsys):
+    d = _copy(paper_build, tmp_path / "b")
+    c = (d / "paper_example.c").read_text()
+    start = c.index("paper_example_l_vel[PAPER_EXAMPLE_L_VEL_LEN] = {")
+    row = c.index("\n", start) + 1
+    c = c[:row] + "    1" + c[row + 5:]  # first entry "    0" -> "    1"
+    (d / "paper_example.c").write_text(c)
+    assert main(["verify", str(d)]) == 4
+    assert "FAIL  l: ends exactly zero" in capsys.readouterr().out
+
+
+def test_independent_harness_on_the_build(tmp_path):
+    """The issue's acceptance: our own C program, not verify's, reads build/paper_example.*."""
+    out = tmp_path / "build"
+    plan_path = tmp_path / "plan.json"
+    assert main(["plan", PAPER_PROFILE, "-o", str(plan_path)]) == 0
+    assert main(["compile", str(plan_path), "--profile", PAPER_PROFILE, "-o", str(out)]) == 0
+    assert main(["verify", str(out), "--plan", str(plan_path)]) == 0
+    src = tmp_path / "check.c"
+    src.write_text("""
+#include <stdio.h>
+#include "paper_example.h"
+int main(void) {
+    long long s1 = 0, s2 = 0; unsigned k;
+    for (k = 0; k + 1u < PAPER_EXAMPLE_PSI_VEL_LEN; k++) s1 += paper_example_psi_vel[k];
+    for (k = 0; k + 1u < PAPER_EXAMPLE_L_VEL_LEN; k++) s2 += paper_example_l_vel[k];
+    printf("%d %d %d %d %lld %lld %.17g %.17g %u\\n", paper_example_psi_vel[0],
+           paper_example_psi_vel[PAPER_EXAMPLE_PSI_VEL_LEN - 1u], paper_example_l_vel[0],
+           paper_example_l_vel[PAPER_EXAMPLE_L_VEL_LEN - 1u], s1, s2,
+           PAPER_EXAMPLE_PSI_VEL_LSB, PAPER_EXAMPLE_L_VEL_LSB, PAPER_EXAMPLE_RATE_HZ);
+    return 0;
+}
+""")
+    exe = tmp_path / "check"
+    subprocess.run(["gcc", "-std=c99", "-O2", "-I", str(out), str(src),
+                    str(out / "paper_example.c"), "-o", str(exe)], check=True)
+    v = subprocess.run([str(exe)], capture_output=True, text=True, check=True).stdout.split()
+    assert v[:4] == ["0", "0", "0", "0"]
+    s1, s2, lsb1, lsb2, rate = int(v[4]), int(v[5]), float(v[6]), float(v[7]), int(v[8])
+    dt = 1.0 / rate
+    plan = read_plan(plan_path)
+    assert abs(s1 * lsb1 * dt - (plan.goal.psi - plan.start.psi)) <= 0.5 * lsb1 * dt
+    assert abs(s2 * lsb2 * dt - (plan.goal.l - plan.start.l)) <= 0.5 * lsb2 * dt
+
+
+def _profile_with(tmp_path, old, new, base=PAPER_PROFILE):
+    text = open(base).read()
+    assert old in text
+    p = tmp_path / "prof.yaml"
+    p.write_text(text.replace(old, new))
+    return str(p)
+
+
+def _bad_plan(tmp_path, how):
+    text = open(GOLDEN_PLAN).read()
+    p = tmp_path / "plan.json"
+    if how == "truncated":
+        text = text[:500]
+    elif how == "format":
+        text = text.replace('"hopper-plan/1"', '"hopper-plan/9"')
+    elif how == "nan":
+        text = text.replace('"duration": 5.0', '"duration": NaN')
+    p.write_text(text)
+    return str(p)
+
+
+@pytest.mark.parametrize("case", ["truncated", "format", "nan", "rate", "overflow", "name",
+                                  "mismatch", "lsb_type"])
+def test_bad_compile_input_is_exit_2_and_writes_nothing(tmp_path, capsys, case):
+    plan, prof = GOLDEN_PLAN, PAPER_PROFILE
+    words = {"truncated": "not valid JSON", "format": "hopper-plan/1", "nan": "duration",
+             "rate": "whole number", "overflow": "tick", "name": "C identifier",
+             "mismatch": "not", "lsb_type": "int16, int32"}[case]
+    if case in ("truncated", "format", "nan"):
+        plan = _bad_plan(tmp_path, case)
+    elif case == "rate":
+        # T = 5 s: any whole rate gives whole ticks, so use a 0.45 s plan at 1001 Hz
+        td = tmp_path / "td.json"
+        assert main(["plan", os.path.join(PROFILES, "touchdown_prep.yaml"), "-o", str(td)]) == 0
+        plan = str(td)
+        prof = _profile_with(tmp_path, "rate_hz: 2000", "rate_hz: 1001",
+                             os.path.join(PROFILES, "touchdown_prep.yaml"))
+    elif case == "overflow":
+        prof = _profile_with(tmp_path, "lsb: 1.0e-5}", "lsb: 1.0e-7}")
+    elif case == "name":
+        prof = _profile_with(tmp_path, "name: paper_example", "name: 2fast")
+    elif case == "mismatch":
+        prof = _profile_with(tmp_path, "name: paper_example", "name: other_robot")
+    elif case == "lsb_type":
+        prof = _profile_with(tmp_path, "type: int16, lsb: 1.0e-4", "type: int8, lsb: 1.0e-4")
+    capsys.readouterr()
+    out = tmp_path / "out"
+    assert main(["compile", plan, "--profile", prof, "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert words in err, err
+    assert not out.exists()
+    if case == "overflow":
+        assert "l" in err and "int16 range [-32768, 32767]" in err
+
+
+def test_failed_compile_leaves_an_existing_build_alone(paper_build, tmp_path, capsys):
+    d = _copy(paper_build, tmp_path / "b")
+    before = {p.name: p.read_bytes() for p in d.iterdir()}
+    prof = _profile_with(tmp_path, "lsb: 1.0e-5}", "lsb: 1.0e-7}")
+    assert main(["compile", GOLDEN_PLAN, "--profile", prof, "-o", str(d)]) == 2
+    assert {p.name: p.read_bytes() for p in d.iterdir()} == before
+
+
+def test_verify_bad_input_is_exit_2(tmp_path, capsys):
+    assert main(["verify", str(tmp_path / "nothing")]) == 2
+    d = tmp_path / "d"
+    d.mkdir()
+    (d / "x.json").write_text(json.dumps({"format": "hopper-build/1", "checksum": "bad"}))
+    assert main(["verify", str(d)]) == 2
+    assert capsys.readouterr().err.count("\n") == 2
+
+
+def test_build_command_plans_compiles_and_verifies(tmp_path, capsys):
+    out = tmp_path / "build"
+    assert main(["build", PAPER_PROFILE, "-o", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "all" not in text or "FAIL" not in text
+    assert sorted(p.name for p in out.iterdir()) == [
+        "paper_example.c", "paper_example.h", "paper_example.json", "paper_example.plan.json"]
+    assert "firmware sources:" in text and str(out / "paper_example.h") in text
+
+
+@pytest.mark.parametrize("profile", sorted(os.listdir(PROFILES)))
+def test_every_shipped_profile_builds(tmp_path, capsys, profile):
+    out = tmp_path / "b"
+    assert main(["build", os.path.join(PROFILES, profile), "-o", str(out)]) == 0
+    man = read_manifest(out)
+    for axis in man.axes.values():
+        assert axis.table[0] == 0 and axis.table[-1] == 0
+    assert math.isfinite(man.document["axes"]["psi"]["displacement_error"])

@@ -138,6 +138,8 @@ def _print_report(report) -> None:
     print(f"verify {report.build}:")
     for c in report.checks:
         print(f"  {'PASS' if c.passed else 'FAIL'}  {c.name:<{width}}  {c.detail}")
+    for note in report.notes:
+        print(f"  note  {note}")
 
 
 def _cmd_verify(args) -> int:
@@ -173,7 +175,7 @@ def _cmd_build(args) -> int:
     files = {f"{profile.name}.plan.json": plan_text, **build.files}
     _write_build(args.output, files)
     print(f"{profile.name}: planned (energy {result.energy:.10g}, terminal error "
-          f"{result.terminal_error:.2g})")
+          f"{result.terminal_error:.2g}), plan written to {args.output}/{profile.name}.plan.json")
     _print_compile_summary(build, args.output)
     report = verify_build(args.output, plan)
     _print_report(report)

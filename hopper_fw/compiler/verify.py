@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from hopper_fw.compiler.manifest import AXES, Manifest, read_manifest, table_crc32
+from hopper_fw.compiler.toolchain import cortex_m4_sizes
 from hopper_fw.errors import InputError
 from hopper_fw.model import Robot
 from hopper_fw.planner.planfile import PlanFile
@@ -65,6 +66,7 @@ class VerifyReport:
     build: str
     checks: list[Check] = field(default_factory=list)
     figures: dict = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
 
     def add(self, name: str, passed: bool, detail: str) -> None:
         self.checks.append(Check(name, bool(passed), detail))
@@ -136,6 +138,29 @@ def zoh_final_state(robot: Robot, start, u1: np.ndarray, u2: np.ndarray, dt: flo
                      start[2] - np.sum(k_int * u1)])
 
 
+def _cortex_m4(man: Manifest, report: VerifyReport) -> None:
+    """Cross-compiles for a Cortex-M4 when the toolchain is there; flash per table."""
+    src = man.directory / (f"{man.name}.h" if man.header_only else f"{man.name}.c")
+    if man.header_only:
+        report.notes.append("Cortex-M4 size: header-only build, measured where it is included")
+        return
+    try:
+        sizes = cortex_m4_sizes(src, man.directory)
+    except FileNotFoundError as exc:
+        report.notes.append(f"Cortex-M4 build not run: {exc}")
+        return
+    except RuntimeError as exc:
+        report.add("builds warning-free for Cortex-M4", False, str(exc).splitlines()[0])
+        return
+    tables = {a: sizes.get(f".rodata.{man.name}_{a}_vel", 0) for a in AXES}
+    code = sum(v for k, v in sizes.items() if k.startswith(".text"))
+    coef = sum(v for k, v in sizes.items() if k.startswith(".rodata.") and k.endswith("_p_"))
+    report.figures["flash"] = {**tables, "evaluator_code": code, "coefficients": coef}
+    report.add("builds warning-free for Cortex-M4", True,
+               "flash: " + ", ".join(f"{a} table {n} B" for a, n in tables.items())
+               + f", coefficient form {code} B code + {coef} B constants")
+
+
 def verify_build(build_dir: str | Path, plan: PlanFile | None = None,
                  theta_tolerance: float = THETA_TOLERANCE) -> VerifyReport:
     """Runs every check on a build directory; bad input raises InputError (exit 2)."""
@@ -194,6 +219,7 @@ def verify_build(build_dir: str | Path, plan: PlanFile | None = None,
         if rate is not None:
             report.add(f"{a}: rate limit", peak <= rate, f"peak {peak:.6g} <= {rate:.6g}")
         si[a] = table[:n].astype(float) * lsb
+    _cortex_m4(man, report)
     robot = Robot(**doc["model"])
     final = zoh_final_state(robot, start, si["psi"], si["l"], dt)
     theta_err = float(final[2] - goal_q[2])

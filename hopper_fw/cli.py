@@ -187,6 +187,144 @@ def _cmd_build(args) -> int:
     return 0
 
 
+def _bus_config(args, manifest=None):
+    """The profile's bus section (defaults without --profile), with -b overriding the bitrate."""
+    from dataclasses import replace
+
+    from hopper_fw.canbus.config import BusConfig
+    from hopper_fw.errors import InputError
+    from hopper_fw.profile import load_profile
+
+    config = BusConfig()
+    if getattr(args, "profile", None):
+        profile = load_profile(args.profile)
+        if manifest is not None and profile.name != manifest.name:
+            raise InputError(f"{args.profile}: profile {profile.name!r} does not match the "
+                             f"build {manifest.name!r}")
+        config = profile.bus
+    if getattr(args, "bitrate", None):
+        config = replace(config, bitrate=args.bitrate)
+    return config
+
+
+def _open_bus(args, config):
+    """A python-can bus from can.cli's arguments, the profile's bus section or python-can's
+    own configuration (environment, ~/.canrc)."""
+    import can
+    import can.cli
+
+    from hopper_fw.errors import StreamError
+
+
+    if getattr(args, "interface", None) is None and config.interface:
+        args.interface = config.interface
+    if getattr(args, "channel", None) is None and config.channel:
+        args.channel = config.channel
+    try:
+        return can.cli.create_bus_from_namespace(args)
+    except (can.CanError, OSError, ValueError, ImportError, argparse.ArgumentError) as exc:
+        cause = exc.__cause__ if isinstance(exc, argparse.ArgumentError) and exc.__cause__ \
+            else exc
+        where = f"{getattr(args, 'interface', None) or 'default'}/" \
+                f"{getattr(args, 'channel', None) or 'default'}"
+        raise StreamError(f"cannot open the CAN bus ({where}): {cause}") from None
+
+
+def _cmd_stream(args) -> int:
+    import signal
+
+    from hopper_fw.canbus import Streamer, StreamOptions, preflight
+    from hopper_fw.compiler.manifest import read_manifest
+    from hopper_fw.errors import InputError
+
+    manifest = read_manifest(args.build)
+    config = _bus_config(args, manifest)
+    options = StreamOptions(late_abort=args.late_abort / 1e3,
+                            max_bus_load=args.max_bus_load / 100, estop=args.estop)
+    load = preflight(manifest, config, options)
+    if args.dry_run and not args.log:
+        raise InputError("--dry-run needs --log FILE")
+    bus = None if args.dry_run else _open_bus(args, config)
+    streamer = Streamer(bus, manifest, config, options, log_path=args.log)
+
+    def on_signal(signum, _frame):
+        streamer.request_stop(signal.Signals(signum).name, interrupted=signum == signal.SIGINT)
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        stats = streamer.run()
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        if bus is not None:
+            bus.shutdown()
+    print(f"{manifest.name}: streamed {stats.ticks} ticks x 2 axes at {manifest.rate_hz} Hz "
+          f"({config.protocol} protocol, worst-case bus load {load:.0%})")
+    print(f"  frames sent     {stats.frames_sent} (send retries {stats.send_retries})")
+    if bus is None:
+        print(f"  dry run: no bus, no timing; log {args.log}")
+        return 0
+    print(f"  duration        {stats.duration:.6f} s (nominal {stats.expected_duration:.6f} s)")
+    print(f"  late ticks      {stats.late_ticks} "
+          f"(largest lateness {stats.max_lateness * 1e6:.0f} us)")
+    print(f"  period error    p50 {stats.period_error_p50 * 1e6:.0f} us, p99 "
+          f"{stats.period_error_p99 * 1e6:.0f} us, max {stats.period_error_max * 1e6:.0f} us")
+    if stats.positions:
+        print("  driver position " + ", ".join(f"{a} {v}" for a, v in stats.positions.items()))
+    if args.log:
+        print(f"  log             {args.log}")
+    return 0
+
+
+def _cmd_sim_driver(args) -> int:
+    import json
+    import signal
+    import threading
+
+    from hopper_fw.canbus import make_driver
+    from hopper_fw.canbus.config import BusConfig
+
+    bus = _open_bus(args, BusConfig())
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set())
+                for sig in (signal.SIGINT, signal.SIGTERM)}
+    driver = make_driver(args.protocol, bus, args.node, rate_hz=args.rate,
+                         heartbeat_period=args.heartbeat_period,
+                         watchdog_periods=args.watchdog_periods,
+                         fault_after_ticks=args.fault_after_ticks)
+    try:
+        state = driver.run(stop=stop, once=args.once, timeout=args.timeout)
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        bus.shutdown()
+    print(json.dumps(state, sort_keys=True), flush=True)
+    return 0
+
+
+def _cmd_dbc(args) -> int:
+    from hopper_fw.canbus.dbc import generate_dbc
+    from hopper_fw.compiler.manifest import read_manifest
+    from hopper_fw.errors import InputError
+    from hopper_fw.fileio import write_atomic
+    from hopper_fw.profile import load_profile
+
+    profile = load_profile(args.profile)
+    if args.build:
+        man = read_manifest(args.build)
+        lsb = {a: man.axes[a].lsb for a in ("psi", "l")}
+        rate = man.rate_hz
+    else:
+        fw = profile.firmware
+        if fw.psi.lsb is None or fw.l.lsb is None:
+            raise InputError(f"{args.profile}: firmware lsb is auto; give --build DIR so the "
+                             f"DBC uses the LSB the compiler chose")
+        lsb, rate = {"psi": fw.psi.lsb, "l": fw.l.lsb}, fw.rate_hz
+    write_atomic(args.output, generate_dbc(profile.bus, lsb, rate))
+    print(f"{profile.name}: {profile.bus.protocol} DBC written to {args.output}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="hopper-fw",
@@ -230,6 +368,42 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, help="override planner.pso.seed")
     p.add_argument("--header-only", action="store_true", help="single-header output")
     p.set_defaults(func=_cmd_build)
+
+    import can.cli
+
+    p = sub.add_parser("stream", help="stream a build's setpoints to the drivers over CAN")
+    p.add_argument("build", metavar="BUILD_DIR", help="build directory (its manifest)")
+    p.add_argument("--profile", help="profile with the bus section (protocol, nodes, ...)")
+    can.cli.add_bus_arguments(p)
+    p.add_argument("--log", metavar="FILE", help="also write every frame to a candump log")
+    p.add_argument("--dry-run", action="store_true", help="write the log without a bus")
+    p.add_argument("--estop", action="store_true", help="send Estop (odrive) after an abort")
+    p.add_argument("--late-abort", type=float, default=20.0, metavar="MS",
+                   help="abort when a tick starts later than this (default 20 ms)")
+    p.add_argument("--max-bus-load", type=float, default=70.0, metavar="PCT",
+                   help="pre-flight limit of the worst-case bus load (default 70 %%)")
+    p.set_defaults(func=_cmd_stream)
+
+    p = sub.add_parser("sim-driver", help="simulate a motor driver on the bus")
+    p.add_argument("--protocol", choices=("hopper", "odrive"), default="hopper")
+    p.add_argument("--node", type=int, required=True)
+    can.cli.add_bus_arguments(p)
+    p.add_argument("--rate", type=float, default=1000.0, metavar="HZ",
+                   help="setpoint rate, for the watchdog (default 1000)")
+    p.add_argument("--heartbeat-period", type=float, default=0.1, metavar="S")
+    p.add_argument("--watchdog-periods", type=float, default=3.0, metavar="K",
+                   help="fault when no setpoint comes for K periods while running (3)")
+    p.add_argument("--fault-after-ticks", type=int, metavar="K", help="inject a fault")
+    p.add_argument("--once", action="store_true",
+                   help="exit when the stream has ended (done, aborted or faulted)")
+    p.add_argument("--timeout", type=float, metavar="S", help="exit after S seconds")
+    p.set_defaults(func=_cmd_sim_driver)
+
+    p = sub.add_parser("dbc", help="write a DBC file of the bus with the build's scales")
+    p.add_argument("--profile", required=True)
+    p.add_argument("--build", metavar="DIR", help="build whose LSBs to use (needed for lsb: auto)")
+    p.add_argument("-o", "--output", required=True, metavar="FILE.dbc")
+    p.set_defaults(func=_cmd_dbc)
     return parser
 
 

@@ -49,3 +49,9 @@ class StreamError(HopperError, RuntimeError):
     """Streaming was aborted (exit 5)."""
 
     exit_code = 5
+
+
+class StreamInterruptedError(StreamError):
+    """Streaming stopped by SIGINT (exit 130), after the safe stop."""
+
+    exit_code = 130

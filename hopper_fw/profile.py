@@ -17,6 +17,7 @@ from pathlib import Path
 
 import yaml
 
+from hopper_fw.canbus.config import AxisBus, BusConfig
 from hopper_fw.compiler.config import AxisFormat, FirmwareConfig
 from hopper_fw.errors import InputError, ProfileError
 from hopper_fw.model import Limits, Maneuver, Robot, State
@@ -46,6 +47,7 @@ class Profile:
     sha256: str
     description: str = ""
     firmware: FirmwareConfig = FirmwareConfig()
+    bus: BusConfig = BusConfig()
 
     def with_overrides(self, seed: int | None = None, method: str | None = None) -> Profile:
         cfg = self.planner
@@ -184,7 +186,7 @@ def parse_profile(text: str, source: str = "<profile>") -> Profile:
     if root is None:
         raise ProfileError(f"{source}:1: the profile is empty")
     top = r.mapping(root, "", ("name", "robot", "maneuver"),
-                    ("description", "limits", "planner", "firmware"))
+                    ("description", "limits", "planner", "firmware", "bus"))
     name = r.scalar(top["name"], "name")
     if not isinstance(name, str) or not NAME_RE.match(name):
         r.fail(top["name"], "name", f"must be a C identifier in lower case ([a-z][a-z0-9_]*), "
@@ -215,8 +217,44 @@ def parse_profile(text: str, source: str = "<profile>") -> Profile:
         node = top.get("limits") if "l_range" in str(exc) else top["maneuver"]
         r.fail(node, "limits" if node is top.get("limits") else "maneuver", str(exc))
     firmware = _firmware(r, top.get("firmware"))
+    bus = _bus(r, top.get("bus"))
     digest = hashlib.sha256(text.encode()).hexdigest()
-    return Profile(name, maneuver, planner, source, digest, description, firmware)
+    return Profile(name, maneuver, planner, source, digest, description, firmware, bus)
+
+
+def _bus(r: _Reader, node) -> BusConfig:
+    if node is None or r.is_null(node):
+        return BusConfig()
+    b = r.mapping(node, "bus", (), ("protocol", "bitrate", "heartbeat_timeout", "axes",
+                                    "estop_on_abort", "interface", "channel"))
+    kw: dict[str, object] = {}
+    if "protocol" in b:
+        kw["protocol"] = r.choice(b["protocol"], "bus.protocol", ("hopper", "odrive"))
+    if "bitrate" in b:
+        kw["bitrate"] = r.integer(b["bitrate"], "bus.bitrate", 1000, 10**7)
+    if "heartbeat_timeout" in b:
+        kw["heartbeat_timeout"] = r.number(b["heartbeat_timeout"], "bus.heartbeat_timeout",
+                                           positive=True)
+    if "estop_on_abort" in b:
+        kw["estop_on_abort"] = r.boolean(b["estop_on_abort"], "bus.estop_on_abort")
+    for key in ("interface", "channel"):
+        if key in b and not r.is_null(b[key]):
+            kw[key] = str(r.scalar(b[key], f"bus.{key}"))
+    if "axes" in b:
+        ax = r.mapping(b["axes"], "bus.axes", (), ("psi", "l"))
+        extra = {"psi": "gear_ratio", "l": "lead"}
+        for name, sub in ax.items():
+            path = f"bus.axes.{name}"
+            spec = r.mapping(sub, path, ("node",), (extra[name],))
+            args = {"node": r.integer(spec["node"], f"{path}.node", 0, 63)}
+            if extra[name] in spec:
+                args[extra[name]] = r.number(spec[extra[name]], f"{path}.{extra[name]}",
+                                             positive=True)
+            kw[name] = AxisBus(**args)
+    try:
+        return BusConfig(**kw)
+    except InputError as exc:
+        r.fail(node, "bus", str(exc))
 
 
 def _firmware(r: _Reader, node) -> FirmwareConfig:

@@ -21,3 +21,10 @@ firmware:
   axes:
     psi: {type: int32, lsb: 1.0e-5}
     l:   {type: int16, lsb: auto}
+bus:
+  protocol: hopper                    # or: odrive
+  bitrate: 1000000                    # nominal, for the pre-flight bus-load check
+  heartbeat_timeout: 0.3              # s
+  axes:
+    psi: {node: 1, gear_ratio: 10.0}  # odrive: motor turns per joint turn
+    l:   {node: 2, lead: 0.01}        # odrive: metres of extension per motor turn

@@ -19,3 +19,10 @@ firmware:
   axes:
     psi: {type: int16, lsb: 1.0e-4}   # rad/s per LSB
     l:   {type: int16, lsb: 1.0e-5}   # m/s per LSB
+bus:
+  protocol: hopper                    # or: odrive
+  bitrate: 1000000                    # nominal, for the pre-flight bus-load check
+  heartbeat_timeout: 0.3              # s
+  axes:
+    psi: {node: 1, gear_ratio: 10.0}  # odrive: motor turns per joint turn
+    l:   {node: 2, lead: 0.01}        # odrive: metres of extension per motor turn

@@ -27,3 +27,29 @@ def paper_plan(paper_maneuver):
     profile = load_profile(os.path.join(PROFILES, "paper_example.yaml"))
     assert profile.maneuver == paper_maneuver
     return plan(profile.maneuver, profile.planner)
+
+
+def _has_vcan() -> bool:
+    return os.path.exists("/sys/class/net/vcan0")
+
+
+def pytest_collection_modifyitems(config, items):
+    """vcan tests need a real vcan0: inside tools/vcan-run, or a host that has one.
+
+    Without it they are skipped, unless HOPPER_REQUIRE_VCAN=1 (CI), which
+    turns a missing rig into a failure.
+    """
+    if _has_vcan():
+        return
+    require = os.environ.get("HOPPER_REQUIRE_VCAN") == "1"
+    for item in items:
+        if "vcan" in item.keywords:
+            if require:
+                item.add_marker(pytest.mark.usefixtures("_vcan_required"))
+            else:
+                item.add_marker(pytest.mark.skip(reason="no vcan0 (run under tools/vcan-run)"))
+
+
+@pytest.fixture
+def _vcan_required():
+    pytest.fail("HOPPER_REQUIRE_VCAN=1 but there is no vcan0: run the test under tools/vcan-run")

@@ -1,0 +1,71 @@
+"""The profile's ``bus`` section and the streamer's options."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from hopper_fw.errors import InputError
+
+PROTOCOLS = ("hopper", "odrive")
+
+
+@dataclass(frozen=True)
+class AxisBus:
+    """One motor driver: node id; odrive: gear_ratio (motor turns per joint turn, psi) or
+    lead (metres of extension per motor turn, l)."""
+
+    node: int
+    gear_ratio: float = 1.0
+    lead: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.node <= 63:
+            raise InputError(f"node: must be in [0, 63], got {self.node}")
+        if not (self.gear_ratio > 0 and self.lead > 0):
+            raise InputError("gear_ratio and lead must be > 0")
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    """Protocol, nominal bitrate (for the bus-load check), heartbeat timeout (s), axes."""
+
+    protocol: str = "hopper"
+    bitrate: int = 1_000_000
+    heartbeat_timeout: float = 0.3
+    psi: AxisBus = field(default_factory=lambda: AxisBus(1, gear_ratio=10.0))
+    l: AxisBus = field(default_factory=lambda: AxisBus(2, lead=0.01))
+    estop_on_abort: bool = False
+    interface: str | None = None
+    channel: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.protocol not in PROTOCOLS:
+            raise InputError(f"protocol: expected hopper or odrive, got {self.protocol!r}")
+        if self.bitrate <= 0:
+            raise InputError(f"bitrate: must be > 0, got {self.bitrate}")
+        if not self.heartbeat_timeout > 0:
+            raise InputError(f"heartbeat_timeout: must be > 0, got {self.heartbeat_timeout}")
+        if self.psi.node == self.l.node:
+            raise InputError(f"axes: psi and l need different nodes, both are {self.psi.node}")
+
+    def axis(self, name: str) -> AxisBus:
+        return {"psi": self.psi, "l": self.l}[name]
+
+
+@dataclass(frozen=True)
+class StreamOptions:
+    """How the streamer runs.
+
+    ``late_abort``: a tick that starts later than this (s) aborts the run;
+    ``late_threshold``: lateness (s) from which a tick counts as late;
+    ``max_bus_load``: the pre-flight refuses a heavier worst-case load (fraction);
+    ``arm_timeout``: how long to wait for heartbeats and for the drivers to arm (s);
+    ``lead``: time from arming to tick 0 (s).
+    """
+
+    late_abort: float = 0.02
+    late_threshold: float = 0.0002
+    max_bus_load: float = 0.70
+    arm_timeout: float = 2.0
+    lead: float = 0.02
+    estop: bool = False

@@ -1,0 +1,302 @@
+"""Plays a compiled build to the motor drivers over any ``can.BusABC``.
+
+Ticks run on absolute deadlines of a monotonic clock (tick k at t0 + k dt),
+sleeping until each deadline: no drift over the run, and no busy-waiting
+that would starve the drivers on a shared CPU.  Whatever ends a run early
+(SIGINT/SIGTERM through :meth:`Streamer.request_stop`, a driver fault, a
+lost heartbeat, a bus error, a late tick), :meth:`Streamer.run` sends a
+zero setpoint to every axis (with the abort flag, and Estop when asked)
+while the bus still takes frames, then raises :class:`StreamError`.
+"""
+
+from __future__ import annotations
+
+import errno
+import threading
+import time
+from dataclasses import dataclass, field
+
+import can
+import numpy as np
+
+from hopper_fw.canbus.config import BusConfig, StreamOptions
+from hopper_fw.canbus.links import AXIS_ORDER, DriverLink, make_link
+from hopper_fw.canbus.protocol import worst_case_load
+from hopper_fw.compiler.manifest import Manifest, table_crc32
+from hopper_fw.errors import StreamError, StreamInterruptedError, VerifyError
+
+
+@dataclass(frozen=True)
+class StreamStats:
+    """What a finished run measured; times in seconds, from the monotonic clock."""
+
+    frames_sent: int
+    ticks: int
+    late_ticks: int
+    max_lateness: float
+    period_error_p50: float
+    period_error_p99: float
+    period_error_max: float
+    duration: float
+    expected_duration: float
+    send_retries: int
+    positions: dict = field(default_factory=dict)
+
+
+class _AbortError(Exception):
+    def __init__(self, reason: str, interrupted: bool = False) -> None:
+        super().__init__(reason)
+        self.reason = reason
+        self.interrupted = interrupted
+
+
+class _Watch(can.Listener):
+    """Collects heartbeats and position reports (called from python-can's Notifier thread)."""
+
+    def __init__(self, link: DriverLink, log=None) -> None:
+        self.link = link
+        self.log = log
+        self.lock = threading.Lock()
+        self.last: dict[str, float] = {}
+        self.status: dict[str, tuple[str, str]] = {}
+        self.positions: dict[str, float | int] = {}
+        self.errors: list[str] = []
+
+    def on_message_received(self, msg: can.Message) -> None:
+        if self.log is not None:
+            self.log(msg)
+        hb = self.link.heartbeat(msg)
+        now = time.monotonic()
+        with self.lock:
+            if hb is not None:
+                axis, kind, detail = hb
+                self.last[axis] = now
+                self.status[axis] = (kind, detail)
+                return
+            pos = self.link.position(msg)
+            if pos is not None:
+                self.positions[pos[0]] = pos[1]
+
+    def on_error(self, exc: Exception) -> None:
+        with self.lock:
+            self.errors.append(str(exc))
+
+
+def preflight(manifest: Manifest, config: BusConfig, options: StreamOptions) -> float:
+    """Checks the artifact (CRC, zero ends) and the bus load; returns the load (fraction).
+
+    Raises :class:`VerifyError` (exit 4) when something does not check.
+    """
+    crc = table_crc32([(manifest.axes[a].table, manifest.axes[a].type) for a in AXIS_ORDER])
+    if crc != manifest.crc32:
+        raise VerifyError(f"pre-flight: the tables' CRC32 0x{crc:08x} does not match the "
+                          f"build's 0x{manifest.crc32:08x}")
+    for a in AXIS_ORDER:
+        t = manifest.axes[a].table
+        if t[0] != 0 or t[-1] != 0:
+            raise VerifyError(f"pre-flight: {a} table does not start and end at exactly 0 "
+                              f"({t[0]}, {t[-1]})")
+    link = make_link(config, manifest)
+    fps = link.frames_per_tick() * manifest.rate_hz + link.background_frames_per_second()
+    load = worst_case_load(fps, config.bitrate)
+    if load > options.max_bus_load:
+        raise VerifyError(
+            f"pre-flight: worst-case bus load {load:.0%} at {config.bitrate} bit/s "
+            f"({fps:.0f} frames/s of 135 bits) exceeds {options.max_bus_load:.0%}; lower "
+            f"rate_hz or raise the bitrate")
+    return load
+
+
+class Streamer:
+    """Streams ``manifest``'s tables over ``bus`` (None: dry run, the log only)."""
+
+    def __init__(self, bus: can.BusABC | None, manifest: Manifest, config: BusConfig,
+                 options: StreamOptions | None = None, log_path: str | None = None) -> None:
+        self.bus = bus
+        self.manifest = manifest
+        self.config = config
+        self.options = options or StreamOptions()
+        self.link = make_link(config, manifest)
+        self.log_path = log_path
+        self._stop: tuple[str, bool] | None = None
+        self._logger = None
+        self._log_lock = threading.Lock()
+        self.frames_sent = 0
+        self.retries = 0
+        self.next_tick = 0
+        channel = getattr(bus, "channel", None) if bus is not None else "dryrun"
+        self._channel = channel if isinstance(channel, str) and " " not in channel else "can0"
+
+    def request_stop(self, reason: str, interrupted: bool = False) -> None:
+        """Asks a running stream to stop safely at the next tick (safe from signal handlers)."""
+        self._stop = (reason, interrupted)
+
+    # --- logging ------------------------------------------------------------
+    def _log(self, msg: can.Message) -> None:
+        if self._logger is None:
+            return
+        if not msg.timestamp:
+            msg.timestamp = time.time()
+        if not isinstance(msg.channel, str) or " " in msg.channel or not msg.channel:
+            msg.channel = self._channel
+        with self._log_lock:
+            self._logger.on_message_received(msg)
+
+    # --- sending ------------------------------------------------------------
+    def _send(self, msg: can.Message, until: float) -> None:
+        """Sends, retrying a full transmit buffer until ``until`` (monotonic)."""
+        if self.bus is None:
+            msg.is_rx = False
+            self.frames_sent += 1
+            self._log(msg)
+            return
+        while True:
+            try:
+                msg.timestamp = time.time()
+                msg.is_rx = False
+                self.bus.send(msg)
+                self.frames_sent += 1
+                self._log(msg)
+                return
+            except (can.CanOperationError, OSError) as exc:
+                code = getattr(exc, "error_code", None) or getattr(exc, "errno", None)
+                if code == errno.ENOBUFS and time.monotonic() < until:
+                    self.retries += 1
+                    time.sleep(0.00005)
+                    continue
+                if code == errno.ENOBUFS:
+                    raise _AbortError("transmit buffer full for a whole tick") from None
+                raise _AbortError(f"bus error: {exc}") from None
+
+    def _safe_stop(self, reason: str) -> None:
+        """Zero setpoints (abort flag) to every axis while the bus takes frames; Estop if asked."""
+        frames = [m for a in AXIS_ORDER for m in self.link.abort(a, self.next_tick & 0xFFFF)]
+        if self.options.estop or self.config.estop_on_abort:
+            frames += self.link.estop()
+        for m in frames:
+            try:
+                self._send(m, time.monotonic() + 0.01)
+            except _AbortError:
+                pass  # the bus no longer takes frames: nothing more can be sent
+
+    # --- the run ------------------------------------------------------------
+    def _check(self, watch: _Watch | None, now: float, running: bool) -> None:
+        if self._stop is not None:
+            raise _AbortError(*self._stop)
+        if watch is None:
+            return
+        with watch.lock:
+            if watch.errors:
+                raise _AbortError(f"bus error: {watch.errors[0]}")
+            for axis in AXIS_ORDER:
+                kind, detail = watch.status.get(axis, ("", ""))
+                node = self.link.nodes[axis]
+                if kind == "fault":
+                    raise _AbortError(f"driver fault on {axis} (node {node}): {detail}")
+                last = watch.last.get(axis)
+                if running and last is not None and now - last > self.config.heartbeat_timeout:
+                    raise _AbortError(f"lost heartbeat of {axis} (node {node}): none for "
+                                 f"{now - last:.2f} s (timeout {self.config.heartbeat_timeout} s)")
+
+    def _wait_for(self, watch: _Watch, kind: str, what: str) -> None:
+        deadline = time.monotonic() + self.options.arm_timeout
+        while True:
+            now = time.monotonic()
+            self._check(watch, now, running=False)
+            with watch.lock:
+                missing = [a for a in AXIS_ORDER if watch.status.get(a, ("",))[0] != kind
+                           and not (kind == "ready" and a in watch.status)]
+            if not missing:
+                return
+            if now > deadline:
+                nodes = ", ".join(f"{a} (node {self.link.nodes[a]})" for a in missing)
+                raise _AbortError(f"no {what} from {nodes} within {self.options.arm_timeout} s")
+            time.sleep(0.005)
+
+    def run(self) -> StreamStats:
+        """Streams every tick; raises StreamError (exit 5) or StreamInterruptedError (130)."""
+        man = self.manifest
+        tables = {a: man.axes[a].table.tolist() for a in AXIS_ORDER}
+        n = man.ticks
+        dt = 1.0 / man.rate_hz
+        opts = self.options
+        notifier = None
+        watch = None
+        if self.log_path:
+            self._logger = can.Logger(self.log_path)
+        send_times: list[float] = []
+        late = 0
+        worst = 0.0
+        try:
+            try:
+                if self.bus is not None:
+                    watch = _Watch(self.link, self._log if self._logger else None)
+                    notifier = can.Notifier(self.bus, [watch], timeout=0.01)
+                    self._wait_for(watch, "ready", "heartbeat")
+                    for m in self.link.arm():
+                        self._send(m, time.monotonic() + 0.01)
+                    self._wait_for(watch, "armed", "armed heartbeat")
+                t0 = time.monotonic() + opts.lead
+                for k in range(n + 1):
+                    self.next_tick = k
+                    deadline = t0 + k * dt
+                    if self.bus is not None:
+                        now = time.monotonic()
+                        if deadline > now:
+                            time.sleep(deadline - now)
+                        now = time.monotonic()
+                        lateness = now - deadline
+                        self._check(watch, now, running=True)
+                        if lateness > opts.late_abort:
+                            raise _AbortError(f"tick {k} started {lateness * 1e3:.1f} ms late "
+                                         f"(bound {opts.late_abort * 1e3:g} ms)")
+                        if lateness > opts.late_threshold:
+                            late += 1
+                        worst = max(worst, lateness)
+                    elif self._stop is not None:
+                        raise _AbortError(*self._stop)
+                    until = deadline + dt
+                    first = None
+                    for a in AXIS_ORDER:
+                        msg = self.link.setpoint(a, k, tables[a][k], k == n)
+                        if self.bus is None:
+                            msg.timestamp = 1e9 + deadline - t0  # dry run: nominal times
+                        self._send(msg, until)
+                        first = first if first is not None else time.monotonic()
+                    send_times.append(first)
+                self.next_tick = n + 1
+                for m in self.link.finish():
+                    self._send(m, time.monotonic() + 0.01)
+                positions = self._final_positions(watch)
+            except _AbortError as abort:
+                self._safe_stop(abort.reason)
+                cls = StreamInterruptedError if abort.interrupted else StreamError
+                raise cls(f"aborted at tick {self.next_tick}: {abort.reason}; zero setpoints "
+                          f"sent to every axis") from None
+        finally:
+            if notifier is not None:
+                notifier.stop(timeout=0.1)
+            if self._logger is not None:
+                self._logger.stop()
+        periods = np.diff(np.array(send_times)) if len(send_times) > 1 else np.zeros(1)
+        err = np.abs(periods - dt)
+        return StreamStats(
+            frames_sent=self.frames_sent, ticks=n + 1, late_ticks=late, max_lateness=worst,
+            period_error_p50=float(np.percentile(err, 50)),
+            period_error_p99=float(np.percentile(err, 99)), period_error_max=float(err.max()),
+            duration=float(send_times[-1] - send_times[0]) if send_times else 0.0,
+            expected_duration=n * dt, send_retries=self.retries, positions=positions,
+        )
+
+    def _final_positions(self, watch: _Watch | None) -> dict:
+        """Waits briefly for the drivers' final position reports."""
+        if watch is None:
+            return {}
+        deadline = time.monotonic() + 0.5
+        while time.monotonic() < deadline:
+            with watch.lock:
+                if all(watch.status.get(a, ("",))[0] == "ready" for a in AXIS_ORDER):
+                    break
+            time.sleep(0.005)
+        with watch.lock:
+            return dict(watch.positions)

@@ -281,10 +281,11 @@ def _cmd_sim_driver(args) -> int:
     import signal
     import threading
 
-    from hopper_fw.canbus import make_driver
     from hopper_fw.canbus.config import BusConfig
+    from hopper_fw.canbus.simulator import driver_filters, make_driver
 
     bus = _open_bus(args, BusConfig())
+    bus.set_filters(driver_filters(args.protocol, args.node))
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set())
                 for sig in (signal.SIGINT, signal.SIGTERM)}

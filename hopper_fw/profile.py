@@ -22,7 +22,7 @@ from hopper_fw.compiler.config import AxisFormat, FirmwareConfig
 from hopper_fw.errors import InputError, ProfileError
 from hopper_fw.model import Limits, Maneuver, Robot, State
 from hopper_fw.planner.basis import Parametrization
-from hopper_fw.planner.plan import PlannerConfig
+from hopper_fw.planner.planning import PlannerConfig
 from hopper_fw.planner.pso import PSOOptions
 from hopper_fw.planner.refine import RefineOptions
 

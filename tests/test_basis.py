@@ -8,7 +8,7 @@ from hypothesis import strategies as st
 from hopper_fw.errors import InputError
 from hopper_fw.planner.basis import Parametrization, ZeroEndBasis
 from hopper_fw.planner.fastpath import gauss_legendre_01
-from hopper_fw.planner.plan import _block_decode, trajectory_of
+from hopper_fw.planner.planning import _block_decode, trajectory_of
 from hopper_fw.planner.poly import exact_zero_ends, horner
 
 

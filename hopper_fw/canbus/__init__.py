@@ -1,8 +1,23 @@
-"""Stage 3: stream compiled setpoints to motor drivers over CAN (python-can)."""
+"""Stage 3: stream compiled setpoints to motor drivers over CAN (python-can).
 
-from hopper_fw.canbus.config import AxisBus, BusConfig, StreamOptions
-from hopper_fw.canbus.simulator import HopperDriver, OdriveDriver, SimulatedDriver, make_driver
-from hopper_fw.canbus.streamer import Streamer, StreamStats, preflight
+The submodules are imported on use, so that a driver simulator does not
+pay for numpy (the streamer's statistics) on a small bench CPU.
+"""
 
 __all__ = ["AxisBus", "BusConfig", "StreamOptions", "HopperDriver", "OdriveDriver",
            "SimulatedDriver", "make_driver", "Streamer", "StreamStats", "preflight"]
+
+_WHERE = {
+    "AxisBus": "config", "BusConfig": "config", "StreamOptions": "config",
+    "HopperDriver": "simulator", "OdriveDriver": "simulator", "SimulatedDriver": "simulator",
+    "make_driver": "simulator", "Streamer": "streamer", "StreamStats": "streamer",
+    "preflight": "streamer",
+}
+
+
+def __getattr__(name):
+    if name in _WHERE:
+        import importlib
+
+        return getattr(importlib.import_module(f"hopper_fw.canbus.{_WHERE[name]}"), name)
+    raise AttributeError(name)

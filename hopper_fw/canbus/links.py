@@ -47,6 +47,14 @@ class DriverLink(ABC):
     def position(self, msg: can.Message) -> tuple[str, float | int] | None:
         return None
 
+    def receive_filters(self) -> list[dict]:
+        """python-can filters for the frames the streamer reads (heartbeats, positions)."""
+        return [{"can_id": cid, "can_mask": 0x7FF, "extended": False}
+                for n in self.nodes.values() for cid in self._watched_ids(n)]
+
+    def _watched_ids(self, node: int) -> list[int]:
+        return []
+
     def frames_per_tick(self) -> int:
         return len(AXIS_ORDER)
 
@@ -83,6 +91,9 @@ class HopperLink(DriverLink):
 
     def arm(self) -> list[can.Message]:
         return [p.encode_command(self.nodes[a], p.CMD_ARM) for a in AXIS_ORDER]
+
+    def _watched_ids(self, node: int) -> list[int]:
+        return [p.HEARTBEAT_BASE + node, p.POSITION_BASE + node]
 
     def heartbeat(self, msg):
         cid = msg.arbitration_id
@@ -134,6 +145,10 @@ class OdriveLink(DriverLink):
 
     def finish(self) -> list[can.Message]:
         return [p.odrive_set_axis_state(self.nodes[a], p.ODRIVE_IDLE) for a in AXIS_ORDER]
+
+    def _watched_ids(self, node: int) -> list[int]:
+        return [p.odrive_id(node, p.ODRIVE_HEARTBEAT),
+                p.odrive_id(node, p.ODRIVE_ENCODER_ESTIMATES)]
 
     def estop(self) -> list[can.Message]:
         return [p.odrive_estop(self.nodes[a]) for a in AXIS_ORDER]

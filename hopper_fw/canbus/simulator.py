@@ -30,7 +30,7 @@ class SimulatedDriver(ABC):
 
     def __init__(self, bus: can.BusABC, node: int, rate_hz: float = 1000.0,
                  heartbeat_period: float = 0.1, watchdog_periods: float = 3.0,
-                 fault_after_ticks: int | None = None, position_every: int = 10) -> None:
+                 fault_after_ticks: int | None = None, position_every: int = 100) -> None:
         self.bus = bus
         self.node = node
         self.period = 1.0 / rate_hz
@@ -43,6 +43,7 @@ class SimulatedDriver(ABC):
         self.rejections: list[str] = []
         self.last_setpoint_at: float | None = None
         self.finished = False  # the stream ended (done, aborted, fault, or disarmed)
+        self.bus_errors = 0
         self._next_heartbeat = 0.0
 
     # --- the template ---------------------------------------------------------
@@ -67,7 +68,14 @@ class SimulatedDriver(ABC):
                 self._next_heartbeat = now + self.heartbeat_period
             self.housekeeping(now)
             wait = max(0.0, min(self._next_heartbeat - now, 0.02))
-            msg = self.bus.recv(timeout=wait)
+            try:
+                msg = self.bus.recv(timeout=wait)
+            except (can.CanError, OSError) as exc:  # e.g. the interface went down
+                self.bus_errors += 1
+                if self.bus_errors == 1:
+                    self.reject(f"bus error: {exc}")
+                time.sleep(0.01)
+                continue
             if msg is not None and not msg.is_error_frame and not msg.is_remote_frame:
                 self.handle(msg, time.monotonic())
         return self.final_state()
@@ -294,3 +302,12 @@ class OdriveDriver(SimulatedDriver):
 
 def make_driver(protocol: str, bus: can.BusABC, node: int, **kw) -> SimulatedDriver:
     return {"hopper": HopperDriver, "odrive": OdriveDriver}[protocol](bus, node, **kw)
+
+
+def driver_filters(protocol: str, node: int) -> list[dict]:
+    """python-can receive filters for the frames a driver at ``node`` listens to, so the
+    kernel drops the rest (on a bench CPU the other axis' setpoints would cost a wake-up each)."""
+    if protocol == "odrive":
+        return [{"can_id": node << 5, "can_mask": 0x7E0, "extended": False}]
+    return [{"can_id": p.SETPOINT_BASE + node, "can_mask": 0x7FF, "extended": False},
+            {"can_id": p.COMMAND_BASE + node, "can_mask": 0x7FF, "extended": False}]

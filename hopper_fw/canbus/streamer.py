@@ -51,7 +51,12 @@ class _AbortError(Exception):
 
 
 class _Watch(can.Listener):
-    """Collects heartbeats and position reports (called from python-can's Notifier thread)."""
+    """Collects heartbeats and position reports, drained from the bus between ticks.
+
+    The streamer polls in its own thread rather than running python-can's
+    Notifier: a second Python thread would compete for the GIL right when a
+    tick's deadline comes.
+    """
 
     def __init__(self, link: DriverLink, log=None) -> None:
         self.link = link
@@ -80,6 +85,30 @@ class _Watch(can.Listener):
     def on_error(self, exc: Exception) -> None:
         with self.lock:
             self.errors.append(str(exc))
+
+    def drain(self, bus: can.BusABC, limit: int = 32) -> None:
+        """Reads what the bus has already received, without waiting."""
+        for _ in range(limit):
+            try:
+                msg = bus.recv(timeout=0)
+            except (can.CanError, OSError) as exc:
+                self.on_error(exc)
+                return
+            if msg is None:
+                return
+            self.on_message_received(msg)
+
+
+def _tight_timer_slack() -> bool:
+    """Asks the kernel to wake this thread on time (PR_SET_TIMERSLACK = 1 ns, Linux only);
+    the default slack of 50 us would add itself to every tick's wake-up."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.prctl(29, 1, 0, 0, 0) == 0  # PR_SET_TIMERSLACK
+    except (OSError, AttributeError):
+        return False
 
 
 def preflight(manifest: Manifest, config: BusConfig, options: StreamOptions) -> float:
@@ -201,6 +230,7 @@ class Streamer:
     def _wait_for(self, watch: _Watch, kind: str, what: str) -> None:
         deadline = time.monotonic() + self.options.arm_timeout
         while True:
+            watch.drain(self.bus)
             now = time.monotonic()
             self._check(watch, now, running=False)
             with watch.lock:
@@ -220,18 +250,19 @@ class Streamer:
         n = man.ticks
         dt = 1.0 / man.rate_hz
         opts = self.options
-        notifier = None
         watch = None
         if self.log_path:
             self._logger = can.Logger(self.log_path)
+        if self.bus is not None:
+            _tight_timer_slack()
         send_times: list[float] = []
         late = 0
         worst = 0.0
         try:
             try:
                 if self.bus is not None:
+                    self.bus.set_filters(self.link.receive_filters())
                     watch = _Watch(self.link, self._log if self._logger else None)
-                    notifier = can.Notifier(self.bus, [watch], timeout=0.01)
                     self._wait_for(watch, "ready", "heartbeat")
                     for m in self.link.arm():
                         self._send(m, time.monotonic() + 0.01)
@@ -255,7 +286,7 @@ class Streamer:
                         worst = max(worst, lateness)
                     elif self._stop is not None:
                         raise _AbortError(*self._stop)
-                    until = deadline + dt
+                    until = max(deadline, time.monotonic()) + dt
                     first = None
                     for a in AXIS_ORDER:
                         msg = self.link.setpoint(a, k, tables[a][k], k == n)
@@ -264,6 +295,8 @@ class Streamer:
                         self._send(msg, until)
                         first = first if first is not None else time.monotonic()
                     send_times.append(first)
+                    if watch is not None:
+                        watch.drain(self.bus)  # after the frames: heartbeats never delay a tick
                 self.next_tick = n + 1
                 for m in self.link.finish():
                     self._send(m, time.monotonic() + 0.01)
@@ -274,8 +307,6 @@ class Streamer:
                 raise cls(f"aborted at tick {self.next_tick}: {abort.reason}; zero setpoints "
                           f"sent to every axis") from None
         finally:
-            if notifier is not None:
-                notifier.stop(timeout=0.1)
             if self._logger is not None:
                 self._logger.stop()
         periods = np.diff(np.array(send_times)) if len(send_times) > 1 else np.zeros(1)
@@ -294,6 +325,7 @@ class Streamer:
             return {}
         deadline = time.monotonic() + 0.5
         while time.monotonic() < deadline:
+            watch.drain(self.bus)
             with watch.lock:
                 if all(watch.status.get(a, ("",))[0] == "ready" for a in AXIS_ORDER):
                     break

@@ -1,9 +1,20 @@
-"""Stage 2: compile a plan into fixed-point tables, C sources and a build manifest."""
+"""Stage 2: compile a plan into fixed-point tables, C sources and a build manifest.
 
-from hopper_fw.compiler.build import Build, compile_plan
-from hopper_fw.compiler.config import AxisFormat, FirmwareConfig
-from hopper_fw.compiler.manifest import Manifest, read_manifest
-from hopper_fw.compiler.verify import VerifyReport, verify_build
+Names are imported on use: the streamer reads only :mod:`.manifest` and
+should not pay for the planner's scipy on a small bench computer.
+"""
 
 __all__ = ["Build", "compile_plan", "AxisFormat", "FirmwareConfig", "Manifest", "read_manifest",
            "VerifyReport", "verify_build"]
+
+_WHERE = {"Build": "build", "compile_plan": "build", "AxisFormat": "config",
+          "FirmwareConfig": "config", "Manifest": "manifest", "read_manifest": "manifest",
+          "VerifyReport": "verify", "verify_build": "verify"}
+
+
+def __getattr__(name):
+    if name in _WHERE:
+        import importlib
+
+        return getattr(importlib.import_module(f"hopper_fw.compiler.{_WHERE[name]}"), name)
+    raise AttributeError(name)

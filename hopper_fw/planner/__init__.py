@@ -1,12 +1,7 @@
-"""Stage 1: plan minimum-energy, zero-boundary velocity profiles (PSO + exact refinement)."""
+"""Stage 1: plan minimum-energy, zero-boundary velocity profiles (PSO + exact refinement).
 
-from hopper_fw.planner.basis import Parametrization, ZeroEndBasis
-from hopper_fw.planner.plan import PlannerConfig, PlanResult, plan, plan_many
-from hopper_fw.planner.planfile import PlanFile, dumps_plan, loads_plan, read_plan
-from hopper_fw.planner.pso import PSOOptions
-from hopper_fw.planner.refine import RefineOptions
-from hopper_fw.planner.result import SolverResult
-from hopper_fw.planner.trajectory import Trajectory
+Names are imported on use (scipy is heavy and only the planning needs it).
+"""
 
 __all__ = [
     "Parametrization", "ZeroEndBasis", "PlannerConfig", "PlanResult", "plan", "plan_many",
@@ -14,8 +9,27 @@ __all__ = [
     "SolverResult", "Trajectory", "plan_profile",
 ]
 
+_WHERE = {
+    "Parametrization": "basis", "ZeroEndBasis": "basis", "PlannerConfig": "planning",
+    "PlanResult": "planning", "plan": "planning", "plan_many": "planning", "PlanFile": "planfile",
+    "dumps_plan": "planfile", "loads_plan": "planfile", "read_plan": "planfile",
+    "PSOOptions": "pso", "RefineOptions": "refine", "SolverResult": "result",
+    "Trajectory": "trajectory",
+}
 
-def plan_profile(profile, progress=None) -> tuple[PlanResult, str]:
+
+def __getattr__(name):
+    if name in _WHERE:
+        import importlib
+
+        return getattr(importlib.import_module(f"hopper_fw.planner.{_WHERE[name]}"), name)
+    raise AttributeError(name)
+
+
+def plan_profile(profile, progress=None):
     """Plans a loaded :class:`~hopper_fw.profile.Profile`; returns the result and the plan text."""
+    from hopper_fw.planner.planfile import dumps_plan
+    from hopper_fw.planner.planning import plan
+
     result = plan(profile.maneuver, profile.planner, progress)
     return result, dumps_plan(result, profile.name, profile.sha256)

@@ -22,7 +22,7 @@ import scipy
 from hopper_fw import __version__
 from hopper_fw.errors import InputError, PlanFileError
 from hopper_fw.model import Limits, Robot, State
-from hopper_fw.planner.plan import PlanResult
+from hopper_fw.planner.planning import PlanResult
 from hopper_fw.planner.poly import horner
 from hopper_fw.planner.trajectory import Trajectory
 

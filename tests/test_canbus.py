@@ -1,0 +1,317 @@
+"""The streamer and the driver simulators on python-can's in-process virtual bus."""
+
+import errno
+import math
+import threading
+import time
+from dataclasses import replace
+
+import can
+import cantools
+import numpy as np
+import pytest
+
+from hopper_fw.canbus import BusConfig, Streamer, StreamOptions, make_driver, preflight
+from hopper_fw.canbus import protocol as p
+from hopper_fw.canbus.dbc import generate_dbc
+from hopper_fw.cli import main
+from hopper_fw.compiler.manifest import read_manifest
+from hopper_fw.errors import StreamError, StreamInterruptedError, VerifyError
+
+from .test_compiler import GOLDEN_PLAN, PAPER_PROFILE
+
+_channel = iter(range(10**6))
+
+
+@pytest.fixture(scope="module")
+def build(tmp_path_factory):
+    out = tmp_path_factory.mktemp("build")
+    assert main(["compile", GOLDEN_PLAN, "--profile", PAPER_PROFILE, "-o", str(out)]) == 0
+    return read_manifest(out)
+
+
+@pytest.fixture(scope="module")
+def short_build(tmp_path_factory):
+    """A 0.45 s build (900 ticks at 2 kHz) for the quicker runs."""
+    out = tmp_path_factory.mktemp("short")
+    prof = "profiles/touchdown_prep.yaml"
+    assert main(["build", prof, "-o", str(out)]) == 0
+    return read_manifest(out)
+
+
+class Rig:
+    """Two simulated drivers and a recorder on one virtual channel."""
+
+    def __init__(self, manifest, protocol="hopper", fault_after=None, **kw):
+        self.channel = f"t{next(_channel)}"
+        self.stop = threading.Event()
+        self.results = {}
+        self.recorder = can.Bus(interface="virtual", channel=self.channel)
+        self.frames = []
+        self._rec = threading.Thread(target=self._record, daemon=True)
+        self._rec.start()
+        self.threads = {}
+        for node in (1, 2):
+            bus = can.Bus(interface="virtual", channel=self.channel)
+            drv = make_driver(protocol, bus, node, rate_hz=manifest.rate_hz,
+                              watchdog_periods=kw.get("watchdog", 200),
+                              fault_after_ticks=fault_after if node == 1 else None)
+            t = threading.Thread(target=self._run, args=(node, drv, bus), daemon=True)
+            self.threads[node] = (t, threading.Event())
+            t.start()
+        self.bus = can.Bus(interface="virtual", channel=self.channel)
+
+    def _run(self, node, drv, bus):
+        own = self.threads[node][1] if node in self.threads else None
+        while own is None:
+            time.sleep(0.001)
+            own = self.threads.get(node, (None, None))[1]
+        stop = threading.Event()
+
+        def watch():
+            while not (self.stop.is_set() or own.is_set()):
+                time.sleep(0.002)
+            stop.set()
+
+        threading.Thread(target=watch, daemon=True).start()
+        self.results[node] = drv.run(stop=stop, once=True, timeout=30)
+        bus.shutdown()
+
+    def kill(self, node):
+        self.threads[node][1].set()
+
+    def _record(self):
+        while not self.stop.is_set():
+            m = self.recorder.recv(timeout=0.01)
+            if m is not None:
+                self.frames.append(m)
+
+    def close(self):
+        for t, _ in self.threads.values():
+            t.join(timeout=5)
+        time.sleep(0.05)
+        self.stop.set()
+        self._rec.join(timeout=2)
+        self.recorder.shutdown()
+        self.bus.shutdown()
+
+    def setpoints(self, node):
+        return [p.decode_setpoint(m) for m in self.frames
+                if m.arbitration_id == p.SETPOINT_BASE + node]
+
+
+def test_crc8_j1850_check_value():
+    assert p.crc8_j1850(b"123456789") == 0x4B  # the catalogued check value
+    m = p.encode_setpoint(1, -1234, 7, 3, p.FLAG_FIRST)
+    assert p.crc_ok(m)
+    bad = bytearray(m.data)
+    bad[0] ^= 1
+    assert not p.crc_ok(can.Message(arbitration_id=m.arbitration_id, data=bad))
+    # the ID is covered too
+    assert not p.crc_ok(can.Message(arbitration_id=m.arbitration_id + 1, data=m.data))
+
+
+def test_dbc_decodes_with_cantools(build):
+    dbc = generate_dbc(BusConfig(), {a: build.axes[a].lsb for a in ("psi", "l")}, build.rate_hz)
+    db = cantools.database.load_string(dbc, "dbc")
+    sp = db.get_message_by_name("setpoint_psi")
+    assert [s.name for s in sp.signals][:2] == ["velocity", "tick"]
+    m = p.encode_setpoint(1, -1234, 77, 3, p.FLAG_LAST)
+    d = db.decode_message(m.arbitration_id, m.data)
+    assert d["velocity"] == pytest.approx(-1234 * 1e-4) and d["tick"] == 77 and d["last"] == 1
+    pos = db.decode_message(*(lambda m: (m.arbitration_id, m.data))(
+        p.encode_position(2, 25_000_000, 5000, 1)))
+    assert pos["position"] == pytest.approx(0.25)
+    hb = db.decode_message(0x701, p.encode_heartbeat(1, 4, 2, 1, 9, 0).data)
+    assert hb["state"] == "fault" and hb["fault"] == "sequence"
+
+
+@pytest.mark.parametrize("protocol", ["hopper", "odrive"])
+def test_end_to_end_on_the_virtual_bus(short_build, protocol):
+    rig = Rig(short_build, protocol)
+    cfg = BusConfig(protocol=protocol)
+    stats = Streamer(rig.bus, short_build, cfg, StreamOptions(late_abort=0.2)).run()
+    rig.close()
+    n = short_build.ticks
+    assert stats.ticks == n + 1 and stats.frames_sent >= 2 * (n + 1)
+    for node, axis in ((1, "psi"), (2, "l")):
+        table = short_build.axes[axis].table
+        res = rig.results[node]
+        assert res["accepted"] == n + 1 and res["rejected"] == 0, res
+        if protocol == "hopper":
+            assert res["state"] == "done"
+            assert res["position"] == int(table.sum())  # exact: integer zero-order hold
+            sps = rig.setpoints(node)
+            assert [s.value for s in sps] == table.tolist()
+            assert [s.tick for s in sps] == list(range(n + 1))
+        else:
+            ax = cfg.axis(axis)
+            scale = p.motor_rev_per_s(axis, short_build.axes[axis].lsb, ax.gear_ratio, ax.lead)
+            want = float(table.sum()) * scale / short_build.rate_hz
+            assert res["position_rev"] == pytest.approx(want, rel=1e-6, abs=1e-9)
+
+
+def _last_setpoints(rig):
+    out = {}
+    for node in (1, 2):
+        sps = rig.setpoints(node)
+        out[node] = sps[-1]
+    return out
+
+
+def test_driver_fault_aborts_with_zero_setpoints(short_build):
+    rig = Rig(short_build, fault_after=200)
+    with pytest.raises(StreamError, match="driver fault on psi"):
+        Streamer(rig.bus, short_build, BusConfig(), StreamOptions(late_abort=0.2)).run()
+    rig.close()
+    last = _last_setpoints(rig)
+    assert all(sp.value == 0 and sp.flags & p.FLAG_ABORT for sp in last.values())
+    assert rig.results[1]["fault"] == "injected"
+    assert rig.results[2]["state"] == "aborted"
+
+
+def test_lost_heartbeat_aborts(short_build):
+    rig = Rig(short_build)
+    cfg = BusConfig(heartbeat_timeout=0.15)
+    streamer = Streamer(rig.bus, short_build, cfg, StreamOptions(late_abort=0.2))
+    threading.Timer(0.15, rig.kill, args=(2,)).start()
+    with pytest.raises(StreamError, match="lost heartbeat of l"):
+        streamer.run()
+    rig.close()
+    assert all(sp.value == 0 and sp.flags & p.FLAG_ABORT for sp in _last_setpoints(rig).values())
+
+
+def test_request_stop_is_an_interrupt_with_zero_setpoints(short_build):
+    rig = Rig(short_build)
+    streamer = Streamer(rig.bus, short_build, BusConfig(), StreamOptions(late_abort=0.2))
+    threading.Timer(0.1, streamer.request_stop, args=("SIGINT", True)).start()
+    with pytest.raises(StreamInterruptedError) as info:
+        streamer.run()
+    assert info.value.exit_code == 130
+    rig.close()
+    assert all(sp.value == 0 and sp.flags & p.FLAG_ABORT for sp in _last_setpoints(rig).values())
+
+
+def test_no_heartbeat_aborts_before_streaming(short_build):
+    bus = can.Bus(interface="virtual", channel=f"t{next(_channel)}")
+    with pytest.raises(StreamError, match="no heartbeat from psi"):
+        Streamer(bus, short_build, BusConfig(), StreamOptions(arm_timeout=0.2)).run()
+    bus.shutdown()
+
+
+class FlakyBus(can.BusABC):
+    """Fails with ENOBUFS on some sends, like a full socketcan transmit queue."""
+
+    def __init__(self, fail_every=7, **kw):
+        super().__init__(channel="flaky", **kw)
+        self.sent = []
+        self.calls = 0
+        self.fail_every = fail_every
+
+    def send(self, msg, timeout=None):
+        self.calls += 1
+        if self.calls % self.fail_every == 0:
+            raise can.CanOperationError("Transmit buffer full", error_code=errno.ENOBUFS)
+        self.sent.append(msg)
+
+    def _recv_internal(self, timeout):
+        time.sleep(timeout or 0)
+        return None, False
+
+
+def test_full_transmit_buffer_is_retried_within_the_tick(short_build):
+    bus = FlakyBus()
+    streamer = Streamer(bus, short_build, BusConfig(), StreamOptions(late_abort=0.2))
+    streamer._wait_for = lambda *a: None  # no drivers on this bus
+    streamer.link.arm = lambda: []
+    stats = streamer.run()
+    assert stats.send_retries > 0
+    sp = [m for m in bus.sent if m.arbitration_id == p.SETPOINT_BASE + 1]
+    assert [p.decode_setpoint(m).value for m in sp] == short_build.axes["psi"].table.tolist()
+
+
+def test_preflight_refuses_heavy_bus_load_and_bad_artifacts(build):
+    cfg = BusConfig()
+    assert preflight(build, cfg, StreamOptions()) == pytest.approx((2 * 1000 + 220) * 135 / 1e6)
+    fast = replace(build, rate_hz=5000)
+    with pytest.raises(VerifyError, match="bus load"):
+        preflight(fast, cfg, StreamOptions())
+    assert preflight(fast, replace(cfg, bitrate=2_000_000), StreamOptions()) < 0.70
+    broken = replace(build, axes={**build.axes, "psi": replace(
+        build.axes["psi"], table=np.concatenate([[1], build.axes["psi"].table[1:]]))})
+    with pytest.raises(VerifyError, match="CRC32"):
+        preflight(broken, cfg, StreamOptions())
+
+
+def test_dry_run_writes_a_candump_log(build, tmp_path, capsys):
+    log = tmp_path / "dry.log"
+    assert main(["stream", str(build.directory), "--profile", PAPER_PROFILE, "--dry-run",
+                 "--log", str(log)]) == 0
+    frames = list(can.LogReader(str(log)))
+    assert len(frames) == 2 * (build.ticks + 1)
+    psi = [p.decode_setpoint(m) for m in frames if m.arbitration_id == 0x101]
+    assert [s.value for s in psi] == build.axes["psi"].table.tolist()
+    times = np.array([m.timestamp for m in frames if m.arbitration_id == 0x101])
+    assert np.allclose(np.diff(times), 1e-3, atol=1e-6)
+
+
+def test_odrive_velocity_conversion_round_trips():
+    for axis, si in (("psi", 0.3), ("l", -0.2)):
+        rev = p.motor_rev_per_s(axis, si, 10.0, 0.01)
+        assert p.joint_from_motor(axis, rev, 10.0, 0.01) == pytest.approx(si, rel=1e-15)
+    assert p.motor_rev_per_s("psi", 2 * math.pi, 10.0, 0.01) == pytest.approx(10.0)
+    assert p.motor_rev_per_s("l", 0.01, 10.0, 0.01) == pytest.approx(1.0)
+
+
+def test_simulator_rejects_bad_crc_repeated_tick_and_watchdog():
+    ch = f"t{next(_channel)}"
+    host = can.Bus(interface="virtual", channel=ch)
+
+    def driver(**kw):
+        bus = can.Bus(interface="virtual", channel=ch)
+        return make_driver("hopper", bus, 5, rate_hz=1000, **kw), bus
+
+    for case in ("crc", "sequence", "watchdog"):
+        drv, bus = driver(watchdog_periods=3)
+        stop = threading.Event()
+        out = {}
+        t = threading.Thread(target=lambda d=drv, o=out, s=stop: o.update(
+            d.run(stop=s, once=True, timeout=5)))
+        t.start()
+        time.sleep(0.05)
+        host.send(p.encode_command(5, p.CMD_ARM))
+        time.sleep(0.02)
+        host.send(p.encode_setpoint(5, 10, 0, 0, p.FLAG_FIRST))
+        if case == "crc":
+            m = p.encode_setpoint(5, 11, 1, 1)
+            m.data[7] ^= 0xFF
+            host.send(m)
+        elif case == "sequence":
+            host.send(p.encode_setpoint(5, 10, 0, 1))  # tick 0 again
+        t.join(timeout=5)
+        stop.set()
+        bus.shutdown()
+        assert out["state"] == "fault" and out["fault"] == case, out
+        assert out["accepted"] == 1
+        if case != "watchdog":
+            assert out["rejected"] == 1
+    host.shutdown()
+
+
+def test_a_late_tick_aborts(short_build, monkeypatch):
+    import hopper_fw.canbus.streamer as streamer_mod
+
+    rig = Rig(short_build)
+    calls = {"n": 0}
+    real_sleep = time.sleep
+
+    def slow_sleep(t):
+        calls["n"] += 1
+        real_sleep(t + (0.05 if calls["n"] == 300 else 0.0))
+
+    monkeypatch.setattr(streamer_mod.time, "sleep", slow_sleep)
+    with pytest.raises(StreamError, match="ms late"):
+        Streamer(rig.bus, short_build, BusConfig(), StreamOptions(late_abort=0.02)).run()
+    monkeypatch.undo()
+    rig.close()
+    assert all(sp.value == 0 and sp.flags & p.FLAG_ABORT for sp in _last_setpoints(rig).values())

@@ -1,0 +1,271 @@
+"""End to end on real Linux SocketCAN (vcan0): run under tools/vcan-run (tools/test does).
+
+The streamer, two simulated drivers and can-utils' candump are separate
+processes on the bus, as they would be on a bench.
+"""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import cantools
+import numpy as np
+import pytest
+
+from hopper_fw.canbus import protocol as p
+from hopper_fw.cli import main
+from hopper_fw.compiler.manifest import read_manifest
+
+from .conftest import PROFILES, ROOT
+from .test_compiler import GOLDEN_PLAN, PAPER_PROFILE
+
+pytestmark = pytest.mark.vcan
+CLI = [sys.executable, "-m", "hopper_fw.cli"]
+BUS = ["-i", "socketcan", "-c", "vcan0"]
+
+
+def _spawn(args, **kw):
+    return subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, **kw)
+
+
+class Bench:
+    """candump -L and two sim-drivers on vcan0, started before the streamer."""
+
+    def __init__(self, tmp_path, protocol="hopper", rate=1000, sim_args=None):
+        self.log = tmp_path / "candump.log"
+        self.dump = subprocess.Popen(["candump", "-L", "vcan0"], stdout=open(self.log, "w"),
+                                     stderr=subprocess.PIPE)
+        self.sims = {}
+        for node in (1, 2):
+            extra = (sim_args or {}).get(node, [])
+            self.sims[node] = _spawn(CLI + ["sim-driver", "--protocol", protocol, "--node",
+                                            str(node), *BUS, "--rate", str(rate), "--once",
+                                            "--timeout", "60", "--watchdog-periods", "50",
+                                            *extra])
+        time.sleep(1.0)  # imports and first heartbeats
+
+    def finish(self):
+        results = {}
+        for node, proc in self.sims.items():
+            try:
+                out, err = proc.communicate(timeout=20)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                out, err = proc.communicate()
+            lines = [ln for ln in out.splitlines() if ln.startswith("{")]
+            results[node] = json.loads(lines[-1]) if lines else {"stderr": err}
+        time.sleep(0.2)
+        self.dump.send_signal(signal.SIGINT)
+        self.dump.wait(timeout=5)
+        return results
+
+    def wait_streaming(self, timeout=30.0):
+        """Until the first setpoint is on the bus (process start-up is slow in the rig)."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if " 101#" in self.log.read_text():
+                return
+            time.sleep(0.05)
+        raise AssertionError("the stream did not start")
+
+    def frames(self):
+        out = []
+        for line in self.log.read_text().splitlines():
+            parts = line.split()
+            if len(parts) < 3 or "#" not in parts[2]:
+                continue
+            cid, data = parts[2].split("#")
+            out.append((float(parts[0].strip("()")), int(cid, 16), bytes.fromhex(data)))
+        return out
+
+
+@pytest.fixture(scope="module")
+def build(tmp_path_factory):
+    out = tmp_path_factory.mktemp("build")
+    assert main(["compile", GOLDEN_PLAN, "--profile", PAPER_PROFILE, "-o", str(out)]) == 0
+    return out
+
+
+def _stream(build, *extra, profile=PAPER_PROFILE):
+    # The rig shares one virtual CPU with candump, two drivers and the test: a tick can be
+    # tens of ms late when a process starts (ip, cansend), so the late-tick bound is relaxed
+    # here; tests/test_canbus.py checks the bound itself.
+    return _spawn(CLI + ["stream", str(build), "--profile", profile, *BUS, "--late-abort", "250",
+                         *extra])
+
+
+def _last_setpoints(frames):
+    last = {}
+    for _t, cid, data in frames:
+        if cid in (0x101, 0x102):
+            last[cid] = data
+    return last
+
+
+def test_paper_profile_end_to_end_decoded_with_cantools(build, tmp_path):
+    dbc = tmp_path / "hopper.dbc"
+    assert main(["dbc", "--profile", PAPER_PROFILE, "--build", str(build), "-o", str(dbc)]) == 0
+    db = cantools.database.load_file(str(dbc))
+    bench = Bench(tmp_path)
+    s = _stream(build)
+    out, err = s.communicate(timeout=60)
+    assert s.returncode == 0, err
+    results = bench.finish()
+    man = read_manifest(build)
+    frames = bench.frames()
+    for node, axis in ((1, "psi"), (2, "l")):
+        msg = db.get_message_by_name(f"setpoint_{axis}")
+        table = man.axes[axis].table
+        decoded = [db.decode_message(cid, data) for _t, cid, data in frames
+                   if cid == msg.frame_id]
+        assert len(decoded) == man.ticks + 1
+        values = [round(d["velocity"] / man.axes[axis].lsb) for d in decoded]
+        assert values == table.tolist()  # every setpoint is the compiled entry
+        assert values[0] == 0 and values[-1] == 0
+        assert [d["tick"] for d in decoded] == list(range(man.ticks + 1))
+        assert results[node]["state"] == "done", results[node]
+        assert results[node]["position"] == int(table.sum())  # exact
+        assert results[node]["rejected"] == 0
+    assert "period error" in out and "late ticks" in out
+
+
+def test_interface_down_aborts_within_100ms(build, tmp_path):
+    bench = Bench(tmp_path)
+    s = _stream(build)
+    bench.wait_streaming()
+    time.sleep(0.5)
+    t0 = time.monotonic()
+    subprocess.run(["ip", "link", "set", "vcan0", "down"], check=True)
+    try:
+        s.wait(timeout=5)
+        elapsed = time.monotonic() - t0
+    finally:
+        subprocess.run(["ip", "link", "set", "vcan0", "up"], check=True)
+    _, err = s.communicate()
+    bench.finish()
+    assert s.returncode == 5, err
+    assert err.count("\n") == 1 and "bus error" in err
+    assert elapsed < 0.100, f"exited {elapsed * 1e3:.0f} ms after the link went down"
+
+
+@pytest.mark.parametrize("how", ["fault", "killed"])
+def test_driver_fault_or_death_ends_with_zero_setpoints(build, tmp_path, how):
+    sim_args = {1: ["--fault-after-ticks", "800"]} if how == "fault" else None
+    bench = Bench(tmp_path, sim_args=sim_args)
+    s = _stream(build)
+    if how == "killed":
+        bench.wait_streaming()
+        time.sleep(0.5)
+        bench.sims[2].kill()
+    _, err = s.communicate(timeout=30)
+    results = bench.finish()
+    assert s.returncode == 5, err
+    assert ("driver fault on psi" if how == "fault" else "lost heartbeat of l") in err
+    last = _last_setpoints(bench.frames())
+    for data in last.values():
+        sp = p.decode_setpoint(type("M", (), {"data": data})())
+        assert sp.value == 0 and sp.flags & p.FLAG_ABORT
+    if how == "fault":
+        assert results[1]["fault"] == "injected"
+
+
+def test_sigint_sends_zero_setpoints_and_exits_130(build, tmp_path):
+    bench = Bench(tmp_path)
+    s = _stream(build)
+    bench.wait_streaming()
+    time.sleep(0.5)
+    s.send_signal(signal.SIGINT)
+    _, err = s.communicate(timeout=10)
+    results = bench.finish()
+    assert s.returncode == 130, err
+    assert "SIGINT" in err and err.count("\n") == 1
+    last = _last_setpoints(bench.frames())
+    assert len(last) == 2
+    for data in last.values():
+        sp = p.decode_setpoint(type("M", (), {"data": data})())
+        assert sp.value == 0 and sp.flags & p.FLAG_ABORT
+    assert all(r["state"] == "aborted" for r in results.values()), results
+    assert all(r["rejected"] == 0 for r in results.values()), results
+
+
+def _cansend(msg):
+    frame = f"{msg.arbitration_id:03X}#{bytes(msg.data).hex().upper()}"
+    subprocess.run(["cansend", "vcan0", frame], check=True)
+
+
+@pytest.mark.parametrize("bad", ["crc", "repeated_tick"])
+def test_simulator_rejects_frames_sent_with_cansend(tmp_path, bad):
+    log = tmp_path / "dump.log"
+    dump = subprocess.Popen(["candump", "-L", "vcan0"], stdout=open(log, "w"))
+    sim = _spawn(CLI + ["sim-driver", "--node", "9", *BUS, "--once", "--timeout", "30",
+                        "--watchdog-periods", "100000"])
+    end = time.monotonic() + 20
+    while " 709#" not in log.read_text() and time.monotonic() < end:
+        time.sleep(0.05)  # until the driver is up (its first heartbeat)
+    _cansend(p.encode_command(9, p.CMD_ARM))
+    time.sleep(0.1)
+    _cansend(p.encode_setpoint(9, 100, 0, 0, p.FLAG_FIRST))
+    time.sleep(0.1)
+    if bad == "crc":
+        m = p.encode_setpoint(9, 100, 1, 1)
+        data = bytearray(m.data)
+        data[7] ^= 0x5A
+        subprocess.run(["cansend", "vcan0", f"109#{bytes(data).hex().upper()}"], check=True)
+    else:
+        _cansend(p.encode_setpoint(9, 100, 0, 1))  # tick 0 again
+    out, _ = sim.communicate(timeout=20)
+    time.sleep(0.2)
+    dump.send_signal(signal.SIGINT)
+    dump.wait(timeout=5)
+    state = json.loads(out.strip().splitlines()[-1])
+    assert state["state"] == "fault" and state["rejected"] == 1 and state["accepted"] == 1
+    assert state["fault"] == ("crc" if bad == "crc" else "sequence")
+    # and the fault is on the bus, in the driver's heartbeat
+    hb = [ln for ln in log.read_text().splitlines() if " 709#" in ln]
+    assert any(bytes.fromhex(ln.split("#")[1])[0] == p.STATE["fault"] for ln in hb)
+
+
+def test_odrive_end_to_end(build, tmp_path):
+    prof = tmp_path / "odrive.yaml"
+    prof.write_text(open(PAPER_PROFILE).read().replace("protocol: hopper", "protocol: odrive"))
+    bench = Bench(tmp_path, protocol="odrive")
+    s = _stream(build, profile=str(prof))
+    out, err = s.communicate(timeout=60)
+    assert s.returncode == 0, err
+    results = bench.finish()
+    man = read_manifest(build)
+    frames = bench.frames()
+    gear, lead = 10.0, 0.01
+    for node, axis in ((1, "psi"), (2, "l")):
+        cid = p.odrive_id(node, p.ODRIVE_SET_INPUT_VEL)
+        vel = np.array([np.frombuffer(d[:4], "<f4")[0] for _t, c, d in frames if c == cid],
+                       dtype=float)
+        table = man.axes[axis].table
+        assert len(vel) == man.ticks + 1
+        back = np.array([p.joint_from_motor(axis, v, gear, lead) for v in vel])
+        lsb_values = back / man.axes[axis].lsb
+        # float32 keeps 24 bits: the conversion back agrees with the table to that precision
+        assert np.all(np.abs(lsb_values - table) <= np.abs(table) * 2**-23 + 1e-9)
+        assert vel[0] == 0.0 and vel[-1] == 0.0
+        scale = p.motor_rev_per_s(axis, man.axes[axis].lsb, gear, lead) / man.rate_hz
+        assert results[node]["position_rev"] == pytest.approx(float(table.sum()) * scale,
+                                                              rel=1e-6)
+        assert results[node]["accepted"] == man.ticks + 1
+    state_cmds = [d for _t, c, d in frames if c == p.odrive_id(1, p.ODRIVE_SET_AXIS_STATE)]
+    assert state_cmds[0] == (8).to_bytes(4, "little")  # closed loop before streaming
+
+
+def test_can_utils_are_real_peers(tmp_path):
+    """A frame from the streamer's protocol sent with cansend is seen by candump."""
+    log = tmp_path / "d.log"
+    dump = subprocess.Popen(["candump", "-L", "-n", "1", "vcan0"], stdout=open(log, "w"))
+    time.sleep(0.3)
+    _cansend(p.encode_setpoint(1, -5, 3, 2))
+    dump.wait(timeout=5)
+    line = log.read_text().split()
+    assert line[1] == "vcan0" and line[2].startswith("101#")
+    assert os.path.exists(os.path.join(PROFILES, "paper_example.yaml"))

@@ -17,7 +17,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from hopper_fw.errors import InputError
 
@@ -178,6 +177,8 @@ def simulate(
     ``control(t)`` returns u = (psi_dot rad/s, l_dot m/s), shape (2,).
     Returns the ``solve_ivp`` result; ``y[:, -1]`` is q(duration), shape (3,).
     """
+
+    from scipy.integrate import solve_ivp  # here: the streamer reads profiles without scipy
 
     def rhs(t, q):
         u = control(t)

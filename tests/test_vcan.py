@@ -138,17 +138,21 @@ def test_interface_down_aborts_within_100ms(build, tmp_path):
     s = _stream(build)
     bench.wait_streaming()
     time.sleep(0.5)
-    t0 = time.monotonic()
-    subprocess.run(["ip", "link", "set", "vcan0", "down"], check=True)
+    flags = "/sys/class/net/vcan0/flags"
+    ip = subprocess.Popen(["ip", "link", "set", "vcan0", "down"])
     try:
+        while int(open(flags).read(), 16) & 0x1:  # IFF_UP: the moment the kernel takes it down
+            time.sleep(0.0002)
+        t_down = time.monotonic()
         s.wait(timeout=5)
-        elapsed = time.monotonic() - t0
+        elapsed = time.monotonic() - t_down
     finally:
+        ip.wait()
         subprocess.run(["ip", "link", "set", "vcan0", "up"], check=True)
     _, err = s.communicate()
     bench.finish()
     assert s.returncode == 5, err
-    assert err.count("\n") == 1 and "bus error" in err
+    assert err.count("\n") == 1 and "bus error" in err and "Network is down" in err
     assert elapsed < 0.100, f"exited {elapsed * 1e3:.0f} ms after the link went down"
 
 

@@ -16,7 +16,6 @@ import warnings
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import minimize
 
 from hopper_fw.model import Maneuver
 from hopper_fw.planner.basis import ZeroEndBasis
@@ -136,6 +135,8 @@ class Refiner:
 
     def solve_from(self, z0: np.ndarray, tau: np.ndarray, shrink: dict[str, float] | None = None,
                    ) -> tuple[np.ndarray, int, int, str]:
+        from scipy.optimize import minimize
+
         cons = [self._equality()]
         ineq = self._inequality(tau, shrink or {})
         if ineq is not None:

@@ -305,9 +305,14 @@ def test_a_late_tick_aborts(short_build, monkeypatch):
     calls = {"n": 0}
     real_sleep = time.sleep
 
+    main_thread = threading.main_thread()
+
     def slow_sleep(t):
-        calls["n"] += 1
-        real_sleep(t + (0.05 if calls["n"] == 300 else 0.0))
+        if threading.current_thread() is main_thread:  # the streamer, not the drivers
+            calls["n"] += 1
+            if calls["n"] == 300:
+                t += 0.05
+        real_sleep(t)
 
     monkeypatch.setattr(streamer_mod.time, "sleep", slow_sleep)
     with pytest.raises(StreamError, match="ms late"):

@@ -72,22 +72,16 @@ class DriverLink(ABC):
 class HopperLink(DriverLink):
     """The hopper protocol: setpoints in table LSB with tick, alive counter, flags, CRC-8."""
 
-    def __init__(self, config: BusConfig, manifest: Manifest) -> None:
-        super().__init__(config, manifest)
-        self._alive = dict.fromkeys(AXIS_ORDER, 0)
-
-    def _next_alive(self, axis: str) -> int:
-        a = self._alive[axis]
-        self._alive[axis] = (a + 1) & 0x0F
-        return a
+    # The alive counter of an axis' setpoints is its tick mod 16: frame k carries k & 0xF,
+    # so every frame can be built before the run, and the abort frame that follows tick k
+    # carries (k + 1) & 0xF like any next frame.
 
     def setpoint(self, axis: str, tick: int, value: int, last: bool) -> can.Message:
         flags = (p.FLAG_FIRST if tick == 0 else 0) | (p.FLAG_LAST if last else 0)
-        return p.encode_setpoint(self.nodes[axis], value, tick, self._next_alive(axis), flags)
+        return p.encode_setpoint(self.nodes[axis], value, tick, tick & 0x0F, flags)
 
     def abort(self, axis: str, tick: int) -> list[can.Message]:
-        return [p.encode_setpoint(self.nodes[axis], 0, tick, self._next_alive(axis),
-                                  p.FLAG_ABORT)]
+        return [p.encode_setpoint(self.nodes[axis], 0, tick, tick & 0x0F, p.FLAG_ABORT)]
 
     def arm(self) -> list[can.Message]:
         return [p.encode_command(self.nodes[a], p.CMD_ARM) for a in AXIS_ORDER]

@@ -136,6 +136,54 @@ def preflight(manifest: Manifest, config: BusConfig, options: StreamOptions) -> 
     return load
 
 
+def _buffer_full(exc: Exception) -> bool:
+    code = getattr(exc, "error_code", None) or getattr(exc, "errno", None)
+    return code in (errno.ENOBUFS, errno.EAGAIN) or "Transmit buffer full" in str(exc)
+
+
+class _Sender:
+    """Sends frames through ``bus.send`` (any python-can bus)."""
+
+    def __init__(self, bus) -> None:
+        self.bus = bus
+
+    def prepare(self, msg: can.Message):
+        return msg
+
+    def send(self, prepared) -> None:
+        self.bus.send(prepared)
+
+
+class _SocketcanSender(_Sender):
+    """python-can's socketcan bus, fast path: the frame's bytes are built before the run
+    and each send is one send() on the bus' own socket (python-can's send adds a select()
+    and a clock read per frame, which cost a tick's margin on a slow CPU)."""
+
+    def __init__(self, bus) -> None:
+        from can.interfaces.socketcan.socketcan import build_can_frame
+
+        super().__init__(bus)
+        self._build = build_can_frame
+        self._sock = bus.socket
+
+    def prepare(self, msg: can.Message):
+        return self._build(msg)
+
+    def send(self, prepared) -> None:
+        if self._sock.send(prepared) != len(prepared):
+            raise OSError(errno.ENOBUFS, "short write")
+
+
+def _sender_for(bus):
+    try:
+        from can.interfaces.socketcan.socketcan import SocketcanBus
+    except ImportError:  # pragma: no cover - python-can without socketcan
+        SocketcanBus = ()  # noqa: N806
+    if isinstance(bus, SocketcanBus) and getattr(bus, "socket", None) is not None:
+        return _SocketcanSender(bus)
+    return _Sender(bus)
+
+
 class Streamer:
     """Streams ``manifest``'s tables over ``bus`` (None: dry run, the log only)."""
 
@@ -153,6 +201,7 @@ class Streamer:
         self.frames_sent = 0
         self.retries = 0
         self.next_tick = 0
+        self._sender = _sender_for(bus) if bus is not None else None
         channel = getattr(bus, "channel", None) if bus is not None else "dryrun"
         self._channel = channel if isinstance(channel, str) and " " not in channel else "can0"
 
@@ -172,28 +221,29 @@ class Streamer:
             self._logger.on_message_received(msg)
 
     # --- sending ------------------------------------------------------------
-    def _send(self, msg: can.Message, until: float) -> None:
+    def _send(self, msg: can.Message, until: float, prepared=None) -> None:
         """Sends, retrying a full transmit buffer until ``until`` (monotonic)."""
+        msg.is_rx = False
         if self.bus is None:
-            msg.is_rx = False
             self.frames_sent += 1
             self._log(msg)
             return
+        if prepared is None:
+            prepared = self._sender.prepare(msg)
         while True:
             try:
-                msg.timestamp = time.time()
-                msg.is_rx = False
-                self.bus.send(msg)
+                self._sender.send(prepared)
                 self.frames_sent += 1
-                self._log(msg)
+                if self._logger is not None:
+                    msg.timestamp = time.time()
+                    self._log(msg)
                 return
-            except (can.CanOperationError, OSError) as exc:
-                code = getattr(exc, "error_code", None) or getattr(exc, "errno", None)
-                if code == errno.ENOBUFS and time.monotonic() < until:
+            except (can.CanError, OSError) as exc:
+                if _buffer_full(exc) and time.monotonic() < until:
                     self.retries += 1
                     time.sleep(0.00005)
                     continue
-                if code == errno.ENOBUFS:
+                if _buffer_full(exc):
                     raise _AbortError("transmit buffer full for a whole tick") from None
                 raise _AbortError(f"bus error: {exc}") from None
 
@@ -267,6 +317,8 @@ class Streamer:
                     for m in self.link.arm():
                         self._send(m, time.monotonic() + 0.01)
                     self._wait_for(watch, "armed", "armed heartbeat")
+                frames = self._prepare_frames(tables, n)
+                drain_every = max(1, man.rate_hz // 200)  # heartbeats are read every ~5 ms
                 t0 = time.monotonic() + opts.lead
                 for k in range(n + 1):
                     self.next_tick = k
@@ -275,28 +327,31 @@ class Streamer:
                         now = time.monotonic()
                         if deadline > now:
                             time.sleep(deadline - now)
-                        now = time.monotonic()
+                            now = time.monotonic()
                         lateness = now - deadline
-                        self._check(watch, now, running=True)
                         if lateness > opts.late_abort:
                             raise _AbortError(f"tick {k} started {lateness * 1e3:.1f} ms late "
-                                         f"(bound {opts.late_abort * 1e3:g} ms)")
+                                              f"(bound {opts.late_abort * 1e3:g} ms)")
                         if lateness > opts.late_threshold:
                             late += 1
-                        worst = max(worst, lateness)
-                    elif self._stop is not None:
-                        raise _AbortError(*self._stop)
-                    until = max(deadline, time.monotonic()) + dt
-                    first = None
-                    for a in AXIS_ORDER:
-                        msg = self.link.setpoint(a, k, tables[a][k], k == n)
-                        if self.bus is None:
+                        if lateness > worst:
+                            worst = lateness
+                        send_times.append(now)
+                        until = max(deadline, now) + dt
+                        for msg, prepared in frames[k]:
+                            self._send(msg, until, prepared)
+                        if k % drain_every == 0:
+                            watch.drain(self.bus)  # after the frames: never delays a tick
+                            self._check(watch, now, running=True)
+                        elif self._stop is not None:
+                            raise _AbortError(*self._stop)
+                    else:
+                        if self._stop is not None:
+                            raise _AbortError(*self._stop)
+                        send_times.append(deadline)
+                        for msg, _ in frames[k]:
                             msg.timestamp = 1e9 + deadline - t0  # dry run: nominal times
-                        self._send(msg, until)
-                        first = first if first is not None else time.monotonic()
-                    send_times.append(first)
-                    if watch is not None:
-                        watch.drain(self.bus)  # after the frames: heartbeats never delay a tick
+                            self._send(msg, deadline + dt)
                 self.next_tick = n + 1
                 for m in self.link.finish():
                     self._send(m, time.monotonic() + 0.01)
@@ -318,6 +373,17 @@ class Streamer:
             duration=float(send_times[-1] - send_times[0]) if send_times else 0.0,
             expected_duration=n * dt, send_retries=self.retries, positions=positions,
         )
+
+    def _prepare_frames(self, tables: dict, n: int) -> list:
+        """Every setpoint frame of the run, built before tick 0: [(message, wire form)] per tick."""
+        frames = []
+        for k in range(n + 1):
+            row = []
+            for a in AXIS_ORDER:
+                msg = self.link.setpoint(a, k, tables[a][k], k == n)
+                row.append((msg, self._sender.prepare(msg) if self._sender else None))
+            frames.append(row)
+        return frames
 
     def _final_positions(self, watch: _Watch | None) -> dict:
         """Waits briefly for the drivers' final position reports."""

@@ -1,0 +1,155 @@
+#!/usr/bin/env python3
+"""Streaming benchmark on real SocketCAN: every figure from this one run.
+
+    .venv/bin/python tools/bench_stream.py [--quick]
+
+Runs itself inside tools/vcan-run when this machine has no vcan0.  For the
+paper profile (5 s, both axes) at 1, 2 and 5 kHz: the streamer (`hopper-fw
+stream`, absolute deadlines) against two simulated drivers, with `candump`
+recording the psi setpoints with the kernel's receive time; and, in the
+same run, a plain `time.sleep(period)` loop sending the same frames.
+Reports frames lost, total duration error and period error p50/p99/max.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
+
+CLI = [sys.executable, "-m", "hopper_fw.cli"]
+BUS = ["-i", "socketcan", "-c", "vcan0"]
+
+
+def _compile(rate: int, out: Path) -> Path:
+    prof = out / f"paper_{rate}.yaml"
+    text = (ROOT / "profiles/paper_example.yaml").read_text()
+    prof.write_text(text.replace("rate_hz: 1000", f"rate_hz: {rate}"))
+    build = out / f"build_{rate}"
+    subprocess.run(CLI + ["compile", str(ROOT / "tests/golden/paper_example.plan.json"),
+                          "--profile", str(prof), "-o", str(build)],
+                   check=True, stdout=subprocess.DEVNULL)
+    return prof, build
+
+
+def _candump(log: Path):
+    return subprocess.Popen(["candump", "-L", "vcan0,101:7FF"], stdout=open(log, "w"))
+
+
+def _stamps(log: Path) -> np.ndarray:
+    out = []
+    for line in log.read_text().splitlines():
+        if " 101#" in line:
+            out.append(float(line.split()[0].strip("()")))
+    return np.array(out)
+
+
+def _figures(stamps: np.ndarray, ticks: int, rate: int) -> dict:
+    dt = 1.0 / rate
+    err = np.abs(np.diff(stamps) - dt) if len(stamps) > 1 else np.zeros(1)
+    return {
+        "lost": ticks + 1 - len(stamps),
+        "duration_error": (stamps[-1] - stamps[0]) - ticks * dt if len(stamps) else float("nan"),
+        "p50": float(np.percentile(err, 50)), "p99": float(np.percentile(err, 99)),
+        "max": float(err.max()),
+    }
+
+
+def run_streamer(rate: int, tmp: Path) -> dict:
+    prof, build = _compile(rate, tmp)
+    log = tmp / f"stream_{rate}.log"
+    sims = [subprocess.Popen(CLI + ["sim-driver", "--node", str(n), *BUS, "--rate", str(rate),
+                                    "--once", "--timeout", "60", "--watchdog-periods", "1000"],
+                             stdout=subprocess.DEVNULL) for n in (1, 2)]
+    time.sleep(1.0)
+    dump = _candump(log)
+    time.sleep(0.3)
+    res = subprocess.run(CLI + ["stream", str(build), "--profile", str(prof), *BUS,
+                                "--late-abort", "500", "--max-bus-load", "200"],
+                         capture_output=True, text=True)
+    for s in sims:
+        s.wait(timeout=30)
+    time.sleep(0.2)
+    dump.send_signal(signal.SIGINT)
+    dump.wait()
+    ticks = int(5.0 * rate)
+    fig = _figures(_stamps(log), ticks, rate)
+    fig["exit"] = res.returncode
+    fig["note"] = "" if res.returncode == 0 else res.stderr.strip()
+    fig["load"] = [ln for ln in res.stdout.splitlines() if "bus load" in ln]
+    return fig
+
+
+def run_plain_sleep(rate: int, tmp: Path) -> dict:
+    """The naive loop: send, then time.sleep(period); no deadlines."""
+    import can
+
+    from hopper_fw.canbus import protocol as p
+
+    log = tmp / f"plain_{rate}.log"
+    dump = _candump(log)
+    time.sleep(0.3)
+    bus = can.Bus(interface="socketcan", channel="vcan0")
+    ticks = int(5.0 * rate)
+    period = 1.0 / rate
+    for k in range(ticks + 1):
+        bus.send(p.encode_setpoint(1, 0, k, k))
+        bus.send(p.encode_setpoint(2, 0, k, k))
+        time.sleep(period)
+    bus.shutdown()
+    time.sleep(0.2)
+    dump.send_signal(signal.SIGINT)
+    dump.wait()
+    return _figures(_stamps(log), ticks, rate)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="1 kHz only")
+    args = ap.parse_args()
+    if not os.path.exists("/sys/class/net/vcan0"):
+        os.execv(str(ROOT / "tools/vcan-run"), [str(ROOT / "tools/vcan-run"), sys.executable,
+                                                *sys.argv])
+    rates = [1000] if args.quick else [1000, 2000, 5000]
+    print("hopper-fw streaming benchmark on vcan0 (candump kernel timestamps, one run)")
+    print(f"{'what':<34}{'lost':>6}{'duration err':>15}{'p50':>9}{'p99':>9}{'max':>9}")
+
+    def row(label, f):
+        print(f"{label:<34}{f['lost']:>6}{f['duration_error'] * 1e3:>12.3f} ms"
+              f"{f['p50'] * 1e6:>7.0f}us{f['p99'] * 1e6:>7.0f}us{f['max'] * 1e6:>7.0f}us")
+
+    with tempfile.TemporaryDirectory(prefix="hopper-bench-") as d:
+        tmp = Path(d)
+        results = {}
+        for rate in rates:
+            results[rate] = (run_streamer(rate, tmp), run_plain_sleep(rate, tmp))
+            s, b = results[rate]
+            row(f"streamer, 2 axes at {rate} Hz", s)
+            row(f"plain time.sleep loop, {rate} Hz", b)
+            if s["exit"]:
+                print(f"   streamer exit {s['exit']}: {s['note']}")
+        s, b = results[1000]
+        ok = s["lost"] == 0 and abs(s["duration_error"]) <= 1e-3 and s["p99"] <= 100e-6
+        print(f"targets at 1 kHz (0 lost, |duration error| <= 1 ms, p99 <= 100 us): "
+              f"{'met' if ok else 'NOT met'}")
+        print(f"ratio plain-loop / streamer: duration error "
+              f"{abs(b['duration_error']) / max(abs(s['duration_error']), 1e-9):.0f}x, "
+              f"p99 {b['p99'] / max(s['p99'], 1e-9):.2f}x")
+        if 5000 in results:
+            print("(5 kHz x 2 axes is 135 % of a 1 Mbit/s bus at worst-case stuffing: the "
+                  "pre-flight refuses it by default; run here with --max-bus-load 200 on vcan)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -417,6 +417,14 @@ def main(argv: list[str] | None = None) -> int:
         return args.func(args)
     except HopperError as exc:
         print(f"hopper-fw {args.command}: error: {exc}", file=sys.stderr)
+        if args.command == "stream":
+            # an aborted stream has sent its zero setpoints and closed the bus: exit now
+            # rather than after the interpreter's teardown (tens of ms on a small CPU)
+            import os
+
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(exc.exit_code)
         return exc.exit_code
     except KeyboardInterrupt:
         print(f"hopper-fw {args.command}: interrupted", file=sys.stderr)

@@ -153,6 +153,7 @@ def test_interface_down_aborts_within_100ms(build, tmp_path):
     bench.finish()
     assert s.returncode == 5, err
     assert err.count("\n") == 1 and "bus error" in err and "Network is down" in err
+    print(f"link down -> streamer exit: {elapsed * 1e3:.1f} ms")
     assert elapsed < 0.100, f"exited {elapsed * 1e3:.0f} ms after the link went down"
 
 

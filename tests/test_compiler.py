@@ -86,8 +86,23 @@ def test_quantisation_invariants(plan, headroom, ctype):
     # one-LSB moves can absorb only while peak / lsb stays below ~0.75 N^2 (see
     # test_too_coarse_a_rate_cannot_match_the_sum_and_says_so): keep to that regime.
     lsb = max(peak * headroom / top, peak / (0.3 * ticks * ticks))
-    a = quantize_axis("psi", tuple(coef), smooth, duration, ticks, AxisFormat(ctype, lsb),
-                      peak, None)
+    try:
+        a = quantize_axis("psi", tuple(coef), smooth, duration, ticks, AxisFormat(ctype, lsb),
+                          peak, None)
+    except CompileError as exc:
+        # allowed only where it is genuinely impossible: more one-LSB moves are needed to
+        # match the integral than there are entries whose remainder points that way
+        assert "cannot match the planned displacement" in str(exc)
+        k = np.arange(1, ticks)
+        x = horner(coef, k / ticks) / lsb
+        base = round_half_away(x)
+        integral = Fraction(duration) * sum(Fraction(float(c)) / (i + 1)
+                                            for i, c in enumerate(coef))
+        target = round_half_away(integral / (Fraction(lsb) * Fraction(duration) / ticks))
+        missing = int(target) - int(base.sum())
+        possible = int(np.count_nonzero((x - base) * np.sign(missing) > 0))
+        assert abs(missing) > possible - 2  # (the last two: float noise at the margin)
+        return
     assert a.table[0] == 0 and a.table[-1] == 0
     assert np.max(np.abs(a.table - a.exact)) < 1.0
     integral = Fraction(duration) * sum(Fraction(float(c)) / (i + 1) for i, c in enumerate(coef))

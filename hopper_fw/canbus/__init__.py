@@ -4,6 +4,8 @@ The submodules are imported on use, so that a driver simulator does not
 pay for numpy (the streamer's statistics) on a small bench CPU.
 """
 
+from hopper_fw._lazy import lazy_getattr
+
 __all__ = ["AxisBus", "BusConfig", "StreamOptions", "HopperDriver", "OdriveDriver",
            "SimulatedDriver", "make_driver", "Streamer", "StreamStats", "preflight"]
 
@@ -14,10 +16,4 @@ _WHERE = {
     "preflight": "streamer",
 }
 
-
-def __getattr__(name):
-    if name in _WHERE:
-        import importlib
-
-        return getattr(importlib.import_module(f"hopper_fw.canbus.{_WHERE[name]}"), name)
-    raise AttributeError(name)
+__getattr__ = lazy_getattr(__name__, _WHERE)

@@ -4,6 +4,8 @@ Names are imported on use: the streamer reads only :mod:`.manifest` and
 should not pay for the planner's scipy on a small bench computer.
 """
 
+from hopper_fw._lazy import lazy_getattr
+
 __all__ = ["Build", "compile_plan", "AxisFormat", "FirmwareConfig", "Manifest", "read_manifest",
            "VerifyReport", "verify_build"]
 
@@ -11,10 +13,4 @@ _WHERE = {"Build": "build", "compile_plan": "build", "AxisFormat": "config",
           "FirmwareConfig": "config", "Manifest": "manifest", "read_manifest": "manifest",
           "VerifyReport": "verify", "verify_build": "verify"}
 
-
-def __getattr__(name):
-    if name in _WHERE:
-        import importlib
-
-        return getattr(importlib.import_module(f"hopper_fw.compiler.{_WHERE[name]}"), name)
-    raise AttributeError(name)
+__getattr__ = lazy_getattr(__name__, _WHERE)

@@ -128,8 +128,8 @@ HELPERS = """\
 /* s = 2 tick / N - 1 in Q31, without division: ((2 tick - N) * round(2^62 / N)) >> 31. */
 {storage}int64_t {prefix}_s_q31_(uint32_t tick)
 {{
-    return {prefix}_rshift_round_(((int64_t)2 * (int64_t)tick - (int64_t){PREFIX}_TICKS)
-                                   * INT64_C({s_mul}), {s_shift}u);
+    return {prefix}_rshift_round_(
+        ((int64_t)2 * (int64_t)tick - (int64_t){PREFIX}_TICKS) * INT64_C({s_mul}), {s_shift}u);
 }}
 
 /* w = {w_text} in Q30, from tick (N - tick): exactly 0 at tick 0 and tick N. */
@@ -143,16 +143,12 @@ HELPERS = """\
 
 SMOOTH = "    w30 = {prefix}_rshift_round_(w30 * w30, {w_shift}u);\n"
 
-EVALUATOR = """\
-/*
- * {axis}: coefficient form u = w(tau) p(tau), p in Q{frac} LSB in ascending powers of
- * s = 2 tau - 1 (Horner; 64-bit integers only, no floating point, no run-time division).
- */
-static const int64_t {prefix}_{axis}_p_[{count}]{unused} = {{
-{coefs}
-}};
-
-{storage}int32_t {prefix}_{axis}_vel_at(uint32_t tick)
+EVAL_HELPER = """\
+/* u(tick) = w(tau) p(tau) in LSB: p (Q frac_bits, ascending powers of s = 2 tau - 1)
+ * by Horner with 64-bit integers only, no floating point, no run-time division.
+ * Exactly 0 at tick 0 and tick N (w is), and 0 after tick N. */
+{storage}int32_t {prefix}_vel_at_(const int64_t *p, unsigned last, unsigned frac_bits,
+        uint32_t tick)
 {{
     int64_t s;
     int64_t acc;
@@ -161,13 +157,25 @@ static const int64_t {prefix}_{axis}_p_[{count}]{unused} = {{
         return 0;
     }}
     s = {prefix}_s_q31_(tick);
-    acc = {prefix}_{axis}_p_[{last}u];
-    for (i = {last}u; i-- > 0u;) {{
-        acc = {prefix}_mul_q31_(acc, s) + {prefix}_{axis}_p_[i];
+    acc = p[last];
+    for (i = last; i-- > 0u;) {{
+        acc = {prefix}_mul_q31_(acc, s) + p[i];
     }}
-    /* acc (Q{frac}) * w (Q30) / 2^31 is Q{frac_m1}; round to LSB */
-    return (int32_t){prefix}_rshift_round_({prefix}_mul_q31_(acc, {prefix}_w_q30_(tick)),
-                                           {final_shift}u);
+    /* acc (Q frac_bits) * w (Q30) / 2^31 is Q(frac_bits - 1); round to LSB */
+    return (int32_t){prefix}_rshift_round_(
+        {prefix}_mul_q31_(acc, {prefix}_w_q30_(tick)), frac_bits - 1u);
+}}
+"""
+
+EVALUATOR = """\
+/* {axis}: coefficient form u = w(tau) p(tau), p in Q{frac} LSB. */
+static const int64_t {prefix}_{axis}_p_[{count}]{unused} = {{
+{coefs}
+}};
+
+{storage}int32_t {prefix}_{axis}_vel_at(uint32_t tick)
+{{
+    return {prefix}_vel_at_({prefix}_{axis}_p_, {last}u, {frac}u, tick);
 }}
 """
 
@@ -261,7 +269,6 @@ def _generate_evaluator(n: _Names, axis: AxisTable, header_only: bool) -> str:
         coefs=_rows(form.coefficients, "int64_t", per_line=3, wrap=lambda s: f"INT64_C({s})"),
         storage="static inline " if header_only else "",
         unused=f" {n.PREFIX}_UNUSED_" if header_only else "",
-        frac_m1=form.frac_bits - 1, final_shift=form.frac_bits - 1,
     )
 
 
@@ -269,6 +276,8 @@ def _generate_body(n: _Names, axes, meta: dict, header_only: bool) -> str:
     parts = [_generate_checks(n, axes)]
     parts += [_generate_table(n, a, meta, header_only) for a in axes]
     parts.append(_generate_helpers(n, axes, header_only))
+    parts.append(EVAL_HELPER.format(prefix=n.prefix, PREFIX=n.PREFIX,
+                                    storage="static inline " if header_only else "static "))
     parts += [_generate_evaluator(n, a, header_only) for a in axes]
     return "\n".join(parts)
 

@@ -3,6 +3,8 @@
 Names are imported on use (scipy is heavy and only the planning needs it).
 """
 
+from hopper_fw._lazy import lazy_getattr
+
 __all__ = [
     "Parametrization", "ZeroEndBasis", "PlannerConfig", "PlanResult", "plan", "plan_many",
     "PlanFile", "dumps_plan", "loads_plan", "read_plan", "PSOOptions", "RefineOptions",
@@ -17,13 +19,7 @@ _WHERE = {
     "Trajectory": "trajectory",
 }
 
-
-def __getattr__(name):
-    if name in _WHERE:
-        import importlib
-
-        return getattr(importlib.import_module(f"hopper_fw.planner.{_WHERE[name]}"), name)
-    raise AttributeError(name)
+__getattr__ = lazy_getattr(__name__, _WHERE)
 
 
 def plan_profile(profile, progress=None):

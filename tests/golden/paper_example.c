@@ -897,8 +897,8 @@ static int64_t paper_example_mul_q31_(int64_t a, int64_t b)
 /* s = 2 tick / N - 1 in Q31, without division: ((2 tick - N) * round(2^62 / N)) >> 31. */
 static int64_t paper_example_s_q31_(uint32_t tick)
 {
-    return paper_example_rshift_round_(((int64_t)2 * (int64_t)tick - (int64_t)PAPER_EXAMPLE_TICKS)
-                                   * INT64_C(922337203685478), 31u);
+    return paper_example_rshift_round_(
+        ((int64_t)2 * (int64_t)tick - (int64_t)PAPER_EXAMPLE_TICKS) * INT64_C(922337203685478), 31u);
 }
 
 /* w = tau (1 - tau) in Q30, from tick (N - tick): exactly 0 at tick 0 and tick N. */
@@ -909,10 +909,29 @@ static int64_t paper_example_w_q30_(uint32_t tick)
     return w30;
 }
 
-/*
- * psi: coefficient form u = w(tau) p(tau), p in Q40 LSB in ascending powers of
- * s = 2 tau - 1 (Horner; 64-bit integers only, no floating point, no run-time division).
- */
+/* u(tick) = w(tau) p(tau) in LSB: p (Q frac_bits, ascending powers of s = 2 tau - 1)
+ * by Horner with 64-bit integers only, no floating point, no run-time division.
+ * Exactly 0 at tick 0 and tick N (w is), and 0 after tick N. */
+static int32_t paper_example_vel_at_(const int64_t *p, unsigned last, unsigned frac_bits,
+        uint32_t tick)
+{
+    int64_t s;
+    int64_t acc;
+    unsigned i;
+    if (tick > PAPER_EXAMPLE_TICKS) {
+        return 0;
+    }
+    s = paper_example_s_q31_(tick);
+    acc = p[last];
+    for (i = last; i-- > 0u;) {
+        acc = paper_example_mul_q31_(acc, s) + p[i];
+    }
+    /* acc (Q frac_bits) * w (Q30) / 2^31 is Q(frac_bits - 1); round to LSB */
+    return (int32_t)paper_example_rshift_round_(
+        paper_example_mul_q31_(acc, paper_example_w_q30_(tick)), frac_bits - 1u);
+}
+
+/* psi: coefficient form u = w(tau) p(tau), p in Q40 LSB. */
 static const int64_t paper_example_psi_p_[4] = {
     INT64_C(-10508375069148632), INT64_C(-2818822375321211), INT64_C(728610560379102),
     INT64_C(-14350530361675820)
@@ -920,26 +939,10 @@ static const int64_t paper_example_psi_p_[4] = {
 
 int32_t paper_example_psi_vel_at(uint32_t tick)
 {
-    int64_t s;
-    int64_t acc;
-    unsigned i;
-    if (tick > PAPER_EXAMPLE_TICKS) {
-        return 0;
-    }
-    s = paper_example_s_q31_(tick);
-    acc = paper_example_psi_p_[3u];
-    for (i = 3u; i-- > 0u;) {
-        acc = paper_example_mul_q31_(acc, s) + paper_example_psi_p_[i];
-    }
-    /* acc (Q40) * w (Q30) / 2^31 is Q39; round to LSB */
-    return (int32_t)paper_example_rshift_round_(paper_example_mul_q31_(acc, paper_example_w_q30_(tick)),
-                                           39u);
+    return paper_example_vel_at_(paper_example_psi_p_, 3u, 40u, tick);
 }
 
-/*
- * l: coefficient form u = w(tau) p(tau), p in Q40 LSB in ascending powers of
- * s = 2 tau - 1 (Horner; 64-bit integers only, no floating point, no run-time division).
- */
+/* l: coefficient form u = w(tau) p(tau), p in Q40 LSB. */
 static const int64_t paper_example_l_p_[4] = {
     INT64_C(32667249629796091), INT64_C(-91532208438125774), INT64_C(1590496017425781),
     INT64_C(-431460906632471058)
@@ -947,18 +950,5 @@ static const int64_t paper_example_l_p_[4] = {
 
 int32_t paper_example_l_vel_at(uint32_t tick)
 {
-    int64_t s;
-    int64_t acc;
-    unsigned i;
-    if (tick > PAPER_EXAMPLE_TICKS) {
-        return 0;
-    }
-    s = paper_example_s_q31_(tick);
-    acc = paper_example_l_p_[3u];
-    for (i = 3u; i-- > 0u;) {
-        acc = paper_example_mul_q31_(acc, s) + paper_example_l_p_[i];
-    }
-    /* acc (Q40) * w (Q30) / 2^31 is Q39; round to LSB */
-    return (int32_t)paper_example_rshift_round_(paper_example_mul_q31_(acc, paper_example_w_q30_(tick)),
-                                           39u);
+    return paper_example_vel_at_(paper_example_l_p_, 3u, 40u, tick);
 }

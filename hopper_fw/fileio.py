@@ -35,3 +35,13 @@ def write_atomic(path: str | Path, data: str | bytes) -> None:
         if isinstance(exc, OSError):
             raise InputError(f"{path}: cannot write: {exc.strerror or exc}") from None
         raise
+
+
+def content_checksum(doc: dict) -> str:
+    """'sha256:<hex>' of the canonical JSON of ``doc`` without its own 'checksum' key."""
+    import hashlib
+    import json
+
+    body = {k: v for k, v in doc.items() if k != "checksum"}
+    canon = json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return "sha256:" + hashlib.sha256(canon.encode()).hexdigest()

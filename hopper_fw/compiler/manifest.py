@@ -7,7 +7,6 @@ CRC, the quantisation figures and the hashes of the generated sources.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import zlib
@@ -18,6 +17,7 @@ import numpy as np
 
 from hopper_fw.compiler.config import INT_TYPES
 from hopper_fw.errors import InputError
+from hopper_fw.fileio import content_checksum
 
 FORMAT = "hopper-build/1"
 AXES = ("psi", "l")
@@ -32,10 +32,7 @@ def table_crc32(tables: list[tuple[np.ndarray, str]]) -> int:
     return crc & 0xFFFFFFFF
 
 
-def _checksum(doc: dict) -> str:
-    body = {k: v for k, v in doc.items() if k != "checksum"}
-    canon = json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=False)
-    return "sha256:" + hashlib.sha256(canon.encode()).hexdigest()
+_checksum = content_checksum
 
 
 def dumps_manifest(doc: dict) -> str:

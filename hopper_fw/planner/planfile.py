@@ -9,7 +9,6 @@ reader reject a hand-edited or damaged file.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import platform
@@ -21,6 +20,7 @@ import scipy
 
 from hopper_fw import __version__
 from hopper_fw.errors import InputError, PlanFileError
+from hopper_fw.fileio import content_checksum
 from hopper_fw.model import Limits, Robot, State
 from hopper_fw.planner.planning import PlanResult
 from hopper_fw.planner.poly import horner
@@ -59,10 +59,7 @@ class PlanFile:
         return {"psi": self.psi_poly, "l": self.l_poly}[axis]
 
 
-def _checksum(doc: dict) -> str:
-    body = {k: v for k, v in doc.items() if k != "checksum"}
-    canon = json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=False)
-    return "sha256:" + hashlib.sha256(canon.encode()).hexdigest()
+_checksum = content_checksum
 
 
 def _history_summary(history: np.ndarray) -> dict:

@@ -12,7 +12,6 @@ while the bus still takes frames, then raises :class:`StreamError`.
 from __future__ import annotations
 
 import errno
-import threading
 import time
 from dataclasses import dataclass, field
 
@@ -50,7 +49,7 @@ class _AbortError(Exception):
         self.interrupted = interrupted
 
 
-class _Watch(can.Listener):
+class _Watch:
     """Collects heartbeats and position reports, drained from the bus between ticks.
 
     The streamer polls in its own thread rather than running python-can's
@@ -61,7 +60,6 @@ class _Watch(can.Listener):
     def __init__(self, link: DriverLink, log=None) -> None:
         self.link = link
         self.log = log
-        self.lock = threading.Lock()
         self.last: dict[str, float] = {}
         self.status: dict[str, tuple[str, str]] = {}
         self.positions: dict[str, float | int] = {}
@@ -71,20 +69,17 @@ class _Watch(can.Listener):
         if self.log is not None:
             self.log(msg)
         hb = self.link.heartbeat(msg)
-        now = time.monotonic()
-        with self.lock:
-            if hb is not None:
-                axis, kind, detail = hb
-                self.last[axis] = now
-                self.status[axis] = (kind, detail)
-                return
-            pos = self.link.position(msg)
-            if pos is not None:
-                self.positions[pos[0]] = pos[1]
+        if hb is not None:
+            axis, kind, detail = hb
+            self.last[axis] = time.monotonic()
+            self.status[axis] = (kind, detail)
+            return
+        pos = self.link.position(msg)
+        if pos is not None:
+            self.positions[pos[0]] = pos[1]
 
     def on_error(self, exc: Exception) -> None:
-        with self.lock:
-            self.errors.append(str(exc))
+        self.errors.append(str(exc))
 
     def drain(self, bus: can.BusABC, limit: int = 32) -> None:
         """Reads what the bus has already received, without waiting."""
@@ -197,7 +192,6 @@ class Streamer:
         self.log_path = log_path
         self._stop: tuple[str, bool] | None = None
         self._logger = None
-        self._log_lock = threading.Lock()
         self.frames_sent = 0
         self.retries = 0
         self.next_tick = 0
@@ -217,8 +211,7 @@ class Streamer:
             msg.timestamp = time.time()
         if not isinstance(msg.channel, str) or " " in msg.channel or not msg.channel:
             msg.channel = self._channel
-        with self._log_lock:
-            self._logger.on_message_received(msg)
+        self._logger.on_message_received(msg)
 
     # --- sending ------------------------------------------------------------
     def _send(self, msg: can.Message, until: float, prepared=None) -> None:
@@ -264,18 +257,17 @@ class Streamer:
             raise _AbortError(*self._stop)
         if watch is None:
             return
-        with watch.lock:
-            if watch.errors:
-                raise _AbortError(f"bus error: {watch.errors[0]}")
-            for axis in AXIS_ORDER:
-                kind, detail = watch.status.get(axis, ("", ""))
-                node = self.link.nodes[axis]
-                if kind == "fault":
-                    raise _AbortError(f"driver fault on {axis} (node {node}): {detail}")
-                last = watch.last.get(axis)
-                if running and last is not None and now - last > self.config.heartbeat_timeout:
-                    raise _AbortError(f"lost heartbeat of {axis} (node {node}): none for "
-                                 f"{now - last:.2f} s (timeout {self.config.heartbeat_timeout} s)")
+        if watch.errors:
+            raise _AbortError(f"bus error: {watch.errors[0]}")
+        for axis in AXIS_ORDER:
+            kind, detail = watch.status.get(axis, ("", ""))
+            node = self.link.nodes[axis]
+            if kind == "fault":
+                raise _AbortError(f"driver fault on {axis} (node {node}): {detail}")
+            last = watch.last.get(axis)
+            if running and last is not None and now - last > self.config.heartbeat_timeout:
+                raise _AbortError(f"lost heartbeat of {axis} (node {node}): none for "
+                                  f"{now - last:.2f} s (timeout {self.config.heartbeat_timeout} s)")
 
     def _wait_for(self, watch: _Watch, kind: str, what: str) -> None:
         deadline = time.monotonic() + self.options.arm_timeout
@@ -283,9 +275,8 @@ class Streamer:
             watch.drain(self.bus)
             now = time.monotonic()
             self._check(watch, now, running=False)
-            with watch.lock:
-                missing = [a for a in AXIS_ORDER if watch.status.get(a, ("",))[0] != kind
-                           and not (kind == "ready" and a in watch.status)]
+            missing = [a for a in AXIS_ORDER if watch.status.get(a, ("",))[0] != kind
+                       and not (kind == "ready" and a in watch.status)]
             if not missing:
                 return
             if now > deadline:
@@ -392,9 +383,7 @@ class Streamer:
         deadline = time.monotonic() + 0.5
         while time.monotonic() < deadline:
             watch.drain(self.bus)
-            with watch.lock:
-                if all(watch.status.get(a, ("",))[0] == "ready" for a in AXIS_ORDER):
-                    break
+            if all(watch.status.get(a, ("",))[0] == "ready" for a in AXIS_ORDER):
+                break
             time.sleep(0.005)
-        with watch.lock:
-            return dict(watch.positions)
+        return dict(watch.positions)

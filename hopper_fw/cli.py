@@ -230,6 +230,28 @@ def _open_bus(args, config):
         raise StreamError(f"cannot open the CAN bus ({where}): {cause}") from None
 
 
+def _microseconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not value >= 0:
+        raise argparse.ArgumentTypeError(f"expected microseconds >= 0, got {text!r}")
+    return value
+
+
+def _cpu_latency(text: str) -> int | None:
+    if text == "off":
+        return None
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected microseconds >= 0 or 'off', got {text!r}")
+    return value
+
+
 def _cmd_stream(args) -> int:
     import signal
 
@@ -240,7 +262,8 @@ def _cmd_stream(args) -> int:
     manifest = read_manifest(args.build)
     config = _bus_config(args, manifest)
     options = StreamOptions(late_abort=args.late_abort / 1e3,
-                            max_bus_load=args.max_bus_load / 100, estop=args.estop)
+                            max_bus_load=args.max_bus_load / 100, estop=args.estop,
+                            spin=args.spin / 1e6, cpu_latency_us=args.cpu_latency)
     load = preflight(manifest, config, options)
     if args.dry_run and not args.log:
         raise InputError("--dry-run needs --log FILE")
@@ -269,6 +292,10 @@ def _cmd_stream(args) -> int:
           f"(largest lateness {stats.max_lateness * 1e6:.0f} us)")
     print(f"  period error    p50 {stats.period_error_p50 * 1e6:.0f} us, p99 "
           f"{stats.period_error_p99 * 1e6:.0f} us, max {stats.period_error_max * 1e6:.0f} us")
+    if options.cpu_latency_us is not None:
+        print("  cpu latency     " + (f"held at {options.cpu_latency_us} us (PM QoS)"
+                                      if stats.cpu_latency_held else
+                                      "not held (no write access to /dev/cpu_dma_latency)"))
     if stats.positions:
         print("  driver position " + ", ".join(f"{a} {v}" for a, v in stats.positions.items()))
     if args.log:
@@ -383,6 +410,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="abort when a tick starts later than this (default 20 ms)")
     p.add_argument("--max-bus-load", type=float, default=70.0, metavar="PCT",
                    help="pre-flight limit of the worst-case bus load (default 70 %%)")
+    p.add_argument("--spin", type=_microseconds, default=100.0, metavar="US",
+                   help="sleep until US before each tick, then poll the clock (default 100 us, "
+                        "at most a quarter period; 0: sleep only)")
+    p.add_argument("--cpu-latency", type=_cpu_latency, default=0, metavar="US|off",
+                   help="hold the kernel's CPU wake-up latency (PM QoS, /dev/cpu_dma_latency) "
+                        "at US microseconds while streaming, when permitted (default 0)")
     p.set_defaults(func=_cmd_stream)
 
     p = sub.add_parser("sim-driver", help="simulate a motor driver on the bus")

@@ -16,7 +16,7 @@ from hopper_fw.canbus import protocol as p
 from hopper_fw.canbus.dbc import generate_dbc
 from hopper_fw.cli import main
 from hopper_fw.compiler.manifest import read_manifest
-from hopper_fw.errors import StreamError, StreamInterruptedError, VerifyError
+from hopper_fw.errors import InputError, StreamError, StreamInterruptedError, VerifyError
 
 from .test_compiler import GOLDEN_PLAN, PAPER_PROFILE
 
@@ -47,6 +47,7 @@ class Rig:
         self.stop = threading.Event()
         self.results = {}
         self.recorder = can.Bus(interface="virtual", channel=self.channel)
+        self.bus = can.Bus(interface="virtual", channel=self.channel)  # sees the first heartbeats
         self.frames = []
         self._rec = threading.Thread(target=self._record, daemon=True)
         self._rec.start()
@@ -59,7 +60,6 @@ class Rig:
             t = threading.Thread(target=self._run, args=(node, drv, bus), daemon=True)
             self.threads[node] = (t, threading.Event())
             t.start()
-        self.bus = can.Bus(interface="virtual", channel=self.channel)
 
     def _run(self, node, drv, bus):
         own = self.threads[node][1] if node in self.threads else None
@@ -302,21 +302,88 @@ def test_a_late_tick_aborts(short_build, monkeypatch):
     import hopper_fw.canbus.streamer as streamer_mod
 
     rig = Rig(short_build)
-    calls = {"n": 0}
-    real_sleep = time.sleep
 
-    main_thread = threading.main_thread()
+    class SlowSleeper(streamer_mod.DeadlineSleeper):
+        calls = 0
 
-    def slow_sleep(t):
-        if threading.current_thread() is main_thread:  # the streamer, not the drivers
-            calls["n"] += 1
-            if calls["n"] == 300:
-                t += 0.05
-        real_sleep(t)
+        def sleep_until(self, deadline):
+            SlowSleeper.calls += 1
+            super().sleep_until(deadline + (0.05 if SlowSleeper.calls == 300 else 0.0))
 
-    monkeypatch.setattr(streamer_mod.time, "sleep", slow_sleep)
+    monkeypatch.setattr(streamer_mod, "DeadlineSleeper", SlowSleeper)
     with pytest.raises(StreamError, match="ms late"):
         Streamer(rig.bus, short_build, BusConfig(), StreamOptions(late_abort=0.02)).run()
     monkeypatch.undo()
     rig.close()
     assert all(sp.value == 0 and sp.flags & p.FLAG_ABORT for sp in _last_setpoints(rig).values())
+
+
+def test_deadline_sleeper_never_wakes_early():
+    from hopper_fw.canbus.realtime import DeadlineSleeper
+
+    sleeper = DeadlineSleeper()
+    assert sleeper.absolute  # Linux: clock_nanosleep on CLOCK_MONOTONIC
+    start = time.monotonic()
+    for k in range(1, 40):
+        deadline = start + k * 0.0005
+        sleeper.sleep_until(deadline)
+        assert time.monotonic() >= deadline
+    before = time.monotonic()
+    sleeper.sleep_until(before - 1.0)  # a deadline in the past returns at once
+    assert time.monotonic() - before < 0.05
+
+
+def test_cpu_latency_request_holds_and_drops_the_pm_qos_target():
+    import os
+    import struct
+
+    from hopper_fw.canbus.realtime import CpuLatencyRequest
+
+    path = CpuLatencyRequest.PATH
+    if not os.access(path, os.W_OK):
+        req = CpuLatencyRequest(0)
+        assert req.acquire() is False and not req.took
+        return
+
+    def target():
+        with open(path, "rb") as f:
+            return struct.unpack("=i", f.read(4))[0]
+
+    before = target()
+    with CpuLatencyRequest(7) as req:
+        assert req.took
+        assert target() == min(7, before)
+    assert target() == before
+
+
+def test_stream_options_are_checked():
+    with pytest.raises(InputError, match="spin"):
+        StreamOptions(spin=-1e-6)
+    with pytest.raises(InputError, match="late_abort"):
+        StreamOptions(late_abort=0)
+    with pytest.raises(InputError, match="cpu_latency_us"):
+        StreamOptions(cpu_latency_us=-3)
+
+
+def test_spin_polls_only_the_last_part_of_each_period(short_build, monkeypatch):
+    import hopper_fw.canbus.streamer as streamer_mod
+
+    rig = Rig(short_build)
+    asked = []
+
+    class RecordingSleeper(streamer_mod.DeadlineSleeper):
+        def sleep_until(self, deadline):
+            asked.append(deadline)
+            super().sleep_until(deadline)
+
+    monkeypatch.setattr(streamer_mod, "DeadlineSleeper", RecordingSleeper)
+    dt = 1.0 / short_build.rate_hz
+    streamer = Streamer(rig.bus, short_build, BusConfig(), StreamOptions(spin=1.0))
+    assert streamer.spin_window == pytest.approx(dt / 4)  # capped at a quarter period
+    assert Streamer(rig.bus, short_build, BusConfig(),
+                    StreamOptions(spin=20e-6)).spin_window == pytest.approx(20e-6)
+    stats = streamer.run()
+    rig.close()
+    assert stats.ticks == short_build.ticks + 1 and len(asked) == stats.ticks
+    assert np.allclose(np.diff(asked), dt, atol=1e-9)  # one sleep per tick, on the grid
+    assert stats.period_error_p50 < dt / 4

@@ -274,3 +274,43 @@ def test_can_utils_are_real_peers(tmp_path):
     line = log.read_text().split()
     assert line[1] == "vcan0" and line[2].startswith("101#")
     assert os.path.exists(os.path.join(PROFILES, "paper_example.yaml"))
+
+
+def test_socketcan_port_reads_one_frame_per_call_and_gives_the_socket_back():
+    import socket
+
+    import can
+
+    from hopper_fw.canbus.port import SocketcanPort, open_port
+
+    rx = can.Bus(interface="socketcan", channel="vcan0")
+    tx = can.Bus(interface="socketcan", channel="vcan0")
+    rx.set_filters([{"can_id": 0x123, "can_mask": 0x7FF, "extended": False}])
+    rcvtimeo = rx.socket.getsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, 16)
+    try:
+        port = open_port(rx)  # wait=None: never blocks
+        assert isinstance(port, SocketcanPort)
+        assert port.recv(0) is None
+        tx.send(can.Message(arbitration_id=0x124, data=b"\x01", is_extended_id=False))
+        tx.send(can.Message(arbitration_id=0x123, data=bytes(range(8)), is_extended_id=False))
+        time.sleep(0.05)
+        got = port.recv(0)  # the kernel filter dropped 0x124
+        assert got.arbitration_id == 0x123 and bytes(got.data) == bytes(range(8))
+        assert got.channel == "vcan0" and got.timestamp > 1e9  # the kernel's receive stamp
+        assert port.recv(0) is None
+        port.close()
+        assert rx.socket.gettimeout() is None  # blocking again, as python-can left it
+
+        port = SocketcanPort(rx, wait=0.02)  # blocks up to 20 ms, whatever the timeout
+        start = time.monotonic()
+        assert port.recv(0) is None
+        assert 0.015 <= time.monotonic() - start < 1.0
+        frame = port.prepare(can.Message(arbitration_id=0x123, data=b"\x07",
+                                         is_extended_id=False))
+        open_port(tx).send(frame)
+        assert bytes(port.recv(0).data) == b"\x07"
+        port.close()
+        assert rx.socket.getsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, 16) == rcvtimeo
+    finally:
+        rx.shutdown()
+        tx.shutdown()

@@ -1,14 +1,17 @@
 #!/usr/bin/env python3
 """Streaming benchmark on real SocketCAN: every figure from this one run.
 
-    .venv/bin/python tools/bench_stream.py [--quick]
+    .venv/bin/python tools/bench_stream.py [--quick] [--repeat N]
 
 Runs itself inside tools/vcan-run when this machine has no vcan0.  For the
 paper profile (5 s, both axes) at 1, 2 and 5 kHz: the streamer (`hopper-fw
 stream`, absolute deadlines) against two simulated drivers, with `candump`
 recording the psi setpoints with the kernel's receive time; and, in the
 same run, a plain `time.sleep(period)` loop sending the same frames.
-Reports frames lost, total duration error and period error p50/p99/max.
+Reports frames lost, total duration error and period error p50/p99/max;
+with --repeat N, N streamer runs per rate and the spread of their p99 (on a
+shared machine one run's tail says as much about the neighbours as about
+the streamer).
 """
 
 from __future__ import annotations
@@ -116,6 +119,8 @@ def run_plain_sleep(rate: int, tmp: Path) -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="1 kHz only")
+    ap.add_argument("--repeat", type=int, default=1, metavar="N",
+                    help="stream N times at each rate (the plain loop runs once)")
     args = ap.parse_args()
     if not os.path.exists("/sys/class/net/vcan0"):
         os.execv(str(ROOT / "tools/vcan-run"), [str(ROOT / "tools/vcan-run"), sys.executable,
@@ -132,19 +137,33 @@ def main() -> int:
         tmp = Path(d)
         results = {}
         for rate in rates:
-            results[rate] = (run_streamer(rate, tmp), run_plain_sleep(rate, tmp))
-            s, b = results[rate]
-            row(f"streamer, 2 axes at {rate} Hz", s)
+            runs = []
+            for i in range(args.repeat):
+                runs.append(run_streamer(rate, tmp))
+                label = f"streamer, 2 axes at {rate} Hz" + (f" #{i + 1}" if args.repeat > 1 else "")
+                row(label, runs[-1])
+                if runs[-1]["exit"]:
+                    print(f"   streamer exit {runs[-1]['exit']}: {runs[-1]['note']}")
+            b = run_plain_sleep(rate, tmp)
             row(f"plain time.sleep loop, {rate} Hz", b)
-            if s["exit"]:
-                print(f"   streamer exit {s['exit']}: {s['note']}")
-        s, b = results[1000]
-        ok = s["lost"] == 0 and abs(s["duration_error"]) <= 1e-3 and s["p99"] <= 100e-6
-        print(f"targets at 1 kHz (0 lost, |duration error| <= 1 ms, p99 <= 100 us): "
-              f"{'met' if ok else 'NOT met'}")
-        print(f"ratio plain-loop / streamer: duration error "
-              f"{abs(b['duration_error']) / max(abs(s['duration_error']), 1e-9):.0f}x, "
-              f"p99 {b['p99'] / max(s['p99'], 1e-9):.2f}x")
+            if args.repeat > 1:
+                p99 = sorted(r["p99"] * 1e6 for r in runs)
+                print(f"   streamer p99 over {len(runs)} runs: median {np.median(p99):.0f} us, "
+                      f"range {p99[0]:.0f}-{p99[-1]:.0f} us")
+            results[rate] = (runs, b)
+        runs, b = results[1000]
+
+        def met(r):
+            return r["lost"] == 0 and abs(r["duration_error"]) <= 1e-3 and r["p99"] <= 100e-6
+
+        hits = sum(met(r) for r in runs)
+        print(f"targets at 1 kHz (0 lost, |duration error| <= 1 ms, p99 <= 100 us): met in "
+              f"{hits} of {len(runs)} run{'s' if len(runs) > 1 else ''}")
+        p99 = float(np.median([r["p99"] for r in runs]))
+        dur = float(np.median([abs(r["duration_error"]) for r in runs]))
+        print(f"ratio plain-loop / streamer{' (median run)' if len(runs) > 1 else ''}: "
+              f"duration error {abs(b['duration_error']) / max(dur, 1e-9):.0f}x, "
+              f"p99 {b['p99'] / max(p99, 1e-9):.2f}x")
         if 5000 in results:
             print("(5 kHz x 2 axes is 135 % of a 1 Mbit/s bus at worst-case stuffing: the "
                   "pre-flight refuses it by default; run here with --max-bus-load 200 on vcan)")

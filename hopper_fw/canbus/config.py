@@ -60,7 +60,11 @@ class StreamOptions:
     ``late_threshold``: lateness (s) from which a tick counts as late;
     ``max_bus_load``: the pre-flight refuses a heavier worst-case load (fraction);
     ``arm_timeout``: how long to wait for heartbeats and for the drivers to arm (s);
-    ``lead``: time from arming to tick 0 (s).
+    ``lead``: time from arming to tick 0 (s);
+    ``spin``: the streamer sleeps until this long (s) before each deadline and
+    polls the clock for the rest (capped at a quarter of the period; 0: sleep only);
+    ``cpu_latency_us``: CPU wake-up latency requested from the kernel's PM QoS
+    (/dev/cpu_dma_latency, needs root) for the run, None to leave it alone.
     """
 
     late_abort: float = 0.02
@@ -69,3 +73,14 @@ class StreamOptions:
     arm_timeout: float = 2.0
     lead: float = 0.02
     estop: bool = False
+    spin: float = 100e-6
+    cpu_latency_us: int | None = 0
+
+    def __post_init__(self) -> None:
+        for name in ("late_abort", "late_threshold", "max_bus_load", "arm_timeout", "lead"):
+            if not getattr(self, name) > 0:
+                raise InputError(f"{name}: must be > 0, got {getattr(self, name)}")
+        if not self.spin >= 0:
+            raise InputError(f"spin: must be >= 0, got {self.spin}")
+        if self.cpu_latency_us is not None and self.cpu_latency_us < 0:
+            raise InputError(f"cpu_latency_us: must be >= 0 or None, got {self.cpu_latency_us}")

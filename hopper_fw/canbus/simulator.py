@@ -19,6 +19,7 @@ from abc import ABC, abstractmethod
 import can
 
 from hopper_fw.canbus import protocol as p
+from hopper_fw.canbus.port import open_port
 
 MAX_REJECTIONS_KEPT = 20
 
@@ -50,11 +51,23 @@ class SimulatedDriver(ABC):
     def run(self, stop: threading.Event | None = None, once: bool = False,
             timeout: float | None = None) -> dict:
         """Serves the bus until ``stop`` is set, ``timeout`` passes or, with ``once``, the
-        stream has ended; returns :meth:`final_state`."""
-        start = time.monotonic()
+        stream has ended; returns :meth:`final_state`.
+
+        The driver's clock is the frames' receive timestamps (python-can's
+        ``Message.timestamp``, the kernel's CLOCK_REALTIME stamp on SocketCAN), read
+        from the system clock only when nothing arrives: a frame costs one receive
+        call, so on a shared CPU the simulator leaves the sender alone.
+        """
+        port = open_port(self.bus, wait=min(max(self.watchdog, 0.001), 0.02))
+        try:
+            return self._serve(port, stop, once, timeout)
+        finally:
+            port.close()
+
+    def _serve(self, port, stop, once, timeout) -> dict:
+        now = start = time.time()
         ended_at = None
         while True:
-            now = time.monotonic()
             if stop is not None and stop.is_set():
                 break
             if timeout is not None and now - start > timeout:
@@ -67,17 +80,21 @@ class SimulatedDriver(ABC):
                 self.send_heartbeat()
                 self._next_heartbeat = now + self.heartbeat_period
             self.housekeeping(now)
-            wait = max(0.0, min(self._next_heartbeat - now, 0.02))
             try:
-                msg = self.bus.recv(timeout=wait)
+                msg = port.recv(max(0.0, min(self._next_heartbeat - now, 0.02)))
             except (can.CanError, OSError) as exc:  # e.g. the interface went down
                 self.bus_errors += 1
                 if self.bus_errors == 1:
                     self.reject(f"bus error: {exc}")
                 time.sleep(0.01)
+                now = time.time()
                 continue
-            if msg is not None and not msg.is_error_frame and not msg.is_remote_frame:
-                self.handle(msg, time.monotonic())
+            if msg is None:
+                now = time.time()
+            else:
+                now = msg.timestamp or time.time()
+                if not msg.is_error_frame and not msg.is_remote_frame:
+                    self.handle(msg, now)
         return self.final_state()
 
     def _send(self, msg: can.Message) -> None:

@@ -1,8 +1,11 @@
 """Plays a compiled build to the motor drivers over any ``can.BusABC``.
 
 Ticks run on absolute deadlines of a monotonic clock (tick k at t0 + k dt),
-sleeping until each deadline: no drift over the run, and no busy-waiting
-that would starve the drivers on a shared CPU.  Whatever ends a run early
+so the run does not drift: the streamer sleeps (``clock_nanosleep`` to an
+absolute time) until ``spin`` before each deadline and polls the clock for
+the rest, which takes the kernel's wake-up jitter out of the tick at the
+cost of at most a quarter of each period; never a busy-wait that would
+starve the drivers on a shared CPU.  Whatever ends a run early
 (SIGINT/SIGTERM through :meth:`Streamer.request_stop`, a driver fault, a
 lost heartbeat, a bus error, a late tick), :meth:`Streamer.run` sends a
 zero setpoint to every axis (with the abort flag, and Estop when asked)
@@ -20,7 +23,9 @@ import numpy as np
 
 from hopper_fw.canbus.config import BusConfig, StreamOptions
 from hopper_fw.canbus.links import AXIS_ORDER, DriverLink, make_link
+from hopper_fw.canbus.port import BusPort, open_port
 from hopper_fw.canbus.protocol import worst_case_load
+from hopper_fw.canbus.realtime import CpuLatencyRequest, DeadlineSleeper, tight_timer_slack
 from hopper_fw.compiler.manifest import Manifest, table_crc32
 from hopper_fw.errors import StreamError, StreamInterruptedError, VerifyError
 
@@ -40,6 +45,7 @@ class StreamStats:
     expected_duration: float
     send_retries: int
     positions: dict = field(default_factory=dict)
+    cpu_latency_held: bool = False
 
 
 class _AbortError(Exception):
@@ -81,29 +87,17 @@ class _Watch:
     def on_error(self, exc: Exception) -> None:
         self.errors.append(str(exc))
 
-    def drain(self, bus: can.BusABC, limit: int = 32) -> None:
+    def drain(self, port: BusPort, limit: int = 32) -> None:
         """Reads what the bus has already received, without waiting."""
         for _ in range(limit):
             try:
-                msg = bus.recv(timeout=0)
+                msg = port.recv(0)
             except (can.CanError, OSError) as exc:
                 self.on_error(exc)
                 return
             if msg is None:
                 return
             self.on_message_received(msg)
-
-
-def _tight_timer_slack() -> bool:
-    """Asks the kernel to wake this thread on time (PR_SET_TIMERSLACK = 1 ns, Linux only);
-    the default slack of 50 us would add itself to every tick's wake-up."""
-    try:
-        import ctypes
-
-        libc = ctypes.CDLL(None, use_errno=True)
-        return libc.prctl(29, 1, 0, 0, 0) == 0  # PR_SET_TIMERSLACK
-    except (OSError, AttributeError):
-        return False
 
 
 def preflight(manifest: Manifest, config: BusConfig, options: StreamOptions) -> float:
@@ -136,49 +130,6 @@ def _buffer_full(exc: Exception) -> bool:
     return code in (errno.ENOBUFS, errno.EAGAIN) or "Transmit buffer full" in str(exc)
 
 
-class _Sender:
-    """Sends frames through ``bus.send`` (any python-can bus)."""
-
-    def __init__(self, bus) -> None:
-        self.bus = bus
-
-    def prepare(self, msg: can.Message):
-        return msg
-
-    def send(self, prepared) -> None:
-        self.bus.send(prepared)
-
-
-class _SocketcanSender(_Sender):
-    """python-can's socketcan bus, fast path: the frame's bytes are built before the run
-    and each send is one send() on the bus' own socket (python-can's send adds a select()
-    and a clock read per frame, which cost a tick's margin on a slow CPU)."""
-
-    def __init__(self, bus) -> None:
-        from can.interfaces.socketcan.socketcan import build_can_frame
-
-        super().__init__(bus)
-        self._build = build_can_frame
-        self._sock = bus.socket
-
-    def prepare(self, msg: can.Message):
-        return self._build(msg)
-
-    def send(self, prepared) -> None:
-        if self._sock.send(prepared) != len(prepared):
-            raise OSError(errno.ENOBUFS, "short write")
-
-
-def _sender_for(bus):
-    try:
-        from can.interfaces.socketcan.socketcan import SocketcanBus
-    except ImportError:  # pragma: no cover - python-can without socketcan
-        SocketcanBus = ()  # noqa: N806
-    if isinstance(bus, SocketcanBus) and getattr(bus, "socket", None) is not None:
-        return _SocketcanSender(bus)
-    return _Sender(bus)
-
-
 class Streamer:
     """Streams ``manifest``'s tables over ``bus`` (None: dry run, the log only)."""
 
@@ -195,9 +146,15 @@ class Streamer:
         self.frames_sent = 0
         self.retries = 0
         self.next_tick = 0
-        self._sender = _sender_for(bus) if bus is not None else None
+        self._port: BusPort | None = None
         channel = getattr(bus, "channel", None) if bus is not None else "dryrun"
         self._channel = channel if isinstance(channel, str) and " " not in channel else "can0"
+
+    @property
+    def spin_window(self) -> float:
+        """How long (s) before each deadline the streamer stops sleeping and polls the
+        clock: ``options.spin``, at most a quarter of the period."""
+        return min(self.options.spin, 0.25 / self.manifest.rate_hz)
 
     def request_stop(self, reason: str, interrupted: bool = False) -> None:
         """Asks a running stream to stop safely at the next tick (safe from signal handlers)."""
@@ -222,10 +179,10 @@ class Streamer:
             self._log(msg)
             return
         if prepared is None:
-            prepared = self._sender.prepare(msg)
+            prepared = self._port.prepare(msg)
         while True:
             try:
-                self._sender.send(prepared)
+                self._port.send(prepared)
                 self.frames_sent += 1
                 if self._logger is not None:
                     msg.timestamp = time.time()
@@ -272,7 +229,7 @@ class Streamer:
     def _wait_for(self, watch: _Watch, kind: str, what: str) -> None:
         deadline = time.monotonic() + self.options.arm_timeout
         while True:
-            watch.drain(self.bus)
+            watch.drain(self._port)
             now = time.monotonic()
             self._check(watch, now, running=False)
             missing = [a for a in AXIS_ORDER if watch.status.get(a, ("",))[0] != kind
@@ -295,7 +252,13 @@ class Streamer:
         if self.log_path:
             self._logger = can.Logger(self.log_path)
         if self.bus is not None:
-            _tight_timer_slack()
+            tight_timer_slack()
+            self._port = open_port(self.bus)
+        sleeper = DeadlineSleeper()
+        spin = self.spin_window
+        qos = CpuLatencyRequest(opts.cpu_latency_us or 0)
+        if self.bus is not None and opts.cpu_latency_us is not None:
+            qos.acquire()
         send_times: list[float] = []
         late = 0
         worst = 0.0
@@ -315,9 +278,9 @@ class Streamer:
                     self.next_tick = k
                     deadline = t0 + k * dt
                     if self.bus is not None:
+                        sleeper.sleep_until(deadline - spin)
                         now = time.monotonic()
-                        if deadline > now:
-                            time.sleep(deadline - now)
+                        while now < deadline:  # the last ``spin`` seconds: poll the clock
                             now = time.monotonic()
                         lateness = now - deadline
                         if lateness > opts.late_abort:
@@ -332,7 +295,7 @@ class Streamer:
                         for msg, prepared in frames[k]:
                             self._send(msg, until, prepared)
                         if k % drain_every == 0:
-                            watch.drain(self.bus)  # after the frames: never delays a tick
+                            watch.drain(self._port)  # after the frames: never delays a tick
                             self._check(watch, now, running=True)
                         elif self._stop is not None:
                             raise _AbortError(*self._stop)
@@ -353,6 +316,9 @@ class Streamer:
                 raise cls(f"aborted at tick {self.next_tick}: {abort.reason}; zero setpoints "
                           f"sent to every axis") from None
         finally:
+            qos.release()
+            if self._port is not None:
+                self._port.close()
             if self._logger is not None:
                 self._logger.stop()
         periods = np.diff(np.array(send_times)) if len(send_times) > 1 else np.zeros(1)
@@ -363,6 +329,7 @@ class Streamer:
             period_error_p99=float(np.percentile(err, 99)), period_error_max=float(err.max()),
             duration=float(send_times[-1] - send_times[0]) if send_times else 0.0,
             expected_duration=n * dt, send_retries=self.retries, positions=positions,
+            cpu_latency_held=qos.took,
         )
 
     def _prepare_frames(self, tables: dict, n: int) -> list:
@@ -372,7 +339,7 @@ class Streamer:
             row = []
             for a in AXIS_ORDER:
                 msg = self.link.setpoint(a, k, tables[a][k], k == n)
-                row.append((msg, self._sender.prepare(msg) if self._sender else None))
+                row.append((msg, self._port.prepare(msg) if self._port else None))
             frames.append(row)
         return frames
 
@@ -382,7 +349,7 @@ class Streamer:
             return {}
         deadline = time.monotonic() + 0.5
         while time.monotonic() < deadline:
-            watch.drain(self.bus)
+            watch.drain(self._port)
             if all(watch.status.get(a, ("",))[0] == "ready" for a in AXIS_ORDER):
                 break
             time.sleep(0.005)

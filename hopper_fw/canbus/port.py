@@ -1,0 +1,107 @@
+"""The bus as the streamer and the driver simulator use it: python-can's API, with a
+fast path for python-can's SocketCAN bus.
+
+On a one-CPU bench (or a busy flight computer) every system call is time taken
+from the next tick: python-can's socketcan ``send`` adds a select() and a clock
+read to each frame, and ``recv`` a select() and two clock reads.  The fast path
+makes a frame one send() or one recvmsg() on the bus' own socket; any other
+``can.BusABC`` goes through its own ``send``/``recv``.
+"""
+
+from __future__ import annotations
+
+import errno
+import socket
+import struct
+
+import can
+
+_TIMEVAL = struct.Struct("@ll")
+
+
+class BusPort:
+    """Any python-can bus: frames go through ``bus.send`` and ``bus.recv``."""
+
+    def __init__(self, bus: can.BusABC) -> None:
+        self.bus = bus
+
+    def prepare(self, msg: can.Message):
+        """The frame in the form :meth:`send` takes (built once, before the run)."""
+        return msg
+
+    def send(self, prepared) -> None:
+        self.bus.send(prepared)
+
+    def recv(self, timeout: float) -> can.Message | None:
+        """A received frame, or None after ``timeout`` seconds (0: do not wait)."""
+        return self.bus.recv(timeout=timeout)
+
+    def close(self) -> None:
+        """Gives the bus back as it was."""
+
+
+class SocketcanPort(BusPort):
+    """python-can's socketcan bus, on its own socket.
+
+    ``wait`` None: :meth:`recv` never waits (the socket is non-blocking while the
+    port is open); otherwise :meth:`recv` waits up to ``wait`` seconds (SO_RCVTIMEO,
+    set once) whatever its ``timeout``.  A frame the bus' filters reject reads as None.
+    """
+
+    def __init__(self, bus: can.BusABC, wait: float | None = None) -> None:
+        from can.interfaces.socketcan.socketcan import build_can_frame, capture_message
+
+        super().__init__(bus)
+        self._build = build_can_frame
+        self._capture = capture_message
+        self._sock: socket.socket = bus.socket
+        self._channel = bus.channel
+        self._saved = (self._sock.gettimeout(),
+                       self._sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO,
+                                             _TIMEVAL.size))
+        if wait is None:
+            self._sock.setblocking(False)
+        else:
+            sec, usec = divmod(max(1, round(wait * 1e6)), 1_000_000)
+            self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO,
+                                  _TIMEVAL.pack(sec, usec))
+
+    def prepare(self, msg: can.Message):
+        return self._build(msg)
+
+    def send(self, prepared) -> None:
+        if self._sock.send(prepared) != len(prepared):
+            raise OSError(errno.ENOBUFS, "short write")
+
+    def recv(self, timeout: float) -> can.Message | None:
+        try:
+            msg = self._capture(self._sock)
+        except can.CanOperationError as exc:
+            if exc.error_code in (errno.EAGAIN, errno.EWOULDBLOCK):
+                return None
+            raise
+        bus = self.bus
+        if msg is None or not (getattr(bus, "_is_filtered", False)
+                               or bus._matches_filters(msg)):
+            return None
+        msg.channel = self._channel
+        return msg
+
+    def close(self) -> None:
+        timeout, rcvtimeo = self._saved
+        try:
+            self._sock.settimeout(timeout)
+            self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, rcvtimeo)
+        except OSError:
+            pass  # the bus has been shut down meanwhile
+
+
+def open_port(bus: can.BusABC, wait: float | None = None) -> BusPort:
+    """The fastest port for ``bus``; ``wait`` as in :class:`SocketcanPort`."""
+    try:
+        from can.interfaces.socketcan.socketcan import SocketcanBus
+    except ImportError:  # pragma: no cover - python-can without socketcan
+        return BusPort(bus)
+    if isinstance(bus, SocketcanBus) and getattr(bus, "socket", None) is not None:
+        return SocketcanPort(bus, wait)
+    return BusPort(bus)

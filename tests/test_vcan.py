@@ -287,6 +287,7 @@ def test_socketcan_port_reads_one_frame_per_call_and_gives_the_socket_back():
     tx = can.Bus(interface="socketcan", channel="vcan0")
     rx.set_filters([{"can_id": 0x123, "can_mask": 0x7FF, "extended": False}])
     rcvtimeo = rx.socket.getsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, 16)
+    rcvbuf = rx.socket.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
     try:
         port = open_port(rx)  # wait=None: never blocks
         assert isinstance(port, SocketcanPort)
@@ -302,6 +303,7 @@ def test_socketcan_port_reads_one_frame_per_call_and_gives_the_socket_back():
         assert rx.socket.gettimeout() is None  # blocking again, as python-can left it
 
         port = SocketcanPort(rx, wait=0.02)  # blocks up to 20 ms, whatever the timeout
+        assert rx.socket.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) > rcvbuf  # backlog room
         start = time.monotonic()
         assert port.recv(0) is None
         assert 0.015 <= time.monotonic() - start < 1.0
@@ -311,6 +313,7 @@ def test_socketcan_port_reads_one_frame_per_call_and_gives_the_socket_back():
         assert bytes(port.recv(0).data) == b"\x07"
         port.close()
         assert rx.socket.getsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, 16) == rcvtimeo
+        assert rx.socket.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) == rcvbuf
     finally:
         rx.shutdown()
         tx.shutdown()

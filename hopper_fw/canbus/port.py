@@ -17,6 +17,7 @@ import struct
 import can
 
 _TIMEVAL = struct.Struct("@ll")
+RECEIVE_BUFFER = 4 << 20  # bytes
 
 
 class BusPort:
@@ -59,12 +60,26 @@ class SocketcanPort(BusPort):
         self._saved = (self._sock.gettimeout(),
                        self._sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO,
                                              _TIMEVAL.size))
+        self._saved_rcvbuf: int | None = None
         if wait is None:
             self._sock.setblocking(False)
         else:
+            self._grow_receive_buffer()
             sec, usec = divmod(max(1, round(wait * 1e6)), 1_000_000)
             self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO,
                                   _TIMEVAL.pack(sec, usec))
+
+    def _grow_receive_buffer(self, size: int = RECEIVE_BUFFER) -> None:
+        """A waiting reader is a driver: let its socket hold ``size`` bytes of frames
+        (about a second at 5 kHz), so a reader that a shared CPU holds up for a
+        moment catches up instead of losing frames (SO_RCVBUFFORCE when permitted)."""
+        self._saved_rcvbuf = self._sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) // 2
+        for opt in (getattr(socket, "SO_RCVBUFFORCE", 33), socket.SO_RCVBUF):
+            try:
+                self._sock.setsockopt(socket.SOL_SOCKET, opt, size)
+                return
+            except OSError:
+                continue
 
     def prepare(self, msg: can.Message):
         return self._build(msg)
@@ -92,6 +107,8 @@ class SocketcanPort(BusPort):
         try:
             self._sock.settimeout(timeout)
             self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, rcvtimeo)
+            if self._saved_rcvbuf is not None:
+                self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, self._saved_rcvbuf)
         except OSError:
             pass  # the bus has been shut down meanwhile
 

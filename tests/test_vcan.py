@@ -25,6 +25,7 @@ from .test_compiler import GOLDEN_PLAN, PAPER_PROFILE
 pytestmark = pytest.mark.vcan
 CLI = [sys.executable, "-m", "hopper_fw.cli"]
 BUS = ["-i", "socketcan", "-c", "vcan0"]
+CANDUMP = ["candump", "-L", "-r", str(4 << 20)]  # the recorder must not drop frames
 
 
 def _spawn(args, **kw):
@@ -37,7 +38,7 @@ class Bench:
 
     def __init__(self, tmp_path, protocol="hopper", rate=1000, sim_args=None):
         self.log = tmp_path / "candump.log"
-        self.dump = subprocess.Popen(["candump", "-L", "vcan0"], stdout=open(self.log, "w"),
+        self.dump = subprocess.Popen(CANDUMP + ["vcan0"], stdout=open(self.log, "w"),
                                      stderr=subprocess.PIPE)
         self.sims = {}
         for node in (1, 2):
@@ -205,7 +206,7 @@ def _cansend(msg):
 @pytest.mark.parametrize("bad", ["crc", "repeated_tick"])
 def test_simulator_rejects_frames_sent_with_cansend(tmp_path, bad):
     log = tmp_path / "dump.log"
-    dump = subprocess.Popen(["candump", "-L", "vcan0"], stdout=open(log, "w"))
+    dump = subprocess.Popen(CANDUMP + ["vcan0"], stdout=open(log, "w"))
     sim = _spawn(CLI + ["sim-driver", "--node", "9", *BUS, "--once", "--timeout", "30",
                         "--watchdog-periods", "100000"])
     end = time.monotonic() + 20

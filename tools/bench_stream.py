@@ -32,6 +32,7 @@ import numpy as np  # noqa: E402
 
 CLI = [sys.executable, "-m", "hopper_fw.cli"]
 BUS = ["-i", "socketcan", "-c", "vcan0"]
+CANDUMP = ["candump", "-L", "-r", str(4 << 20)]  # a 4 MiB socket buffer: it must not drop
 
 
 def _compile(rate: int, out: Path) -> Path:
@@ -46,7 +47,7 @@ def _compile(rate: int, out: Path) -> Path:
 
 
 def _candump(log: Path):
-    return subprocess.Popen(["candump", "-L", "vcan0,101:7FF"], stdout=open(log, "w"))
+    return subprocess.Popen(CANDUMP + ["vcan0,101:7FF"], stdout=open(log, "w"))
 
 
 def _stamps(log: Path) -> np.ndarray:

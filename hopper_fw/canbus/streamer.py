@@ -100,6 +100,37 @@ class _Watch:
             self.on_message_received(msg)
 
 
+class _TickClock:
+    """Waits for each tick's deadline (monotonic, s) and keeps the record: the start
+    time of every tick, how many were late and the largest lateness."""
+
+    def __init__(self, spin: float, options: StreamOptions) -> None:
+        self.sleeper = DeadlineSleeper()
+        self.spin = spin
+        self.late_abort = options.late_abort
+        self.late_threshold = options.late_threshold
+        self.times: list[float] = []
+        self.late = 0
+        self.worst = 0.0
+
+    def wait(self, k: int, deadline: float) -> float:
+        """Returns at tick ``k``'s deadline (the time then); a tick later than the bound
+        raises :class:`_AbortError`."""
+        self.sleeper.sleep_until(deadline - self.spin)
+        now = time.monotonic()
+        while now < deadline:  # the last ``spin`` seconds: poll the clock
+            now = time.monotonic()
+        lateness = now - deadline
+        if lateness > self.late_abort:
+            raise _AbortError(f"tick {k} started {lateness * 1e3:.1f} ms late "
+                              f"(bound {self.late_abort * 1e3:g} ms)")
+        if lateness > self.late_threshold:
+            self.late += 1
+        self.worst = max(self.worst, lateness)
+        self.times.append(now)
+        return now
+
+
 def preflight(manifest: Manifest, config: BusConfig, options: StreamOptions) -> float:
     """Checks the artifact (CRC, zero ends) and the bus load; returns the load (fraction).
 
@@ -254,14 +285,10 @@ class Streamer:
         if self.bus is not None:
             tight_timer_slack()
             self._port = open_port(self.bus)
-        sleeper = DeadlineSleeper()
-        spin = self.spin_window
+        clock = _TickClock(self.spin_window, opts)
         qos = CpuLatencyRequest(opts.cpu_latency_us or 0)
         if self.bus is not None and opts.cpu_latency_us is not None:
             qos.acquire()
-        send_times: list[float] = []
-        late = 0
-        worst = 0.0
         try:
             try:
                 if self.bus is not None:
@@ -278,19 +305,7 @@ class Streamer:
                     self.next_tick = k
                     deadline = t0 + k * dt
                     if self.bus is not None:
-                        sleeper.sleep_until(deadline - spin)
-                        now = time.monotonic()
-                        while now < deadline:  # the last ``spin`` seconds: poll the clock
-                            now = time.monotonic()
-                        lateness = now - deadline
-                        if lateness > opts.late_abort:
-                            raise _AbortError(f"tick {k} started {lateness * 1e3:.1f} ms late "
-                                              f"(bound {opts.late_abort * 1e3:g} ms)")
-                        if lateness > opts.late_threshold:
-                            late += 1
-                        if lateness > worst:
-                            worst = lateness
-                        send_times.append(now)
+                        now = clock.wait(k, deadline)
                         until = max(deadline, now) + dt
                         for msg, prepared in frames[k]:
                             self._send(msg, until, prepared)
@@ -302,7 +317,7 @@ class Streamer:
                     else:
                         if self._stop is not None:
                             raise _AbortError(*self._stop)
-                        send_times.append(deadline)
+                        clock.times.append(deadline)
                         for msg, _ in frames[k]:
                             msg.timestamp = 1e9 + deadline - t0  # dry run: nominal times
                             self._send(msg, deadline + dt)
@@ -321,10 +336,12 @@ class Streamer:
                 self._port.close()
             if self._logger is not None:
                 self._logger.stop()
+        send_times = clock.times
         periods = np.diff(np.array(send_times)) if len(send_times) > 1 else np.zeros(1)
         err = np.abs(periods - dt)
         return StreamStats(
-            frames_sent=self.frames_sent, ticks=n + 1, late_ticks=late, max_lateness=worst,
+            frames_sent=self.frames_sent, ticks=n + 1, late_ticks=clock.late,
+            max_lateness=clock.worst,
             period_error_p50=float(np.percentile(err, 50)),
             period_error_p99=float(np.percentile(err, 99)), period_error_max=float(err.max()),
             duration=float(send_times[-1] - send_times[0]) if send_times else 0.0,

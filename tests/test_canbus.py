@@ -387,3 +387,34 @@ def test_spin_polls_only_the_last_part_of_each_period(short_build, monkeypatch):
     assert stats.ticks == short_build.ticks + 1 and len(asked) == stats.ticks
     assert np.allclose(np.diff(asked), dt, atol=1e-9)  # one sleep per tick, on the grid
     assert stats.period_error_p50 < dt / 4
+
+
+@pytest.mark.parametrize("flag, value, words", [
+    ("--spin", "-3", "--spin: expected microseconds >= 0, got '-3'"),
+    ("--spin", "fast", "--spin: expected microseconds >= 0, got 'fast'"),
+    ("--cpu-latency", "bogus", "--cpu-latency: expected microseconds >= 0 or 'off'"),
+    ("--cpu-latency", "-1", "--cpu-latency: expected microseconds >= 0 or 'off'"),
+])
+def test_bad_timing_options_are_exit_2(build, capsys, flag, value, words):
+    with pytest.raises(SystemExit) as info:
+        main(["stream", str(build.directory), "--dry-run", "--log", "x.log", flag, value])
+    assert info.value.code == 2
+    assert words in capsys.readouterr().err
+
+
+def test_timing_options_reach_the_streamer(build, tmp_path, capsys, monkeypatch):
+    import hopper_fw.canbus as canbus
+
+    seen = {}
+    real = canbus.Streamer
+
+    def spy(bus, manifest, config, options, log_path=None):
+        seen["options"] = options
+        return real(bus, manifest, config, options, log_path=log_path)
+
+    monkeypatch.setattr(canbus, "Streamer", spy)
+    log = tmp_path / "dry.log"
+    assert main(["stream", str(build.directory), "--dry-run", "--log", str(log),
+                 "--spin", "40", "--cpu-latency", "off"]) == 0
+    assert seen["options"].spin == pytest.approx(40e-6)
+    assert seen["options"].cpu_latency_us is None

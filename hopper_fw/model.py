@@ -171,10 +171,13 @@ def simulate(
     t_eval=None,
     rtol: float = 1e-12,
     atol: float = 1e-14,
+    max_step: float = np.inf,
 ):
     """Reference simulation of eq. 3 with :func:`scipy.integrate.solve_ivp`.
 
-    ``control(t)`` returns u = (psi_dot rad/s, l_dot m/s), shape (2,).
+    ``control(t)`` returns u = (psi_dot rad/s, l_dot m/s), shape (2,).  ``max_step``
+    (s) keeps the step control from striding over a control whose early samples
+    happen to be tiny (three steps across a whole maneuver were seen).
     Returns the ``solve_ivp`` result; ``y[:, -1]`` is q(duration), shape (3,).
     """
 
@@ -186,5 +189,5 @@ def simulate(
 
     return solve_ivp(
         rhs, (0.0, duration), np.asarray(q0, dtype=float), method="DOP853",
-        t_eval=t_eval, rtol=rtol, atol=atol,
+        t_eval=t_eval, rtol=rtol, atol=atol, max_step=max_step,
     )

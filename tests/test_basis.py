@@ -2,7 +2,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from hopper_fw.errors import InputError
@@ -44,12 +44,42 @@ def test_ends_exactly_zero_for_random_decisions(paper_maneuver, par, data, scale
     assert np.all(u == 0.0)
 
 
-@given(st.lists(st.floats(-1e6, 1e6), min_size=3, max_size=12), st.booleans())
+def _adversarial(draw_float):
+    """Coefficients with a wide dynamic range, cancelling pairs and exact zeros."""
+    return st.lists(st.one_of(draw_float, st.just(0.0)), min_size=3, max_size=12)
+
+
+_WIDE = st.builds(lambda m, e: math.ldexp(m, e), st.floats(-1.0, 1.0), st.integers(-1070, 990))
+
+
+@st.composite
+def _cancelling(draw):
+    base = draw(st.lists(st.floats(-1e6, 1e6), min_size=2, max_size=6))
+    out = []
+    for v in base:  # v, then nearly -v: sums cancel to a few ulps
+        out += [v, -v * (1.0 + draw(st.sampled_from([0.0, 2.0**-52, -(2.0**-52), 1e-9])))]
+    return out
+
+
+@settings(max_examples=400)
+@given(st.one_of(st.lists(st.floats(-1e6, 1e6), min_size=3, max_size=12), _adversarial(_WIDE),
+                 _cancelling()), st.booleans())
+@example([0.0] * 10 + [273103.0, 999999.0796513448], True)  # the bound missed c2, c3
+@example([0.0, 0.0, 0.0, 0.0, 1e-320, 0.0, 0.0, -5e-324], True)  # subnormal grid
+@example([0.0, 0.0, 2.0**990, -(2.0**990), 1.0], False)
 def test_exact_zero_ends_on_arbitrary_coefficients(coef, smooth):
     if smooth and len(coef) < 5:
         coef = coef + [1.0] * (5 - len(coef))
     c = exact_zero_ends(np.array(coef), smooth)
     assert all(v == 0.0 for v in _end_values(c, smooth))
+    assert np.all(np.isfinite(c))
+
+
+def test_exact_zero_ends_refuses_what_it_cannot_make_exact():
+    with pytest.raises(ValueError, match="finite"):
+        exact_zero_ends(np.array([0.0, 1.0, np.inf]))
+    with pytest.raises(ValueError, match="too large"):
+        exact_zero_ends(np.array([0.0, 0.0, 1e308, 1e308]))
 
 
 @given(parametrizations())

@@ -123,7 +123,8 @@ def test_planning_failure_is_exit_3(tmp_path, capsys):
     out = tmp_path / "plan.json"
     assert main(["plan", str(prof), "-o", str(out)]) == 3
     err = capsys.readouterr().err
-    assert "residual" in err and "psi_rate" in err and err.count("\n") == 1
+    assert "closest" in err and "binding there: psi_rate" in err and err.count("\n") == 1
+    assert "reachable, as found, with duration" in err
     assert not out.exists()
 
 

@@ -2,7 +2,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import example, given
 from hypothesis import strategies as st
 from scipy.integrate import quad
 
@@ -54,6 +54,7 @@ def robots(draw):
 
 @given(robots(), st.floats(0.3, 8.0), st.integers(2, 11),
        st.lists(st.floats(-0.5, 0.5), min_size=20, max_size=20), st.floats(-0.05, 0.05))
+@example(Robot(1.0, 1.0, 1.0), 1.0, 3, [0.0, 3.53268960703761e-05, 0.0, 0.5] + [0.0] * 16, 0.0)
 def test_fast_path_agrees_with_solve_ivp(robot, duration, degree, raw, l0):
     basis = ZeroEndBasis(degree)
     n = basis.size
@@ -65,7 +66,8 @@ def test_fast_path_agrees_with_solve_ivp(robot, duration, degree, raw, l0):
         v = basis.values([t / duration])[0]
         return np.array([v @ z[:n], v @ z[n:]])
 
-    sim = simulate(robot, u, duration, man.start.as_array(), rtol=1e-13, atol=1e-15)
+    sim = simulate(robot, u, duration, man.start.as_array(), rtol=1e-13, atol=1e-15,
+                   max_step=duration / 32)
     assert np.max(np.abs(final - sim.y[:, -1])) <= 1e-10
     numeric = quad(lambda t: float(u(t) @ u(t)), 0.0, duration, epsabs=1e-14, epsrel=1e-13,
                    limit=200)[0]

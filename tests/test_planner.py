@@ -137,5 +137,5 @@ def test_unreachable_goal_is_a_planning_error_naming_residual_and_limits():
     with pytest.raises(PlanningError) as info:
         plan(man, PlannerConfig(pso=PSOOptions(iterations=100), refine=RefineOptions(starts=3)))
     msg = str(info.value)
-    assert "residual" in msg and "psi_rate" in msg
+    assert "|q(T) - qf| = " in msg and "binding there: psi_rate" in msg
     assert "\n" not in msg

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from fractions import Fraction
 
 import numpy as np
 
@@ -18,7 +19,7 @@ from hopper_fw.planner.basis import Parametrization
 from hopper_fw.planner.fastpath import FastPath, PenaltyObjective, gauss_legendre_01
 from hopper_fw.planner.poly import exact_zero_ends, grid_step, zero_end_moves
 from hopper_fw.planner.pso import PSOOptions, SwarmState, minimize_pso
-from hopper_fw.planner.refine import RefineOptions, Refiner
+from hopper_fw.planner.refine import Extremum, RefineOptions, Refiner, newton_step
 from hopper_fw.planner.result import SolverResult
 from hopper_fw.planner.trajectory import Trajectory
 
@@ -111,13 +112,13 @@ def trajectory_of(maneuver: Maneuver, par: Parametrization, z: np.ndarray,
         error = traj.final_state() - goal
         if np.max(np.abs(error)) <= 1e-12:
             break
-        j = refiner.constraint_jacobian(z)
-        dz = -j.T @ np.linalg.solve(j @ j.T, error)
+        dz = -newton_step(refiner.constraint_jacobian(z), error)
         z = z + dz
         c1 = exact_zero_ends(c1 + monomial(dz[:n]), par.smooth_ends)
         c2 = exact_zero_ends(c2 + monomial(dz[n:]), par.smooth_ends)
     if refiner is not None:
         c1, c2 = _lattice_round(maneuver, par.smooth_ends, c1, c2)
+        c2 = _end_within_l_range(maneuver, par.smooth_ends, c2)
     return Trajectory(maneuver.robot, maneuver.duration, maneuver.start,
                       tuple(float(c) for c in c1), tuple(float(c) for c in c2))
 
@@ -158,6 +159,28 @@ def _lattice_round(maneuver: Maneuver, smooth: bool, c1: np.ndarray, c2: np.ndar
     return coefs[0], coefs[1]
 
 
+def _end_within_l_range(maneuver: Maneuver, smooth: bool, c2: np.ndarray) -> np.ndarray:
+    """Moves u2's monomials by whole grid steps until l(T), in exact rationals, lies in
+    l_range: a goal on a bound is otherwise met only to rounding, from either side."""
+    if maneuver.limits.l_range is None:
+        return c2
+    lo, hi = (Fraction(v) for v in maneuver.limits.l_range)
+    T, l0 = Fraction(maneuver.duration), Fraction(maneuver.start.l)
+    effects = [(sum(Fraction(n, k + 1) for k, n in move.items()), move)
+               for move in zero_end_moves(len(c2), smooth)]
+    effect, move = min((e for e in effects if e[0] != 0), key=lambda e: abs(e[0]))
+    step = grid_step(c2)
+    c2 = c2.copy()
+    for _ in range(10000):
+        end = l0 + T * sum(Fraction(c) / (k + 1) for k, c in enumerate(c2))
+        if lo <= end <= hi:
+            break
+        sign = (-1 if end > hi else 1) * (1 if effect > 0 else -1)
+        for k, n in move.items():
+            c2[k] += sign * n * step
+    return c2
+
+
 def _monomial_jacobian(traj: Trajectory, nodes: int = 64):
     """d q(T) / d c for the monomial coefficients of u1 and u2, shapes (3, len)."""
     c1, c2 = (np.asarray(c) for c in (traj.psi_poly, traj.l_poly))
@@ -177,18 +200,85 @@ def _monomial_jacobian(traj: Trajectory, nodes: int = 64):
     return j1, j2
 
 
-def _limit_report(refiner: Refiner, z: np.ndarray) -> str:
-    """e.g. 'psi_rate 0.2041 > 0.2 (violated), l_max 0.4 = 0.4 (active)'."""
+def _limit_report(extrema: list[Extremum]) -> str:
+    """e.g. 'psi_rate 0.2041 beyond 0.2 (violated), l_max 0.4 at 0.4 (active)'."""
     parts = []
-    for name, _tau, value, limit, excess in refiner.extrema(z):
-        scale = max(abs(limit), 1e-3)
-        if excess > 0.0:
-            parts.append(f"{name} {value:.4g} beyond {limit:.4g} (violated)")
-        elif excess > -1e-6 * scale:
-            parts.append(f"{name} {value:.4g} at {limit:.4g} (active)")
+    for e in extrema:
+        scale = max(abs(e.limit), 1e-3)
+        if e.excess > 0.0:
+            parts.append(f"{e.name} {e.value:.4g} beyond {e.limit:.4g} (violated)")
+        elif e.excess > -1e-6 * scale:
+            parts.append(f"{e.name} {e.value:.4g} at {e.limit:.4g} (active)")
         else:
-            parts.append(f"{name} {value:.4g} within {limit:.4g}")
+            parts.append(f"{e.name} {e.value:.4g} within {e.limit:.4g}")
     return ", ".join(parts) if parts else "none set"
+
+
+def _relaxed(maneuver: Maneuver, name: str, factor: float) -> Maneuver | None:
+    """The maneuver with one limit loosened by ``factor`` (rates times it, a range bound
+    moved out by (factor - 1) spans); None if that makes no valid maneuver."""
+    from dataclasses import replace
+
+    lim = maneuver.limits
+    try:
+        if name in ("psi_rate", "l_rate"):
+            limits = replace(lim, **{name: getattr(lim, name) * factor})
+        else:
+            lo, hi = lim.l_range
+            grow = (factor - 1.0) * (hi - lo)
+            limits = replace(lim, l_range=(lo, hi + grow) if name == "l_max" else (lo - grow, hi))
+        return replace(maneuver, limits=limits)
+    except InputError:
+        return None
+
+
+_LOOSER = (1.1, 1.25, 1.5, 2.0, 3.0, 4.0)
+
+
+def _what_would_reach(maneuver: Maneuver, config: PlannerConfig, near, starts) -> str:
+    """What the feasibility search found would make the goal reachable (or that it did not)."""
+    from dataclasses import replace
+
+    par = config.parametrization
+
+    def reachable(m: Maneuver) -> bool:
+        ref = Refiner(par.zero_end, m, config.refine)
+        return ref.closest([near.x, *starts[:2]]).residual <= config.refine.tolerance
+
+    def smallest(make) -> tuple[float, Maneuver] | None:
+        """The smallest factor (of _LOOSER, then 4 bisection steps) whose maneuver reaches."""
+        below = 1.0
+        for f in _LOOSER:
+            m = make(f)
+            if m is not None and reachable(m):
+                for _ in range(4):
+                    mid = 0.5 * (below + f)
+                    mm = make(mid)
+                    if mm is not None and reachable(mm):
+                        f, m = mid, mm
+                    else:
+                        below = mid
+                return f, m
+            below = f
+        return None
+
+    found = []
+    hit = smallest(lambda f: replace(maneuver, duration=maneuver.duration * f))
+    if hit is not None:
+        found.append(f"duration {hit[1].duration:.4g} s")
+    for name in near.binding:
+        hit = smallest(lambda f, name=name: _relaxed(maneuver, name, f))
+        if hit is not None:
+            lim = hit[1].limits
+            value = (getattr(lim, name) if name.endswith("rate")
+                     else lim.l_range[1] if name == "l_max" else lim.l_range[0])
+            found.append(f"{name} {value:.4g}")
+    if found:
+        return "reachable, as found, with " + " or with ".join(found) + " (one change at a time)"
+    if not near.binding:
+        return "no limit binds there: the family itself cannot reach it (raise the degree)"
+    return (f"no duration up to {_LOOSER[-1]:g}x and no single binding limit up to"
+            f" {_LOOSER[-1]:g}x looser reached it")
 
 
 def _starts(par: Parametrization, state: SwarmState, best: np.ndarray,
@@ -213,18 +303,21 @@ def _refine(maneuver: Maneuver, config: PlannerConfig, state: SwarmState,
             best: np.ndarray, rng: np.random.Generator):
     par = config.parametrization
     refiner = Refiner(par.zero_end, maneuver, config.refine)
-    result, found = refiner.run(_starts(par, state, best, config.refine, rng))
+    starts = _starts(par, state, best, config.refine, rng)
+    result, found, near = refiner.run(starts)
     optima: list[float] = []
     for energy, _ in found:
         if all(abs(energy - e) > 1e-7 * max(1.0, e) for e in optima):
             optima.append(energy)
     if not result.success:
-        residual = refiner.residual(result.x)
+        r = refiner.residual(near.x)
+        binding = ", ".join(near.binding) or "none"
         raise PlanningError(
-            f"goal unreachable: residual |q(T) - qf| = {np.max(np.abs(residual)):.3g}"
-            f" (psi {residual[0]:+.3g} rad, l {residual[1]:+.3g} m, theta {residual[2]:+.3g} rad)"
-            f" from the best of {config.refine.starts} starts;"
-            f" limits: {_limit_report(refiner, result.x)}"
+            f"goal unreachable: the closest the family gets within the limits is"
+            f" |q(T) - qf| = {near.residual:.3g} (psi {r[0]:+.3g} rad, l {r[1]:+.3g} m,"
+            f" theta {r[2]:+.3g} rad), minimised from {len(starts) + 1} starts;"
+            f" binding there: {binding}; limits: {_limit_report(refiner.extrema(near.x))};"
+            f" {_what_would_reach(maneuver, config, near, starts)}"
         )
     return refiner, result, tuple(optima)
 
@@ -238,12 +331,12 @@ def _finish(maneuver: Maneuver, config: PlannerConfig, z: np.ndarray, swarm: Sol
     traj = trajectory_of(maneuver, par, z, refiner if config.method == "refined" else None)
     final = traj.final_state()
     error = float(np.max(np.abs(final - maneuver.goal.as_array())))
-    bad = refiner.violations(z)
+    bad = [b for b in traj.limit_excess(maneuver.limits) if b[2] > 0.0]
     if bad:
-        name, tau, excess = bad[0]
+        name, tau, excess = max(bad, key=lambda b: b[2])
         raise PlanningError(
             f"{config.method} plan violates {name} by {excess:.3g} at t = "
-            f"{tau * maneuver.duration:.3f} s; limits: {_limit_report(refiner, z)}"
+            f"{tau * maneuver.duration:.3f} s; limits: {_limit_report(refiner.extrema(z))}"
         )
     if config.method == "refined" and error > GOAL_TOLERANCE:
         raise PlanningError(f"goal missed after refinement: |q(T) - qf| = {error:.3g}")

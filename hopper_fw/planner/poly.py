@@ -7,29 +7,61 @@ import math
 import numpy as np
 from numpy.polynomial import polynomial as npoly
 
-_GRID_BITS = 52
+_MIN_EXPONENT = -1074
+"""2^-1074 is the smallest positive float64 (subnormal): no grid may be finer."""
+MAX_ZERO_END_MAGNITUDE = 2.0**1000
+"""Largest sum of |coefficients| that :func:`exact_zero_ends` takes (float64 headroom for the
+end sums of any order, which can be up to 9 times larger)."""
 
 
 def exact_zero_ends(coef: np.ndarray, smooth_ends: bool = False) -> np.ndarray:
     """Ascending tau-coefficients whose value (and, smooth, slope) is exactly 0 at both ends.
 
-    The coefficients are put on the finest dyadic grid 2^-e on which every
-    sum formed here stays below 2^52 grid steps, then c0 (and c1) are set to zero and the
-    lowest remaining ones are solved for so that sum c_k (and sum k c_k) is
-    exactly zero.  On a common dyadic grid every partial sum is exact, so
-    u(0) = u(1) = 0 holds in float64 in any order of evaluation, as it does
-    in any exact arithmetic.
+    c0 (and, smooth, c1) is set to zero, the higher coefficients are rounded to a
+    dyadic grid of step h = 2^-e, and the lowest remaining ones (c1, or c2 and c3) are
+    solved for so that sum c_k (and sum k c_k) is zero in exact arithmetic.
+
+    Why every end sum is then exactly zero in float64, in any order of evaluation
+    (Horner at tau = 1 included): every coefficient is an integer multiple of h, so
+    every partial sum and every product k c_k is one too, and a multiple m h is a
+    float64 exactly when |m| < 2^53.  Let S = sum |c_k| over the kept coefficients
+    (k >= 2, or k >= 4 smooth), after rounding, and K = sum k |c_k| over them.
+
+    * Plain ends: c1 = -sum_{k>=2} c_k, so |c1| <= S and every partial sum of
+      sum c_k is at most |c1| + S <= 2 S.  The grid is chosen with S < 2^51 h
+      (before rounding; rounding adds at most 6 h), so 2 S < 2^53 h.
+    * Smooth ends: with a = sum c_k and b = sum k c_k over k >= 4, c3 = 2a - b and
+      c2 = b - 3a (so both sums vanish); |a| <= S <= K / 4 and |b| <= K.  Every
+      partial sum of sum c_k is at most |c2| + |c3| + S <= 2K + 6S <= 3.5 K, and
+      of sum k c_k at most 2|c2| + 3|c3| + K <= 6K + 12 S <= 9 K; 2a, 3a, 2a - b,
+      b - 3a and each k c_k are bounded by the same.  The grid is chosen with
+      K < 2^49 h, so 9 K < 2^53 h (rounding adds at most 66 h).
+
+    The bound is taken over exactly the coefficients that are kept, and covers the
+    ones solved for afterwards.  h never goes below 2^-1074, where every multiple
+    below 2^53 h is still a float64.  Raises ValueError for non-finite input or
+    S >= 2^1000, where the end sums could overflow.
     """
     c = np.array(coef, dtype=float)
-    k = np.arange(len(c), dtype=float)
-    bound = float(np.sum(np.abs(c) * (k if smooth_ends else 1.0)))  # bounds every sum below
+    low = 4 if smooth_ends else 2
+    if len(c) < low + 1:
+        raise ValueError(f"exact_zero_ends: needs at least {low + 1} coefficients, got {len(c)}")
+    if not np.all(np.isfinite(c)):
+        raise ValueError("exact_zero_ends: coefficients must be finite")
+    c[:low] = 0.0  # solved for below; their input values play no part
+    kept = np.abs(c[low:])
+    weights = np.arange(low, len(c), dtype=float) if smooth_ends else 1.0
+    with np.errstate(over="ignore"):
+        total = float(np.sum(kept))
+    if total >= MAX_ZERO_END_MAGNITUDE:
+        raise ValueError("exact_zero_ends: coefficients too large for exact end sums")
+    bound = float(np.sum(kept * weights))  # S (plain) or K (smooth), < 2^1004: finite
     if bound == 0.0:
         return np.zeros_like(c)
-    e = _GRID_BITS - math.frexp(bound)[1]
+    bits = 49 if smooth_ends else 51
+    e = min(bits - math.frexp(bound)[1], -_MIN_EXPONENT)  # bound < 2^(bits - e)
     c = np.ldexp(np.round(np.ldexp(c, e)), -e)
-    c[0] = 0.0
     if smooth_ends:
-        c[1] = 0.0
         rest = c[4:]
         a = math.fsum(rest)
         b = math.fsum(k * v for k, v in enumerate(rest, start=4))

@@ -4,10 +4,21 @@ Works on the orthonormal coefficients ``z = (a1, a2)`` of the chosen family
 (:mod:`hopper_fw.planner.basis`), where the energy is ``T |z|^2``, the psi
 and l goals are linear equalities, theta(T) = theta_f is one smooth
 nonlinear equality with an analytic gradient, and every limit is linear in
-``z`` on a grid of tau.  SLSQP solves it from several starts; the limits are
-then checked exactly (polynomial extrema) and any violated point joins the
-grid for another round (an exchange method), so the result holds the limits
-everywhere, not only on the grid.
+``z`` at each tau: the limits cut a convex set, only the theta goal is not.
+
+SLSQP solves it from several starts.  The limits enter exactly, not sampled:
+(0, 1) is cut into intervals, and each interval's constraint is the polynomial's
+maximum over it, at the real roots of its derivative or the interval's ends
+(:class:`LimitConstraints`), so a solution holds the limits everywhere.
+
+Rows that the ends fix are not constraints: u is exactly zero at tau = 0 and
+1, l(0) = l0 and l(1) = lf.  A start or goal on a bound of ``l_range`` is
+therefore feasible, and the margin kept inside a bound fades to zero towards
+an end that sits on it, at the order at which l leaves the bound there.
+
+When no start reaches the goal, :meth:`Refiner.closest` minimises the largest
+goal residual within the limits (a feasibility problem); it decides whether
+the goal is reachable at all and, if so, gives the start that reaches it.
 """
 
 from __future__ import annotations
@@ -20,11 +31,14 @@ import numpy as np
 from hopper_fw.model import Maneuver
 from hopper_fw.planner.basis import ZeroEndBasis
 from hopper_fw.planner.fastpath import FastPath, Physics
-from hopper_fw.planner.poly import abs_max, poly_min
 from hopper_fw.planner.result import SolverResult
 
 LIMIT_MARGIN = 1e-9
 """Relative margin kept inside every limit, so rounding never crosses it."""
+END_CLEARANCE = 1e-6
+"""Roots of f' this close to an end are the end's own (u = 0 there): not constraints."""
+_RAMP = 0.05
+"""Width (in tau) over which the margin fades in from an end that sits on the bound."""
 
 
 @dataclass(frozen=True)
@@ -34,15 +48,151 @@ class RefineOptions:
     starts: int = 12
     maxiter: int = 300
     tolerance: float = 1e-11
-    grid: int = 129
-    exchange_rounds: int = 8
+    grid: int = 33
+
+
+@dataclass(frozen=True)
+class Extremum:
+    """A local extreme of a limited quantity: name, tau, value, limit, excess (> 0: violated)."""
+
+    name: str
+    tau: float
+    value: float
+    limit: float
+    excess: float
+
+
+@dataclass(frozen=True)
+class Closest:
+    """The closest the family gets to the goal within the limits.
+
+    ``residual``: min over z of max_i |q_i(T) - qf_i| (rad or m); ``x``: where;
+    ``binding``: the limits active there.
+    """
+
+    x: np.ndarray
+    residual: float
+    binding: tuple[str, ...]
+
+
+def _critical_points(poly: np.ndarray) -> np.ndarray:
+    """tau in [0, 1] where an ascending polynomial may take an extreme: ends and real roots
+    of its derivative (roots computed in float; those within 1e-7 of the real axis)."""
+    p = np.trim_zeros(np.asarray(poly, dtype=float), "b")
+    d = np.polynomial.polynomial.polyder(p) if len(p) > 1 else np.zeros(1)
+    d = np.trim_zeros(d, "b")
+    roots = np.polynomial.polynomial.polyroots(d) if len(d) > 1 else np.zeros(0)
+    real = roots[np.abs(roots.imag) < 1e-7].real
+    return np.concatenate([[0.0, 1.0], np.clip(real[(real > -1e-9) & (real < 1 + 1e-9)], 0, 1)])
+
+
+class _Side:
+    """One side of one limit, exactly: poly(tau) <= bound - margin(tau) on 0 < tau < 1.
+
+    ``poly`` is a polynomial in tau whose ascending coefficients are ``P @ z + p0``.
+    """
+
+    def __init__(self, name: str, P: np.ndarray, p0: np.ndarray, bound: float, margin) -> None:
+        self.name, self.P, self.p0, self.bound, self.margin = name, P, p0, bound, margin
+        self.D = np.polynomial.polynomial.polyder(np.eye(len(p0)), axis=0)  # derivative map
+
+
+class LimitConstraints:
+    """The limits as a fixed number of exact constraints for SLSQP.
+
+    (0, 1) is cut into intervals at ``grid``; for each interval and each limit
+    side, the constraint is ``bound - margin - max f`` over the interval, where the
+    maximum is taken over the interval's end points and the real roots of f' inside
+    it: the exact maximum of the polynomial, not a sample.  Its gradient is that of
+    f at the maximiser (Danskin: f' = 0 there, or the point is a fixed grid point),
+    so a solution meets every limit everywhere, without exchange rounds.
+    """
+
+    def __init__(self, sides: list[_Side], grid: np.ndarray) -> None:
+        self.sides = sides
+        inner = np.unique(grid[(grid > 0.0) & (grid < 1.0)])
+        self.edges = np.concatenate([[0.0], inner, [1.0]])
+        self.inner = inner
+        self.size = len(sides) * (len(inner) + 1)
+        self._powers = {}
+        self._cache: tuple[bytes, np.ndarray, np.ndarray] | None = None
+
+    def _pow(self, tau: np.ndarray, degree: int) -> np.ndarray:
+        return tau[:, None] ** np.arange(degree)
+
+    def evaluate(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Slack (>= 0 feasible), shape (size,), and its Jacobian (size, len(z))."""
+        key = z.tobytes()
+        if self._cache is not None and self._cache[0] == key:
+            return self._cache[1], self._cache[2]
+        values, rows = [], []
+        m = len(self.inner)
+        roots: dict[bytes, np.ndarray] = {}  # the two sides of a limit share f' up to sign
+        for side in self.sides:
+            coef = side.P @ z + side.p0
+            deg = len(coef)
+            if deg not in self._powers:
+                self._powers[deg] = self._pow(self.inner, deg)
+            slope = side.D @ coef
+            tag = np.abs(slope).tobytes()
+            if tag not in roots:
+                roots[tag] = _interior_roots(slope, END_CLEARANCE)
+            crit = roots[tag]
+            pw = np.vstack([self._powers[deg], self._pow(crit, deg)])
+            f = pw @ coef + side.margin(np.concatenate([self.inner, crit]))
+            # interval j spans edges[j]..edges[j + 1]: grid points j - 1 and j, and roots
+            left = np.concatenate([[-np.inf], f[:m]])
+            right = np.concatenate([f[:m], [-np.inf]])
+            arg = np.where(left >= right, np.arange(-1, m), np.arange(0, m + 1))
+            best = np.maximum(left, right)
+            for k, j in enumerate(np.searchsorted(self.edges, crit, side="right") - 1):
+                if f[m + k] > best[j]:
+                    best[j], arg[j] = f[m + k], m + k
+            arg = np.maximum(arg, 0)  # the first interval's left end (tau = 0) is never chosen
+            values.append(side.bound - best)
+            rows.append(-(pw[arg] @ side.P))
+        out = np.concatenate(values), np.vstack(rows)
+        self._cache = (key, *out)
+        return out
+
+    def as_slsqp(self, pad: int = 0) -> dict:
+        """The constraint for scipy's SLSQP (``pad`` extra trailing variables, unused)."""
+        if pad:
+            return {"type": "ineq", "fun": lambda v: self.evaluate(v[:-pad])[0],
+                    "jac": lambda v: np.hstack([self.evaluate(v[:-pad])[1],
+                                                np.zeros((self.size, pad))])}
+        return {"type": "ineq", "fun": lambda z: self.evaluate(z)[0],
+                "jac": lambda z: self.evaluate(z)[1]}
+
+
+def _constant(value: float):
+    return lambda tau: np.full(len(tau), value)
+
+
+def _interior_roots(coef: np.ndarray, clear: float = 0.0) -> np.ndarray:
+    """Real roots in (clear, 1 - clear) of an ascending polynomial (within 1e-7 of the
+    real axis)."""
+    nz = np.flatnonzero(coef)
+    if len(nz) == 0 or nz[-1] == 0:
+        return np.zeros(0)
+    p = coef[: nz[-1] + 1]
+    n = len(p) - 1
+    if n == 1:
+        r = np.array([-p[0] / p[1]])
+    else:  # eigenvalues of the companion matrix (numpy's polyroots, without its checks)
+        comp = np.zeros((n, n))
+        comp[np.arange(1, n), np.arange(n - 1)] = 1.0
+        comp[:, -1] = -p[:-1] / p[-1]
+        r = np.linalg.eigvals(comp)
+        r = r[np.abs(r.imag) < 1e-7].real
+    return np.sort(r[(r > clear) & (r < 1.0 - clear)])
 
 
 class Refiner:
     """Solves the equality-constrained minimum-energy problem for one maneuver."""
 
     def __init__(self, basis: ZeroEndBasis, maneuver: Maneuver, options: RefineOptions,
-                 nodes: int = 64) -> None:  # 64: see fastpath.DEFAULT_NODES
+                 nodes: int = 96) -> None:  # 96: fastpath.DEFAULT_NODES
         self.basis = basis
         self.maneuver = maneuver
         self.options = options
@@ -57,6 +207,10 @@ class Refiner:
         self._theta_goal = maneuver.goal.theta
         tau = 0.5 - 0.5 * np.cos(np.pi * np.arange(options.grid) / (options.grid - 1))
         self.grid = np.unique(tau)
+        self._mono = basis.monomial.T.astype(float)  # (degree + 1, size)
+        self._limit_sides = self._sides()
+        self.limits = LimitConstraints(self._limit_sides, self.grid) if self._limit_sides \
+            else None
 
     # --- the problem -------------------------------------------------------
     def energy(self, z):
@@ -67,152 +221,243 @@ class Refiner:
         final, _ = self.path.evaluate(z, self.phys)
         return final - self.maneuver.goal.as_array()
 
-    def _equality(self):
-        def fun(z):
-            lin = self._lin_rows @ z - self._lin_rhs
-            theta = self.path.evaluate(z, self.phys)[0][2] - self._theta_goal
-            return np.array([lin[0], lin[1], theta])
-
-        def jac(z):
-            return np.vstack([self._lin_rows, self.path.theta_gradient(z, self.phys)])
-
-        return {"type": "eq", "fun": fun, "jac": jac}
+    def _equality_fun(self, z) -> np.ndarray:
+        lin = self._lin_rows @ z - self._lin_rhs
+        theta = self.path.evaluate(z, self.phys)[0][2] - self._theta_goal
+        return np.array([lin[0], lin[1], theta])
 
     def constraint_jacobian(self, z: np.ndarray) -> np.ndarray:
         """d q(T) / dz, shape (3, 2 * size)."""
-        return self._equality()["jac"](z)
+        return np.vstack([self._lin_rows, self.path.theta_gradient(z, self.phys)])
 
-    def _limit_rows(self, tau: np.ndarray, shrink: dict[str, float]):
-        """Linear inequality rows G z + h >= 0 for the limits at ``tau``, or None.
+    def _equality(self):
+        return {"type": "eq", "fun": self._equality_fun, "jac": self.constraint_jacobian}
 
-        ``shrink`` tightens a limit (by name) on the grid, to cover the
-        overshoot of the polynomial between grid points.
-        """
+    def _margins(self) -> dict[str, float]:
         lim = self.maneuver.limits
-        if not lim.any:
-            return None
-        n = self.n
-        values = self.basis.values(tau)
-        zero = np.zeros_like(values)
-        rows, rhs = [], []
-        keep = 1.0 - LIMIT_MARGIN
+        out = {}
         if lim.psi_rate is not None:
-            u1 = np.hstack([values, zero])
-            rows += [-u1, u1]
-            rhs += [np.full(len(tau), keep * lim.psi_rate - shrink.get("psi_rate", 0.0))] * 2
+            out["psi_rate"] = LIMIT_MARGIN * lim.psi_rate
         if lim.l_rate is not None:
-            u2 = np.hstack([zero, values])
-            rows += [-u2, u2]
-            rhs += [np.full(len(tau), keep * lim.l_rate - shrink.get("l_rate", 0.0))] * 2
+            out["l_rate"] = LIMIT_MARGIN * lim.l_rate
+        if lim.l_range is not None:
+            out["l_min"] = out["l_max"] = LIMIT_MARGIN * (lim.l_range[1] - lim.l_range[0])
+        return out
+
+    def _fade(self, tau: np.ndarray, slack0: float, slack1: float, margin: float) -> np.ndarray:
+        """Margin at tau for a bound that l sits ``slack0``/``slack1`` inside of at the ends.
+
+        Where an end is closer to the bound than the margin, the margin fades in as
+        ((tau or 1 - tau) / _RAMP)^(z + 1): l leaves the bound at that order (u has a
+        zero of order z there), and so does any rounding of the coefficients.
+        """
+        order = self.basis.zero_order + 1
+        fade = np.ones_like(tau)
+        if slack0 < margin:
+            fade *= np.minimum(1.0, tau / _RAMP) ** order
+        if slack1 < margin:
+            fade *= np.minimum(1.0, (1.0 - tau) / _RAMP) ** order
+        return margin * fade
+
+    def _sides(self) -> list[_Side]:
+        """Each limit as one or two sides ``poly(tau) <= bound`` (see :class:`_Side`)."""
+        lim = self.maneuver.limits
+        mono = self._mono  # (degree + 1, size)
+        zero = np.zeros_like(mono)
+        margin = self._margins()
+        sides = []
+        for name, rate, P in (("psi_rate", lim.psi_rate, np.hstack([mono, zero])),
+                              ("l_rate", lim.l_rate, np.hstack([zero, mono]))):
+            if rate is not None:
+                flat = _constant(margin[name])
+                sides += [_Side(name, P, np.zeros(len(P)), rate, flat),
+                          _Side(name, -P, np.zeros(len(P)), rate, flat)]
         if lim.l_range is not None:
             lo, hi = lim.l_range
-            l0 = self.maneuver.start.l
-            span = (hi - lo) * LIMIT_MARGIN
-            cum = np.hstack([np.zeros((len(tau), n)), self.T * self.basis.integrals(tau)])
-            rows += [cum, -cum]
-            rhs += [np.full(len(tau), l0 - lo - span - shrink.get("l_min", 0.0)),
-                    np.full(len(tau), hi - l0 - span - shrink.get("l_max", 0.0))]
-        return np.vstack(rows), np.concatenate(rhs)
+            l0, lf = self.maneuver.start.l, self.maneuver.goal.l
+            ramp = np.arange(1, len(mono) + 1)[:, None]
+            integral = np.vstack([np.zeros((1, self.n)), self.T * mono / ramp])  # l - l0
+            P = np.hstack([np.zeros_like(integral), integral])
+            p0 = np.zeros(len(P))
+            p0[0] = l0
+            m = margin["l_max"]
+            sides += [
+                _Side("l_max", P, p0, hi, lambda tau: self._fade(tau, hi - l0, hi - lf, m)),
+                _Side("l_min", -P, -p0, -lo, lambda tau: self._fade(tau, l0 - lo, lf - lo, m)),
+            ]
+        return sides
 
-    def _inequality(self, tau, shrink):
-        rows = self._limit_rows(tau, shrink)
-        if rows is None:
-            return None
-        g, h = rows
-        return {"type": "ineq", "fun": lambda z: g @ z + h, "jac": lambda z: g}
+    # --- exact limit checks --------------------------------------------------
+    def extrema(self, z: np.ndarray) -> list[Extremum]:
+        """The worst extreme of each limited quantity, at the roots of the derivative
+        polynomial (and the ends), not at samples."""
+        out: dict[str, Extremum] = {}
+        for side in self._limit_sides:
+            coef = side.P @ z + side.p0
+            tau = np.concatenate([[0.0, 1.0], _interior_roots(side.D @ coef)])
+            vals = np.polynomial.polynomial.polyval(tau, coef)
+            i = int(np.argmax(vals))
+            flip = -1.0 if side.name == "l_min" else 1.0
+            e = Extremum(side.name, float(tau[i]), flip * float(vals[i]), flip * side.bound,
+                         float(vals[i] - side.bound))
+            if side.name not in out or e.excess > out[side.name].excess:
+                out[side.name] = e
+        return list(out.values())
+
+    def violations(self, z: np.ndarray) -> list[Extremum]:
+        """Limit violations of coefficients z (float extrema), worst first."""
+        return sorted((e for e in self.extrema(z) if e.excess > 0.0), key=lambda e: -e.excess)
 
     # --- solving -----------------------------------------------------------
     def polish(self, z: np.ndarray, steps: int = 4) -> np.ndarray:
         """Newton steps on the equalities alone (minimum-norm corrections)."""
-        eq = self._equality()
         for _ in range(steps):
-            c = eq["fun"](z)
+            c = self._equality_fun(z)
             if np.max(np.abs(c)) < 1e-15:
                 break
-            j = eq["jac"](z)
-            z = z - j.T @ np.linalg.solve(j @ j.T, c)
+            z = z - newton_step(self.constraint_jacobian(z), c)
         return z
 
-    def solve_from(self, z0: np.ndarray, tau: np.ndarray, shrink: dict[str, float] | None = None,
-                   ) -> tuple[np.ndarray, int, int, str]:
+    def _slsqp(self, fun, z0, constraints, settled=None):
+        """SLSQP; ``settled(x)`` (True once x is converged for our purposes) ends it early:
+        with the limits' kinks SLSQP can dither at rounding level until maxiter."""
         from scipy.optimize import minimize
 
-        cons = [self._equality()]
-        ineq = self._inequality(tau, shrink or {})
-        if ineq is not None:
-            cons.append(ineq)
+        callback = None
+        if settled is not None:
+            def callback(intermediate_result):
+                if settled(intermediate_result.x):
+                    raise StopIteration
+
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            res = minimize(
-                lambda z: (self.T * float(z @ z), 2.0 * self.T * z),
-                z0, jac=True, method="SLSQP", constraints=cons,
-                options={"maxiter": self.options.maxiter, "ftol": 1e-14},
-            )
-        z = res.x if ineq is not None else self.polish(res.x)
-        return z, int(res.nit), int(res.nfev), str(res.message)
+            return minimize(fun, z0, jac=True, method="SLSQP", constraints=constraints,
+                            callback=callback,
+                            options={"maxiter": self.options.maxiter, "ftol": 1e-15})
 
-    def violations(self, z: np.ndarray) -> list[tuple[str, float, float]]:
-        """Exact limit violations of coefficients z: (name, tau, excess) per limit."""
-        return [(name, tau, excess) for name, tau, _v, _lim, excess in self.extrema(z)
-                if excess > 0.0]
+    def _settled(self, value, feasible):
+        """A stopping test: value(x) changed by <= 1e-13 relative over 4 iterations, at
+        points with feasible(x) true."""
+        seen: list[float] = []
 
-    def extrema(self, z: np.ndarray) -> list[tuple[str, float, float, float, float]]:
-        """(name, tau, extreme value, limit, excess over the limit) per limited quantity.
+        def settled(x) -> bool:
+            if not feasible(x):
+                seen.clear()
+                return False
+            seen.append(value(x))
+            recent = seen[-5:]
+            return len(recent) == 5 and max(recent) - min(recent) <= 1e-13 * max(
+                abs(recent[-1]), 1e-300)
 
-        Extremes are exact (roots of the derivative polynomial), not sampled.
+        return settled
+
+    def _feasible(self, x) -> bool:
+        if np.max(np.abs(self._equality_fun(x))) > 0.01 * self.options.tolerance:
+            return False
+        if self.limits is None:
+            return True
+        return bool(self.limits.evaluate(x)[0].min() >= -1e-3 * min(self._margins().values()))
+
+    def solve_from(self, z0: np.ndarray) -> tuple[np.ndarray, int, int, str]:
+        """One local solve from z0: (z, iterations, evaluations, message)."""
+
+        def fun(z):  # energy / (2 T): its Hessian is I, SLSQP's first guess
+            return 0.5 * float(z @ z), z
+
+        cons = [self._equality()]
+        if self.limits is not None:
+            cons.append(self.limits.as_slsqp())
+        res = self._slsqp(fun, z0, cons, self._settled(lambda z: float(z @ z), self._feasible))
+        z = res.x if self.limits is not None else self.polish(res.x)
+        message = "converged" if "StopIteration" in str(res.message) else str(res.message)
+        return z, int(res.nit), int(res.nfev), message
+
+    def accepts(self, z: np.ndarray) -> bool:
+        """Goal within the tolerance and every limit kept (float extrema of these
+        coefficients, to a thousandth of the margin; the emitted polynomials are
+        checked exactly again)."""
+        if np.max(np.abs(self.residual(z))) > self.options.tolerance:
+            return False
+        margin = self._margins()
+        return all(e.excess <= 1e-3 * margin[e.name] for e in self.extrema(z))
+
+    def run(self, starts: list[np.ndarray]
+            ) -> tuple[SolverResult, list[tuple[float, np.ndarray]], Closest | None]:
+        """Best feasible optimum over ``starts``, every local optimum found, and (only when
+        the goal was not reached) the closest point within the limits.
+
+        If no start reaches the goal, the feasibility problem (:meth:`closest`) is
+        solved from the same starts; if it finds a point that reaches the goal,
+        the optimisation is run once more from there.
         """
-        lim = self.maneuver.limits
-        mono = self.basis.monomial.T.astype(float)  # (degree + 1, n)
-        n = self.n
-        u1 = mono @ z[:n]
-        u2 = mono @ z[n:]
-        out = []
-        if lim.psi_rate is not None:
-            tau, value = abs_max(u1)
-            out.append(("psi_rate", tau, value, lim.psi_rate, value - lim.psi_rate))
-        if lim.l_rate is not None:
-            tau, value = abs_max(u2)
-            out.append(("l_rate", tau, value, lim.l_rate, value - lim.l_rate))
-        if lim.l_range is not None:
-            ramp = np.arange(1, len(u2) + 1)
-            lpoly = np.concatenate([[self.maneuver.start.l], self.T * u2 / ramp])
-            lo, hi = lim.l_range
-            tau_min, vmin = poly_min(lpoly)
-            tau_max, neg_max = poly_min(-lpoly)
-            out.append(("l_min", tau_min, vmin, lo, lo - vmin))
-            out.append(("l_max", tau_max, -neg_max, hi, -neg_max - hi))
-        return out
-
-    def run(self, starts: list[np.ndarray]) -> tuple[SolverResult, list[tuple[float, np.ndarray]]]:
-        """Best feasible optimum over ``starts``; also every local optimum found."""
-        tol = self.options.tolerance
         nit = nfev = 0
         found: list[tuple[float, np.ndarray]] = []
-        messages = []
+        message = ""
+        near = None
         for z0 in starts:
-            tau = self.grid
-            z = z0
-            shrink: dict[str, float] = {}
-            for _ in range(self.options.exchange_rounds):
-                z, it, fe, msg = self.solve_from(z, tau, shrink)
-                nit += it
-                nfev += fe
-                bad = self.violations(z)
-                if not bad:
-                    break
-                # exchange: the worst points join the grid, and the limit is
-                # tightened by the overshoot seen between grid points
-                tau = np.unique(np.concatenate([tau, [b[1] for b in bad]]))
-                for name, _tau, excess in bad:
-                    shrink[name] = shrink.get(name, 0.0) + 1.5 * excess
-            messages.append(msg)
-            res = np.max(np.abs(self.residual(z)))
-            if res <= tol and not self.violations(z):
+            z, it, fe, message = self.solve_from(z0)
+            nit, nfev = nit + it, nfev + fe
+            if self.accepts(z):
                 found.append((self.energy(z), z))
+        if not found:
+            near = self.closest(starts)
+            if near.residual <= self.options.tolerance:
+                z, it, fe, message = self.solve_from(near.x)
+                nit, nfev = nit + it, nfev + fe
+                for cand in (z, near.x):
+                    if self.accepts(cand):
+                        found.append((self.energy(cand), cand))
+                        break
         found.sort(key=lambda item: item[0])
         if found:
             energy, z = found[0]
-            return SolverResult(z, energy, True, "goal reached exactly", nit, nfev), found
-        best = min(starts, key=lambda s: np.max(np.abs(self.residual(s))))
-        return SolverResult(best, float("nan"), False, messages[-1] if messages else "", nit,
-                            nfev), found
+            return SolverResult(z, energy, True, "goal reached exactly", nit, nfev), found, None
+        return SolverResult(near.x, float("nan"), False, message, nit, nfev), found, near
+
+    def closest(self, starts: list[np.ndarray]) -> Closest:
+        """min over (z, s) of s subject to |q_i(T) - qf_i| <= s and the limits, from
+        ``starts`` and from z = 0 (always within the limits)."""
+        n2 = 2 * self.n
+
+        def fun(v):
+            g = np.zeros(n2 + 1)
+            g[-1] = 1.0
+            return float(v[-1]), g
+
+        def band(v):
+            r = self._equality_fun(v[:-1])
+            return np.concatenate([v[-1] - r, v[-1] + r])
+
+        def band_jac(v):
+            j = self.constraint_jacobian(v[:-1])
+            one = np.ones((3, 1))
+            return np.vstack([np.hstack([-j, one]), np.hstack([j, one])])
+
+        cons = [{"type": "ineq", "fun": band, "jac": band_jac}]
+        if self.limits is not None:
+            cons.append(self.limits.as_slsqp(pad=1))
+        best: Closest | None = None
+        for z0 in [np.zeros(n2), *starts]:
+            s0 = float(np.max(np.abs(self._equality_fun(z0))))
+            res = self._slsqp(fun, np.append(z0, s0), cons,
+                              self._settled(lambda v: float(v[-1]), lambda v: True))
+            z = res.x[:-1]
+            if not all(e.excess <= 1e-3 * m for e, m in
+                       ((e, self._margins()[e.name]) for e in self.extrema(z))):
+                continue
+            r = float(np.max(np.abs(self.residual(z))))
+            if best is None or r < best.residual:
+                binding = tuple(sorted({e.name for e in self.extrema(z)
+                                        if e.excess > -1e-6 * max(abs(e.limit), 1e-3)}))
+                best = Closest(z, r, binding)
+            if best.residual <= self.options.tolerance:
+                break
+        if best is None:  # z = 0 holds every limit; reached only if SLSQP left it badly
+            z = np.zeros(n2)
+            best = Closest(z, float(np.max(np.abs(self.residual(z)))), ())
+        return best
+
+
+def newton_step(jac: np.ndarray, residual: np.ndarray) -> np.ndarray:
+    """Minimum-norm dz with jac @ dz = residual (jac shape (m, n), m <= n)."""
+    return jac.T @ np.linalg.solve(jac @ jac.T, residual)

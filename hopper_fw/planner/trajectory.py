@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from fractions import Fraction
 from functools import cached_property
 
 import numpy as np
 from numpy.polynomial import polynomial as npoly
 
-from hopper_fw.model import Robot, State, simulate
+from hopper_fw.model import Limits, Robot, State, simulate
 from hopper_fw.planner.fastpath import gauss_legendre_01
 from hopper_fw.planner.poly import abs_max, horner, poly_min
 
@@ -85,3 +86,64 @@ class Trajectory:
         """Exact min and max of l(t) over [0, T] (m)."""
         lpoly = self._integral_poly(self._coef[1], self.start.l)
         return poly_min(lpoly)[1], -poly_min(-lpoly)[1]
+
+    def l_poly_exact(self) -> list[Fraction]:
+        """Ascending tau-coefficients of l(tau), exact rationals of the float coefficients."""
+        T = Fraction(self.duration)
+        return [Fraction(self.start.l)] + [T * Fraction(c) / (k + 1)
+                                           for k, c in enumerate(self.l_poly)]
+
+    def limit_excess(self, limits: Limits) -> list[tuple[str, float, float]]:
+        """(name, tau, excess) per limit: how far the worst extreme lies beyond it (<= 0 kept).
+
+        Extremes are sought at the ends and at the real roots of the derivative
+        (found in float); the values there are computed exactly, in rationals, from
+        the float coefficients, so a bound met with equality at an end (a leg that
+        starts on its stop, u = 0 at both ends) is judged without rounding.
+        """
+        out = []
+        c1, c2 = self._coef
+        quantities = []
+        if limits.psi_rate is not None:
+            quantities.append(("psi_rate", [Fraction(c) for c in c1], c1, limits.psi_rate))
+        if limits.l_rate is not None:
+            quantities.append(("l_rate", [Fraction(c) for c in c2], c2, limits.l_rate))
+        for name, exact, coef, limit in quantities:
+            tau, value = _exact_extreme(exact, coef, lambda v: abs(v))
+            out.append((name, tau, _signed_float(value - Fraction(limit))))
+        if limits.l_range is not None:
+            lo, hi = (Fraction(v) for v in limits.l_range)
+            exact = self.l_poly_exact()
+            coef = np.array([float(v) for v in exact])
+            tau, top = _exact_extreme(exact, coef, lambda v: v)
+            out.append(("l_max", tau, _signed_float(top - hi)))
+            tau, bottom = _exact_extreme(exact, coef, lambda v: -v)
+            out.append(("l_min", tau, _signed_float(lo + bottom)))
+        return out
+
+
+def _exact_extreme(exact: list[Fraction], coef: np.ndarray, key) -> tuple[float, Fraction]:
+    """(tau, key(p(tau))) maximising key over the ends and the float roots of p' in [0, 1]."""
+    cand = [0.0, 1.0]
+    d = npoly.polyder(np.asarray(coef, dtype=float))
+    d = np.trim_zeros(d, "b")
+    if len(d) > 1:
+        r = npoly.polyroots(d)
+        cand += [float(min(max(x.real, 0.0), 1.0)) for x in r if abs(x.imag) < 1e-7
+                 and -1e-9 <= x.real <= 1.0 + 1e-9]
+    best = None
+    for tau in cand:
+        t = Fraction(tau)
+        acc = Fraction(0)
+        for c in reversed(exact):
+            acc = acc * t + c
+        v = key(acc)
+        if best is None or v > best[1]:
+            best = (tau, v)
+    return best
+
+
+def _signed_float(value: Fraction) -> float:
+    """float(value), but never 0.0 for a positive value (a crossing stays visible)."""
+    f = float(value)
+    return 5e-324 if value > 0 and f <= 0.0 else f

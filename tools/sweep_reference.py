@@ -1,0 +1,197 @@
+"""An independent reference solve of the planner's problem, for the sweep benchmark and tests.
+
+Same family as the planner (u = w(tau) p(tau), w = tau (1 - tau) or its square,
+deg u = degree), on a different code path throughout:
+
+* p in the Bernstein basis (the planner uses orthonormal Jacobi polynomials);
+* l(tau) at the quadrature nodes by a nested Gauss-Legendre rule on [0, tau]
+  (the planner integrates its basis in closed form);
+* theta(T) by 200-node Gauss-Legendre (the planner: 64/96 nodes, adaptive check);
+* limits on a uniform grid, then exchange rounds with a dense 20001-point scan
+  (the planner: Chebyshev grid, exact polynomial extrema);
+* many random starts with SLSQP (scipy), nothing taken from the planner's swarm.
+
+It imports nothing from hopper_fw but the model's plain data classes.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+from math import comb
+
+import numpy as np
+from numpy.polynomial import legendre as npleg
+from scipy.optimize import minimize
+
+QUAD_NODES = 200
+GRID = 401
+DENSE = 20001
+
+
+@dataclass(frozen=True)
+class ReferenceResult:
+    """Best feasible point found: energy (J-like units, integral |u|^2 dt), residual, success."""
+
+    success: bool
+    energy: float
+    residual: float
+    violation: float
+    starts: int
+    reached: int
+
+
+class ReferenceProblem:
+    """One maneuver in the Bernstein-times-w family of total degree ``degree``."""
+
+    def __init__(self, maneuver, degree: int, smooth_ends: bool) -> None:
+        self.m = maneuver
+        self.zo = 2 if smooth_ends else 1
+        self.nb = degree + 1 - 2 * self.zo  # Bernstein functions per control
+        x, w = npleg.leggauss(QUAD_NODES)
+        self.tq, self.wq = 0.5 * (x + 1.0), 0.5 * w
+        self.B = self._u_basis(self.tq)  # (Q, nb): w(tau) b_j(tau)
+        # nested rule: integral_0^tau_q of each basis function, exact (low degree)
+        xi, wi = npleg.leggauss(degree + 2)
+        s = 0.5 * (xi + 1.0)
+        inner = self._u_basis((self.tq[:, None] * s).ravel()).reshape(len(self.tq), len(s), -1)
+        self.IB = self.tq[:, None] * np.einsum("qsj,s->qj", inner, 0.5 * wi)  # (Q, nb)
+        self.total = self.B.T @ self.wq  # integral_0^1 of each basis function
+        self.H = (self.B * self.wq[:, None]).T @ self.B  # energy Gram matrix on [0, 1]
+        self.grid = np.linspace(0.0, 1.0, GRID)[1:-1]
+        self.dense = np.linspace(0.0, 1.0, DENSE)
+
+    def _u_basis(self, tau) -> np.ndarray:
+        tau = np.asarray(tau, dtype=float)
+        n = self.nb - 1
+        j = np.arange(self.nb)
+        bern = np.array([comb(n, k) for k in j]) * tau[:, None] ** j * (1 - tau[:, None]) ** (n - j)
+        return bern * ((tau * (1 - tau)) ** self.zo)[:, None]
+
+    def _int_basis(self, tau) -> np.ndarray:
+        """integral_0^tau of each basis function, shape (len(tau), nb) (Gauss on [0, tau])."""
+        tau = np.asarray(tau, dtype=float)
+        xi, wi = npleg.leggauss(self.nb + 2 * self.zo + 2)
+        s = 0.5 * (xi + 1.0)
+        vals = self._u_basis((tau[:, None] * s).ravel()).reshape(len(tau), len(s), -1)
+        return tau[:, None] * np.einsum("qsj,s->qj", vals, 0.5 * wi)
+
+    # z = (b1, b2): Bernstein coefficients of p1, p2
+    def split(self, z):
+        return z[: self.nb], z[self.nb:]
+
+    def energy(self, z) -> float:
+        b1, b2 = self.split(z)
+        return self.m.duration * float(b1 @ self.H @ b1 + b2 @ self.H @ b2)
+
+    def final(self, z) -> np.ndarray:
+        b1, b2 = self.split(z)
+        T, r = self.m.duration, self.m.robot
+        q0 = self.m.start.as_array()
+        l = q0[1] + T * (self.IB @ b2)
+        s2 = (l + r.upper_leg_length) ** 2
+        k = r.leg_mass * s2 / (r.body_inertia + r.leg_mass * s2)
+        return np.array([q0[0] + T * self.total @ b1, q0[1] + T * self.total @ b2,
+                         q0[2] - T * self.wq @ (k * (self.B @ b1))])
+
+    def final_jac(self, z) -> np.ndarray:
+        b1, b2 = self.split(z)
+        T, r = self.m.duration, self.m.robot
+        l = self.m.start.l + T * (self.IB @ b2)
+        s = l + r.upper_leg_length
+        den = r.body_inertia + r.leg_mass * s * s
+        k = r.leg_mass * s * s / den
+        dk = 2 * r.body_inertia * r.leg_mass * s / den**2
+        zero = np.zeros(self.nb)
+        u1 = self.B @ b1
+        return np.array([
+            np.concatenate([T * self.total, zero]),
+            np.concatenate([zero, T * self.total]),
+            np.concatenate([-T * (self.wq * k) @ self.B, -T * T * (self.wq * dk * u1) @ self.IB]),
+        ])
+
+    def limit_values(self, z, tau):
+        """Rows of limit slack (>= 0 feasible) at tau, and their Jacobian."""
+        lim = self.m.limits
+        b1, b2 = self.split(z)
+        U = self._u_basis(tau)
+        zero = np.zeros_like(U)
+        g, G = [], []
+        if lim.psi_rate is not None:
+            g += [lim.psi_rate - U @ b1, lim.psi_rate + U @ b1]
+            G += [np.hstack([-U, zero]), np.hstack([U, zero])]
+        if lim.l_rate is not None:
+            g += [lim.l_rate - U @ b2, lim.l_rate + U @ b2]
+            G += [np.hstack([zero, -U]), np.hstack([zero, U])]
+        if lim.l_range is not None:
+            lo, hi = lim.l_range
+            C = self.m.duration * self._int_basis(tau)
+            l = self.m.start.l + C @ b2
+            g += [l - lo, hi - l]
+            G += [np.hstack([zero, C]), np.hstack([zero, -C])]
+        if not g:
+            return np.zeros(0), np.zeros((0, 2 * self.nb))
+        return np.concatenate(g), np.vstack(G)
+
+    def violation(self, z) -> float:
+        g, _ = self.limit_values(z, self.dense)
+        return float(max(0.0, -g.min())) if len(g) else 0.0
+
+    def solve(self, z0, maxiter: int = 400):
+        goal = self.m.goal.as_array()
+        cons = [{"type": "eq", "fun": lambda z: self.final(z) - goal, "jac": self.final_jac}]
+        grid = self.grid
+        z = z0
+        for _round in range(6):
+            if self.m.limits.any:
+                pts = grid
+                cons = cons[:1] + [{"type": "ineq",
+                                    "fun": lambda z, p=pts: self.limit_values(z, p)[0],
+                                    "jac": lambda z, p=pts: self.limit_values(z, p)[1]}]
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                res = minimize(lambda z: (self.energy(z), 2 * self.m.duration * np.concatenate(
+                    [self.H @ self.split(z)[0], self.H @ self.split(z)[1]])), z, jac=True,
+                    method="SLSQP", constraints=cons,
+                    options={"maxiter": maxiter, "ftol": 1e-15})
+            z = res.x
+            if not self.m.limits.any:
+                break
+            g, _ = self.limit_values(z, self.dense)
+            bad = np.flatnonzero(g < 0.0) % len(self.dense)
+            if len(bad) == 0:
+                break
+            grid = np.unique(np.concatenate([grid, self.dense[bad]]))
+        return z
+
+    def random_start(self, rng, scale: float) -> np.ndarray:
+        return rng.normal(0.0, scale, 2 * self.nb)
+
+
+def reference_solve(maneuver, degree: int, smooth_ends: bool, starts: int = 100,
+                    seed: int = 0, tol: float = 1e-9) -> ReferenceResult:
+    """Lowest energy over ``starts`` random SLSQP starts that reach the goal within ``tol``
+    and violate no limit on the dense scan by more than 1e-12 (relative)."""
+    prob = ReferenceProblem(maneuver, degree, smooth_ends)
+    rng = np.random.default_rng(seed)
+    goal = maneuver.goal.as_array()
+    delta = np.abs(goal - maneuver.start.as_array()).max()
+    base = max(delta, 0.05) / maneuver.duration * 4.0
+    best = None
+    reached = 0
+    scales = [base * f for f in (0.1, 0.3, 1.0, 3.0)]
+    lim = maneuver.limits
+    vtol = 1e-12 * max([v for v in (lim.psi_rate, lim.l_rate) if v is not None]
+                       + ([lim.l_range[1] - lim.l_range[0]] if lim.l_range else []) + [1.0])
+    for i in range(starts):
+        z = prob.solve(prob.random_start(rng, scales[i % len(scales)]))
+        res = float(np.max(np.abs(prob.final(z) - goal)))
+        vio = prob.violation(z)
+        if res <= tol and vio <= vtol:
+            reached += 1
+            e = prob.energy(z)
+            if best is None or e < best[0]:
+                best = (e, res, vio)
+    if best is None:
+        return ReferenceResult(False, float("nan"), float("nan"), float("nan"), starts, 0)
+    return ReferenceResult(True, best[0], best[1], best[2], starts, reached)

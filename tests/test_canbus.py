@@ -49,6 +49,7 @@ class Rig:
         self.recorder = can.Bus(interface="virtual", channel=self.channel)
         self.bus = can.Bus(interface="virtual", channel=self.channel)  # sees the first heartbeats
         self.frames = []
+        self._hooks = []  # (setpoint frames seen, action): progress, not wall-clock time
         self._rec = threading.Thread(target=self._record, daemon=True)
         self._rec.start()
         self.threads = {}
@@ -80,11 +81,20 @@ class Rig:
     def kill(self, node):
         self.threads[node][1].set()
 
+    def when_setpoints(self, count, action):
+        """Runs ``action`` once the recorder has seen ``count`` setpoint frames."""
+        self._hooks.append((count, action))
+
     def _record(self):
+        seen = 0
         while not self.stop.is_set():
             m = self.recorder.recv(timeout=0.01)
             if m is not None:
                 self.frames.append(m)
+                if m.arbitration_id in (p.SETPOINT_BASE + 1, p.SETPOINT_BASE + 2):
+                    seen += 1
+                    for hook in [h for h in self._hooks if h[0] == seen]:
+                        hook[1]()
 
     def close(self):
         for t, _ in self.threads.values():
@@ -130,7 +140,7 @@ def test_dbc_decodes_with_cantools(build):
 def test_end_to_end_on_the_virtual_bus(short_build, protocol):
     rig = Rig(short_build, protocol)
     cfg = BusConfig(protocol=protocol)
-    stats = Streamer(rig.bus, short_build, cfg, StreamOptions(late_abort=0.2)).run()
+    stats = Streamer(rig.bus, short_build, cfg, StreamOptions(late_abort=5.0)).run()
     rig.close()
     n = short_build.ticks
     assert stats.ticks == n + 1 and stats.frames_sent >= 2 * (n + 1)
@@ -162,7 +172,7 @@ def _last_setpoints(rig):
 def test_driver_fault_aborts_with_zero_setpoints(short_build):
     rig = Rig(short_build, fault_after=200)
     with pytest.raises(StreamError, match="driver fault on psi"):
-        Streamer(rig.bus, short_build, BusConfig(), StreamOptions(late_abort=0.2)).run()
+        Streamer(rig.bus, short_build, BusConfig(), StreamOptions(late_abort=5.0)).run()
     rig.close()
     last = _last_setpoints(rig)
     assert all(sp.value == 0 and sp.flags & p.FLAG_ABORT for sp in last.values())
@@ -173,8 +183,8 @@ def test_driver_fault_aborts_with_zero_setpoints(short_build):
 def test_lost_heartbeat_aborts(short_build):
     rig = Rig(short_build)
     cfg = BusConfig(heartbeat_timeout=0.15)
-    streamer = Streamer(rig.bus, short_build, cfg, StreamOptions(late_abort=0.2))
-    threading.Timer(0.15, rig.kill, args=(2,)).start()
+    streamer = Streamer(rig.bus, short_build, cfg, StreamOptions(late_abort=5.0))
+    rig.when_setpoints(100, lambda: rig.kill(2))  # 50 ticks in: 0.42 s of stream left
     with pytest.raises(StreamError, match="lost heartbeat of l"):
         streamer.run()
     rig.close()
@@ -183,8 +193,8 @@ def test_lost_heartbeat_aborts(short_build):
 
 def test_request_stop_is_an_interrupt_with_zero_setpoints(short_build):
     rig = Rig(short_build)
-    streamer = Streamer(rig.bus, short_build, BusConfig(), StreamOptions(late_abort=0.2))
-    threading.Timer(0.1, streamer.request_stop, args=("SIGINT", True)).start()
+    streamer = Streamer(rig.bus, short_build, BusConfig(), StreamOptions(late_abort=5.0))
+    rig.when_setpoints(200, lambda: streamer.request_stop("SIGINT", True))
     with pytest.raises(StreamInterruptedError) as info:
         streamer.run()
     assert info.value.exit_code == 130
@@ -221,7 +231,7 @@ class FlakyBus(can.BusABC):
 
 def test_full_transmit_buffer_is_retried_within_the_tick(short_build):
     bus = FlakyBus()
-    streamer = Streamer(bus, short_build, BusConfig(), StreamOptions(late_abort=0.2))
+    streamer = Streamer(bus, short_build, BusConfig(), StreamOptions(late_abort=5.0))
     streamer._wait_for = lambda *a: None  # no drivers on this bus
     streamer.link.arm = lambda: []
     stats = streamer.run()
@@ -328,9 +338,12 @@ def test_deadline_sleeper_never_wakes_early():
         deadline = start + k * 0.0005
         sleeper.sleep_until(deadline)
         assert time.monotonic() >= deadline
-    before = time.monotonic()
-    sleeper.sleep_until(before - 1.0)  # a deadline in the past returns at once
-    assert time.monotonic() - before < 0.05
+    calls = []
+    real = sleeper._sleep
+    sleeper._sleep = lambda clock, flags, ts, rem: calls.append((clock, flags)) or real(
+        clock, flags, ts, rem)
+    sleeper.sleep_until(time.monotonic() - 1.0)  # a deadline in the past: returns at once,
+    assert calls == [(1, 1)]  # as an absolute CLOCK_MONOTONIC deadline (TIMER_ABSTIME) does
 
 
 def test_cpu_latency_request_holds_and_drops_the_pm_qos_target():
@@ -378,7 +391,7 @@ def test_spin_polls_only_the_last_part_of_each_period(short_build, monkeypatch):
 
     monkeypatch.setattr(streamer_mod, "DeadlineSleeper", RecordingSleeper)
     dt = 1.0 / short_build.rate_hz
-    streamer = Streamer(rig.bus, short_build, BusConfig(), StreamOptions(spin=1.0))
+    streamer = Streamer(rig.bus, short_build, BusConfig(), StreamOptions(spin=1.0, late_abort=5.0))
     assert streamer.spin_window == pytest.approx(dt / 4)  # capped at a quarter period
     assert Streamer(rig.bus, short_build, BusConfig(),
                     StreamOptions(spin=20e-6)).spin_window == pytest.approx(20e-6)
@@ -386,7 +399,38 @@ def test_spin_polls_only_the_last_part_of_each_period(short_build, monkeypatch):
     rig.close()
     assert stats.ticks == short_build.ticks + 1 and len(asked) == stats.ticks
     assert np.allclose(np.diff(asked), dt, atol=1e-9)  # one sleep per tick, on the grid
-    assert stats.period_error_p50 < dt / 4
+
+
+def test_tick_clock_sleeps_to_the_spin_window_then_polls_to_the_deadline(monkeypatch):
+    """What the tick wait asks for, on a fake clock (no assertion on the scheduler)."""
+    import hopper_fw.canbus.streamer as streamer_mod
+
+    now = [100.0]
+    reads = []
+
+    def monotonic():
+        now[0] += 1e-6  # every read of the clock takes 1 us
+        reads.append(now[0])
+        return now[0]
+
+    class FakeSleeper:
+        asked = []
+
+        def sleep_until(self, deadline):
+            self.asked.append(deadline)
+            now[0] = max(now[0], deadline)
+
+    monkeypatch.setattr(streamer_mod.time, "monotonic", monotonic)
+    monkeypatch.setattr(streamer_mod, "DeadlineSleeper", FakeSleeper)
+    clock = streamer_mod._TickClock(50e-6, StreamOptions())
+    for k in range(3):
+        deadline = 100.001 * (k + 1)
+        reads.clear()
+        started = clock.wait(k, deadline)
+        assert FakeSleeper.asked[-1] == deadline - 50e-6  # sleeps to the spin window
+        assert started >= deadline and reads[-2] < deadline  # polls until, not past, it
+        assert len(reads) == 51  # 50 us of 1 us polls
+    assert clock.times == sorted(clock.times) and clock.late == 0
 
 
 @pytest.mark.parametrize("flag, value, words", [

@@ -58,8 +58,12 @@ class ReferenceProblem:
         self.IB = self.tq[:, None] * np.einsum("qsj,s->qj", inner, 0.5 * wi)  # (Q, nb)
         self.total = self.B.T @ self.wq  # integral_0^1 of each basis function
         self.H = (self.B * self.wq[:, None]).T @ self.B  # energy Gram matrix on [0, 1]
-        self.grid = np.linspace(0.0, 1.0, GRID)[1:-1]
-        self.dense = np.linspace(0.0, 1.0, DENSE)
+        ends = 10.0 ** -np.arange(3.0, 9.0)  # near the ends, where a bound may be touched
+        self.grid = np.unique(np.concatenate([np.linspace(0.0, 1.0, GRID)[1:-1], ends,
+                                              1.0 - ends]))
+        self._rows_cache: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
+        self.dense = np.unique(np.concatenate([np.linspace(0.0, 1.0, DENSE)[1:-1], ends,
+                                               1.0 - ends]))  # the ends are fixed: no limits
 
     def _u_basis(self, tau) -> np.ndarray:
         tau = np.asarray(tau, dtype=float)
@@ -68,13 +72,16 @@ class ReferenceProblem:
         bern = np.array([comb(n, k) for k in j]) * tau[:, None] ** j * (1 - tau[:, None]) ** (n - j)
         return bern * ((tau * (1 - tau)) ** self.zo)[:, None]
 
-    def _int_basis(self, tau) -> np.ndarray:
-        """integral_0^tau of each basis function, shape (len(tau), nb) (Gauss on [0, tau])."""
+    def _int_basis(self, tau, from_end: bool = False) -> np.ndarray:
+        """integral_0^tau (from_end: integral_tau^1) of each basis function, shape
+        (len(tau), nb), by Gauss-Legendre on that interval (exact: low degree)."""
         tau = np.asarray(tau, dtype=float)
         xi, wi = npleg.leggauss(self.nb + 2 * self.zo + 2)
         s = 0.5 * (xi + 1.0)
-        vals = self._u_basis((tau[:, None] * s).ravel()).reshape(len(tau), len(s), -1)
-        return tau[:, None] * np.einsum("qsj,s->qj", vals, 0.5 * wi)
+        a, width = (tau, 1.0 - tau) if from_end else (np.zeros_like(tau), tau)
+        pts = a[:, None] + width[:, None] * s
+        vals = self._u_basis(pts.ravel()).reshape(len(tau), len(s), -1)
+        return width[:, None] * np.einsum("qsj,s->qj", vals, 0.5 * wi)
 
     # z = (b1, b2): Bernstein coefficients of p1, p2
     def split(self, z):
@@ -111,27 +118,46 @@ class ReferenceProblem:
         ])
 
     def limit_values(self, z, tau):
-        """Rows of limit slack (>= 0 feasible) at tau, and their Jacobian."""
+        """Rows of limit slack (>= 0 feasible) at tau, and their Jacobian (linear in z)."""
+        G, h = self._limit_rows(np.asarray(tau, dtype=float))
+        return G @ z + h, G
+
+    def _limit_rows(self, tau):
+        key = tau.tobytes()
+        cached = self._rows_cache.get(key)
+        if cached is not None:
+            return cached
         lim = self.m.limits
-        b1, b2 = self.split(z)
         U = self._u_basis(tau)
         zero = np.zeros_like(U)
-        g, G = [], []
+        G, h = [], []
         if lim.psi_rate is not None:
-            g += [lim.psi_rate - U @ b1, lim.psi_rate + U @ b1]
             G += [np.hstack([-U, zero]), np.hstack([U, zero])]
+            h += [np.full(len(tau), lim.psi_rate)] * 2
         if lim.l_rate is not None:
-            g += [lim.l_rate - U @ b2, lim.l_rate + U @ b2]
             G += [np.hstack([zero, -U]), np.hstack([zero, U])]
+            h += [np.full(len(tau), lim.l_rate)] * 2
         if lim.l_range is not None:
+            # divided by dist^(z+1), dist = min(tau, 1 - tau): l leaves an end at that
+            # order, so near an end that sits on a bound the row stays well scaled and
+            # tends to the sign condition on l's leading coefficient there.  Past
+            # tau = 1/2, l(tau) = lf - T integral_tau^1 u2 (the goal holds l(1) = lf),
+            # so that l - bound near the end is no difference of nearly equal numbers.
             lo, hi = lim.l_range
+            late = tau > 0.5
+            scale = 1.0 / np.minimum(tau, 1.0 - tau) ** (self.zo + 1)
             C = self.m.duration * self._int_basis(tau)
-            l = self.m.start.l + C @ b2
-            g += [l - lo, hi - l]
+            C[late] = -self.m.duration * self._int_basis(tau[late], from_end=True)
+            C *= scale[:, None]
+            base = np.where(late, self.m.goal.l, self.m.start.l)
             G += [np.hstack([zero, C]), np.hstack([zero, -C])]
-        if not g:
-            return np.zeros(0), np.zeros((0, 2 * self.nb))
-        return np.concatenate(g), np.vstack(G)
+            h += [(base - lo) * scale, (hi - base) * scale]
+        out = (np.vstack(G), np.concatenate(h)) if G else (np.zeros((0, 2 * self.nb)),
+                                                           np.zeros(0))
+        if len(self._rows_cache) > 64:
+            self._rows_cache.clear()
+        self._rows_cache[key] = out
+        return out
 
     def violation(self, z) -> float:
         g, _ = self.limit_values(z, self.dense)

@@ -15,6 +15,7 @@ operations, so a whole swarm (any leading batch shape) costs one call.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from numpy.polynomial import legendre as npleg
@@ -35,10 +36,31 @@ quadrature; the swarm, which only ranks candidates, uses 32.
 """
 
 
+@lru_cache(maxsize=32)
 def gauss_legendre_01(nodes: int) -> tuple[np.ndarray, np.ndarray]:
-    """Nodes and weights of Gauss-Legendre quadrature on [0, 1], shapes (nodes,)."""
+    """Nodes and weights of Gauss-Legendre quadrature on [0, 1], shapes (nodes,).
+
+    Cached (numpy's rule costs an eigenvalue solve, 0.5 s at 2048 nodes); read-only.
+    """
     x, w = npleg.leggauss(nodes)
-    return 0.5 * (x + 1.0), 0.5 * w
+    x, w = 0.5 * (x + 1.0), 0.5 * w
+    x.flags.writeable = w.flags.writeable = False
+    return x, w
+
+
+@lru_cache(maxsize=32)
+def composite_gauss_01(nodes: int) -> tuple[np.ndarray, np.ndarray]:
+    """A rule of ``nodes`` points on [0, 1]: Gauss-Legendre up to 128, beyond that
+    nodes // 64 equal panels of 64 points (numpy's single rule of 2048 points costs
+    1.4 s to make, this one nothing).  Read-only arrays, shapes (nodes,)."""
+    if nodes <= 128:
+        return gauss_legendre_01(nodes)
+    panels = nodes // 64
+    x, w = gauss_legendre_01(64)
+    xs = ((np.arange(panels)[:, None] + x) / panels).ravel()
+    ws = np.tile(w / panels, panels)
+    xs.flags.writeable = ws.flags.writeable = False
+    return xs, ws
 
 
 @dataclass(frozen=True)

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
+from math import comb
 
 import numpy as np
 
@@ -36,8 +37,9 @@ from hopper_fw.planner.result import SolverResult
 LIMIT_MARGIN = 1e-9
 """Relative margin kept inside every limit, so rounding never crosses it."""
 END_CLEARANCE = 1e-6
-"""Roots of f' this close to an end are the end's own (u = 0 there): not constraints."""
-_RAMP = 0.05
+"""Roots of u' this close to an end are not rate constraints (u = 0 at the end: a
+smooth end's own double zero shows as a root there)."""
+_RAMP = 1.0
 """Width (in tau) over which the margin fades in from an end that sits on the bound."""
 
 
@@ -89,12 +91,16 @@ def _critical_points(poly: np.ndarray) -> np.ndarray:
 class _Side:
     """One side of one limit, exactly: poly(tau) <= bound - margin(tau) on 0 < tau < 1.
 
-    ``poly`` is a polynomial in tau whose ascending coefficients are ``P @ z + p0``.
+    ``poly`` is a polynomial in tau whose ascending coefficients are ``P @ z + p0``;
+    its extremes inside (0, 1) lie at the roots of the polynomial ``R @ z`` there
+    (by default its derivative), ignoring roots within ``clearance`` of an end.
     """
 
-    def __init__(self, name: str, P: np.ndarray, p0: np.ndarray, bound: float, margin) -> None:
+    def __init__(self, name: str, P: np.ndarray, p0: np.ndarray, bound: float, margin,
+                 R: np.ndarray | None = None, clearance: float = 0.0) -> None:
         self.name, self.P, self.p0, self.bound, self.margin = name, P, p0, bound, margin
-        self.D = np.polynomial.polynomial.polyder(np.eye(len(p0)), axis=0)  # derivative map
+        self.R = np.polynomial.polynomial.polyder(P, axis=0) if R is None else R
+        self.clearance = clearance
 
 
 class LimitConstraints:
@@ -133,10 +139,10 @@ class LimitConstraints:
             deg = len(coef)
             if deg not in self._powers:
                 self._powers[deg] = self._pow(self.inner, deg)
-            slope = side.D @ coef
+            slope = side.R @ z
             tag = np.abs(slope).tobytes()
             if tag not in roots:
-                roots[tag] = _interior_roots(slope, END_CLEARANCE)
+                roots[tag] = _interior_roots(slope, side.clearance)
             crit = roots[tag]
             pw = np.vstack([self._powers[deg], self._pow(crit, deg)])
             f = pw @ coef + side.margin(np.concatenate([self.inner, crit]))
@@ -208,9 +214,17 @@ class Refiner:
         tau = 0.5 - 0.5 * np.cos(np.pi * np.arange(options.grid) / (options.grid - 1))
         self.grid = np.unique(tau)
         self._mono = basis.monomial.T.astype(float)  # (degree + 1, size)
+        w = np.array([0.0, 1.0, -1.0])  # tau (1 - tau)
+        if basis.smooth_ends:
+            w = np.polynomial.polynomial.polymul(w, w)
+        self._quotient = np.zeros((self.n, self.n))  # p_i = u_i / w, ascending, (size, size)
+        for i in range(self.n):
+            q = np.polynomial.polynomial.polydiv(self._mono[:, i], w)[0][: self.n]
+            self._quotient[: len(q), i] = q
         self._limit_sides = self._sides()
         self.limits = LimitConstraints(self._limit_sides, self.grid) if self._limit_sides \
             else None
+        self._ends = self._end_rows()
 
     # --- the problem -------------------------------------------------------
     def energy(self, z):
@@ -270,8 +284,8 @@ class Refiner:
                               ("l_rate", lim.l_rate, np.hstack([zero, mono]))):
             if rate is not None:
                 flat = _constant(margin[name])
-                sides += [_Side(name, P, np.zeros(len(P)), rate, flat),
-                          _Side(name, -P, np.zeros(len(P)), rate, flat)]
+                sides += [_Side(name, P, np.zeros(len(P)), rate, flat, clearance=END_CLEARANCE),
+                          _Side(name, -P, np.zeros(len(P)), rate, flat, clearance=END_CLEARANCE)]
         if lim.l_range is not None:
             lo, hi = lim.l_range
             l0, lf = self.maneuver.start.l, self.maneuver.goal.l
@@ -281,11 +295,41 @@ class Refiner:
             p0 = np.zeros(len(P))
             p0[0] = l0
             m = margin["l_max"]
+            # l' = T u2 = T w p2: the extremes of l inside (0, 1) are the roots of p2 (the
+            # roots of w are the ends' own, and would be degenerate constraints there)
+            R = np.hstack([np.zeros_like(self._quotient), self._quotient])
             sides += [
-                _Side("l_max", P, p0, hi, lambda tau: self._fade(tau, hi - l0, hi - lf, m)),
-                _Side("l_min", -P, -p0, -lo, lambda tau: self._fade(tau, l0 - lo, lf - lo, m)),
+                _Side("l_max", P, p0, hi, lambda tau: self._fade(tau, hi - l0, hi - lf, m), R),
+                _Side("l_min", -P, -p0, -lo, lambda tau: self._fade(tau, l0 - lo, lf - lo, m),
+                      R),
             ]
         return sides
+
+    def _end_rows(self) -> dict | None:
+        """Where an end of l sits on a bound of l_range, l must leave it inwards at the
+        order at which it can (z + 1, u having a zero of order z there) and by at least
+        the faded margin's leading coefficient: the constraint as tau -> 0 (or 1),
+        which no sampled or root-found point can state.  Linear rows G z + h >= 0."""
+        lim = self.maneuver.limits
+        if lim.l_range is None:
+            return None
+        lo, hi = lim.l_range
+        l0, lf = self.maneuver.start.l, self.maneuver.goal.l
+        m = self._margins()["l_max"]
+        k = self.basis.zero_order + 1
+        need = m / _RAMP**k
+        P = next(side.P for side in self._limit_sides if side.name == "l_max")
+        at_start = P[k]  # coefficient of tau^k of l
+        at_end = np.array([comb(j, k) * (-1) ** k for j in range(len(P))]) @ P  # of (1 - tau)^k
+        rows = []
+        for slack, row, upper in ((hi - l0, at_start, True), (l0 - lo, at_start, False),
+                                  (hi - lf, at_end, True), (lf - lo, at_end, False)):
+            if slack < m:
+                rows.append(-row if upper else row)
+        if not rows:
+            return None
+        g = np.vstack(rows)
+        return {"type": "ineq", "fun": lambda z: g @ z - need, "jac": lambda z: g}
 
     # --- exact limit checks --------------------------------------------------
     def extrema(self, z: np.ndarray) -> list[Extremum]:
@@ -294,7 +338,7 @@ class Refiner:
         out: dict[str, Extremum] = {}
         for side in self._limit_sides:
             coef = side.P @ z + side.p0
-            tau = np.concatenate([[0.0, 1.0], _interior_roots(side.D @ coef)])
+            tau = np.concatenate([[0.0, 1.0], _interior_roots(side.R @ z)])
             vals = np.polynomial.polynomial.polyval(tau, coef)
             i = int(np.argmax(vals))
             flip = -1.0 if side.name == "l_min" else 1.0
@@ -352,11 +396,14 @@ class Refiner:
         return settled
 
     def _feasible(self, x) -> bool:
+        """Goal met to a hundredth of the tolerance and every limit constraint kept (to a
+        thousandth of the margin)."""
         if np.max(np.abs(self._equality_fun(x))) > 0.01 * self.options.tolerance:
             return False
-        if self.limits is None:
-            return True
-        return bool(self.limits.evaluate(x)[0].min() >= -1e-3 * min(self._margins().values()))
+        slack = 1e-3 * min(self._margins().values(), default=0.0)
+        if self.limits is not None and self.limits.evaluate(x)[0].min() < -slack:
+            return False
+        return self._ends is None or bool(self._ends["fun"](x).min() >= -slack)
 
     def solve_from(self, z0: np.ndarray) -> tuple[np.ndarray, int, int, str]:
         """One local solve from z0: (z, iterations, evaluations, message)."""
@@ -367,6 +414,8 @@ class Refiner:
         cons = [self._equality()]
         if self.limits is not None:
             cons.append(self.limits.as_slsqp())
+        if self._ends is not None:
+            cons.append(self._ends)
         res = self._slsqp(fun, z0, cons, self._settled(lambda z: float(z @ z), self._feasible))
         z = res.x if self.limits is not None else self.polish(res.x)
         message = "converged" if "StopIteration" in str(res.message) else str(res.message)
@@ -379,6 +428,8 @@ class Refiner:
         if np.max(np.abs(self.residual(z))) > self.options.tolerance:
             return False
         margin = self._margins()
+        if self._ends is not None and self._ends["fun"](z).min() < -1e-3 * margin["l_max"]:
+            return False
         return all(e.excess <= 1e-3 * margin[e.name] for e in self.extrema(z))
 
     def run(self, starts: list[np.ndarray]
@@ -436,6 +487,11 @@ class Refiner:
         cons = [{"type": "ineq", "fun": band, "jac": band_jac}]
         if self.limits is not None:
             cons.append(self.limits.as_slsqp(pad=1))
+        if self._ends is not None:
+            g = np.hstack([self._ends["jac"](None), np.zeros((len(self._ends["jac"](None)), 1))])
+            ends = self._ends
+            cons.append({"type": "ineq", "fun": lambda v: ends["fun"](v[:-1]),
+                         "jac": lambda v: g})
         best: Closest | None = None
         for z0 in [np.zeros(n2), *starts]:
             s0 = float(np.max(np.abs(self._equality_fun(z0))))

@@ -10,7 +10,7 @@ import numpy as np
 from numpy.polynomial import polynomial as npoly
 
 from hopper_fw.model import Limits, Robot, State, simulate
-from hopper_fw.planner.fastpath import gauss_legendre_01
+from hopper_fw.planner.fastpath import composite_gauss_01, gauss_legendre_01
 from hopper_fw.planner.poly import abs_max, horner, poly_min
 
 
@@ -48,7 +48,7 @@ class Trajectory:
         psi = npoly.polyval(tau, self._integral_poly(c1, self.start.psi))
         lpoly = self._integral_poly(c2, self.start.l)
         l = npoly.polyval(tau, lpoly)
-        x, w = gauss_legendre_01(nodes)
+        x, w = composite_gauss_01(nodes)
         s = tau[..., None] * x  # nodes on [0, tau]
         ku = self.robot.k(npoly.polyval(s, lpoly)) * horner(c1, s)
         theta = self.start.theta - self.duration * tau * (ku @ w)

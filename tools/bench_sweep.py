@@ -1,0 +1,142 @@
+#!/usr/bin/env python3
+"""Sweep benchmark: random maneuvers planned by ``plan`` and by an independent reference.
+
+    python tools/bench_sweep.py [--k 40] [--seed 0] [--ref-starts 60]
+
+K random maneuvers (random robot, duration, start, goal and family), half of them
+limited: the leg starting at its lower stop, the goal on a stop, rate limits at
+90 % of the free optimum's peaks, l capped below the free optimum's excursion, or
+a combination.  Each is planned by :func:`hopper_fw.planner.plan` and solved by
+``sweep_reference.reference_solve`` (Bernstein basis, nested quadrature, dense-scan
+limits, random starts: no code shared with the planner).
+
+Prints the success rate, false "unreachable" count (the reference reached a goal the
+planner called unreachable), the distribution of the energy gap
+(plan - reference) / reference, and the time per plan.  Targets (issue 8): no
+false "unreachable"; gap <= 1e-6 in >= 99 % of the cases.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import replace
+
+import numpy as np
+from sweep_reference import reference_solve
+
+from hopper_fw.errors import PlanningError
+from hopper_fw.model import Limits, Maneuver, Robot, State
+from hopper_fw.planner import PlannerConfig, PSOOptions, plan
+from hopper_fw.planner.basis import Parametrization
+
+FAMILIES = (
+    Parametrization("knots", 5, 5, False),  # the paper's
+    Parametrization("legendre", None, 7, False),
+    Parametrization("legendre", None, 9, False),
+    Parametrization("legendre", None, 7, True),
+)
+KINDS = ("start at lower stop", "goal on a stop", "rates at 90 %", "l capped",
+         "start at stop + rates")
+
+
+def random_maneuver(rng: np.random.Generator) -> Maneuver:
+    robot = Robot(rng.uniform(2.0, 25.0), rng.uniform(2.0, 12.0), rng.uniform(0.2, 0.7))
+    start = State(rng.uniform(-0.5, 0.5), rng.uniform(-0.1, 0.1), rng.uniform(-0.3, 0.3))
+    goal = State(start.psi + rng.uniform(-0.8, 0.8), start.l + rng.uniform(-0.2, 0.2),
+                 start.theta + rng.uniform(-0.3, 0.3))
+    return Maneuver(robot, rng.uniform(1.0, 6.0), start, goal)
+
+
+def limited(man: Maneuver, free, kind: str, rng: np.random.Generator) -> Maneuver:
+    """A limited variant of ``man`` built from its free optimum ``free`` (a PlanResult)."""
+    l0, lf = man.start.l, man.goal.l
+    lmin, lmax = free.trajectory.l_range()
+    p1, p2 = free.trajectory.peak_rates()
+    room = rng.uniform(0.05, 0.3)
+    if kind == "start at lower stop":  # (at the upper stop when the goal lies below)
+        lim = (Limits(l_range=(l0, max(lmax, lf) + room)) if lf >= l0
+               else Limits(l_range=(min(lmin, lf) - room, l0)))
+    elif kind == "goal on a stop":
+        lim = (Limits(l_range=(min(lmin, l0) - room, lf)) if lf >= l0
+               else Limits(l_range=(lf, max(lmax, l0) + room)))
+    elif kind == "rates at 90 %":
+        lim = Limits(psi_rate=0.9 * p1, l_rate=0.9 * p2)
+    elif kind == "l capped":
+        top = max(l0, lf)
+        hi = top + 0.5 * (lmax - top) if lmax > top + 1e-3 else top + 0.01
+        lim = Limits(l_range=(min(lmin, l0, lf) - room, hi))
+    else:
+        lim = Limits(l_rate=0.9 * p2, l_range=(l0, max(lmax, lf) + room) if lf >= l0
+                     else (min(lmin, lf) - room, l0))
+    return replace(man, limits=lim)
+
+
+def cases(k: int, seed: int):
+    """The sweep's maneuvers: (index, kind, parametrization, planner config, maneuver)."""
+    rng = np.random.default_rng(seed)
+    for i in range(k):
+        par = FAMILIES[i % len(FAMILIES)]
+        cfg = PlannerConfig(parametrization=par,
+                            pso=PSOOptions(iterations=300, bounds=(-2.0, 2.0), seed=i))
+        man = random_maneuver(rng)
+        kind = "free"
+        if i % 2 == 1:
+            kind = KINDS[(i // 2) % len(KINDS)]
+            man = limited(man, plan(man, cfg), kind, rng)
+        yield i, kind, par, cfg, man
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[1])
+    ap.add_argument("--k", type=int, default=40, help="maneuvers (default 40)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--ref-starts", type=int, default=60, help="reference starts per maneuver")
+    args = ap.parse_args()
+    rows = []
+    for i, kind, par, cfg, man in cases(args.k, args.seed):
+        t0 = time.perf_counter()
+        try:
+            res = plan(man, cfg)
+            energy, error = res.energy, ""
+        except PlanningError as exc:
+            energy, error = float("nan"), str(exc)
+        dt = time.perf_counter() - t0
+        ref = reference_solve(man, par.degree, par.smooth_ends, starts=args.ref_starts,
+                              seed=1000 + i)
+        gap = (energy - ref.energy) / ref.energy if ref.success and not error else float("nan")
+        rows.append((i, kind, par, energy, ref, gap, dt, error))
+        status = ("unreachable" if error else f"gap {gap:+.2e}") if ref.success else (
+            "both unreachable" if error else "reference found none")
+        print(f"{i:3d} {kind:22s} deg {par.degree:2d}{' smooth' if par.smooth_ends else '       '}"
+              f" plan {dt * 1e3:6.0f} ms  E {energy:.10g}  ref {ref.energy:.10g}"
+              f" ({ref.reached}/{ref.starts})  {status}", flush=True)
+    summarise(rows)
+
+
+def summarise(rows) -> None:
+    k = len(rows)
+    planned = [r for r in rows if not r[7]]
+    false_unreachable = [r for r in rows if r[7] and r[4].success]
+    gaps = np.array([r[5] for r in rows if np.isfinite(r[5])])
+    times = np.array([r[6] for r in rows])
+    lim_times = np.array([r[6] for r in rows if r[1] != "free"])
+    print()
+    print(f"maneuvers: {k} ({sum(r[1] != 'free' for r in rows)} limited)")
+    print(f"planned: {len(planned)}/{k} = {len(planned) / k:.1%};"
+          f" reference reached: {sum(r[4].success for r in rows)}/{k}")
+    print(f"false 'unreachable': {len(false_unreachable)}"
+          + "".join(f"\n  #{r[0]} {r[1]}: {r[7][:160]}" for r in false_unreachable))
+    if len(gaps):
+        within = float(np.mean(gaps <= 1e-6))
+        q = np.quantile(gaps, [0.0, 0.5, 0.9, 0.99, 1.0])
+        print(f"energy gap (plan - ref) / ref over {len(gaps)} compared: min {q[0]:+.2e},"
+              f" median {q[1]:+.2e}, p90 {q[2]:+.2e}, p99 {q[3]:+.2e}, max {q[4]:+.2e}")
+        print(f"gap <= 1e-6: {within:.1%} (target >= 99 %)")
+    print(f"time per plan: median {np.median(times) * 1e3:.0f} ms, max {times.max() * 1e3:.0f} ms;"
+          f" limited: median {np.median(lim_times) * 1e3:.0f} ms,"
+          f" max {lim_times.max() * 1e3:.0f} ms" if len(lim_times) else "")
+
+
+if __name__ == "__main__":
+    main()

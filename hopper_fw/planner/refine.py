@@ -45,12 +45,15 @@ _RAMP = 1.0
 
 @dataclass(frozen=True)
 class RefineOptions:
-    """Settings of the exact refinement: starts, SLSQP iterations, goal tolerance (SI)."""
+    """Settings of the exact refinement: starts, SLSQP iterations, goal tolerance (SI),
+    grid points of the limits, and how many of the best distinct optima on the grid
+    are solved again with the exact limits."""
 
     starts: int = 12
     maxiter: int = 300
     tolerance: float = 1e-11
     grid: int = 33
+    exact_starts: int = 3
 
 
 @dataclass(frozen=True)
@@ -225,6 +228,7 @@ class Refiner:
         self.limits = LimitConstraints(self._limit_sides, self.grid) if self._limit_sides \
             else None
         self._ends = self._end_rows()
+        self._grid = self._grid_rows()
 
     # --- the problem -------------------------------------------------------
     def energy(self, z):
@@ -396,30 +400,53 @@ class Refiner:
         return settled
 
     def _feasible(self, x) -> bool:
-        """Goal met to a hundredth of the tolerance and every limit constraint kept (to a
-        thousandth of the margin)."""
+        """Goal met to a hundredth of the tolerance and every (margined) limit constraint
+        kept to half the smallest margin: SLSQP holds the kinked limit constraints only
+        to about 1e-11, and the margin is there to absorb just that."""
         if np.max(np.abs(self._equality_fun(x))) > 0.01 * self.options.tolerance:
             return False
-        slack = 1e-3 * min(self._margins().values(), default=0.0)
+        slack = 0.5 * min(self._margins().values(), default=0.0)
         if self.limits is not None and self.limits.evaluate(x)[0].min() < -slack:
             return False
         return self._ends is None or bool(self._ends["fun"](x).min() >= -slack)
 
-    def solve_from(self, z0: np.ndarray) -> tuple[np.ndarray, int, int, str]:
-        """One local solve from z0: (z, iterations, evaluations, message)."""
+    def _grid_rows(self) -> dict | None:
+        """The limits at the grid's interior points only: linear rows G z + h >= 0 (a
+        relaxation of the exact constraints, smooth, for the first phase)."""
+        if not self._limit_sides:
+            return None
+        tau = self.limits.inner
+        G, h = [], []
+        for side in self._limit_sides:
+            pw = tau[:, None] ** np.arange(len(side.p0))
+            G.append(-(pw @ side.P))
+            h.append(side.bound - side.margin(tau) - pw @ side.p0)
+        g, c = np.vstack(G), np.concatenate(h)
+        return {"type": "ineq", "fun": lambda z: g @ z + c, "jac": lambda z: g}
+
+    def solve_from(self, z0: np.ndarray, exact: bool = True
+                   ) -> tuple[np.ndarray, int, int, str]:
+        """One local solve from z0: (z, iterations, evaluations, message).
+
+        ``exact=False`` takes the limits at the grid points only (smooth and several
+        times cheaper: the first phase of :meth:`run`)."""
 
         def fun(z):  # energy / (2 T): its Hessian is I, SLSQP's first guess
             return 0.5 * float(z @ z), z
 
         cons = [self._equality()]
         if self.limits is not None:
-            cons.append(self.limits.as_slsqp())
+            cons.append(self.limits.as_slsqp() if exact else self._grid)
         if self._ends is not None:
             cons.append(self._ends)
-        res = self._slsqp(fun, z0, cons, self._settled(lambda z: float(z @ z), self._feasible))
+        feasible = self._feasible if exact else self._goal_met
+        res = self._slsqp(fun, z0, cons, self._settled(lambda z: float(z @ z), feasible))
         z = res.x if self.limits is not None else self.polish(res.x)
         message = "converged" if "StopIteration" in str(res.message) else str(res.message)
         return z, int(res.nit), int(res.nfev), message
+
+    def _goal_met(self, x) -> bool:
+        return bool(np.max(np.abs(self._equality_fun(x))) <= 0.01 * self.options.tolerance)
 
     def accepts(self, z: np.ndarray) -> bool:
         """Goal within the tolerance and every limit kept (float extrema of these
@@ -445,7 +472,21 @@ class Refiner:
         found: list[tuple[float, np.ndarray]] = []
         message = ""
         near = None
-        for z0 in starts:
+        candidates = []
+        for z0 in starts:  # phase 1 (limits: on the grid only)
+            z, it, fe, message = self.solve_from(z0, exact=self.limits is None)
+            nit, nfev = nit + it, nfev + fe
+            if self.limits is None:
+                if self.accepts(z):
+                    found.append((self.energy(z), z))
+            elif np.max(np.abs(self.residual(z))) <= self.options.tolerance:
+                candidates.append((self.energy(z), z))
+        # phase 2 (limits): the exact constraints from the best distinct grid optima
+        distinct: list[tuple[float, np.ndarray]] = []
+        for energy, z in sorted(candidates, key=lambda c: c[0]):
+            if all(abs(energy - e) > 1e-7 * max(e, 1e-300) for e, _ in distinct):
+                distinct.append((energy, z))
+        for _, z0 in distinct[: self.options.exact_starts]:
             z, it, fe, message = self.solve_from(z0)
             nit, nfev = nit + it, nfev + fe
             if self.accepts(z):

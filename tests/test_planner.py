@@ -1,8 +1,11 @@
 import math
+import os
 from dataclasses import replace
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from hopper_fw.errors import PlanningError
 from hopper_fw.model import Limits, Maneuver, Robot, State
@@ -12,6 +15,7 @@ from hopper_fw.planner.fastpath import FastPath, PenaltyObjective, Physics
 from hopper_fw.planner.planfile import dumps_plan
 from hopper_fw.planner.pso import minimize_pso
 from hopper_fw.planner.refine import RefineOptions, Refiner
+from tests.conftest import ROOT
 
 
 def test_paper_example_reaches_the_goal_exactly(paper_plan, paper_maneuver):
@@ -139,3 +143,148 @@ def test_unreachable_goal_is_a_planning_error_naming_residual_and_limits():
     msg = str(info.value)
     assert "|q(T) - qf| = " in msg and "binding there: psi_rate" in msg
     assert "\n" not in msg
+
+
+# --- limits at the edges (issue 8) ----------------------------------------------------
+
+
+def _reference():
+    """tools/sweep_reference.py: the independent solve the sweep benchmark uses."""
+    import importlib.util
+    import sys
+
+    if "sweep_reference" not in sys.modules:
+        path = os.path.join(ROOT, "tools", "sweep_reference.py")
+        spec = importlib.util.spec_from_file_location("sweep_reference", path)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules["sweep_reference"] = module
+        spec.loader.exec_module(module)
+    return sys.modules["sweep_reference"]
+
+
+def _holds_exactly(res):
+    lim = res.maneuver.limits
+    excess = res.trajectory.limit_excess(lim)
+    assert all(e <= 0.0 for _, _, e in excess), excess
+    t = np.linspace(0.0, res.maneuver.duration, 20001)
+    q, u = res.trajectory.at_time(t)
+    if lim.psi_rate is not None:
+        assert np.abs(u[:, 0]).max() <= lim.psi_rate
+    if lim.l_rate is not None:
+        assert np.abs(u[:, 1]).max() <= lim.l_rate
+    if lim.l_range is not None:
+        assert lim.l_range[0] <= q[:, 1].min() and q[:, 1].max() <= lim.l_range[1]
+    return {name: e for name, _, e in excess}
+
+
+def test_leg_starting_at_its_lower_stop_plans_to_the_family_optimum(paper_maneuver):
+    man = replace(paper_maneuver, limits=Limits(l_rate=0.25, l_range=(0.0, 0.35)))
+    res = plan(man)  # the paper's profile otherwise (quintic, knots)
+    excess = _holds_exactly(res)
+    assert res.terminal_error <= 1e-9
+    assert np.all(res.trajectory.controls(np.array([0.0, 5.0])) == 0.0)
+    assert excess["l_min"] == 0.0  # l(0) = l0 = the stop, exactly
+    assert -1e-8 < excess["l_rate"] <= 0.0 and -1e-8 < excess["l_max"] <= 0.0  # both active
+    ref = _reference().reference_solve(man, 5, False, starts=12, seed=3)
+    assert ref.success
+    assert res.energy <= ref.energy * (1 + 1e-6)
+    assert res.energy == pytest.approx(ref.energy, rel=1e-6)
+
+
+@pytest.mark.parametrize("smooth", [False, True])
+def test_goal_on_the_upper_stop(paper_maneuver, smooth):
+    man = replace(paper_maneuver, limits=Limits(l_range=(-0.05, 0.25)))  # goal l = 0.25
+    par = Parametrization("legendre", None, 7, smooth)
+    res = plan(man, PlannerConfig(parametrization=par, pso=PSOOptions(iterations=200)))
+    excess = _holds_exactly(res)
+    assert res.terminal_error <= 1e-9
+    assert -1e-9 <= excess["l_max"] <= 0.0  # l(T) on the stop, never past it, in rationals
+    ref = _reference().reference_solve(man, 7, smooth, starts=8, seed=4)
+    assert res.energy == pytest.approx(ref.energy, rel=1e-6)
+
+
+def test_limit_excess_sees_a_crossing_of_one_ulp():
+    from fractions import Fraction
+
+    from hopper_fw.planner.trajectory import Trajectory
+
+    # u2 = 0.3 tau (1 - tau) >= 0: l rises to its maximum at the end, l(T) = 0.3 T / 6
+    traj = Trajectory(Robot(16.66, 10.0, 0.5), 0.7, State(), (0.0, 1.0, -1.0), (0.0, 0.3, -0.3))
+    end = sum(traj.l_poly_exact())
+    assert end == Fraction(0.3) * Fraction(0.7) / 6
+    below = float(end)
+    if below >= end:
+        below = float(np.nextafter(below, -np.inf))
+    above = float(np.nextafter(below, np.inf))
+    assert below < end <= above
+    crossed = {n: e for n, _, e in traj.limit_excess(Limits(l_range=(-1.0, below)))}
+    kept = {n: e for n, _, e in traj.limit_excess(Limits(l_range=(-1.0, above)))}
+    assert crossed["l_max"] > 0.0 and kept["l_max"] <= 0.0  # one ulp decides, both ways
+    at_start = {n: e for n, _, e in traj.limit_excess(Limits(l_range=(0.0, 1.0)))}
+    assert at_start["l_min"] == 0.0  # l(0) = l0 on the lower bound: kept, with equality
+    rates = {n: e for n, _, e in traj.limit_excess(Limits(psi_rate=0.25))}
+    assert rates["psi_rate"] == 0.0  # u1 = tau (1 - tau) peaks at exactly 1/4
+
+
+@st.composite
+def limited_maneuvers(draw):
+    robot = Robot(draw(st.floats(4.0, 25.0)), draw(st.floats(3.0, 12.0)), draw(st.floats(0.3, 0.7)))
+    start = State(draw(st.floats(-0.3, 0.3)), draw(st.floats(-0.05, 0.05)), 0.0)
+    goal = State(start.psi + draw(st.floats(-0.8, 0.8)), start.l + draw(st.floats(-0.15, 0.15)),
+                 draw(st.floats(-0.25, 0.25)))
+    kind = draw(st.sampled_from(["lower stop", "upper stop", "rates", "cap"]))
+    lo, hi = min(start.l, goal.l), max(start.l, goal.l)
+    room = draw(st.floats(0.02, 0.2))
+    if kind == "lower stop":  # the leg starts (or ends) on the lower stop
+        lim = Limits(l_range=(lo, hi + room))
+    elif kind == "upper stop":
+        lim = Limits(l_range=(lo - room, hi))
+    elif kind == "rates":
+        lim = Limits(psi_rate=draw(st.floats(0.3, 1.0)) * abs(goal.psi - start.psi) / 3.0 + 0.05,
+                     l_rate=draw(st.floats(0.05, 0.3)))
+    else:
+        lim = Limits(l_range=(lo - room, hi + 0.1 * room), l_rate=0.3)
+    return Maneuver(robot, draw(st.floats(2.0, 6.0)), start, goal, lim)
+
+
+@settings(max_examples=12, deadline=None)
+@given(limited_maneuvers())
+def test_random_limited_maneuvers_hold_their_limits_exactly(man):
+    cfg = PlannerConfig(parametrization=Parametrization("legendre", None, 7),
+                        pso=PSOOptions(iterations=150, bounds=(-2.0, 2.0)))
+    try:
+        res = plan(man, cfg)
+    except PlanningError as exc:  # then it must say how close it got, and what binds
+        assert "closest the family gets" in str(exc) and "binding there" in str(exc)
+        return
+    _holds_exactly(res)
+    assert res.terminal_error <= 1e-9
+    assert np.all(res.trajectory.controls(np.array([0.0, man.duration])) == 0.0)
+
+
+def _sweep_case(index):
+    """Maneuver ``index`` of tools/bench_sweep.py's default sweep (seed 0)."""
+    import importlib.util
+    import sys
+
+    tools = os.path.join(ROOT, "tools")
+    for name in ("sweep_reference", "bench_sweep"):
+        if name not in sys.modules:
+            spec = importlib.util.spec_from_file_location(name, os.path.join(tools, name + ".py"))
+            module = importlib.util.module_from_spec(spec)
+            sys.modules[name] = module
+            spec.loader.exec_module(module)
+    for i, kind, par, cfg, man in sys.modules["bench_sweep"].cases(index + 1, 0):
+        if i == index:
+            return kind, par, cfg, man
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("index", [1, 3, 5])  # start at its stop, goal on a stop, rates at 90 %
+def test_limited_sweep_cases_no_worse_than_the_reference(index):
+    kind, par, cfg, man = _sweep_case(index)
+    res = plan(man, cfg)
+    _holds_exactly(res)
+    ref = _reference().reference_solve(man, par.degree, par.smooth_ends, starts=4, seed=index)
+    assert ref.success
+    assert res.energy <= ref.energy * (1 + 1e-6), kind

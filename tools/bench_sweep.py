@@ -69,6 +69,9 @@ def limited(man: Maneuver, free, kind: str, rng: np.random.Generator) -> Maneuve
     else:
         lim = Limits(l_rate=0.9 * p2, l_range=(l0, max(lmax, lf) + room) if lf >= l0
                      else (min(lmin, lf) - room, l0))
+    if lim.l_range is not None:  # l + d > 0: the leg cannot fold through the hip
+        floor = -man.robot.upper_leg_length + 0.02
+        lim = replace(lim, l_range=(max(lim.l_range[0], floor), lim.l_range[1]))
     return replace(man, limits=lim)
 
 

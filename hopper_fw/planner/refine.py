@@ -468,6 +468,10 @@ class Refiner:
         solved from the same starts; if it finds a point that reaches the goal,
         the optimisation is run once more from there.
         """
+        zero = np.zeros(2 * self.n)
+        if not np.any(self.residual(zero)):  # goal = start: standing still is the optimum
+            return SolverResult(zero, 0.0, True, "goal reached exactly (no motion)", 0, 1), [
+                (0.0, zero)], None
         nit = nfev = 0
         found: list[tuple[float, np.ndarray]] = []
         message = ""

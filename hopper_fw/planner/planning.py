@@ -24,6 +24,8 @@ from hopper_fw.planner.result import SolverResult
 from hopper_fw.planner.trajectory import Trajectory
 
 METHODS = ("refined", "paper")
+LIMITED_STARTS = 4
+"""Multiple of ``refine.starts`` tried on the grid for a limited plan."""
 GOAL_TOLERANCE = 1e-9
 """Largest |q(T) - qf| (rad, m) a refined plan may have, checked on its final polynomials."""
 
@@ -282,8 +284,12 @@ def _what_would_reach(maneuver: Maneuver, config: PlannerConfig, near, starts) -
 
 
 def _starts(par: Parametrization, state: SwarmState, best: np.ndarray,
-            options: RefineOptions, rng: np.random.Generator) -> list[np.ndarray]:
-    """Refinement starts: the swarm's best, the best distinct particles, then random draws."""
+            options: RefineOptions, rng: np.random.Generator, limited: bool = False
+            ) -> list[np.ndarray]:
+    """Refinement starts: the swarm's best, the best distinct particles, then random draws
+    at three scales; limited plans take LIMITED_STARTS times as many (their first phase,
+    on the grid, is cheap, and limits make more local optima)."""
+    count = options.starts * (LIMITED_STARTS if limited else 1)
     decode = _block_decode(par)
     order = np.argsort(state.best_cost)
     starts = [decode @ best]
@@ -294,8 +300,9 @@ def _starts(par: Parametrization, state: SwarmState, best: np.ndarray,
         if all(np.max(np.abs(z - s)) > 1e-6 for s in starts):
             starts.append(z)
     scale = float(np.sqrt(np.mean(starts[0] ** 2))) or 0.1
-    while len(starts) < options.starts:
-        starts.append(rng.normal(0.0, scale, starts[0].shape))
+    spread = (1.0, 0.3, 3.0)  # the swarm's scale, then smaller and larger (limits bend it)
+    while len(starts) < count:
+        starts.append(rng.normal(0.0, scale * spread[len(starts) % 3], starts[0].shape))
     return starts
 
 
@@ -303,7 +310,7 @@ def _refine(maneuver: Maneuver, config: PlannerConfig, state: SwarmState,
             best: np.ndarray, rng: np.random.Generator):
     par = config.parametrization
     refiner = Refiner(par.zero_end, maneuver, config.refine)
-    starts = _starts(par, state, best, config.refine, rng)
+    starts = _starts(par, state, best, config.refine, rng, maneuver.limits.any)
     result, found, near = refiner.run(starts)
     optima: list[float] = []
     for energy, _ in found:

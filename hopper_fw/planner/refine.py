@@ -34,8 +34,10 @@ from hopper_fw.planner.basis import ZeroEndBasis
 from hopper_fw.planner.fastpath import FastPath, Physics
 from hopper_fw.planner.result import SolverResult
 
-LIMIT_MARGIN = 1e-9
-"""Relative margin kept inside every limit, so rounding never crosses it."""
+LIMIT_MARGIN = 1e-8
+"""Relative margin kept inside every limit, so that neither SLSQP's constraint slack
+(about 1e-11), the goal's Newton correction (steps of up to the goal tolerance) nor the
+rounding of the emitted coefficients crosses it."""
 END_CLEARANCE = 1e-6
 """Roots of u' this close to an end are not rate constraints (u = 0 at the end: a
 smooth end's own double zero shows as a root there)."""
@@ -449,15 +451,23 @@ class Refiner:
         return bool(np.max(np.abs(self._equality_fun(x))) <= 0.01 * self.options.tolerance)
 
     def accepts(self, z: np.ndarray) -> bool:
-        """Goal within the tolerance and every limit kept (float extrema of these
-        coefficients, to a thousandth of the margin; the emitted polynomials are
-        checked exactly again)."""
+        """Goal within the tolerance and every limit kept, a quarter of the margin inside
+        (float extrema of these coefficients; the emitted polynomials are checked
+        exactly again)."""
         if np.max(np.abs(self.residual(z))) > self.options.tolerance:
             return False
         margin = self._margins()
         if self._ends is not None and self._ends["fun"](z).min() < -1e-3 * margin["l_max"]:
             return False
-        return all(e.excess <= 1e-3 * margin[e.name] for e in self.extrema(z))
+        fade = {side.name: side.margin for side in self._limit_sides}
+
+        def allowed(e: Extremum) -> float:
+            # a quarter of the margin (faded towards an end on the bound) inside; at an end,
+            # l is the start or the goal (met to the tolerance; emission moves it inside)
+            inside = -0.25 * float(fade[e.name](np.array([e.tau]))[0])
+            return inside + (self.options.tolerance if e.tau in (0.0, 1.0) else 0.0)
+
+        return all(e.excess <= allowed(e) for e in self.extrema(z))
 
     def run(self, starts: list[np.ndarray]
             ) -> tuple[SolverResult, list[tuple[float, np.ndarray]], Closest | None]:
@@ -490,11 +500,13 @@ class Refiner:
         for energy, z in sorted(candidates, key=lambda c: c[0]):
             if all(abs(energy - e) > 1e-7 * max(e, 1e-300) for e, _ in distinct):
                 distinct.append((energy, z))
-        for _, z0 in distinct[: self.options.exact_starts]:
+        for _, z0 in distinct:  # until exact_starts of them hold exactly
             z, it, fe, message = self.solve_from(z0)
             nit, nfev = nit + it, nfev + fe
             if self.accepts(z):
                 found.append((self.energy(z), z))
+                if len(found) >= self.options.exact_starts:
+                    break
         if not found:
             near = self.closest(starts)
             if near.residual <= self.options.tolerance:

@@ -82,17 +82,6 @@ class Closest:
     binding: tuple[str, ...]
 
 
-def _critical_points(poly: np.ndarray) -> np.ndarray:
-    """tau in [0, 1] where an ascending polynomial may take an extreme: ends and real roots
-    of its derivative (roots computed in float; those within 1e-7 of the real axis)."""
-    p = np.trim_zeros(np.asarray(poly, dtype=float), "b")
-    d = np.polynomial.polynomial.polyder(p) if len(p) > 1 else np.zeros(1)
-    d = np.trim_zeros(d, "b")
-    roots = np.polynomial.polynomial.polyroots(d) if len(d) > 1 else np.zeros(0)
-    real = roots[np.abs(roots.imag) < 1e-7].real
-    return np.concatenate([[0.0, 1.0], np.clip(real[(real > -1e-9) & (real < 1 + 1e-9)], 0, 1)])
-
-
 class _Side:
     """One side of one limit, exactly: poly(tau) <= bound - margin(tau) on 0 < tau < 1.
 
@@ -353,10 +342,6 @@ class Refiner:
             if side.name not in out or e.excess > out[side.name].excess:
                 out[side.name] = e
         return list(out.values())
-
-    def violations(self, z: np.ndarray) -> list[Extremum]:
-        """Limit violations of coefficients z (float extrema), worst first."""
-        return sorted((e for e in self.extrema(z) if e.excess > 0.0), key=lambda e: -e.excess)
 
     # --- solving -----------------------------------------------------------
     def polish(self, z: np.ndarray, steps: int = 4) -> np.ndarray:

@@ -46,7 +46,9 @@ class Bench:
             extra = (sim_args or {}).get(node, [])
             self.sims[node] = _spawn(CLI + ["sim-driver", "--protocol", protocol, "--node",
                                             str(node), *BUS, "--rate", str(rate), "--once",
-                                            "--timeout", "60", "--watchdog-periods", "50",
+                                            # 0.5 s at 1 kHz: the rig's host stalls (2-5 ms,
+                                            # once > 50 ms) must not trip it in CI
+                                            "--timeout", "60", "--watchdog-periods", "500",
                                             *extra])
         time.sleep(1.0)  # imports and first heartbeats
 

@@ -145,6 +145,19 @@ def test_unreachable_goal_is_a_planning_error_naming_residual_and_limits():
     assert "\n" not in msg
 
 
+def test_reachable_goal_that_no_optimum_accepts_is_not_called_unreachable(monkeypatch,
+                                                                           paper_maneuver):
+    # the feasibility solve finds the goal, but (forced here) no optimum passes the
+    # quarter-margin acceptance: the error must say so, not "unreachable"
+    monkeypatch.setattr(Refiner, "accepts", lambda self, z: False)
+    man = replace(paper_maneuver, limits=Limits(l_range=(0.0, 0.35)))
+    with pytest.raises(PlanningError) as info:
+        plan(man, PlannerConfig(pso=PSOOptions(iterations=50), refine=RefineOptions(starts=2)))
+    msg = str(info.value)
+    assert "unreachable" not in msg and "the goal is reachable within the limits" in msg
+    assert "\n" not in msg
+
+
 # --- limits at the edges (issue 8) ----------------------------------------------------
 
 

@@ -43,8 +43,9 @@ KINDS = ("start at lower stop", "goal on a stop", "rates at 90 %", "l capped",
 def random_maneuver(rng: np.random.Generator) -> Maneuver:
     robot = Robot(rng.uniform(2.0, 25.0), rng.uniform(2.0, 12.0), rng.uniform(0.2, 0.7))
     start = State(rng.uniform(-0.5, 0.5), rng.uniform(-0.1, 0.1), rng.uniform(-0.3, 0.3))
-    goal = State(start.psi + rng.uniform(-0.8, 0.8), start.l + rng.uniform(-0.2, 0.2),
-                 start.theta + rng.uniform(-0.3, 0.3))
+    psi = start.psi + rng.uniform(-0.8, 0.8)
+    lf = max(start.l + rng.uniform(-0.2, 0.2), -robot.upper_leg_length + 0.05)  # l + d > 0
+    goal = State(psi, lf, start.theta + rng.uniform(-0.3, 0.3))
     return Maneuver(robot, rng.uniform(1.0, 6.0), start, goal)
 
 
@@ -54,24 +55,23 @@ def limited(man: Maneuver, free, kind: str, rng: np.random.Generator) -> Maneuve
     lmin, lmax = free.trajectory.l_range()
     p1, p2 = free.trajectory.peak_rates()
     room = rng.uniform(0.05, 0.3)
+    rates: dict[str, float] = {}
     if kind == "start at lower stop":  # (at the upper stop when the goal lies below)
-        lim = (Limits(l_range=(l0, max(lmax, lf) + room)) if lf >= l0
-               else Limits(l_range=(min(lmin, lf) - room, l0)))
+        span = (l0, max(lmax, lf) + room) if lf >= l0 else (min(lmin, lf) - room, l0)
     elif kind == "goal on a stop":
-        lim = (Limits(l_range=(min(lmin, l0) - room, lf)) if lf >= l0
-               else Limits(l_range=(lf, max(lmax, l0) + room)))
+        span = (min(lmin, l0) - room, lf) if lf >= l0 else (lf, max(lmax, l0) + room)
     elif kind == "rates at 90 %":
-        lim = Limits(psi_rate=0.9 * p1, l_rate=0.9 * p2)
+        span, rates = None, {"psi_rate": 0.9 * p1, "l_rate": 0.9 * p2}
     elif kind == "l capped":
         top = max(l0, lf)
         hi = top + 0.5 * (lmax - top) if lmax > top + 1e-3 else top + 0.01
-        lim = Limits(l_range=(min(lmin, l0, lf) - room, hi))
+        span = (min(lmin, l0, lf) - room, hi)
     else:
-        lim = Limits(l_rate=0.9 * p2, l_range=(l0, max(lmax, lf) + room) if lf >= l0
-                     else (min(lmin, lf) - room, l0))
-    if lim.l_range is not None:  # l + d > 0: the leg cannot fold through the hip
-        floor = -man.robot.upper_leg_length + 0.02
-        lim = replace(lim, l_range=(max(lim.l_range[0], floor), lim.l_range[1]))
+        span = (l0, max(lmax, lf) + room) if lf >= l0 else (min(lmin, lf) - room, l0)
+        rates = {"l_rate": 0.9 * p2}
+    if span is not None:  # l + d > 0: the leg cannot fold through the hip
+        span = (max(span[0], -man.robot.upper_leg_length + 0.02), span[1])
+    lim = Limits(l_range=span, **rates)
     return replace(man, limits=lim)
 
 

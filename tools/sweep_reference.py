@@ -7,8 +7,9 @@ deg u = degree), on a different code path throughout:
 * l(tau) at the quadrature nodes by a nested Gauss-Legendre rule on [0, tau]
   (the planner integrates its basis in closed form);
 * theta(T) by 200-node Gauss-Legendre (the planner: 64/96 nodes, adaptive check);
-* limits on a uniform grid, then exchange rounds with a dense 20001-point scan
-  (the planner: Chebyshev grid, exact polynomial extrema);
+* limits on a coarse uniform grid, then exchange rounds that add the dense
+  20001-point scan's violated local minima (the planner: Chebyshev grid, exact
+  polynomial extrema);
 * many random starts with SLSQP (scipy), nothing taken from the planner's swarm.
 
 It imports nothing from hopper_fw but the model's plain data classes.
@@ -23,9 +24,11 @@ from math import comb
 import numpy as np
 from numpy.polynomial import legendre as npleg
 from scipy.optimize import minimize
+from threadpoolctl import threadpool_limits
 
 QUAD_NODES = 200
-GRID = 401
+GRID = 41
+ROUNDS = 20
 DENSE = 20001
 
 
@@ -168,7 +171,7 @@ class ReferenceProblem:
         cons = [{"type": "eq", "fun": lambda z: self.final(z) - goal, "jac": self.final_jac}]
         grid = self.grid
         z = z0
-        for _round in range(6):
+        for _round in range(ROUNDS):
             if self.m.limits.any:
                 pts = grid
                 cons = cons[:1] + [{"type": "ineq",
@@ -183,12 +186,21 @@ class ReferenceProblem:
             z = res.x
             if not self.m.limits.any:
                 break
-            g, _ = self.limit_values(z, self.dense)
-            bad = np.flatnonzero(g < 0.0) % len(self.dense)
-            if len(bad) == 0:
+            worst = self._violated_minima(z)
+            if len(worst) == 0:
                 break
-            grid = np.unique(np.concatenate([grid, self.dense[bad]]))
+            grid = np.unique(np.concatenate([grid, worst]))
         return z
+
+    def _violated_minima(self, z) -> np.ndarray:
+        """The dense scan's points where a limit row is violated at a local minimum of its
+        slack (one point per violated bump, so that the grid stays small)."""
+        g, _ = self.limit_values(z, self.dense)
+        g = g.reshape(-1, len(self.dense))
+        left = np.concatenate([np.full((len(g), 1), np.inf), g[:, :-1]], axis=1)
+        right = np.concatenate([g[:, 1:], np.full((len(g), 1), np.inf)], axis=1)
+        hit = (g < 0.0) & (g <= left) & (g <= right)
+        return np.unique(self.dense[np.nonzero(hit)[1]])
 
     def random_start(self, rng, scale: float) -> np.ndarray:
         return rng.normal(0.0, scale, 2 * self.nb)
@@ -198,6 +210,11 @@ def reference_solve(maneuver, degree: int, smooth_ends: bool, starts: int = 100,
                     seed: int = 0, tol: float = 1e-9) -> ReferenceResult:
     """Lowest energy over ``starts`` random SLSQP starts that reach the goal within ``tol``
     and violate no limit on the dense scan by more than 1e-12 (relative)."""
+    with threadpool_limits(limits=1, user_api="blas"):  # SLSQP: up to 20x faster here
+        return _reference_solve(maneuver, degree, smooth_ends, starts, seed, tol)
+
+
+def _reference_solve(maneuver, degree, smooth_ends, starts, seed, tol) -> ReferenceResult:
     prob = ReferenceProblem(maneuver, degree, smooth_ends)
     rng = np.random.default_rng(seed)
     goal = maneuver.goal.as_array()

@@ -19,7 +19,7 @@ from hopper_fw.planner.basis import Parametrization
 from hopper_fw.planner.fastpath import FastPath, PenaltyObjective, gauss_legendre_01
 from hopper_fw.planner.poly import exact_zero_ends, grid_step, zero_end_moves
 from hopper_fw.planner.pso import PSOOptions, SwarmState, minimize_pso
-from hopper_fw.planner.refine import Extremum, RefineOptions, Refiner, newton_step
+from hopper_fw.planner.refine import LIMIT_MARGIN, Extremum, RefineOptions, Refiner, newton_step
 from hopper_fw.planner.result import SolverResult
 from hopper_fw.planner.trajectory import Trajectory
 
@@ -248,12 +248,12 @@ def _what_would_reach(maneuver: Maneuver, config: PlannerConfig, near, starts) -
         return ref.closest([near.x, *starts[:2]]).residual <= config.refine.tolerance
 
     def smallest(make) -> tuple[float, Maneuver] | None:
-        """The smallest factor (of _LOOSER, then 4 bisection steps) whose maneuver reaches."""
+        """The smallest factor (of _LOOSER, then 3 bisection steps) whose maneuver reaches."""
         below = 1.0
         for f in _LOOSER:
             m = make(f)
             if m is not None and reachable(m):
-                for _ in range(4):
+                for _ in range(3):
                     mid = 0.5 * (below + f)
                     mm = make(mid)
                     if mm is not None and reachable(mm):
@@ -316,6 +316,12 @@ def _refine(maneuver: Maneuver, config: PlannerConfig, state: SwarmState,
     for energy, _ in found:
         if all(abs(energy - e) > 1e-7 * max(1.0, e) for e in optima):
             optima.append(energy)
+    if not result.success and near.residual <= config.refine.tolerance:
+        raise PlanningError(  # not seen in any sweep; stated rather than called unreachable
+            f"planning failed: the goal is reachable within the limits (|q(T) - qf| ="
+            f" {near.residual:.3g} found), but no optimum from {len(starts) + 1} starts kept"
+            f" every limit a quarter margin ({LIMIT_MARGIN:g} relative) inside its bound;"
+            f" limits there: {_limit_report(refiner.extrema(near.x))}")
     if not result.success:
         r = refiner.residual(near.x)
         binding = ", ".join(near.binding) or "none"
@@ -355,10 +361,24 @@ def _finish(maneuver: Maneuver, config: PlannerConfig, z: np.ndarray, swarm: Sol
     )
 
 
+def _one_blas_thread():
+    """A context with one BLAS thread.  The planner's linear algebra is small (SLSQP's
+    LAPACK subproblem on <= a few hundred rows, the swarm's matrices): there BLAS
+    threads only cost, and on a 2-core machine under load OpenBLAS's two threads made
+    a limited plan 2-3x slower (touchdown_prep 1.9 s against 0.8 s, in one process)."""
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits=1, user_api="blas")
+
+
 def plan(maneuver: Maneuver, config: PlannerConfig | None = None,
          progress: Progress | None = None) -> PlanResult:
     """Plans one maneuver; raises :class:`PlanningError` when the goal is unreachable."""
-    config = config or PlannerConfig()
+    with _one_blas_thread():
+        return _plan(maneuver, config or PlannerConfig(), progress)
+
+
+def _plan(maneuver: Maneuver, config: PlannerConfig, progress: Progress | None) -> PlanResult:
     par = config.parametrization
     rng = np.random.default_rng(config.pso.seed)
     path = FastPath(par.zero_end, par.decode, nodes=config.nodes)
@@ -381,10 +401,15 @@ def plan_many(maneuvers: Sequence[Maneuver], config: PlannerConfig | None = None
     The refined method then refines each maneuver from its own swarm.  A
     maneuver that cannot be planned raises :class:`PlanningError` naming its index.
     """
-    config = config or PlannerConfig()
     maneuvers = list(maneuvers)
     if not maneuvers:
         return []
+    with _one_blas_thread():
+        return _plan_many(maneuvers, config or PlannerConfig(), progress)
+
+
+def _plan_many(maneuvers: list[Maneuver], config: PlannerConfig,
+               progress: Progress | None) -> list[PlanResult]:
     par = config.parametrization
     rng = np.random.default_rng(config.pso.seed)
     path = FastPath(par.zero_end, par.decode, nodes=config.nodes)

@@ -155,12 +155,8 @@ class LimitConstraints:
         self._cache = (key, *out)
         return out
 
-    def as_slsqp(self, pad: int = 0) -> dict:
-        """The constraint for scipy's SLSQP (``pad`` extra trailing variables, unused)."""
-        if pad:
-            return {"type": "ineq", "fun": lambda v: self.evaluate(v[:-pad])[0],
-                    "jac": lambda v: np.hstack([self.evaluate(v[:-pad])[1],
-                                                np.zeros((self.size, pad))])}
+    def as_slsqp(self) -> dict:
+        """The constraint for scipy's SLSQP."""
         return {"type": "ineq", "fun": lambda z: self.evaluate(z)[0],
                 "jac": lambda z: self.evaluate(z)[1]}
 
@@ -509,7 +505,13 @@ class Refiner:
 
     def closest(self, starts: list[np.ndarray]) -> Closest:
         """min over (z, s) of s subject to |q_i(T) - qf_i| <= s and the limits, from
-        ``starts`` and from z = 0 (always within the limits)."""
+        ``starts`` and from z = 0 (always within the limits).
+
+        Like :meth:`run`, in two phases: every start with the limits on the grid
+        (a relaxation: cheap), then the exact limits from the ``exact_starts`` best
+        distinct grid results (only the best one if none reaches the goal); it stops
+        at the first point that reaches the goal.
+        """
         n2 = 2 * self.n
 
         def fun(v):
@@ -526,34 +528,56 @@ class Refiner:
             one = np.ones((3, 1))
             return np.vstack([np.hstack([-j, one]), np.hstack([j, one])])
 
-        cons = [{"type": "ineq", "fun": band, "jac": band_jac}]
-        if self.limits is not None:
-            cons.append(self.limits.as_slsqp(pad=1))
-        if self._ends is not None:
-            g = np.hstack([self._ends["jac"](None), np.zeros((len(self._ends["jac"](None)), 1))])
-            ends = self._ends
-            cons.append({"type": "ineq", "fun": lambda v: ends["fun"](v[:-1]),
-                         "jac": lambda v: g})
-        best: Closest | None = None
-        for z0 in [np.zeros(n2), *starts]:
+        goal = {"type": "ineq", "fun": band, "jac": band_jac}
+        ends = [] if self._ends is None else [_padded(self._ends, n2)]
+
+        def solve(z0, limits):
             s0 = float(np.max(np.abs(self._equality_fun(z0))))
-            res = self._slsqp(fun, np.append(z0, s0), cons,
+            res = self._slsqp(fun, np.append(z0, s0), [goal, *limits, *ends],
                               self._settled(lambda v: float(v[-1]), lambda v: True))
-            z = res.x[:-1]
-            if not all(e.excess <= 1e-3 * m for e, m in
-                       ((e, self._margins()[e.name]) for e in self.extrema(z))):
+            return res.x[:-1]
+
+        def holds(z) -> bool:
+            margin = self._margins()
+            return all(e.excess <= 1e-3 * margin[e.name] for e in self.extrema(z))
+
+        def found(z) -> Closest:
+            binding = tuple(sorted({e.name for e in self.extrema(z)
+                                    if e.excess > -1e-6 * max(abs(e.limit), 1e-3)}))
+            return Closest(z, float(np.max(np.abs(self.residual(z)))), binding)
+
+        tries = [np.zeros(n2), *starts]
+        if self.limits is not None:  # phase 1: on the grid; phase 2 from its best
+            relaxed = [solve(z0, [_padded(self._grid, n2)]) for z0 in tries]
+            scored = sorted(((float(np.max(np.abs(self.residual(z)))), i)
+                             for i, z in enumerate(relaxed)))
+            tries = []
+            for r, i in scored:
+                if all(abs(r - rr) > 1e-9 * max(r, 1e-300) for rr, _ in tries):
+                    tries.append((r, i))
+            # the relaxation's residual bounds the exact one's from below: if it misses the
+            # goal, only its best point is solved exactly (to report the minimum)
+            count = self.options.exact_starts if tries[0][0] <= self.options.tolerance else 1
+            tries = [relaxed[i] for _, i in tries[:count]]
+        limits = [] if self.limits is None else [_padded(self.limits.as_slsqp(), n2)]
+        best: Closest | None = None
+        for z0 in tries:
+            z = solve(z0, limits)
+            if not holds(z):
                 continue
-            r = float(np.max(np.abs(self.residual(z))))
-            if best is None or r < best.residual:
-                binding = tuple(sorted({e.name for e in self.extrema(z)
-                                        if e.excess > -1e-6 * max(abs(e.limit), 1e-3)}))
-                best = Closest(z, r, binding)
+            near = found(z)
+            if best is None or near.residual < best.residual:
+                best = near
             if best.residual <= self.options.tolerance:
                 break
-        if best is None:  # z = 0 holds every limit; reached only if SLSQP left it badly
-            z = np.zeros(n2)
-            best = Closest(z, float(np.max(np.abs(self.residual(z)))), ())
-        return best
+        return best if best is not None else found(np.zeros(n2))  # z = 0 holds every limit
+
+
+def _padded(con: dict, n: int) -> dict:
+    """A linear SLSQP constraint on z, restated on v = (z, s) with s unused (len(z) = n)."""
+    return {"type": con["type"], "fun": lambda v: con["fun"](v[:n]),
+            "jac": lambda v: np.hstack([con["jac"](v[:n]),
+                                        np.zeros((len(con["fun"](v[:n])), len(v) - n))])}
 
 
 def newton_step(jac: np.ndarray, residual: np.ndarray) -> np.ndarray:

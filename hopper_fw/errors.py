@@ -16,9 +16,20 @@ class HopperError(Exception):
 
 
 class InputError(HopperError, ValueError):
-    """Bad input: a file or argument that cannot be used as given (exit 2)."""
+    """Bad input: a file or argument that cannot be used as given (exit 2).
+
+    ``key``: the field (or dotted path, e.g. ``start.l``) the problem is in, set
+    where the error is raised, so that a reader can point at its source line
+    without parsing the text; ``detail``: the message without the key.
+    ``str()`` is ``"key: detail"``.
+    """
 
     exit_code = 2
+
+    def __init__(self, detail: str, key: str | None = None) -> None:
+        super().__init__(f"{key}: {detail}" if key else detail)
+        self.detail = detail
+        self.key = key
 
 
 class ProfileError(InputError):

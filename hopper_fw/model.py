@@ -30,9 +30,9 @@ def _check_finite(name: str, value: float) -> float:
     try:
         value = float(value)
     except (TypeError, ValueError):
-        raise InputError(f"{name}: expected a number, got {value!r}") from None
+        raise InputError(f"expected a number, got {value!r}", name) from None
     if not math.isfinite(value):
-        raise InputError(f"{name}: must be finite, got {value!r}")
+        raise InputError(f"must be finite, got {value!r}", name)
     return value
 
 
@@ -48,7 +48,7 @@ class Robot:
         for name in ("body_inertia", "leg_mass", "upper_leg_length"):
             value = _check_finite(name, getattr(self, name))
             if value <= 0.0:
-                raise InputError(f"{name}: must be > 0, got {value!r}")
+                raise InputError(f"must be > 0, got {value!r}", name)
             object.__setattr__(self, name, value)
 
     def k(self, l):
@@ -113,12 +113,12 @@ class Limits:
             if value is not None:
                 value = _check_finite(name, value)
                 if value <= 0.0:
-                    raise InputError(f"{name}: must be > 0, got {value!r}")
+                    raise InputError(f"must be > 0, got {value!r}", name)
                 object.__setattr__(self, name, value)
         if self.l_range is not None:
             lo, hi = (_check_finite("l_range", v) for v in self.l_range)
             if not lo < hi:
-                raise InputError(f"l_range: lower bound must be below upper, got [{lo}, {hi}]")
+                raise InputError(f"lower bound must be below upper, got [{lo}, {hi}]", "l_range")
             object.__setattr__(self, "l_range", (lo, hi))
 
     @property
@@ -146,20 +146,21 @@ class Maneuver:
     def __post_init__(self) -> None:
         duration = _check_finite("duration", self.duration)
         if duration <= 0.0:
-            raise InputError(f"duration: must be > 0, got {duration!r}")
+            raise InputError(f"must be > 0, got {duration!r}", "duration")
         object.__setattr__(self, "duration", duration)
         d = self.robot.upper_leg_length
         for which in ("start", "goal"):
             if getattr(self, which).l <= -d:
-                raise InputError(f"{which}.l: leg length l + d must stay > 0 (d = {d})")
+                raise InputError(f"leg length l + d must stay > 0 (d = {d})", f"{which}.l")
         rng = self.limits.l_range
         if rng is not None:
             if rng[0] <= -d:
-                raise InputError(f"l_range: lower bound must exceed -upper_leg_length = {-d}")
+                raise InputError(f"lower bound must exceed -upper_leg_length = {-d}", "l_range")
             for which in ("start", "goal"):
                 l = getattr(self, which).l
                 if not rng[0] <= l <= rng[1]:
-                    raise InputError(f"{which}.l = {l} lies outside l_range [{rng[0]}, {rng[1]}]")
+                    raise InputError(f"{which}.l = {l} lies outside l_range [{rng[0]}, {rng[1]}]",
+                                     "l_range")
 
 
 def simulate(

@@ -17,14 +17,18 @@ from pathlib import Path
 
 import yaml
 
-from hopper_fw.canbus.config import AxisBus, BusConfig
-from hopper_fw.compiler.config import AxisFormat, FirmwareConfig
+from hopper_fw.canbus.config import PROTOCOLS, AxisBus, BusConfig
+from hopper_fw.compiler.config import INT_TYPES, AxisFormat, FirmwareConfig
 from hopper_fw.errors import InputError, ProfileError
 from hopper_fw.model import Limits, Maneuver, Robot, State
-from hopper_fw.planner.basis import Parametrization
-from hopper_fw.planner.planning import PlannerConfig
-from hopper_fw.planner.pso import PSOOptions
-from hopper_fw.planner.refine import RefineOptions
+from hopper_fw.planner.config import (
+    BASES,
+    METHODS,
+    Parametrization,
+    PlannerConfig,
+    PSOOptions,
+    RefineOptions,
+)
 
 NAME_RE = re.compile(r"[a-z][a-z0-9_]*\Z")
 _NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
@@ -106,7 +110,9 @@ class _Reader:
     def is_null(self, node) -> bool:
         return isinstance(node, yaml.ScalarNode) and node.tag == "tag:yaml.org,2002:null"
 
-    def number(self, node, path: str, *, units=None, positive=False, nonneg=False) -> float:
+    def number(self, node, path: str, *, units=None) -> float:
+        """A number (or a quantity with one of ``units``); its range is checked where the
+        value is used (the dataclasses), see :meth:`make`."""
         value = self.scalar(node, path)
         if isinstance(value, bool) or value is None:
             self.fail(node, path, f"expected a number, got {node.value or 'nothing'!r}")
@@ -115,10 +121,6 @@ class _Reader:
         value = float(value)
         if not math.isfinite(value):
             self.fail(node, path, f"must be finite, got {node.value}")
-        if positive and value <= 0.0:
-            self.fail(node, path, f"must be > 0, got {node.value}")
-        if nonneg and value < 0.0:
-            self.fail(node, path, f"must be >= 0, got {node.value}")
         return value
 
     def _quantity(self, node, path: str, text: str, units: dict) -> float:
@@ -142,14 +144,20 @@ class _Reader:
             value = -value
         return value * units[m["unit"]]
 
-    def integer(self, node, path: str, low: int, high: int | None = None) -> int:
+    def integer(self, node, path: str) -> int:
         value = self.scalar(node, path)
         if isinstance(value, bool) or not isinstance(value, int):
             self.fail(node, path, f"expected a whole number, got {node.value!r}")
-        if value < low or (high is not None and value > high):
-            bound = f">= {low}" if high is None else f"in [{low}, {high}]"
-            self.fail(node, path, f"must be {bound}, got {value}")
         return value
+
+    def make(self, cls, kw: dict, nodes: dict, node, path: str):
+        """``cls(**kw)``; an :class:`InputError` it raises is reported at the YAML node
+        of its ``key`` (``nodes[key]``, else the section's ``node``), as ``path.key``."""
+        try:
+            return cls(**kw)
+        except InputError as exc:
+            where = f"{path}.{exc.key}" if exc.key else path
+            self.fail(nodes.get(exc.key, node), where, exc.detail)
 
     def boolean(self, node, path: str) -> bool:
         value = self.scalar(node, path)
@@ -196,11 +204,11 @@ def parse_profile(text: str, source: str = "<profile>") -> Profile:
         description = str(r.scalar(top["description"], "description"))
 
     rb = r.mapping(top["robot"], "robot", ("body_inertia", "leg_mass", "upper_leg_length"))
-    robot = Robot(*(r.number(rb[k], f"robot.{k}", positive=True)
-                    for k in ("body_inertia", "leg_mass", "upper_leg_length")))
+    robot = r.make(Robot, {k: r.number(v, f"robot.{k}") for k, v in rb.items()}, rb,
+                   top["robot"], "robot")
 
     mv = r.mapping(top["maneuver"], "maneuver", ("duration", "start", "goal"))
-    duration = r.number(mv["duration"], "maneuver.duration", positive=True)
+    where = {"duration": (mv["duration"], "maneuver.duration")}
     states = {}
     for which in ("start", "goal"):
         st = r.mapping(mv[which], f"maneuver.{which}", ("psi", "l", "theta"))
@@ -209,13 +217,16 @@ def parse_profile(text: str, source: str = "<profile>") -> Profile:
             l=r.number(st["l"], f"maneuver.{which}.l"),
             theta=r.number(st["theta"], f"maneuver.{which}.theta", units=ANGLE_UNITS),
         )
-    limits = _limits(r, top.get("limits"))
+        where[f"{which}.l"] = (st["l"], f"maneuver.{which}.l")
+    limits, limit_nodes = _limits(r, top.get("limits"))
+    where["l_range"] = (limit_nodes.get("l_range", top.get("limits")), "limits.l_range")
     planner = _planner(r, top.get("planner"))
     try:
-        maneuver = Maneuver(robot, duration, states["start"], states["goal"], limits)
+        maneuver = Maneuver(robot, r.number(mv["duration"], "maneuver.duration"),
+                            states["start"], states["goal"], limits)
     except InputError as exc:
-        node = top.get("limits") if "l_range" in str(exc) else top["maneuver"]
-        r.fail(node, "limits" if node is top.get("limits") else "maneuver", str(exc))
+        node, path = where.get(exc.key, (top["maneuver"], "maneuver"))
+        r.fail(node, path, exc.detail)
     firmware = _firmware(r, top.get("firmware"))
     bus = _bus(r, top.get("bus"))
     digest = hashlib.sha256(text.encode()).hexdigest()
@@ -229,12 +240,11 @@ def _bus(r: _Reader, node) -> BusConfig:
                                     "estop_on_abort", "interface", "channel"))
     kw: dict[str, object] = {}
     if "protocol" in b:
-        kw["protocol"] = r.choice(b["protocol"], "bus.protocol", ("hopper", "odrive"))
+        kw["protocol"] = r.choice(b["protocol"], "bus.protocol", PROTOCOLS)
     if "bitrate" in b:
-        kw["bitrate"] = r.integer(b["bitrate"], "bus.bitrate", 1000, 10**7)
+        kw["bitrate"] = r.integer(b["bitrate"], "bus.bitrate")
     if "heartbeat_timeout" in b:
-        kw["heartbeat_timeout"] = r.number(b["heartbeat_timeout"], "bus.heartbeat_timeout",
-                                           positive=True)
+        kw["heartbeat_timeout"] = r.number(b["heartbeat_timeout"], "bus.heartbeat_timeout")
     if "estop_on_abort" in b:
         kw["estop_on_abort"] = r.boolean(b["estop_on_abort"], "bus.estop_on_abort")
     for key in ("interface", "channel"):
@@ -246,93 +256,85 @@ def _bus(r: _Reader, node) -> BusConfig:
         for name, sub in ax.items():
             path = f"bus.axes.{name}"
             spec = r.mapping(sub, path, ("node",), (extra[name],))
-            args = {"node": r.integer(spec["node"], f"{path}.node", 0, 63)}
+            args = {"node": r.integer(spec["node"], f"{path}.node")}
             if extra[name] in spec:
-                args[extra[name]] = r.number(spec[extra[name]], f"{path}.{extra[name]}",
-                                             positive=True)
-            kw[name] = AxisBus(**args)
-    try:
-        return BusConfig(**kw)
-    except InputError as exc:
-        r.fail(node, "bus", str(exc))
+                args[extra[name]] = r.number(spec[extra[name]], f"{path}.{extra[name]}")
+            kw[name] = r.make(AxisBus, args, spec, sub, path)
+    return r.make(BusConfig, kw, b, node, "bus")
 
 
 def _firmware(r: _Reader, node) -> FirmwareConfig:
     if node is None or r.is_null(node):
         return FirmwareConfig()
     fw = r.mapping(node, "firmware", (), ("rate_hz", "axes"))
-    rate = r.integer(fw["rate_hz"], "firmware.rate_hz", 1, 10**6) if "rate_hz" in fw else 1000
-    axes = {}
+    kw: dict[str, object] = {}
+    if "rate_hz" in fw:
+        kw["rate_hz"] = r.integer(fw["rate_hz"], "firmware.rate_hz")
     if "axes" in fw:
         ax = r.mapping(fw["axes"], "firmware.axes", (), ("psi", "l"))
         for name, sub in ax.items():
             path = f"firmware.axes.{name}"
             spec = r.mapping(sub, path, (), ("type", "lsb"))
-            ctype = r.choice(spec["type"], f"{path}.type", ("int16", "int32")) if "type" in spec \
-                else "int16"
-            lsb = None
+            args = {}
+            if "type" in spec:
+                args["type"] = r.choice(spec["type"], f"{path}.type", tuple(INT_TYPES))
             if "lsb" in spec and not (isinstance(spec["lsb"], yaml.ScalarNode)
                                       and spec["lsb"].value == "auto"):
-                lsb = r.number(spec["lsb"], f"{path}.lsb", positive=True)
-            axes[name] = AxisFormat(ctype, lsb)
-    return FirmwareConfig(rate, **axes)
+                args["lsb"] = r.number(spec["lsb"], f"{path}.lsb")
+            kw[name] = r.make(AxisFormat, args, spec, sub, path)
+    return r.make(FirmwareConfig, kw, fw, node, "firmware")
 
 
-def _limits(r: _Reader, node) -> Limits:
+def _limits(r: _Reader, node) -> tuple[Limits, dict]:
+    """The limits and the YAML nodes of their keys."""
     if node is None or r.is_null(node):
-        return Limits()
+        return Limits(), {}
     lm = r.mapping(node, "limits", (), ("psi_rate", "l_rate", "l_range"))
-    psi_rate = l_rate = l_range = None
+    kw: dict[str, object] = {}
     if "psi_rate" in lm and not r.is_null(lm["psi_rate"]):
-        psi_rate = r.number(lm["psi_rate"], "limits.psi_rate", units=RATE_UNITS, positive=True)
+        kw["psi_rate"] = r.number(lm["psi_rate"], "limits.psi_rate", units=RATE_UNITS)
     if "l_rate" in lm and not r.is_null(lm["l_rate"]):
-        l_rate = r.number(lm["l_rate"], "limits.l_rate", positive=True)
+        kw["l_rate"] = r.number(lm["l_rate"], "limits.l_rate")
     if "l_range" in lm and not r.is_null(lm["l_range"]):
-        l_range = r.pair(lm["l_range"], "limits.l_range")
-        if not l_range[0] < l_range[1]:
-            r.fail(lm["l_range"], "limits.l_range", f"low must be below high, got {list(l_range)}")
-    return Limits(psi_rate, l_rate, l_range)
+        kw["l_range"] = r.pair(lm["l_range"], "limits.l_range")
+    return r.make(Limits, kw, lm, node, "limits"), lm
 
 
 def _planner(r: _Reader, node) -> PlannerConfig:
     if node is None or r.is_null(node):
         return PlannerConfig()
     pl = r.mapping(node, "planner", (), ("method", "parametrization", "pso", "penalty", "refine"))
-    kw = {}
+    kw: dict[str, object] = {}
     if "method" in pl:
-        kw["method"] = r.choice(pl["method"], "planner.method", ("refined", "paper"))
+        kw["method"] = r.choice(pl["method"], "planner.method", METHODS)
     if "penalty" in pl:
-        kw["penalty"] = r.number(pl["penalty"], "planner.penalty", positive=True)
+        kw["penalty"] = r.number(pl["penalty"], "planner.penalty")
     if "parametrization" in pl:
         kw["parametrization"] = _parametrization(r, pl["parametrization"])
     if "pso" in pl:
         kw["pso"] = _pso(r, pl["pso"])
     if "refine" in pl:
         rf = r.mapping(pl["refine"], "planner.refine", (), ("starts",))
-        if "starts" in rf:
-            kw["refine"] = RefineOptions(starts=r.integer(rf["starts"], "planner.refine.starts", 1,
-                                                          200))
-    return PlannerConfig(**kw)
+        args = {"starts": r.integer(rf["starts"], "planner.refine.starts")} if "starts" in rf \
+            else {}
+        kw["refine"] = r.make(RefineOptions, args, rf, pl["refine"], "planner.refine")
+    return r.make(PlannerConfig, kw, pl, node, "planner")
 
 
 def _parametrization(r: _Reader, node) -> Parametrization:
     path = "planner.parametrization"
     pm = r.mapping(node, path, (), ("basis", "segments", "degree", "smooth_ends"))
-    basis = r.choice(pm["basis"], f"{path}.basis", ("knots", "legendre")) if "basis" in pm \
-        else "knots"
-    smooth = r.boolean(pm["smooth_ends"], f"{path}.smooth_ends") if "smooth_ends" in pm else False
-    if basis == "legendre":
-        if "segments" in pm and not r.is_null(pm["segments"]):
-            r.fail(pm["segments"], f"{path}.segments", "applies only to basis: knots")
-        segments = None
-    else:
-        segments = r.integer(pm["segments"], f"{path}.segments", 2, 64) if "segments" in pm else 5
-    degree = r.integer(pm["degree"], f"{path}.degree", 0) if "degree" in pm else 5
-    try:
-        return Parametrization(basis, segments, degree, smooth)
-    except InputError as exc:
-        key = str(exc).split(":", 1)[0]
-        r.fail(pm.get(key, node), f"{path}.{key}", str(exc).split(": ", 1)[1])
+    kw: dict[str, object] = {}
+    if "basis" in pm:
+        kw["basis"] = r.choice(pm["basis"], f"{path}.basis", BASES)
+    if "smooth_ends" in pm:
+        kw["smooth_ends"] = r.boolean(pm["smooth_ends"], f"{path}.smooth_ends")
+    if "segments" in pm:
+        kw["segments"] = None if r.is_null(pm["segments"]) else r.integer(pm["segments"],
+                                                                         f"{path}.segments")
+    if "degree" in pm:
+        kw["degree"] = r.integer(pm["degree"], f"{path}.degree")
+    return r.make(Parametrization, kw, pm, node, path)
 
 
 def _pso(r: _Reader, node) -> PSOOptions:
@@ -340,27 +342,18 @@ def _pso(r: _Reader, node) -> PSOOptions:
     fields = ("particles", "iterations", "c1", "c2", "inertia", "bounds", "velocity_clamp", "seed")
     ps = r.mapping(node, path, (), fields)
     kw: dict[str, object] = {}
-    if "particles" in ps:
-        kw["particles"] = r.integer(ps["particles"], f"{path}.particles", 2, 100000)
-    if "iterations" in ps:
-        kw["iterations"] = r.integer(ps["iterations"], f"{path}.iterations", 1, 10**7)
-    if "seed" in ps:
-        kw["seed"] = r.integer(ps["seed"], f"{path}.seed", 0, 2**63 - 1)
+    for key in ("particles", "iterations", "seed"):
+        if key in ps:
+            kw[key] = r.integer(ps[key], f"{path}.{key}")
     for key in ("c1", "c2"):
         if key in ps:
-            kw[key] = r.number(ps[key], f"{path}.{key}", nonneg=True)
-    if "inertia" in ps:
-        kw["inertia"] = r.pair(ps["inertia"], f"{path}.inertia", nonneg=True)
-    if "bounds" in ps:
-        kw["bounds"] = r.pair(ps["bounds"], f"{path}.bounds")
+            kw[key] = r.number(ps[key], f"{path}.{key}")
+    for key in ("inertia", "bounds"):
+        if key in ps:
+            kw[key] = r.pair(ps[key], f"{path}.{key}")
     if "velocity_clamp" in ps and not r.is_null(ps["velocity_clamp"]):
-        kw["velocity_clamp"] = r.number(ps["velocity_clamp"], f"{path}.velocity_clamp",
-                                        positive=True)
-    try:
-        return PSOOptions(**kw)
-    except InputError as exc:
-        key = str(exc).split(":", 1)[0].split(".")[-1]
-        r.fail(ps.get(key, node), f"{path}.{key}", str(exc).split(": ", 1)[1])
+        kw["velocity_clamp"] = r.number(ps["velocity_clamp"], f"{path}.velocity_clamp")
+    return r.make(PSOOptions, kw, ps, node, path)
 
 
 def load_profile(path: str | Path) -> Profile:

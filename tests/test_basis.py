@@ -6,7 +6,8 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from hopper_fw.errors import InputError
-from hopper_fw.planner.basis import Parametrization, ZeroEndBasis
+from hopper_fw.planner.basis import ZeroEndBasis
+from hopper_fw.planner.config import Parametrization
 from hopper_fw.planner.fastpath import gauss_legendre_01
 from hopper_fw.planner.planning import _block_decode, trajectory_of
 from hopper_fw.planner.poly import exact_zero_ends, horner

@@ -4,7 +4,8 @@ import pytest
 
 from hopper_fw.cli import main
 from hopper_fw.errors import PlanFileError
-from hopper_fw.planner.planfile import FORMAT, _checksum, dumps_plan, loads_plan
+from hopper_fw.fileio import content_checksum
+from hopper_fw.planner.planfile import FORMAT, dumps_plan, loads_plan
 
 
 @pytest.fixture(scope="module")
@@ -22,7 +23,7 @@ def test_round_trip_is_exact(text, paper_plan):
 
 
 def _resign(doc):
-    doc["checksum"] = _checksum(doc)
+    doc["checksum"] = content_checksum(doc)
     return json.dumps(doc)
 
 

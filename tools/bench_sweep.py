@@ -28,7 +28,7 @@ from sweep_reference import reference_solve
 from hopper_fw.errors import PlanningError
 from hopper_fw.model import Limits, Maneuver, Robot, State
 from hopper_fw.planner import PlannerConfig, PSOOptions, plan
-from hopper_fw.planner.basis import Parametrization
+from hopper_fw.planner.config import Parametrization
 
 FAMILIES = (
     Parametrization("knots", 5, 5, False),  # the paper's

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from hopper_fw.checks import real, whole
 from hopper_fw.errors import InputError
 
 PROTOCOLS = ("hopper", "odrive")
@@ -19,10 +20,9 @@ class AxisBus:
     lead: float = 1.0
 
     def __post_init__(self) -> None:
-        if not 0 <= self.node <= 63:
-            raise InputError(f"node: must be in [0, 63], got {self.node}")
-        if not (self.gear_ratio > 0 and self.lead > 0):
-            raise InputError("gear_ratio and lead must be > 0")
+        whole("node", self.node, 0, 63)
+        real("gear_ratio", self.gear_ratio, 0.0, open_low=True)
+        real("lead", self.lead, 0.0, open_low=True)
 
 
 @dataclass(frozen=True)
@@ -40,13 +40,11 @@ class BusConfig:
 
     def __post_init__(self) -> None:
         if self.protocol not in PROTOCOLS:
-            raise InputError(f"protocol: expected hopper or odrive, got {self.protocol!r}")
-        if self.bitrate <= 0:
-            raise InputError(f"bitrate: must be > 0, got {self.bitrate}")
-        if not self.heartbeat_timeout > 0:
-            raise InputError(f"heartbeat_timeout: must be > 0, got {self.heartbeat_timeout}")
+            raise InputError(f"expected hopper or odrive, got {self.protocol!r}", "protocol")
+        whole("bitrate", self.bitrate, 1000, 10**7)
+        real("heartbeat_timeout", self.heartbeat_timeout, 0.0, open_low=True)
         if self.psi.node == self.l.node:
-            raise InputError(f"axes: psi and l need different nodes, both are {self.psi.node}")
+            raise InputError(f"psi and l need different nodes, both are {self.psi.node}", "axes")
 
     def axis(self, name: str) -> AxisBus:
         return {"psi": self.psi, "l": self.l}[name]
@@ -79,8 +77,8 @@ class StreamOptions:
     def __post_init__(self) -> None:
         for name in ("late_abort", "late_threshold", "max_bus_load", "arm_timeout", "lead"):
             if not getattr(self, name) > 0:
-                raise InputError(f"{name}: must be > 0, got {getattr(self, name)}")
+                raise InputError(f"must be > 0, got {getattr(self, name)}", name)
         if not self.spin >= 0:
-            raise InputError(f"spin: must be >= 0, got {self.spin}")
+            raise InputError(f"must be >= 0, got {self.spin}", "spin")
         if self.cpu_latency_us is not None and self.cpu_latency_us < 0:
-            raise InputError(f"cpu_latency_us: must be >= 0 or None, got {self.cpu_latency_us}")
+            raise InputError(f"must be >= 0 or None, got {self.cpu_latency_us}", "cpu_latency_us")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from hopper_fw.checks import whole
 from hopper_fw.errors import InputError
 
 INT_TYPES = {"int16": (-(2**15), 2**15 - 1, 2), "int32": (-(2**31), 2**31 - 1, 4)}
@@ -22,9 +23,9 @@ class AxisFormat:
 
     def __post_init__(self) -> None:
         if self.type not in INT_TYPES:
-            raise InputError(f"type: expected int16 or int32, got {self.type!r}")
+            raise InputError(f"expected int16 or int32, got {self.type!r}", "type")
         if self.lsb is not None and not (self.lsb > 0.0 and self.lsb < float("inf")):
-            raise InputError(f"lsb: must be a finite number > 0 or auto, got {self.lsb!r}")
+            raise InputError(f"must be a finite number > 0 or auto, got {self.lsb!r}", "lsb")
 
     @property
     def range(self) -> tuple[int, int]:
@@ -45,8 +46,7 @@ class FirmwareConfig:
     l: AxisFormat = field(default_factory=lambda: AxisFormat("int16", None))
 
     def __post_init__(self) -> None:
-        if isinstance(self.rate_hz, bool) or not isinstance(self.rate_hz, int) or self.rate_hz < 1:
-            raise InputError(f"rate_hz: must be a whole number >= 1, got {self.rate_hz!r}")
+        whole("rate_hz", self.rate_hz, 1, 10**6)
 
     def axis(self, name: str) -> AxisFormat:
         return {"psi": self.psi, "l": self.l}[name]

@@ -32,13 +32,12 @@ def table_crc32(tables: list[tuple[np.ndarray, str]]) -> int:
     return crc & 0xFFFFFFFF
 
 
-_checksum = content_checksum
 
 
 def dumps_manifest(doc: dict) -> str:
     doc = dict(doc)
     doc["format"] = FORMAT
-    doc["checksum"] = _checksum(doc)
+    doc["checksum"] = content_checksum(doc)
     return json.dumps(doc, indent=1, allow_nan=False) + "\n"
 
 
@@ -85,7 +84,7 @@ def loads_manifest(text: str, source: str = "<manifest>", directory: Path | None
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
         got = doc.get("format") if isinstance(doc, dict) else type(doc).__name__
         raise ManifestError(f"{source}: format is {got!r}, expected {FORMAT!r}")
-    if doc.get("checksum") != _checksum(doc):
+    if doc.get("checksum") != content_checksum(doc):
         raise ManifestError(f"{source}: checksum does not match: the manifest was edited")
     try:
         ticks = int(doc["ticks"])

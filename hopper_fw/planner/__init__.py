@@ -12,10 +12,10 @@ __all__ = [
 ]
 
 _WHERE = {
-    "Parametrization": "basis", "ZeroEndBasis": "basis", "PlannerConfig": "planning",
+    "Parametrization": "config", "ZeroEndBasis": "basis", "PlannerConfig": "config",
     "PlanResult": "planning", "plan": "planning", "plan_many": "planning", "PlanFile": "planfile",
     "dumps_plan": "planfile", "loads_plan": "planfile", "read_plan": "planfile",
-    "PSOOptions": "pso", "RefineOptions": "refine", "SolverResult": "result",
+    "PSOOptions": "config", "RefineOptions": "config", "SolverResult": "result",
     "Trajectory": "trajectory",
 }
 

@@ -23,10 +23,7 @@ from math import comb
 import numpy as np
 from numpy.polynomial import legendre as npleg
 
-from hopper_fw.errors import InputError
-
-MAX_DEGREE = 11
-BASES = ("knots", "legendre")
+from hopper_fw.planner.config import Parametrization, family_size, zero_order
 
 
 def shifted_legendre_to_monomial(degree: int) -> np.ndarray:
@@ -50,22 +47,17 @@ class ZeroEndBasis:
     smooth_ends: bool = False
 
     def __post_init__(self) -> None:
-        low = 4 if self.smooth_ends else 2
-        if not low <= self.degree <= MAX_DEGREE:
-            ends = "smooth_ends needs" if self.smooth_ends else "zero ends need"
-            raise InputError(
-                f"degree: {ends} {low} <= degree <= {MAX_DEGREE}, got {self.degree}"
-            )
+        Parametrization("legendre", None, self.degree, self.smooth_ends)  # the degree's bounds
 
     @property
     def zero_order(self) -> int:
         """Multiplicity of the zero at each end: 1, or 2 with smooth ends."""
-        return 2 if self.smooth_ends else 1
+        return zero_order(self.smooth_ends)
 
     @property
     def size(self) -> int:
         """Number of coefficients per control."""
-        return self.degree + 1 - 2 * self.zero_order
+        return family_size(self.degree, self.smooth_ends)
 
     @cached_property
     def legendre(self) -> np.ndarray:
@@ -109,67 +101,3 @@ class ZeroEndBasis:
         """
         s = shifted_legendre_to_monomial(self.degree).astype(np.longdouble)
         return self.legendre.astype(np.longdouble) @ s
-
-
-@dataclass(frozen=True)
-class Parametrization:
-    """How a decision vector becomes the two controls.
-
-    ``basis="knots"`` (the paper): decision = control values at the
-    ``segments - 1`` interior knots tau_j = j / segments (the end knots are
-    fixed to 0); ``basis="legendre"``: decision = the coefficients ``a``.
-    """
-
-    basis: str = "knots"
-    segments: int | None = 5
-    degree: int = 5
-    smooth_ends: bool = False
-
-    def __post_init__(self) -> None:
-        if self.basis not in BASES:
-            raise InputError(f"basis: expected one of {', '.join(BASES)}, got {self.basis!r}")
-        zero_end = ZeroEndBasis(self.degree, self.smooth_ends)  # validates the degree
-        if self.basis == "knots":
-            if self.segments is None or self.segments < 2:
-                raise InputError(f"segments: must be an integer >= 2, got {self.segments!r}")
-            if self.degree > self.segments:
-                raise InputError(
-                    f"degree: must be <= segments ({self.segments}) to fit through the knots,"
-                    f" got {self.degree}"
-                )
-        if self.basis == "knots" and zero_end.size > self.segments - 1:
-            raise InputError("degree: too high for the number of knots")  # unreachable guard
-
-    @cached_property
-    def zero_end(self) -> ZeroEndBasis:
-        return ZeroEndBasis(self.degree, self.smooth_ends)
-
-    @property
-    def dim(self) -> int:
-        """Decision variables per control."""
-        return self.segments - 1 if self.basis == "knots" else self.zero_end.size
-
-    @cached_property
-    def decode(self) -> np.ndarray:
-        """M, shape (size, dim): coefficients a = M @ x for a decision x of one control."""
-        if self.basis == "legendre":
-            return np.eye(self.zero_end.size)
-        knots = np.arange(1, self.segments) / self.segments
-        a = self.zero_end.values(knots)  # (segments - 1, size)
-        if a.shape[0] == a.shape[1]:
-            return np.linalg.solve(a, np.eye(a.shape[0]))
-        return np.linalg.pinv(a)
-
-    @property
-    def mode(self) -> str:
-        if self.basis == "legendre":
-            return "direct"
-        return "interpolating" if self.zero_end.size == self.segments - 1 else "least-squares"
-
-    def as_dict(self) -> dict:
-        return {
-            "basis": self.basis,
-            "segments": self.segments,
-            "degree": self.degree,
-            "smooth_ends": self.smooth_ends,
-        }

@@ -14,17 +14,19 @@ import math
 import platform
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy
 
 from hopper_fw import __version__
 from hopper_fw.errors import InputError, PlanFileError
 from hopper_fw.fileio import content_checksum
 from hopper_fw.model import Limits, Robot, State
-from hopper_fw.planner.planning import PlanResult
 from hopper_fw.planner.poly import horner
-from hopper_fw.planner.trajectory import Trajectory
+
+if TYPE_CHECKING:  # the reader (compiler, streamer) must not load the planner's solvers
+    from hopper_fw.planner.planning import PlanResult
+    from hopper_fw.planner.trajectory import Trajectory
 
 FORMAT = "hopper-plan/1"
 MAX_COEFFICIENTS = 16
@@ -53,13 +55,12 @@ class PlanFile:
 
     @property
     def trajectory(self) -> Trajectory:
+        from hopper_fw.planner.trajectory import Trajectory
+
         return Trajectory(self.robot, self.duration, self.start, self.psi_poly, self.l_poly)
 
     def poly(self, axis: str) -> tuple[float, ...]:
         return {"psi": self.psi_poly, "l": self.l_poly}[axis]
-
-
-_checksum = content_checksum
 
 
 def _history_summary(history: np.ndarray) -> dict:
@@ -70,6 +71,8 @@ def _history_summary(history: np.ndarray) -> dict:
 
 def plan_document(result: PlanResult, name: str, profile_sha256: str = "") -> dict:
     """The plan file's content as a JSON-ready dict (no timestamps: same input, same bytes)."""
+    import scipy  # its version, for the provenance
+
     m = result.maneuver
     cfg = result.config
     traj = result.trajectory
@@ -116,7 +119,7 @@ def plan_document(result: PlanResult, name: str, profile_sha256: str = "") -> di
             "profile_sha256": profile_sha256,
         },
     }
-    doc["checksum"] = _checksum(doc)
+    doc["checksum"] = content_checksum(doc)
     return doc
 
 
@@ -210,7 +213,7 @@ def _validate(doc) -> PlanFile:
     psi_poly, l_poly = _poly(doc, "psi", smooth), _poly(doc, "l", smooth)
     start, goal = _state(doc, "start"), _state(doc, "goal")
     checksum = doc.get("checksum")
-    if checksum != _checksum(doc):
+    if checksum != content_checksum(doc):
         raise PlanFileError("checksum does not match the content: the file was edited or damaged")
     return PlanFile(
         name=name,

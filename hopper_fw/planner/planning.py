@@ -8,22 +8,21 @@ one vectorised swarm of shape (K, particles, D).  Both return
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from fractions import Fraction
 
 import numpy as np
 
 from hopper_fw.errors import InputError, PlanningError
 from hopper_fw.model import Maneuver
-from hopper_fw.planner.basis import Parametrization
+from hopper_fw.planner.config import Parametrization, PlannerConfig, RefineOptions
 from hopper_fw.planner.fastpath import FastPath, PenaltyObjective, gauss_legendre_01
 from hopper_fw.planner.poly import exact_zero_ends, grid_step, zero_end_moves
-from hopper_fw.planner.pso import PSOOptions, SwarmState, minimize_pso
-from hopper_fw.planner.refine import LIMIT_MARGIN, Extremum, RefineOptions, Refiner, newton_step
+from hopper_fw.planner.pso import SwarmState, minimize_pso
+from hopper_fw.planner.refine import LIMIT_MARGIN, Extremum, Refiner, newton_step
 from hopper_fw.planner.result import SolverResult
 from hopper_fw.planner.trajectory import Trajectory
 
-METHODS = ("refined", "paper")
 LIMITED_STARTS = 4
 """Multiple of ``refine.starts`` tried on the grid for a limited plan."""
 GOAL_TOLERANCE = 1e-9
@@ -31,25 +30,6 @@ GOAL_TOLERANCE = 1e-9
 
 Progress = Callable[[float, str], None]
 """progress(fraction done in [0, 1], stage name)."""
-
-
-@dataclass(frozen=True)
-class PlannerConfig:
-    """How to plan: method, parametrisation, swarm, penalty mu of eq. 9, refinement."""
-
-    method: str = "refined"
-    parametrization: Parametrization = field(default_factory=Parametrization)
-    pso: PSOOptions = field(default_factory=PSOOptions)
-    penalty: float = 1.0e4
-    refine: RefineOptions = field(default_factory=RefineOptions)
-    nodes: int = 32
-
-    def __post_init__(self) -> None:
-        if self.method not in METHODS:
-            raise InputError(f"planner.method: expected one of {', '.join(METHODS)},"
-                             f" got {self.method!r}")
-        if not (np.isfinite(self.penalty) and self.penalty > 0):
-            raise InputError(f"planner.penalty: must be a finite number > 0, got {self.penalty!r}")
 
 
 @dataclass(frozen=True)

@@ -9,68 +9,12 @@ in one vectorised step: positions have shape (..., particles, D).
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
-from hopper_fw.errors import InputError
+from hopper_fw.planner.config import PSOOptions
 from hopper_fw.planner.result import SolverResult
-
-
-@dataclass(frozen=True)
-class PSOOptions:
-    """The swarm's settings; the defaults are the paper's.
-
-    ``inertia``: w at the first and the last iteration (linear in between);
-    ``bounds``: range of every decision variable; a position leaving it takes
-    the boundary value; ``velocity_clamp``: max |v| per variable, the same
-    rule applies (None: 20 % of the bounds' width, the paper gives no value).
-    """
-
-    particles: int = 15
-    iterations: int = 600
-    c1: float = 1.49
-    c2: float = 1.49
-    inertia: tuple[float, float] = (0.9, 0.4)
-    bounds: tuple[float, float] = (-1.0, 1.0)
-    velocity_clamp: float | None = None
-    seed: int = 1
-
-    def __post_init__(self) -> None:
-        if self.particles < 2:
-            raise InputError(f"pso.particles: must be >= 2, got {self.particles}")
-        if self.iterations < 1:
-            raise InputError(f"pso.iterations: must be >= 1, got {self.iterations}")
-        for name in ("c1", "c2"):
-            if not 0.0 <= getattr(self, name) <= 4.0:
-                raise InputError(f"pso.{name}: must lie in [0, 4], got {getattr(self, name)}")
-        if not all(0.0 <= w <= 1.5 for w in self.inertia):
-            raise InputError(f"pso.inertia: each w must lie in [0, 1.5], got {list(self.inertia)}")
-        lo, hi = self.bounds
-        if not lo < hi:
-            raise InputError(f"pso.bounds: lower must be below upper, got [{lo}, {hi}]")
-        if self.velocity_clamp is not None and not self.velocity_clamp > 0.0:
-            raise InputError(f"pso.velocity_clamp: must be > 0, got {self.velocity_clamp}")
-        if self.seed < 0:
-            raise InputError(f"pso.seed: must be >= 0, got {self.seed}")
-
-    @property
-    def vmax(self) -> float:
-        if self.velocity_clamp is not None:
-            return self.velocity_clamp
-        return 0.2 * (self.bounds[1] - self.bounds[0])
-
-    def as_dict(self) -> dict:
-        return {
-            "particles": self.particles,
-            "iterations": self.iterations,
-            "c1": self.c1,
-            "c2": self.c2,
-            "inertia": list(self.inertia),
-            "bounds": list(self.bounds),
-            "velocity_clamp": self.vmax,
-            "seed": self.seed,
-        }
 
 
 @dataclass(frozen=True)
@@ -190,6 +134,3 @@ def minimize_pso(
     )
     return result, state
 
-
-def with_seed(options: PSOOptions, seed: int | None) -> PSOOptions:
-    return options if seed is None else replace(options, seed=seed)

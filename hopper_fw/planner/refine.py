@@ -31,6 +31,7 @@ import numpy as np
 
 from hopper_fw.model import Maneuver
 from hopper_fw.planner.basis import ZeroEndBasis
+from hopper_fw.planner.config import RefineOptions
 from hopper_fw.planner.fastpath import FastPath, Physics
 from hopper_fw.planner.result import SolverResult
 
@@ -43,19 +44,6 @@ END_CLEARANCE = 1e-6
 smooth end's own double zero shows as a root there)."""
 _RAMP = 1.0
 """Width (in tau) over which the margin fades in from an end that sits on the bound."""
-
-
-@dataclass(frozen=True)
-class RefineOptions:
-    """Settings of the exact refinement: starts, SLSQP iterations, goal tolerance (SI),
-    grid points of the limits, and how many of the best distinct optima on the grid
-    are solved again with the exact limits."""
-
-    starts: int = 12
-    maxiter: int = 300
-    tolerance: float = 1e-11
-    grid: int = 33
-    exact_starts: int = 3
 
 
 @dataclass(frozen=True)

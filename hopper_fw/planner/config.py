@@ -1,0 +1,213 @@
+"""The planner's configuration: plain frozen dataclasses, checked where they are made.
+
+The profile reader builds them, the plan file records them, the solvers
+(:mod:`.pso`, :mod:`.refine`, :mod:`.planning`) take them as input.  This module
+imports no numerics (numpy only inside :attr:`Parametrization.decode`), so reading
+a profile does not load the planner.  Each bound is stated once, here; a bad
+value raises :class:`~hopper_fw.errors.InputError` whose ``key`` names the field.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import TYPE_CHECKING
+
+from hopper_fw.checks import real as _real
+from hopper_fw.checks import whole as _whole
+from hopper_fw.errors import InputError
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from hopper_fw.planner.basis import ZeroEndBasis
+
+MAX_DEGREE = 11
+"""Highest total degree of a control polynomial (monomial coefficients cancel beyond)."""
+BASES = ("knots", "legendre")
+METHODS = ("refined", "paper")
+MAX_SEGMENTS = 64
+
+
+def zero_order(smooth_ends: bool) -> int:
+    """Multiplicity of the zero of each control at each end: 1, or 2 with smooth ends."""
+    return 2 if smooth_ends else 1
+
+
+def family_size(degree: int, smooth_ends: bool) -> int:
+    """Coefficients per control of the zero-end family of total degree ``degree``."""
+    return degree + 1 - 2 * zero_order(smooth_ends)
+
+
+@dataclass(frozen=True)
+class Parametrization:
+    """How a decision vector becomes the two controls.
+
+    ``basis="knots"`` (the paper): decision = control values at the
+    ``segments - 1`` interior knots tau_j = j / segments (the end knots are
+    fixed to 0); ``basis="legendre"``: decision = the coefficients ``a``.
+    ``segments``: None is 5 for knots (the paper's) and must be None for
+    legendre; ``degree``: total degree of each control; ``smooth_ends``: du/dt
+    is zero at both ends too.
+    """
+
+    basis: str = "knots"
+    segments: int | None = None
+    degree: int = 5
+    smooth_ends: bool = False
+
+    def __post_init__(self) -> None:
+        if self.basis not in BASES:
+            raise InputError(f"expected one of {', '.join(BASES)}, got {self.basis!r}", "basis")
+        if not isinstance(self.smooth_ends, bool):
+            raise InputError(f"expected true or false, got {self.smooth_ends!r}", "smooth_ends")
+        low = 4 if self.smooth_ends else 2
+        if isinstance(self.degree, bool) or not isinstance(self.degree, int) \
+                or not low <= self.degree <= MAX_DEGREE:
+            ends = "smooth_ends needs" if self.smooth_ends else "zero ends need"
+            raise InputError(f"{ends} {low} <= degree <= {MAX_DEGREE}, got {self.degree!r}",
+                             "degree")
+        if self.basis == "legendre":
+            if self.segments is not None:
+                raise InputError("applies only to basis: knots", "segments")
+            return
+        if self.segments is None:
+            object.__setattr__(self, "segments", 5)
+        _whole("segments", self.segments, 2, MAX_SEGMENTS)
+        if self.degree > self.segments:
+            raise InputError(f"must be <= segments ({self.segments}) to fit through the knots,"
+                             f" got {self.degree}", "degree")
+
+    @property
+    def size(self) -> int:
+        """Coefficients per control in the zero-end family."""
+        return family_size(self.degree, self.smooth_ends)
+
+    @property
+    def dim(self) -> int:
+        """Decision variables per control."""
+        return self.segments - 1 if self.basis == "knots" else self.size
+
+    @property
+    def mode(self) -> str:
+        if self.basis == "legendre":
+            return "direct"
+        return "interpolating" if self.size == self.segments - 1 else "least-squares"
+
+    @cached_property
+    def zero_end(self) -> ZeroEndBasis:
+        from hopper_fw.planner.basis import ZeroEndBasis
+
+        return ZeroEndBasis(self.degree, self.smooth_ends)
+
+    @cached_property
+    def decode(self) -> np.ndarray:
+        """M, shape (size, dim): coefficients a = M @ x for a decision x of one control."""
+        import numpy as np
+
+        if self.basis == "legendre":
+            return np.eye(self.size)
+        knots = np.arange(1, self.segments) / self.segments
+        a = self.zero_end.values(knots)  # (segments - 1, size)
+        if a.shape[0] == a.shape[1]:
+            return np.linalg.solve(a, np.eye(a.shape[0]))
+        return np.linalg.pinv(a)
+
+    def as_dict(self) -> dict:
+        return {"basis": self.basis, "segments": self.segments, "degree": self.degree,
+                "smooth_ends": self.smooth_ends}
+
+
+@dataclass(frozen=True)
+class PSOOptions:
+    """The swarm's settings; the defaults are the paper's.
+
+    ``inertia``: w at the first and the last iteration (linear in between);
+    ``bounds``: range of every decision variable; a position leaving it takes
+    the boundary value; ``velocity_clamp``: max |v| per variable, the same
+    rule applies (None: 20 % of the bounds' width, the paper gives no value).
+    """
+
+    particles: int = 15
+    iterations: int = 600
+    c1: float = 1.49
+    c2: float = 1.49
+    inertia: tuple[float, float] = (0.9, 0.4)
+    bounds: tuple[float, float] = (-1.0, 1.0)
+    velocity_clamp: float | None = None
+    seed: int = 1
+
+    def __post_init__(self) -> None:
+        _whole("particles", self.particles, 2, 100_000)
+        _whole("iterations", self.iterations, 1, 10**7)
+        _whole("seed", self.seed, 0, 2**63 - 1)
+        for name in ("c1", "c2"):
+            _real(name, getattr(self, name), 0.0, 4.0)
+        if len(self.inertia) != 2:
+            raise InputError(f"expected [first, last], got {list(self.inertia)}", "inertia")
+        for w in self.inertia:
+            _real("inertia", w, 0.0, 1.5)
+        lo, hi = (_real("bounds", b) for b in self.bounds)
+        if not lo < hi:
+            raise InputError(f"lower must be below upper, got [{lo}, {hi}]", "bounds")
+        if self.velocity_clamp is not None:
+            _real("velocity_clamp", self.velocity_clamp, 0.0, open_low=True)
+
+    @property
+    def vmax(self) -> float:
+        """The velocity clamp in effect (given, or 20 % of the bounds' width)."""
+        if self.velocity_clamp is not None:
+            return self.velocity_clamp
+        return 0.2 * (self.bounds[1] - self.bounds[0])
+
+    def as_dict(self) -> dict:
+        return {
+            "particles": self.particles,
+            "iterations": self.iterations,
+            "c1": self.c1,
+            "c2": self.c2,
+            "inertia": list(self.inertia),
+            "bounds": list(self.bounds),
+            "velocity_clamp": self.vmax,
+            "seed": self.seed,
+        }
+
+
+@dataclass(frozen=True)
+class RefineOptions:
+    """Settings of the exact refinement: starts, SLSQP iterations, goal tolerance (SI),
+    grid points of the limits, and how many of the best distinct optima on the grid
+    are solved again with the exact limits."""
+
+    starts: int = 12
+    maxiter: int = 300
+    tolerance: float = 1e-11
+    grid: int = 33
+    exact_starts: int = 3
+
+    def __post_init__(self) -> None:
+        _whole("starts", self.starts, 1, 200)
+        _whole("maxiter", self.maxiter, 1, 100_000)
+        _real("tolerance", self.tolerance, 0.0, 1e-3, open_low=True)
+        _whole("grid", self.grid, 3, 1001)
+        _whole("exact_starts", self.exact_starts, 1, 1000)
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """How to plan: method, parametrisation, swarm, penalty mu of eq. 9, refinement,
+    Gauss-Legendre nodes of the swarm's objective."""
+
+    method: str = "refined"
+    parametrization: Parametrization = field(default_factory=Parametrization)
+    pso: PSOOptions = field(default_factory=PSOOptions)
+    penalty: float = 1.0e4
+    refine: RefineOptions = field(default_factory=RefineOptions)
+    nodes: int = 32
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise InputError(f"expected one of {', '.join(METHODS)}, got {self.method!r}",
+                             "method")
+        _real("penalty", self.penalty, 0.0, open_low=True)
+        _whole("nodes", self.nodes, 4, 1024)

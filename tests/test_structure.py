@@ -1,0 +1,39 @@
+"""The stages meet only through their files: what each entry point imports."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+SOLVERS = {"hopper_fw.planner." + m for m in
+           ("planning", "pso", "refine", "fastpath", "trajectory", "basis", "paper")}
+
+
+def _loaded(*modules: str) -> set[str]:
+    """The modules a fresh interpreter has loaded after importing ``modules``."""
+    code = ("import importlib, json, sys\n"
+            f"for m in {list(modules)!r}: importlib.import_module(m)\n"
+            "print(json.dumps(sorted(sys.modules)))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return set(json.loads(out.stdout))
+
+
+@pytest.mark.parametrize("modules", [
+    ("hopper_fw.compiler.build", "hopper_fw.compiler.verify", "hopper_fw.compiler.manifest"),
+    ("hopper_fw.profile",),
+])
+def test_the_compiler_and_the_profile_reader_load_no_planner_solver(modules):
+    loaded = _loaded(*modules)
+    assert not loaded & SOLVERS, sorted(loaded & SOLVERS)
+    assert "scipy" not in loaded
+
+
+def test_the_streamer_loads_neither_the_planner_nor_scipy():
+    loaded = _loaded("hopper_fw.profile", "hopper_fw.canbus.streamer", "hopper_fw.canbus.dbc",
+                     "hopper_fw.canbus.simulator")
+    assert not {m for m in loaded if m.startswith("hopper_fw.planner.")} - {
+        "hopper_fw.planner.config"}
+    assert "scipy" not in loaded
+    assert not {m for m in loaded if m.startswith("hopper_fw.compiler.")} - {
+        "hopper_fw.compiler.config", "hopper_fw.compiler.manifest"}

@@ -11,7 +11,7 @@ import sys
 import time
 
 from hopper_fw import __version__
-from hopper_fw.errors import HopperError
+from hopper_fw.errors import HopperError, InputError
 
 EXIT_INTERRUPTED = 130
 
@@ -72,9 +72,8 @@ def _cmd_plot(args) -> int:
     try:
         from hopper_fw.plot import plot_plan
     except ImportError:
-        print("hopper-fw plot: needs matplotlib; install it with: pip install 'hopper-fw[plot]'",
-              file=sys.stderr)
-        return 2
+        raise InputError("needs matplotlib; install it with: pip install 'hopper-fw[plot]'"
+                         ) from None
     from hopper_fw.fileio import write_atomic
 
     out = args.output or f"{plan.name}.png"
@@ -86,7 +85,6 @@ def _cmd_plot(args) -> int:
 def _write_build(outdir: str, files: dict[str, str]) -> None:
     from pathlib import Path
 
-    from hopper_fw.errors import InputError
     from hopper_fw.fileio import write_atomic
 
     out = Path(outdir)
@@ -111,7 +109,6 @@ def _print_compile_summary(build, outdir: str) -> None:
 
 
 def _load_plan_and_profile(plan_path: str, profile_path: str):
-    from hopper_fw.errors import InputError
     from hopper_fw.planner.planfile import read_plan
     from hopper_fw.profile import load_profile
 
@@ -192,7 +189,6 @@ def _bus_config(args, manifest=None):
     from dataclasses import replace
 
     from hopper_fw.canbus.config import BusConfig
-    from hopper_fw.errors import InputError
     from hopper_fw.profile import load_profile
 
     config = BusConfig()
@@ -257,7 +253,6 @@ def _cmd_stream(args) -> int:
 
     from hopper_fw.canbus import Streamer, StreamOptions, preflight
     from hopper_fw.compiler.manifest import read_manifest
-    from hopper_fw.errors import InputError
 
     manifest = read_manifest(args.build)
     config = _bus_config(args, manifest)
@@ -333,7 +328,6 @@ def _cmd_sim_driver(args) -> int:
 def _cmd_dbc(args) -> int:
     from hopper_fw.canbus.dbc import generate_dbc
     from hopper_fw.compiler.manifest import read_manifest
-    from hopper_fw.errors import InputError
     from hopper_fw.fileio import write_atomic
     from hopper_fw.profile import load_profile
 
@@ -450,14 +444,6 @@ def main(argv: list[str] | None = None) -> int:
         return args.func(args)
     except HopperError as exc:
         print(f"hopper-fw {args.command}: error: {exc}", file=sys.stderr)
-        if args.command == "stream":
-            # an aborted stream has sent its zero setpoints and closed the bus: exit now
-            # rather than after the interpreter's teardown (tens of ms on a small CPU)
-            import os
-
-            sys.stdout.flush()
-            sys.stderr.flush()
-            os._exit(exc.exit_code)
         return exc.exit_code
     except KeyboardInterrupt:
         print(f"hopper-fw {args.command}: interrupted", file=sys.stderr)

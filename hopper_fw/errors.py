@@ -40,6 +40,10 @@ class PlanFileError(InputError):
     """A plan file (JSON) that is missing, damaged or of another format."""
 
 
+class ManifestError(InputError):
+    """A build directory whose manifest is missing, damaged or of another format."""
+
+
 class PlanningError(HopperError, RuntimeError):
     """The planner could not reach the goal within the limits (exit 3)."""
 
@@ -50,7 +54,7 @@ class CompileError(InputError):
     """A plan that cannot be compiled as configured, e.g. a value overflows its type."""
 
 
-class VerifyError(HopperError, AssertionError):
+class VerifyError(HopperError, RuntimeError):
     """A verification check on a compiled artifact failed (exit 4)."""
 
     exit_code = 4

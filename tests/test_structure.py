@@ -37,3 +37,25 @@ def test_the_streamer_loads_neither_the_planner_nor_scipy():
     assert "scipy" not in loaded
     assert not {m for m in loaded if m.startswith("hopper_fw.compiler.")} - {
         "hopper_fw.compiler.config", "hopper_fw.compiler.manifest"}
+
+
+def test_the_readme_error_tree_lists_every_error_class_with_its_exit_status():
+    import inspect
+    import os
+
+    from hopper_fw import errors
+    from tests.conftest import ROOT
+
+    readme = open(os.path.join(ROOT, "README.md"), encoding="utf-8").read()
+    tree = readme[readme.index("HopperError\n├"):]
+    tree = tree[: tree.index("```")]
+    classes = [c for _, c in inspect.getmembers(errors, inspect.isclass)
+               if issubclass(c, errors.HopperError)]
+    assert len(classes) >= 10
+    for cls in classes:
+        line = next((ln for ln in tree.splitlines() if f" {cls.__name__}" in ln
+                     or ln.startswith(cls.__name__)), None)
+        assert line is not None, cls.__name__
+        if cls is not errors.HopperError:
+            assert f" {cls.exit_code} " in line, (cls.__name__, line)
+    assert not issubclass(errors.VerifyError, AssertionError)  # tools read that as a bug

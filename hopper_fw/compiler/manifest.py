@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from hopper_fw.compiler.config import INT_TYPES
-from hopper_fw.errors import InputError
+from hopper_fw.errors import ManifestError
 from hopper_fw.fileio import content_checksum
 
 FORMAT = "hopper-build/1"
@@ -69,10 +69,6 @@ class Manifest:
     @property
     def dt(self) -> float:
         return 1.0 / self.rate_hz
-
-
-class ManifestError(InputError):
-    """A build directory whose manifest is missing, damaged or of another format."""
 
 
 def loads_manifest(text: str, source: str = "<manifest>", directory: Path | None = None

@@ -326,6 +326,7 @@ def _cmd_sim_driver(args) -> int:
 
 
 def _cmd_dbc(args) -> int:
+    from hopper_fw.axes import AXES
     from hopper_fw.canbus.dbc import generate_dbc
     from hopper_fw.compiler.manifest import read_manifest
     from hopper_fw.fileio import write_atomic
@@ -334,7 +335,7 @@ def _cmd_dbc(args) -> int:
     profile = load_profile(args.profile)
     if args.build:
         man = read_manifest(args.build)
-        lsb = {a: man.axes[a].lsb for a in ("psi", "l")}
+        lsb = {a: man.axes[a].lsb for a in AXES}
         rate = man.rate_hz
     else:
         fw = profile.firmware

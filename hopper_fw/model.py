@@ -20,9 +20,6 @@ import numpy as np
 
 from hopper_fw.errors import InputError
 
-AXES = ("psi", "l")
-"""The driven axes, in control order: leg angle (rad), leg extension (m)."""
-
 STATE_NAMES = ("psi", "l", "theta")
 
 
@@ -34,6 +31,19 @@ def _check_finite(name: str, value: float) -> float:
     if not math.isfinite(value):
         raise InputError(f"must be finite, got {value!r}", name)
     return value
+
+
+def coupling(s, inertia, mass):
+    """k = m s^2 / (I + m s^2) of eq. 2, for s = l + d (m), body inertia I (kg m^2) and
+    leg mass m (kg); any shapes that broadcast (the planner passes whole swarms)."""
+    ms2 = mass * (s * s)
+    return ms2 / (inertia + ms2)
+
+
+def coupling_slope(s, inertia, mass):
+    """dk/dl = 2 I m s / (I + m s^2)^2 (1/m), same arguments as :func:`coupling`."""
+    den = inertia + mass * (s * s)
+    return 2.0 * inertia * mass * s / (den * den)
 
 
 @dataclass(frozen=True)
@@ -53,15 +63,12 @@ class Robot:
 
     def k(self, l):
         """Coupling k(l) in [0, 1) of eq. 2; ``l`` any array shape (m)."""
-        s = np.asarray(l) + self.upper_leg_length
-        ms2 = self.leg_mass * s * s
-        return ms2 / (self.body_inertia + ms2)
+        return coupling(np.asarray(l) + self.upper_leg_length, self.body_inertia, self.leg_mass)
 
     def dk(self, l):
         """dk/dl (1/m), same shape as ``l``."""
-        s = np.asarray(l) + self.upper_leg_length
-        den = self.body_inertia + self.leg_mass * s * s
-        return 2.0 * self.body_inertia * self.leg_mass * s / (den * den)
+        return coupling_slope(np.asarray(l) + self.upper_leg_length, self.body_inertia,
+                              self.leg_mass)
 
     def B(self, q) -> np.ndarray:
         """Input matrix B(q) of eq. 3, shape (3, 2), so that q_dot = B(q) u."""

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import yaml
 
+from hopper_fw.axes import AXES
 from hopper_fw.canbus.config import PROTOCOLS, AxisBus, BusConfig
 from hopper_fw.compiler.config import INT_TYPES, AxisFormat, FirmwareConfig
 from hopper_fw.errors import InputError, ProfileError
@@ -251,7 +252,7 @@ def _bus(r: _Reader, node) -> BusConfig:
         if key in b and not r.is_null(b[key]):
             kw[key] = str(r.scalar(b[key], f"bus.{key}"))
     if "axes" in b:
-        ax = r.mapping(b["axes"], "bus.axes", (), ("psi", "l"))
+        ax = r.mapping(b["axes"], "bus.axes", (), AXES)
         extra = {"psi": "gear_ratio", "l": "lead"}
         for name, sub in ax.items():
             path = f"bus.axes.{name}"
@@ -271,7 +272,7 @@ def _firmware(r: _Reader, node) -> FirmwareConfig:
     if "rate_hz" in fw:
         kw["rate_hz"] = r.integer(fw["rate_hz"], "firmware.rate_hz")
     if "axes" in fw:
-        ax = r.mapping(fw["axes"], "firmware.axes", (), ("psi", "l"))
+        ax = r.mapping(fw["axes"], "firmware.axes", (), AXES)
         for name, sub in ax.items():
             path = f"firmware.axes.{name}"
             spec = r.mapping(sub, path, (), ("type", "lsb"))

@@ -8,6 +8,7 @@ a string; the CLI writes the file.
 from __future__ import annotations
 
 from hopper_fw import __version__
+from hopper_fw.axes import AXES, POSITION_UNIT, VELOCITY_UNIT
 from hopper_fw.canbus import protocol as p
 from hopper_fw.canbus.config import BusConfig
 
@@ -25,7 +26,6 @@ BU_: HOST {nodes}
 MESSAGE = "BO_ {id} {name}: 8 {sender}\n"
 SIGNAL = ' SG_ {name} : {start}|{length}@1{sign} ({factor},0) [{lo}|{hi}] "{unit}" {receiver}\n'
 
-UNITS = {"psi": ("rad/s", "rad"), "l": ("m/s", "m")}
 
 
 def _num(x: float) -> str:
@@ -44,10 +44,10 @@ def _sig(name, start, length, signed, factor, unit, receiver):
 
 def _generate_hopper(config: BusConfig, lsb: dict[str, float], rate_hz: int) -> tuple[str, str]:
     msgs, values = [], []
-    for axis in ("psi", "l"):
+    for axis in AXES:
         node = config.axis(axis).node
         ecu = axis.upper()
-        vel_unit, pos_unit = UNITS[axis]
+        vel_unit, pos_unit = VELOCITY_UNIT[axis], POSITION_UNIT[axis]
         sp = p.SETPOINT_BASE + node
         msgs.append(MESSAGE.format(id=sp, name=f"setpoint_{axis}", sender="HOST")
                     + _sig("velocity", 0, 32, True, lsb[axis], vel_unit, ecu)
@@ -88,7 +88,7 @@ def _generate_hopper(config: BusConfig, lsb: dict[str, float], rate_hz: int) -> 
 
 def _generate_odrive(config: BusConfig) -> tuple[str, str]:
     msgs = []
-    for axis in ("psi", "l"):
+    for axis in AXES:
         node = config.axis(axis).node
         ecu = axis.upper()
         msgs.append(MESSAGE.format(id=p.odrive_id(node, p.ODRIVE_SET_INPUT_VEL),
@@ -104,7 +104,7 @@ def _generate_odrive(config: BusConfig) -> tuple[str, str]:
                     .replace(": 8 ", ": 4 ")
                     + _sig("axis_requested_state", 0, 32, False, 1, "", ecu))
     floats = "".join(f"SIG_VALTYPE_ {p.odrive_id(config.axis(a).node, p.ODRIVE_SET_INPUT_VEL)} "
-                     f"{s} : 1;\n" for a in ("psi", "l") for s in ("input_vel", "input_torque_ff"))
+                     f"{s} : 1;\n" for a in AXES for s in ("input_vel", "input_torque_ff"))
     return "\n".join(msgs), floats
 
 

@@ -7,11 +7,10 @@ from abc import ABC, abstractmethod
 
 import can
 
+from hopper_fw.axes import AXES
 from hopper_fw.canbus import protocol as p
 from hopper_fw.canbus.config import BusConfig
-from hopper_fw.compiler.manifest import AXES, Manifest
-
-AXIS_ORDER = AXES
+from hopper_fw.compiler.manifest import Manifest
 
 
 class DriverLink(ABC):
@@ -20,7 +19,7 @@ class DriverLink(ABC):
     def __init__(self, config: BusConfig, manifest: Manifest) -> None:
         self.config = config
         self.manifest = manifest
-        self.nodes = {a: config.axis(a).node for a in AXIS_ORDER}
+        self.nodes = {a: config.axis(a).node for a in AXES}
 
     @abstractmethod
     def setpoint(self, axis: str, tick: int, value: int, last: bool) -> can.Message:
@@ -56,11 +55,11 @@ class DriverLink(ABC):
         return []
 
     def frames_per_tick(self) -> int:
-        return len(AXIS_ORDER)
+        return len(AXES)
 
     def background_frames_per_second(self) -> float:
         """Heartbeats (10 Hz each) and position reports the drivers add (worst case)."""
-        return len(AXIS_ORDER) * (10.0 + 100.0)
+        return len(AXES) * (10.0 + 100.0)
 
     def _axis_of_node(self, node: int) -> str | None:
         for a, n in self.nodes.items():
@@ -84,7 +83,7 @@ class HopperLink(DriverLink):
         return [p.encode_setpoint(self.nodes[axis], 0, tick, tick & 0x0F, p.FLAG_ABORT)]
 
     def arm(self) -> list[can.Message]:
-        return [p.encode_command(self.nodes[a], p.CMD_ARM) for a in AXIS_ORDER]
+        return [p.encode_command(self.nodes[a], p.CMD_ARM) for a in AXES]
 
     def _watched_ids(self, node: int) -> list[int]:
         return [p.HEARTBEAT_BASE + node, p.POSITION_BASE + node]
@@ -121,7 +120,7 @@ class OdriveLink(DriverLink):
     def __init__(self, config: BusConfig, manifest: Manifest) -> None:
         super().__init__(config, manifest)
         self._scale = {}
-        for a in AXIS_ORDER:
+        for a in AXES:
             ax = config.axis(a)
             self._scale[a] = p.motor_rev_per_s(a, manifest.axes[a].lsb, ax.gear_ratio, ax.lead)
 
@@ -135,17 +134,17 @@ class OdriveLink(DriverLink):
         return [p.odrive_set_input_vel(self.nodes[axis], 0.0, 0.0)]
 
     def arm(self) -> list[can.Message]:
-        return [p.odrive_set_axis_state(self.nodes[a], p.ODRIVE_CLOSED_LOOP) for a in AXIS_ORDER]
+        return [p.odrive_set_axis_state(self.nodes[a], p.ODRIVE_CLOSED_LOOP) for a in AXES]
 
     def finish(self) -> list[can.Message]:
-        return [p.odrive_set_axis_state(self.nodes[a], p.ODRIVE_IDLE) for a in AXIS_ORDER]
+        return [p.odrive_set_axis_state(self.nodes[a], p.ODRIVE_IDLE) for a in AXES]
 
     def _watched_ids(self, node: int) -> list[int]:
         return [p.odrive_id(node, p.ODRIVE_HEARTBEAT),
                 p.odrive_id(node, p.ODRIVE_ENCODER_ESTIMATES)]
 
     def estop(self) -> list[can.Message]:
-        return [p.odrive_estop(self.nodes[a]) for a in AXIS_ORDER]
+        return [p.odrive_estop(self.nodes[a]) for a in AXES]
 
     def heartbeat(self, msg):
         node, cmd = p.odrive_split(msg.arbitration_id)

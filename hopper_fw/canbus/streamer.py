@@ -21,8 +21,9 @@ from dataclasses import dataclass, field
 import can
 import numpy as np
 
+from hopper_fw.axes import AXES
 from hopper_fw.canbus.config import BusConfig, StreamOptions
-from hopper_fw.canbus.links import AXIS_ORDER, DriverLink, make_link
+from hopper_fw.canbus.links import DriverLink, make_link
 from hopper_fw.canbus.port import BusPort, open_port
 from hopper_fw.canbus.protocol import worst_case_load
 from hopper_fw.canbus.realtime import CpuLatencyRequest, DeadlineSleeper, tight_timer_slack
@@ -136,11 +137,11 @@ def preflight(manifest: Manifest, config: BusConfig, options: StreamOptions) -> 
 
     Raises :class:`VerifyError` (exit 4) when something does not check.
     """
-    crc = table_crc32([(manifest.axes[a].table, manifest.axes[a].type) for a in AXIS_ORDER])
+    crc = table_crc32([(manifest.axes[a].table, manifest.axes[a].type) for a in AXES])
     if crc != manifest.crc32:
         raise VerifyError(f"pre-flight: the tables' CRC32 0x{crc:08x} does not match the "
                           f"build's 0x{manifest.crc32:08x}")
-    for a in AXIS_ORDER:
+    for a in AXES:
         t = manifest.axes[a].table
         if t[0] != 0 or t[-1] != 0:
             raise VerifyError(f"pre-flight: {a} table does not start and end at exactly 0 "
@@ -230,7 +231,7 @@ class Streamer:
 
     def _safe_stop(self, reason: str) -> None:
         """Zero setpoints (abort flag) to every axis while the bus takes frames; Estop if asked."""
-        frames = [m for a in AXIS_ORDER for m in self.link.abort(a, self.next_tick & 0xFFFF)]
+        frames = [m for a in AXES for m in self.link.abort(a, self.next_tick & 0xFFFF)]
         if self.options.estop or self.config.estop_on_abort:
             frames += self.link.estop()
         for m in frames:
@@ -247,7 +248,7 @@ class Streamer:
             return
         if watch.errors:
             raise _AbortError(f"bus error: {watch.errors[0]}")
-        for axis in AXIS_ORDER:
+        for axis in AXES:
             kind, detail = watch.status.get(axis, ("", ""))
             node = self.link.nodes[axis]
             if kind == "fault":
@@ -263,7 +264,7 @@ class Streamer:
             watch.drain(self._port)
             now = time.monotonic()
             self._check(watch, now, running=False)
-            missing = [a for a in AXIS_ORDER if watch.status.get(a, ("",))[0] != kind
+            missing = [a for a in AXES if watch.status.get(a, ("",))[0] != kind
                        and not (kind == "ready" and a in watch.status)]
             if not missing:
                 return
@@ -275,7 +276,7 @@ class Streamer:
     def run(self) -> StreamStats:
         """Streams every tick; raises StreamError (exit 5) or StreamInterruptedError (130)."""
         man = self.manifest
-        tables = {a: man.axes[a].table.tolist() for a in AXIS_ORDER}
+        tables = {a: man.axes[a].table.tolist() for a in AXES}
         n = man.ticks
         dt = 1.0 / man.rate_hz
         opts = self.options
@@ -354,7 +355,7 @@ class Streamer:
         frames = []
         for k in range(n + 1):
             row = []
-            for a in AXIS_ORDER:
+            for a in AXES:
                 msg = self.link.setpoint(a, k, tables[a][k], k == n)
                 row.append((msg, self._port.prepare(msg) if self._port else None))
             frames.append(row)
@@ -367,7 +368,7 @@ class Streamer:
         deadline = time.monotonic() + 0.5
         while time.monotonic() < deadline:
             watch.drain(self._port)
-            if all(watch.status.get(a, ("",))[0] == "ready" for a in AXIS_ORDER):
+            if all(watch.status.get(a, ("",))[0] == "ready" for a in AXES):
                 break
             time.sleep(0.005)
         return dict(watch.positions)

@@ -6,7 +6,8 @@ import hashlib
 from dataclasses import dataclass
 
 from hopper_fw import __version__
-from hopper_fw.compiler.cgen import UNITS, generate
+from hopper_fw.axes import AXES, VELOCITY_UNIT
+from hopper_fw.compiler.cgen import generate
 from hopper_fw.compiler.config import FirmwareConfig
 from hopper_fw.compiler.manifest import dumps_manifest, table_crc32
 from hopper_fw.compiler.quantize import AxisTable, quantize_axis, ticks_of
@@ -40,7 +41,7 @@ def compile_plan(plan: PlanFile, firmware: FirmwareConfig, name: str | None = No
     axes = [
         quantize_axis(axis, plan.poly(axis), plan.smooth_ends, plan.duration, ticks,
                       firmware.axis(axis), peak, limits[axis])
-        for axis, peak in zip(("psi", "l"), peaks, strict=True)
+        for axis, peak in zip(AXES, peaks, strict=True)
     ]
     crc = table_crc32([(a.table, a.fmt.type) for a in axes])
     meta = {
@@ -81,7 +82,7 @@ def _axis_doc(a: AxisTable, dt: float) -> dict:
         "type": a.fmt.type,
         "lsb": a.lsb,
         "lsb_auto": a.fmt.lsb is None,
-        "unit": UNITS[a.name],
+        "unit": VELOCITY_UNIT[a.name],
         "length": len(table),
         "min": int(table.min()),
         "max": int(table.max()),

@@ -10,9 +10,9 @@ from __future__ import annotations
 from decimal import Decimal
 
 from hopper_fw import __version__
+from hopper_fw.axes import VELOCITY_UNIT
 from hopper_fw.compiler.quantize import S_SHIFT, W_MUL_SHIFT, W_SHIFT, AxisTable
 
-UNITS = {"psi": "rad/s", "l": "m/s"}
 MEANING = {"psi": "leg angle velocity u1 = dpsi/dt", "l": "leg extension velocity u2 = dl/dt"}
 
 BANNER = """\
@@ -222,7 +222,7 @@ def _generate_axis_decl(n: _Names, axis: AxisTable, header_only: bool) -> str:
     template = AXIS_DECL_STATIC if header_only else AXIS_DECL
     return template.format(
         prefix=n.prefix, PREFIX=n.PREFIX, axis=axis.name, AXIS=axis.name.upper(),
-        meaning=MEANING[axis.name], unit=UNITS[axis.name], ctype=_ctype(axis),
+        meaning=MEANING[axis.name], unit=VELOCITY_UNIT[axis.name], ctype=_ctype(axis),
         length=len(axis.table), lsb=c_float(axis.lsb),
     )
 
@@ -234,7 +234,7 @@ def _generate_checks(n: _Names, axes) -> str:
 
 
 def _generate_table(n: _Names, axis: AxisTable, meta: dict, header_only: bool) -> str:
-    unit = UNITS[axis.name]
+    unit = VELOCITY_UNIT[axis.name]
     moved = axis.moved
     dt_disp = axis.target_sum * axis.lsb / meta["rate"]
     return TABLE.format(

@@ -15,12 +15,12 @@ from pathlib import Path
 
 import numpy as np
 
+from hopper_fw.axes import AXES
 from hopper_fw.compiler.config import INT_TYPES
 from hopper_fw.errors import ManifestError
 from hopper_fw.fileio import content_checksum
 
 FORMAT = "hopper-build/1"
-AXES = ("psi", "l")
 
 
 def table_crc32(tables: list[tuple[np.ndarray, str]]) -> int:

@@ -16,7 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from hopper_fw.compiler.manifest import AXES, Manifest, read_manifest, table_crc32
+from hopper_fw.axes import AXES
+from hopper_fw.compiler.manifest import Manifest, read_manifest, table_crc32
 from hopper_fw.compiler.toolchain import cortex_m4_sizes
 from hopper_fw.errors import InputError
 from hopper_fw.model import Robot

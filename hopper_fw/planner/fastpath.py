@@ -20,6 +20,7 @@ from functools import lru_cache
 import numpy as np
 from numpy.polynomial import legendre as npleg
 
+from hopper_fw.model import coupling, coupling_slope
 from hopper_fw.planner.basis import ZeroEndBasis
 
 DEFAULT_NODES = 96
@@ -129,8 +130,7 @@ class FastPath:
         T = phys.duration
         start = phys.start
         s = start[..., 1:2] + phys.d + T * y2[..., :n]  # l + d at the nodes
-        ms2 = phys.mass * (s * s)
-        ku = (ms2 / (phys.inertia + ms2)) * y1[..., :n]
+        ku = coupling(s, phys.inertia, phys.mass) * y1[..., :n]
         final = np.empty(x.shape[:-1] + (3,))
         final[..., 0] = start[..., 0] + T * y1[..., n]
         final[..., 1] = start[..., 1] + T * y2[..., n]
@@ -145,9 +145,8 @@ class FastPath:
         u1 = self._values @ x[:dim]
         l = phys.start[1] + T * (self._cumulative @ x[dim:])
         s = l + phys.d
-        den = phys.inertia + phys.mass * s * s
-        k = phys.mass * s * s / den
-        dk = 2.0 * phys.inertia * phys.mass * s / (den * den)
+        k = coupling(s, phys.inertia, phys.mass)
+        dk = coupling_slope(s, phys.inertia, phys.mass)
         g1 = -T * (self.weights * k) @ self._values
         g2 = -T * T * (self.weights * dk * u1) @ self._cumulative
         return np.concatenate([g1, g2])

@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from hopper_fw import __version__
+from hopper_fw.axes import AXES, VELOCITY_UNIT
 from hopper_fw.errors import InputError, PlanFileError
 from hopper_fw.fileio import content_checksum
 from hopper_fw.model import Limits, Robot, State
@@ -30,7 +31,6 @@ if TYPE_CHECKING:  # the reader (compiler, streamer) must not load the planner's
 
 FORMAT = "hopper-plan/1"
 MAX_COEFFICIENTS = 16
-UNITS = {"psi": "rad/s", "l": "m/s"}
 
 
 @dataclass(frozen=True)
@@ -87,9 +87,9 @@ def plan_document(result: PlanResult, name: str, profile_sha256: str = "") -> di
         "goal": m.goal.as_dict(),
         "limits": m.limits.as_dict(),
         "controls": {
-            axis: {"poly_tau": [float(c) for c in poly], "unit": UNITS[axis],
+            axis: {"poly_tau": [float(c) for c in poly], "unit": VELOCITY_UNIT[axis],
                    "degree": len(poly) - 1}
-            for axis, poly in (("psi", traj.psi_poly), ("l", traj.l_poly))
+            for axis, poly in zip(AXES, (traj.psi_poly, traj.l_poly), strict=True)
         },
         "smooth_ends": cfg.parametrization.smooth_ends,
         "result": {

@@ -21,7 +21,7 @@ from hopper_fw.axes import AXES
 from hopper_fw.canbus.config import PROTOCOLS, AxisBus, BusConfig
 from hopper_fw.compiler.config import INT_TYPES, AxisFormat, FirmwareConfig
 from hopper_fw.errors import InputError, ProfileError
-from hopper_fw.model import Limits, Maneuver, Robot, State
+from hopper_fw.model import STATE_NAMES, Limits, Maneuver, Robot, State
 from hopper_fw.planner.config import (
     BASES,
     METHODS,
@@ -212,7 +212,7 @@ def parse_profile(text: str, source: str = "<profile>") -> Profile:
     where = {"duration": (mv["duration"], "maneuver.duration")}
     states = {}
     for which in ("start", "goal"):
-        st = r.mapping(mv[which], f"maneuver.{which}", ("psi", "l", "theta"))
+        st = r.mapping(mv[which], f"maneuver.{which}", STATE_NAMES)
         states[which] = State(
             psi=r.number(st["psi"], f"maneuver.{which}.psi", units=ANGLE_UNITS),
             l=r.number(st["l"], f"maneuver.{which}.l"),

@@ -21,9 +21,14 @@ RECEIVE_BUFFER = 4 << 20  # bytes
 
 
 class BusPort:
-    """Any python-can bus: frames go through ``bus.send`` and ``bus.recv``."""
+    """Any python-can bus: frames go through ``bus.send`` and ``bus.recv``.
 
-    def __init__(self, bus: can.BusABC) -> None:
+    ``live``: frames reach drivers (False only for :class:`DryRunPort`).
+    """
+
+    live = True
+
+    def __init__(self, bus: can.BusABC | None) -> None:
         self.bus = bus
 
     def prepare(self, msg: can.Message):
@@ -39,6 +44,22 @@ class BusPort:
 
     def close(self) -> None:
         """Gives the bus back as it was."""
+
+
+class DryRunPort(BusPort):
+    """No bus: every frame is taken at once and nothing is ever received (a dry run,
+    which runs the streamer's production path with the log as its only output)."""
+
+    live = False
+
+    def __init__(self) -> None:
+        super().__init__(None)
+
+    def send(self, prepared) -> None:
+        pass
+
+    def recv(self, timeout: float) -> can.Message | None:
+        return None
 
 
 class SocketcanPort(BusPort):
@@ -113,8 +134,11 @@ class SocketcanPort(BusPort):
             pass  # the bus has been shut down meanwhile
 
 
-def open_port(bus: can.BusABC, wait: float | None = None) -> BusPort:
-    """The fastest port for ``bus``; ``wait`` as in :class:`SocketcanPort`."""
+def open_port(bus: can.BusABC | None, wait: float | None = None) -> BusPort:
+    """The fastest port for ``bus`` (None: a :class:`DryRunPort`); ``wait`` as in
+    :class:`SocketcanPort`."""
+    if bus is None:
+        return DryRunPort()
     try:
         from can.interfaces.socketcan.socketcan import SocketcanBus
     except ImportError:  # pragma: no cover - python-can without socketcan

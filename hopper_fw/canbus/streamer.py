@@ -113,6 +113,7 @@ class _TickClock:
         self.times: list[float] = []
         self.late = 0
         self.worst = 0.0
+        self.t0 = 0.0
 
     def wait(self, k: int, deadline: float) -> float:
         """Returns at tick ``k``'s deadline (the time then); a tick later than the bound
@@ -130,6 +131,35 @@ class _TickClock:
         self.worst = max(self.worst, lateness)
         self.times.append(now)
         return now
+
+    def stamp(self, now: float) -> float | None:
+        """The log time of a frame sent at ``now``: None, the wall clock at sending."""
+        return None
+
+    def record(self, dt: float) -> dict:
+        """The run's timing, as :class:`StreamStats` fields (``dt``: the period, s)."""
+        times = np.array(self.times)
+        periods = np.diff(times) if len(times) > 1 else np.zeros(1)
+        err = np.abs(periods - dt)
+        return {
+            "ticks": len(times), "late_ticks": self.late, "max_lateness": self.worst,
+            "period_error_p50": float(np.percentile(err, 50)),
+            "period_error_p99": float(np.percentile(err, 99)),
+            "period_error_max": float(err.max()),
+            "duration": float(times[-1] - times[0]) if len(times) else 0.0,
+        }
+
+
+class _NominalClock(_TickClock):
+    """A dry run's clock: every tick starts at its deadline, at once, and the log
+    shows the nominal times (from 1e9 s, so that a log viewer sorts them)."""
+
+    def wait(self, k: int, deadline: float) -> float:
+        self.times.append(deadline)
+        return deadline
+
+    def stamp(self, now: float) -> float | None:
+        return 1e9 + now - self.t0
 
 
 def preflight(manifest: Manifest, config: BusConfig, options: StreamOptions) -> float:
@@ -178,7 +208,7 @@ class Streamer:
         self.frames_sent = 0
         self.retries = 0
         self.next_tick = 0
-        self._port: BusPort | None = None
+        self._port: BusPort = open_port(None)  # until run() opens the bus
         channel = getattr(bus, "channel", None) if bus is not None else "dryrun"
         self._channel = channel if isinstance(channel, str) and " " not in channel else "can0"
 
@@ -203,13 +233,11 @@ class Streamer:
         self._logger.on_message_received(msg)
 
     # --- sending ------------------------------------------------------------
-    def _send(self, msg: can.Message, until: float, prepared=None) -> None:
-        """Sends, retrying a full transmit buffer until ``until`` (monotonic)."""
+    def _send(self, msg: can.Message, until: float, prepared=None,
+              stamp: float | None = None) -> None:
+        """Sends, retrying a full transmit buffer until ``until`` (monotonic); the log
+        shows ``stamp`` (None: the wall clock when sent)."""
         msg.is_rx = False
-        if self.bus is None:
-            self.frames_sent += 1
-            self._log(msg)
-            return
         if prepared is None:
             prepared = self._port.prepare(msg)
         while True:
@@ -217,7 +245,7 @@ class Streamer:
                 self._port.send(prepared)
                 self.frames_sent += 1
                 if self._logger is not None:
-                    msg.timestamp = time.time()
+                    msg.timestamp = time.time() if stamp is None else stamp
                     self._log(msg)
                 return
             except (can.CanError, OSError) as exc:
@@ -241,11 +269,9 @@ class Streamer:
                 pass  # the bus no longer takes frames: nothing more can be sent
 
     # --- the run ------------------------------------------------------------
-    def _check(self, watch: _Watch | None, now: float, running: bool) -> None:
+    def _check(self, watch: _Watch, now: float, running: bool) -> None:
         if self._stop is not None:
             raise _AbortError(*self._stop)
-        if watch is None:
-            return
         if watch.errors:
             raise _AbortError(f"bus error: {watch.errors[0]}")
         for axis in AXES:
@@ -276,56 +302,26 @@ class Streamer:
     def run(self) -> StreamStats:
         """Streams every tick; raises StreamError (exit 5) or StreamInterruptedError (130)."""
         man = self.manifest
-        tables = {a: man.axes[a].table.tolist() for a in AXES}
         n = man.ticks
-        dt = 1.0 / man.rate_hz
         opts = self.options
-        watch = None
         if self.log_path:
             self._logger = can.Logger(self.log_path)
-        if self.bus is not None:
-            tight_timer_slack()
-            self._port = open_port(self.bus)
-        clock = _TickClock(self.spin_window, opts)
+        self._port = open_port(self.bus)
+        live = self._port.live
+        clock = (_TickClock if live else _NominalClock)(self.spin_window, opts)
         qos = CpuLatencyRequest(opts.cpu_latency_us or 0)
-        if self.bus is not None and opts.cpu_latency_us is not None:
-            qos.acquire()
         try:
             try:
-                if self.bus is not None:
-                    self.bus.set_filters(self.link.receive_filters())
-                    watch = _Watch(self.link, self._log if self._logger else None)
-                    self._wait_for(watch, "ready", "heartbeat")
-                    for m in self.link.arm():
-                        self._send(m, time.monotonic() + 0.01)
-                    self._wait_for(watch, "armed", "armed heartbeat")
-                frames = self._prepare_frames(tables, n)
-                drain_every = max(1, man.rate_hz // 200)  # heartbeats are read every ~5 ms
-                t0 = time.monotonic() + opts.lead
-                for k in range(n + 1):
-                    self.next_tick = k
-                    deadline = t0 + k * dt
-                    if self.bus is not None:
-                        now = clock.wait(k, deadline)
-                        until = max(deadline, now) + dt
-                        for msg, prepared in frames[k]:
-                            self._send(msg, until, prepared)
-                        if k % drain_every == 0:
-                            watch.drain(self._port)  # after the frames: never delays a tick
-                            self._check(watch, now, running=True)
-                        elif self._stop is not None:
-                            raise _AbortError(*self._stop)
-                    else:
-                        if self._stop is not None:
-                            raise _AbortError(*self._stop)
-                        clock.times.append(deadline)
-                        for msg, _ in frames[k]:
-                            msg.timestamp = 1e9 + deadline - t0  # dry run: nominal times
-                            self._send(msg, deadline + dt)
-                self.next_tick = n + 1
+                watch = _Watch(self.link, self._log if self._logger else None)
+                if live:
+                    tight_timer_slack()
+                    if opts.cpu_latency_us is not None:
+                        qos.acquire()
+                    self._arm(watch)
+                self._stream(watch, clock, self._prepare_frames(n))
                 for m in self.link.finish():
                     self._send(m, time.monotonic() + 0.01)
-                positions = self._final_positions(watch)
+                positions = self._final_positions(watch) if live else {}
             except _AbortError as abort:
                 self._safe_stop(abort.reason)
                 cls = StreamInterruptedError if abort.interrupted else StreamError
@@ -333,38 +329,58 @@ class Streamer:
                           f"sent to every axis") from None
         finally:
             qos.release()
-            if self._port is not None:
-                self._port.close()
+            self._port.close()
             if self._logger is not None:
                 self._logger.stop()
-        send_times = clock.times
-        periods = np.diff(np.array(send_times)) if len(send_times) > 1 else np.zeros(1)
-        err = np.abs(periods - dt)
-        return StreamStats(
-            frames_sent=self.frames_sent, ticks=n + 1, late_ticks=clock.late,
-            max_lateness=clock.worst,
-            period_error_p50=float(np.percentile(err, 50)),
-            period_error_p99=float(np.percentile(err, 99)), period_error_max=float(err.max()),
-            duration=float(send_times[-1] - send_times[0]) if send_times else 0.0,
-            expected_duration=n * dt, send_retries=self.retries, positions=positions,
-            cpu_latency_held=qos.took,
-        )
+        return StreamStats(frames_sent=self.frames_sent, expected_duration=n / man.rate_hz,
+                           send_retries=self.retries, positions=positions,
+                           cpu_latency_held=qos.took, **clock.record(1.0 / man.rate_hz))
 
-    def _prepare_frames(self, tables: dict, n: int) -> list:
-        """Every setpoint frame of the run, built before tick 0: [(message, wire form)] per tick."""
+    def _arm(self, watch: _Watch) -> None:
+        """Filters the bus, waits for every driver's heartbeat, arms them and waits
+        until each reports armed."""
+        self.bus.set_filters(self.link.receive_filters())
+        self._wait_for(watch, "ready", "heartbeat")
+        for m in self.link.arm():
+            self._send(m, time.monotonic() + 0.01)
+        self._wait_for(watch, "armed", "armed heartbeat")
+
+    def _stream(self, watch: _Watch, clock: _TickClock, frames: list) -> None:
+        """The tick loop: each tick's frames at its deadline; heartbeats and faults are
+        read every ~5 ms, after the frames (never delaying a tick)."""
+        rate = self.manifest.rate_hz
+        dt = 1.0 / rate
+        drain_every = max(1, rate // 200)
+        t0 = clock.t0 = time.monotonic() + self.options.lead
+        for k, row in enumerate(frames):
+            self.next_tick = k
+            deadline = t0 + k * dt
+            now = clock.wait(k, deadline)
+            until, stamp = max(deadline, now) + dt, clock.stamp(now)
+            for msg, prepared in row:
+                self._send(msg, until, prepared, stamp)
+            if k % drain_every == 0:
+                watch.drain(self._port)
+                self._check(watch, now, running=True)
+            elif self._stop is not None:
+                raise _AbortError(*self._stop)
+        self.next_tick = len(frames)
+
+    def _prepare_frames(self, n: int) -> list:
+        """Every setpoint frame of the run (ticks 0..n), built before tick 0:
+        [(message, wire form)] per tick."""
+        tables = {a: self.manifest.axes[a].table.tolist() for a in AXES}
         frames = []
         for k in range(n + 1):
             row = []
             for a in AXES:
                 msg = self.link.setpoint(a, k, tables[a][k], k == n)
-                row.append((msg, self._port.prepare(msg) if self._port else None))
+                row.append((msg, self._port.prepare(msg)))
             frames.append(row)
         return frames
 
-    def _final_positions(self, watch: _Watch | None) -> dict:
+    def _final_positions(self, watch: _Watch) -> dict:
         """Waits briefly for the drivers' final position reports."""
-        if watch is None:
-            return {}
         deadline = time.monotonic() + 0.5
         while time.monotonic() < deadline:
             watch.drain(self._port)

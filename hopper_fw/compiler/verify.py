@@ -20,7 +20,7 @@ from hopper_fw.axes import AXES
 from hopper_fw.compiler.manifest import Manifest, read_manifest, table_crc32
 from hopper_fw.compiler.toolchain import cortex_m4_sizes
 from hopper_fw.errors import InputError
-from hopper_fw.model import Robot
+from hopper_fw.model import STATE_NAMES, Robot
 from hopper_fw.planner.planfile import PlanFile
 
 GCC_FLAGS = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-Wconversion",
@@ -166,7 +166,6 @@ def verify_build(build_dir: str | Path, plan: PlanFile | None = None,
                  theta_tolerance: float = THETA_TOLERANCE) -> VerifyReport:
     """Runs every check on a build directory; bad input raises InputError (exit 2)."""
     man = read_manifest(build_dir)
-    doc = man.document
     report = VerifyReport(str(build_dir))
     for fn in [f"{man.name}.h"] + ([] if man.header_only else [f"{man.name}.c"]):
         if not (man.directory / fn).is_file():
@@ -179,58 +178,63 @@ def verify_build(build_dir: str | Path, plan: PlanFile | None = None,
     if output is None:
         return report
     got = _parse(output)
-    n = man.ticks
-    report.add("ticks and rate", got["ticks"] == n and got["rate"] == man.rate_hz,
+    report.add("ticks and rate", got["ticks"] == man.ticks and got["rate"] == man.rate_hz,
                f"N = {got['ticks']}, {got['rate']} Hz")
-    tables = []
-    for a in AXES:
-        c = got["axes"][a]
-        tables.append((c["table"], man.axes[a].type))
-    crc = table_crc32(tables)
+    crc = table_crc32([(got["axes"][a]["table"], man.axes[a].type) for a in AXES])
     report.add("CRC32 macro matches table bytes", crc == got["crc"] == man.crc32,
                f"macro 0x{got['crc']:08x}, tables 0x{crc:08x}, manifest 0x{man.crc32:08x}")
-    goal = (plan.goal if plan is not None else None)
-    start = np.array([doc["start"][k] for k in ("psi", "l", "theta")])
-    goal_q = (goal.as_array() if goal is not None
-              else np.array([doc["goal"][k] for k in ("psi", "l", "theta")]))
+    doc = man.document
+    start = np.array([doc["start"][k] for k in STATE_NAMES])
+    goal = (plan.goal.as_array() if plan is not None
+            else np.array([doc["goal"][k] for k in STATE_NAMES]))
     dt = 1.0 / got["rate"]
-    limits = doc["limits"]
-    si = {}
-    for i, a in enumerate(AXES):
-        c = got["axes"][a]
-        table, form = c["table"], c["form"]
-        lsb = c["lsb"]
-        report.add(f"{a}: table matches manifest", np.array_equal(table, man.axes[a].table),
-                   f"{int(np.count_nonzero(table != man.axes[a].table))} entries differ")
-        report.add(f"{a}: ends exactly zero", table[0] == 0 and table[n] == 0,
-                   f"table[0] = {table[0]}, table[{n}] = {table[n]}")
-        diff = int(np.max(np.abs(form - table)))
-        report.add(f"{a}: coefficient form within 1 LSB", diff <= 1 and form[0] == 0
-                   and form[n] == 0 and c["after"] == 0,
-                   f"max |form - table| = {diff} LSB; form(0) = {form[0]}, form(N) = {form[n]}")
-        played = float(np.sum(table[:n])) * lsb * dt
-        err = played - (goal_q[i] - start[i])
-        report.add(f"{a}: playback displacement", abs(err) <= 0.5 * lsb * dt * (1 + 1e-9),
-                   f"{played:.9g} vs goal {goal_q[i] - start[i]:.9g}: error {err:.2e}"
-                   f" (limit {0.5 * lsb * dt:.1e})")
-        report.figures[f"{a}_displacement_error"] = err
-        rate = limits.get(f"{a}_rate")
-        peak = float(np.max(np.abs(table))) * lsb
-        report.figures[f"{a}_peak"] = peak
-        if rate is not None:
-            report.add(f"{a}: rate limit", peak <= rate, f"peak {peak:.6g} <= {rate:.6g}")
-        si[a] = table[:n].astype(float) * lsb
+    played = {a: _check_axis(report, man, a, got["axes"][a], goal[i] - start[i], dt)
+              for i, a in enumerate(AXES)}
     _cortex_m4(man, report)
-    robot = Robot(**doc["model"])
-    final = zoh_final_state(robot, start, si["psi"], si["l"], dt)
-    theta_err = float(final[2] - goal_q[2])
+    _check_dynamics(report, man, start, goal, played, dt, theta_tolerance)
+    return report
+
+
+def _check_axis(report: VerifyReport, man: Manifest, a: str, c: dict, displacement: float,
+                dt: float) -> np.ndarray:
+    """One axis' checks (table, ends, coefficient form, displacement, rate limit) on the
+    harness' output ``c``; returns the setpoints played, SI (shape (N,))."""
+    n = man.ticks
+    table, form, lsb = c["table"], c["form"], c["lsb"]
+    report.add(f"{a}: table matches manifest", np.array_equal(table, man.axes[a].table),
+               f"{int(np.count_nonzero(table != man.axes[a].table))} entries differ")
+    report.add(f"{a}: ends exactly zero", table[0] == 0 and table[n] == 0,
+               f"table[0] = {table[0]}, table[{n}] = {table[n]}")
+    diff = int(np.max(np.abs(form - table)))
+    report.add(f"{a}: coefficient form within 1 LSB", diff <= 1 and form[0] == 0
+               and form[n] == 0 and c["after"] == 0,
+               f"max |form - table| = {diff} LSB; form(0) = {form[0]}, form(N) = {form[n]}")
+    played = float(np.sum(table[:n])) * lsb * dt
+    err = played - displacement
+    report.add(f"{a}: playback displacement", abs(err) <= 0.5 * lsb * dt * (1 + 1e-9),
+               f"{played:.9g} vs goal {displacement:.9g}: error {err:.2e}"
+               f" (limit {0.5 * lsb * dt:.1e})")
+    report.figures[f"{a}_displacement_error"] = err
+    rate = man.document["limits"].get(f"{a}_rate")
+    peak = float(np.max(np.abs(table))) * lsb
+    report.figures[f"{a}_peak"] = peak
+    if rate is not None:
+        report.add(f"{a}: rate limit", peak <= rate, f"peak {peak:.6g} <= {rate:.6g}")
+    return table[:n].astype(float) * lsb
+
+
+def _check_dynamics(report: VerifyReport, man: Manifest, start: np.ndarray, goal: np.ndarray,
+                    played: dict, dt: float, theta_tolerance: float) -> None:
+    """theta(T) of the setpoints as played (zero-order hold), and l within l_range."""
+    doc = man.document
+    final = zoh_final_state(Robot(**doc["model"]), start, played["psi"], played["l"], dt)
+    theta_err = float(final[2] - goal[2])
     report.figures["theta_error"] = theta_err
     report.add("theta(T), zero-order-hold re-simulation", abs(theta_err) <= theta_tolerance,
                f"theta(T) - goal = {theta_err:.2e} rad (limit {theta_tolerance:.0e})")
-    if limits.get("l_range") is not None:
-        lo, hi = limits["l_range"]
-        path = start[1] + np.concatenate([[0.0], np.cumsum(si["l"] * dt)])
+    if doc["limits"].get("l_range") is not None:
+        lo, hi = doc["limits"]["l_range"]
+        path = start[1] + np.concatenate([[0.0], np.cumsum(played["l"] * dt)])
         tol = 1e-6
         report.add("l within l_range (ZOH)", path.min() >= lo - tol and path.max() <= hi + tol,
                    f"l in [{path.min():.6g}, {path.max():.6g}], limit [{lo}, {hi}] +- {tol:.0e}")
-    return report

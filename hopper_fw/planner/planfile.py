@@ -22,7 +22,7 @@ from hopper_fw import __version__
 from hopper_fw.axes import AXES, VELOCITY_UNIT
 from hopper_fw.errors import InputError, PlanFileError
 from hopper_fw.fileio import content_checksum
-from hopper_fw.model import Limits, Robot, State
+from hopper_fw.model import STATE_NAMES, Limits, Robot, State
 from hopper_fw.planner.poly import horner
 
 if TYPE_CHECKING:  # the reader (compiler, streamer) must not load the planner's solvers
@@ -151,7 +151,7 @@ def _number(doc: dict, path: str) -> float:
 
 
 def _state(doc: dict, path: str) -> State:
-    return State(*(_number(doc, f"{path}.{k}") for k in ("psi", "l", "theta")))
+    return State(*(_number(doc, f"{path}.{k}") for k in STATE_NAMES))
 
 
 def _poly(doc: dict, axis: str, smooth: bool) -> tuple[float, ...]:

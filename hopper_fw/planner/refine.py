@@ -456,7 +456,13 @@ class Refiner:
         message = ""
         near = None
         candidates = []
-        for z0 in starts:  # phase 1 (limits: on the grid only)
+        for i, z0 in enumerate(starts):  # phase 1 (limits: on the grid only)
+            if i == self.options.starts and self.limits is not None and not candidates:
+                # none of the first starts reached the goal: is it reachable at all?  (An
+                # unreachable goal costs SLSQP its whole iteration budget from every start.)
+                near = self.closest(starts)
+                if near.residual > self.options.tolerance:
+                    break
             z, it, fe, message = self.solve_from(z0, exact=self.limits is None)
             nit, nfev = nit + it, nfev + fe
             if self.limits is None:
@@ -477,7 +483,7 @@ class Refiner:
                 if len(found) >= self.options.exact_starts:
                     break
         if not found:
-            near = self.closest(starts)
+            near = near or self.closest(starts)
             if near.residual <= self.options.tolerance:
                 z, it, fe, message = self.solve_from(near.x)
                 nit, nfev = nit + it, nfev + fe

@@ -185,7 +185,8 @@ def _cmd_build(args) -> int:
 
 
 def _bus_config(args, manifest=None):
-    """The profile's bus section (defaults without --profile), with -b overriding the bitrate."""
+    """The profile's bus section (defaults without --profile), with -b overriding the bitrate
+    and --estop setting estop_on_abort."""
     from dataclasses import replace
 
     from hopper_fw.canbus.config import BusConfig
@@ -200,6 +201,8 @@ def _bus_config(args, manifest=None):
         config = profile.bus
     if getattr(args, "bitrate", None):
         config = replace(config, bitrate=args.bitrate)
+    if getattr(args, "estop", False):
+        config = replace(config, estop_on_abort=True)
     return config
 
 
@@ -257,7 +260,7 @@ def _cmd_stream(args) -> int:
     manifest = read_manifest(args.build)
     config = _bus_config(args, manifest)
     options = StreamOptions(late_abort=args.late_abort / 1e3,
-                            max_bus_load=args.max_bus_load / 100, estop=args.estop,
+                            max_bus_load=args.max_bus_load / 100,
                             spin=args.spin / 1e6, cpu_latency_us=args.cpu_latency)
     load = preflight(manifest, config, options)
     if args.dry_run and not args.log:

@@ -9,7 +9,7 @@ from scipy.integrate import quad
 from hopper_fw.errors import InputError
 from hopper_fw.model import Limits, Maneuver, Robot, State, simulate
 from hopper_fw.planner.basis import ZeroEndBasis
-from hopper_fw.planner.fastpath import FastPath, Physics
+from hopper_fw.planner.physics import FastPath, Physics
 
 
 def test_k_and_B_follow_eq_2_and_3():

@@ -11,7 +11,8 @@ from hopper_fw.errors import PlanningError
 from hopper_fw.model import Limits, Maneuver, Robot, State
 from hopper_fw.planner import PlannerConfig, PSOOptions, plan, plan_many
 from hopper_fw.planner.config import Parametrization, RefineOptions
-from hopper_fw.planner.fastpath import FastPath, PenaltyObjective, Physics
+from hopper_fw.planner.objective import PenaltyObjective
+from hopper_fw.planner.physics import FastPath, Physics
 from hopper_fw.planner.planfile import dumps_plan
 from hopper_fw.planner.pso import minimize_pso
 from hopper_fw.planner.refine import Refiner

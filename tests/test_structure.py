@@ -7,7 +7,7 @@ import sys
 import pytest
 
 SOLVERS = {"hopper_fw.planner." + m for m in
-           ("planning", "pso", "refine", "fastpath", "trajectory", "basis", "paper")}
+           ("solve", "pso", "refine", "physics", "objective", "trajectory", "basis", "paper")}
 
 
 def _loaded(*modules: str) -> set[str]:

@@ -28,7 +28,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from hopper_fw.model import Maneuver, Robot, State  # noqa: E402
 from hopper_fw.planner import PlannerConfig, plan, plan_many  # noqa: E402
-from hopper_fw.planner.fastpath import FastPath, PenaltyObjective  # noqa: E402
+from hopper_fw.planner.objective import PenaltyObjective  # noqa: E402
+from hopper_fw.planner.physics import FastPath  # noqa: E402
 from hopper_fw.planner.pso import minimize_pso  # noqa: E402
 
 PAPER = Maneuver(Robot(16.66, 10.0, 0.5), 5.0, State(), State(-math.pi / 4, 0.25, math.pi / 12))
@@ -137,7 +138,7 @@ def main() -> int:
     par = cfg.parametrization
     exact = FastPath(par.zero_end, par.decode, nodes=128)
     probe = np.random.default_rng(2).uniform(-0.3, 0.3, 8)
-    from hopper_fw.planner.fastpath import Physics
+    from hopper_fw.planner.physics import Physics
     reference = exact.evaluate(probe, Physics.single(PAPER))[0]
     swarm_path = FastPath(par.zero_end, par.decode, nodes=cfg.nodes)
     fast_err = np.max(np.abs(swarm_path.evaluate(probe, Physics.single(PAPER))[0] - reference))

@@ -27,7 +27,9 @@ class AxisBus:
 
 @dataclass(frozen=True)
 class BusConfig:
-    """Protocol, nominal bitrate (for the bus-load check), heartbeat timeout (s), axes."""
+    """Protocol, nominal bitrate (for the bus-load check), heartbeat timeout (s), axes;
+    ``estop_on_abort``: after an abort's zero setpoints, also send Estop (odrive; the
+    profile's ``bus.estop_on_abort``, or ``stream --estop``)."""
 
     protocol: str = "hopper"
     bitrate: int = 1_000_000
@@ -58,7 +60,7 @@ class StreamOptions:
     ``late_threshold``: lateness (s) from which a tick counts as late;
     ``max_bus_load``: the pre-flight refuses a heavier worst-case load (fraction);
     ``arm_timeout``: how long to wait for heartbeats and for the drivers to arm (s);
-    ``lead``: time from arming to tick 0 (s);
+    ``start_delay``: time from arming to tick 0 (s);
     ``spin``: the streamer sleeps until this long (s) before each deadline and
     polls the clock for the rest (capped at a quarter of the period; 0: sleep only);
     ``cpu_latency_us``: CPU wake-up latency requested from the kernel's PM QoS
@@ -69,13 +71,13 @@ class StreamOptions:
     late_threshold: float = 0.0002
     max_bus_load: float = 0.70
     arm_timeout: float = 2.0
-    lead: float = 0.02
-    estop: bool = False
+    start_delay: float = 0.02
     spin: float = 100e-6
     cpu_latency_us: int | None = 0
 
     def __post_init__(self) -> None:
-        for name in ("late_abort", "late_threshold", "max_bus_load", "arm_timeout", "lead"):
+        for name in ("late_abort", "late_threshold", "max_bus_load", "arm_timeout",
+                     "start_delay"):
             if not getattr(self, name) > 0:
                 raise InputError(f"must be > 0, got {getattr(self, name)}", name)
         if not self.spin >= 0:

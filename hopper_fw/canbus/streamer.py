@@ -260,7 +260,7 @@ class Streamer:
     def _safe_stop(self, reason: str) -> None:
         """Zero setpoints (abort flag) to every axis while the bus takes frames; Estop if asked."""
         frames = [m for a in AXES for m in self.link.abort(a, self.next_tick & 0xFFFF)]
-        if self.options.estop or self.config.estop_on_abort:
+        if self.config.estop_on_abort:
             frames += self.link.estop()
         for m in frames:
             try:
@@ -351,7 +351,7 @@ class Streamer:
         rate = self.manifest.rate_hz
         dt = 1.0 / rate
         drain_every = max(1, rate // 200)
-        t0 = clock.t0 = time.monotonic() + self.options.lead
+        t0 = clock.t0 = time.monotonic() + self.options.start_delay
         for k, row in enumerate(frames):
             self.next_tick = k
             deadline = t0 + k * dt

@@ -6,10 +6,10 @@ should not pay for the planner's scipy on a small bench computer.
 
 from hopper_fw._lazy import lazy_getattr
 
-__all__ = ["Build", "compile_plan", "AxisFormat", "FirmwareConfig", "Manifest", "read_manifest",
-           "VerifyReport", "verify_build"]
+__all__ = ["CompiledPlan", "compile_plan", "AxisFormat", "FirmwareConfig", "Manifest",
+           "read_manifest", "VerifyReport", "verify_build"]
 
-_WHERE = {"Build": "build", "compile_plan": "build", "AxisFormat": "config",
+_WHERE = {"CompiledPlan": "build", "compile_plan": "build", "AxisFormat": "config",
           "FirmwareConfig": "config", "Manifest": "manifest", "read_manifest": "manifest",
           "VerifyReport": "verify", "verify_build": "verify"}
 

@@ -15,7 +15,7 @@ from hopper_fw.planner.planfile import PlanFile
 
 
 @dataclass(frozen=True)
-class Build:
+class CompiledPlan:
     """A compiled plan: ``files`` maps file name to content; ``axes`` the quantised axes."""
 
     name: str
@@ -28,7 +28,7 @@ class Build:
 
 def compile_plan(plan: PlanFile, firmware: FirmwareConfig, name: str | None = None,
                  profile_sha256: str = "", header_only: bool = False,
-                 description: str = "") -> Build:
+                 description: str = "") -> CompiledPlan:
     """Quantises ``plan`` and generates ``NAME.h`` (+ ``NAME.c``) and ``NAME.json``.
 
     Raises :class:`~hopper_fw.errors.CompileError` (bad input, exit 2) before
@@ -73,7 +73,7 @@ def compile_plan(plan: PlanFile, firmware: FirmwareConfig, name: str | None = No
                   for fn, text in files.items()},
     }
     files[f"{name}.json"] = dumps_manifest(doc)
-    return Build(name, files, axes, crc, ticks, firmware.rate_hz)
+    return CompiledPlan(name, files, axes, crc, ticks, firmware.rate_hz)
 
 
 def _axis_doc(a: AxisTable, dt: float) -> dict:

@@ -13,7 +13,7 @@ __all__ = [
 
 _WHERE = {
     "Parametrization": "config", "ZeroEndBasis": "basis", "PlannerConfig": "config",
-    "PlanResult": "planning", "plan": "planning", "plan_many": "planning", "PlanFile": "planfile",
+    "PlanResult": "solve", "plan": "solve", "plan_many": "solve", "PlanFile": "planfile",
     "dumps_plan": "planfile", "loads_plan": "planfile", "read_plan": "planfile",
     "PSOOptions": "config", "RefineOptions": "config", "SolverResult": "result",
     "Trajectory": "trajectory",
@@ -25,7 +25,7 @@ __getattr__ = lazy_getattr(__name__, _WHERE)
 def plan_profile(profile, progress=None):
     """Plans a loaded :class:`~hopper_fw.profile.Profile`; returns the result and the plan text."""
     from hopper_fw.planner.planfile import dumps_plan
-    from hopper_fw.planner.planning import plan
+    from hopper_fw.planner.solve import plan
 
     result = plan(profile.maneuver, profile.planner, progress)
     return result, dumps_plan(result, profile.name, profile.sha256)

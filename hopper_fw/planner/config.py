@@ -1,7 +1,7 @@
 """The planner's configuration: plain frozen dataclasses, checked where they are made.
 
 The profile reader builds them, the plan file records them, the solvers
-(:mod:`.pso`, :mod:`.refine`, :mod:`.planning`) take them as input.  This module
+(:mod:`.pso`, :mod:`.refine`, :mod:`.solve`) take them as input.  This module
 imports no numerics (numpy only inside :attr:`Parametrization.decode`), so reading
 a profile does not load the planner.  Each bound is stated once, here; a bad
 value raises :class:`~hopper_fw.errors.InputError` whose ``key`` names the field.
@@ -168,7 +168,8 @@ class PSOOptions:
             "c2": self.c2,
             "inertia": list(self.inertia),
             "bounds": list(self.bounds),
-            "velocity_clamp": self.vmax,
+            "velocity_clamp": self.velocity_clamp,  # as given (None: the default rule)
+            "vmax": self.vmax,  # the clamp in effect
             "seed": self.seed,
         }
 

@@ -26,7 +26,7 @@ from hopper_fw.model import STATE_NAMES, Limits, Robot, State
 from hopper_fw.planner.poly import horner
 
 if TYPE_CHECKING:  # the reader (compiler, streamer) must not load the planner's solvers
-    from hopper_fw.planner.planning import PlanResult
+    from hopper_fw.planner.solve import PlanResult
     from hopper_fw.planner.trajectory import Trajectory
 
 FORMAT = "hopper-plan/1"

@@ -32,7 +32,7 @@ import numpy as np
 from hopper_fw.model import Maneuver
 from hopper_fw.planner.basis import ZeroEndBasis
 from hopper_fw.planner.config import RefineOptions
-from hopper_fw.planner.fastpath import FastPath, Physics
+from hopper_fw.planner.physics import FastPath, Physics
 from hopper_fw.planner.result import SolverResult
 
 LIMIT_MARGIN = 1e-8
@@ -176,7 +176,7 @@ class Refiner:
     """Solves the equality-constrained minimum-energy problem for one maneuver."""
 
     def __init__(self, basis: ZeroEndBasis, maneuver: Maneuver, options: RefineOptions,
-                 nodes: int = 96) -> None:  # 96: fastpath.DEFAULT_NODES
+                 nodes: int = 96) -> None:  # 96: physics.DEFAULT_NODES
         self.basis = basis
         self.maneuver = maneuver
         self.options = options

@@ -10,7 +10,7 @@ import numpy as np
 from numpy.polynomial import polynomial as npoly
 
 from hopper_fw.model import Limits, Robot, State, simulate
-from hopper_fw.planner.fastpath import composite_gauss_01, gauss_legendre_01
+from hopper_fw.planner.physics import composite_gauss_01, gauss_legendre_01
 from hopper_fw.planner.poly import abs_max, horner, poly_min
 
 

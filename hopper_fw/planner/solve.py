@@ -16,7 +16,8 @@ import numpy as np
 from hopper_fw.errors import InputError, PlanningError
 from hopper_fw.model import Maneuver
 from hopper_fw.planner.config import Parametrization, PlannerConfig, RefineOptions
-from hopper_fw.planner.fastpath import FastPath, PenaltyObjective, gauss_legendre_01
+from hopper_fw.planner.objective import PenaltyObjective
+from hopper_fw.planner.physics import FastPath, gauss_legendre_01
 from hopper_fw.planner.poly import exact_zero_ends, grid_step, zero_end_moves
 from hopper_fw.planner.pso import SwarmState, minimize_pso
 from hopper_fw.planner.refine import LIMIT_MARGIN, Extremum, Refiner, newton_step

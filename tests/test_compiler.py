@@ -47,16 +47,27 @@ def test_golden_files_are_byte_identical(paper_build):
         want = open(os.path.join(GOLDEN, name), "rb").read()
         assert got == want, f"{name} differs from the golden file (tools/regen-golden)"
     header = (paper_build / "paper_example.h").read_text()
-    for line in ("#define PAPER_EXAMPLE_RATE_HZ          1000u",
-                 "#define PAPER_EXAMPLE_PSI_VEL_LEN      5001u",
-                 "#define PAPER_EXAMPLE_PSI_VEL_LSB      1.0e-4      /* rad/s per LSB */",
+    for line in ("#define PAPER_EXAMPLE_RATE_HZ                    1000u",
+                 "#define PAPER_EXAMPLE_FORMAT_VERSION             2u",
+                 "#define PAPER_EXAMPLE_PSI_VEL_LEN                5001u",
+                 "#define PAPER_EXAMPLE_PSI_VEL_LSB                1.0e-4f"
+                 " /* rad/s per LSB (exactly 1.0e-4) */",
                  "extern const int16_t paper_example_psi_vel[PAPER_EXAMPLE_PSI_VEL_LEN];",
-                 "#define PAPER_EXAMPLE_L_VEL_LSB        1.0e-5      /* m/s per LSB */"
-                 .replace("L_VEL_LSB        ", "L_VEL_LSB      "),
+                 "#define PAPER_EXAMPLE_L_VEL_LSB                  1.0e-5f"
+                 " /* m/s per LSB (exactly 1.0e-5) */",
                  "extern const int16_t paper_example_l_vel[PAPER_EXAMPLE_L_VEL_LEN];",
+                 "#ifndef PAPER_EXAMPLE_TABLE_ATTRIBUTE",
                  '#ifdef __cplusplus\nextern "C" {', "#ifndef PAPER_EXAMPLE_H"):
         assert line in header, line
     assert "DO NOT EDIT" in header and "20" + "26" not in header  # no date anywhere
+    for name in ("paper_example.h", "paper_example.c"):
+        text = (paper_build / name).read_text()
+        banner = text[: text.index("*/")].splitlines()
+        assert max(len(line) for line in banner) <= 100, name
+    defines = [ln for ln in header.splitlines() if ln.startswith("#define PAPER_EXAMPLE_")
+               and len(ln.split()) > 2]
+    assert len(defines) >= 8 and all(ln.index(ln.split()[2]) == len("#define ") + 41
+                                     for ln in defines), defines  # values aligned
 
 
 @st.composite
@@ -191,6 +202,48 @@ def test_compiles_warning_free_with_gcc_gxx_and_arm(tmp_path, header_only):
         assert not any(k.startswith(".data") and v for k, v in sizes.items())  # all in flash
 
 
+def test_a_source_refuses_a_header_of_another_build(paper_build, tmp_path):
+    other = tmp_path / "other"
+    prof = _profile_with(tmp_path, "rate_hz: 1000", "rate_hz: 500")
+    assert main(["compile", GOLDEN_PLAN, "--profile", prof, "-o", str(other)]) == 0
+    shutil.copy(paper_build / "paper_example.c", other / "paper_example.c")  # header of 500 Hz
+    res = subprocess.run(["gcc", *GCC_FLAGS, "-c", "-I", str(other), str(other / "paper_example.c"),
+                          "-o", str(tmp_path / "x.o")], capture_output=True, text=True)
+    assert res.returncode != 0 and "from another build than this paper_example.c" in res.stderr
+    version = "PAPER_EXAMPLE_FORMAT_VERSION             "
+    stale = (paper_build / "paper_example.h").read_text().replace(version + "2u", version + "1u")
+    (other / "paper_example.h").write_text(stale)
+    shutil.copy(paper_build / "paper_example.c", other / "paper_example.c")
+    res = subprocess.run(["gcc", *GCC_FLAGS, "-c", "-I", str(other), str(other / "paper_example.c"),
+                          "-o", str(tmp_path / "x.o")], capture_output=True, text=True)
+    assert res.returncode != 0 and "is not the header this paper_example.c" in res.stderr
+
+
+def test_tables_go_where_the_attribute_macro_puts_them(paper_build, tmp_path):
+    obj = tmp_path / "t.o"
+    attr = '-DPAPER_EXAMPLE_TABLE_ATTRIBUTE=__attribute__((section(".flash_tables")))'
+    subprocess.run(["arm-none-eabi-gcc", *ARM_FLAGS, attr, "-I", str(paper_build), "-c",
+                    str(paper_build / "paper_example.c"), "-o", str(obj)], check=True)
+    sections = subprocess.run(["arm-none-eabi-objdump", "-h", str(obj)], capture_output=True,
+                              text=True, check=True).stdout
+    line = next(ln for ln in sections.splitlines() if ".flash_tables" in ln)
+    plain = cortex_m4_sizes(paper_build / "paper_example.c", paper_build)  # no attribute
+    rodata = sum(v for k, v in plain.items() if k.startswith(".rodata.paper_example_"))
+    assert rodata > 2 * 2 * 5001  # the two tables and the two coefficient arrays
+    assert int(line.split()[2], 16) == rodata  # all of them, and nothing else
+
+
+def test_lsb_macros_are_single_precision(paper_build, tmp_path):
+    # float arithmetic with the LSB stays float: no double promotion on a Cortex-M4F
+    user = tmp_path / "use.c"
+    user.write_text('#include "paper_example.h"\n'
+                    "float psi_rad_s(unsigned k) {\n"
+                    "    return (float)paper_example_psi_vel[k] * PAPER_EXAMPLE_PSI_VEL_LSB;\n}\n")
+    subprocess.run(["arm-none-eabi-gcc", *ARM_FLAGS, "-Wdouble-promotion", "-Werror",
+                    "-I", str(paper_build), "-c", str(user), "-o", str(tmp_path / "u.o")],
+                   check=True)
+
+
 def test_verify_passes_and_reports_the_figures(paper_build, capsys):
     assert main(["verify", str(paper_build), "--plan", GOLDEN_PLAN]) == 0
     out = capsys.readouterr().out
@@ -208,7 +261,7 @@ def _copy(src, dst):
 def test_a_flipped_entry_fails_verify_with_exit_4(paper_build, tmp_path, capsys):
     d = _copy(paper_build, tmp_path / "b")
     c = (d / "paper_example.c").read_text()
-    start = c.index("paper_example_psi_vel[PAPER_EXAMPLE_PSI_VEL_LEN] = {")
+    start = c.index("PAPER_EXAMPLE_TABLE_ATTRIBUTE = {", c.index("paper_example_psi_vel[PAPER"))
     row = c.index("\n", start) + 1
     first = c[row:c.index("\n", row)]
     values = first.strip().rstrip(",").split(", ")
@@ -224,7 +277,7 @@ def test_a_flipped_entry_fails_verify_with_exit_4(paper_build, tmp_path, capsys)
 def test_a_zeroed_end_change_fails(paper_build, tmp_path, capsys):
     d = _copy(paper_build, tmp_path / "b")
     c = (d / "paper_example.c").read_text()
-    start = c.index("paper_example_l_vel[PAPER_EXAMPLE_L_VEL_LEN] = {")
+    start = c.index("PAPER_EXAMPLE_TABLE_ATTRIBUTE = {", c.index("paper_example_l_vel[PAPER"))
     row = c.index("\n", start) + 1
     c = c[:row] + "    1" + c[row + 5:]  # first entry "    0" -> "    1"
     (d / "paper_example.c").write_text(c)
@@ -259,9 +312,14 @@ int main(void) {
                     str(out / "paper_example.c"), "-o", str(exe)], check=True)
     v = subprocess.run([str(exe)], capture_output=True, text=True, check=True).stdout.split()
     assert v[:4] == ["0", "0", "0", "0"]
-    s1, s2, lsb1, lsb2, rate = int(v[4]), int(v[5]), float(v[6]), float(v[7]), int(v[8])
+    s1, s2, lsb1_c, lsb2_c, rate = int(v[4]), int(v[5]), float(v[6]), float(v[7]), int(v[8])
     dt = 1.0 / rate
     plan = read_plan(plan_path)
+    # the _LSB macros are floats (no double promotion on a Cortex-M4F); the exact LSB is
+    # the manifest's, and the macro is its nearest float
+    man = read_manifest(out)
+    lsb1, lsb2 = man.axes["psi"].lsb, man.axes["l"].lsb
+    assert (lsb1_c, lsb2_c) == (float(np.float32(lsb1)), float(np.float32(lsb2)))
     assert abs(s1 * lsb1 * dt - (plan.goal.psi - plan.start.psi)) <= 0.5 * lsb1 * dt
     assert abs(s2 * lsb2 * dt - (plan.goal.l - plan.start.l)) <= 0.5 * lsb2 * dt
 

@@ -200,7 +200,10 @@ def _check_axis(report: VerifyReport, man: Manifest, a: str, c: dict, displaceme
     """One axis' checks (table, ends, coefficient form, displacement, rate limit) on the
     harness' output ``c``; returns the setpoints played, SI (shape (N,))."""
     n = man.ticks
-    table, form, lsb = c["table"], c["form"], c["lsb"]
+    table, form, lsb = c["table"], c["form"], man.axes[a].lsb
+    single = float(np.float32(lsb))
+    report.add(f"{a}: LSB macro", c["lsb"] == single,
+               f"{c['lsb']!r} (float), manifest {lsb!r} -> float {single!r}")
     report.add(f"{a}: table matches manifest", np.array_equal(table, man.axes[a].table),
                f"{int(np.count_nonzero(table != man.axes[a].table))} entries differ")
     report.add(f"{a}: ends exactly zero", table[0] == 0 and table[n] == 0,

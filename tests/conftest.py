@@ -12,6 +12,9 @@ settings.load_profile("ci" if os.environ.get("CI") else "dev")
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PROFILES = os.path.join(ROOT, "profiles")
+PAPER_PROFILE = os.path.join(PROFILES, "paper_example.yaml")
+GOLDEN = os.path.join(ROOT, "tests", "golden")
+GOLDEN_PLAN = os.path.join(GOLDEN, "paper_example.plan.json")
 
 
 @pytest.fixture(scope="session")
@@ -24,9 +27,20 @@ def paper_plan(paper_maneuver):
     from hopper_fw.planner import plan
     from hopper_fw.profile import load_profile
 
-    profile = load_profile(os.path.join(PROFILES, "paper_example.yaml"))
+    profile = load_profile(PAPER_PROFILE)
     assert profile.maneuver == paper_maneuver
     return plan(profile.maneuver, profile.planner)
+
+
+@pytest.fixture(scope="session")
+def golden_build(tmp_path_factory):
+    """The golden plan compiled with the paper profile: a build directory (read only:
+    copy it before changing anything)."""
+    from hopper_fw.cli import main
+
+    out = tmp_path_factory.mktemp("golden-build")
+    assert main(["compile", GOLDEN_PLAN, "--profile", PAPER_PROFILE, "-o", str(out)]) == 0
+    return out
 
 
 def _has_vcan() -> bool:

@@ -10,7 +10,7 @@ from hopper_fw.planner.basis import ZeroEndBasis
 from hopper_fw.planner.config import Parametrization
 from hopper_fw.planner.physics import gauss_legendre_01
 from hopper_fw.planner.poly import exact_zero_ends, horner
-from hopper_fw.planner.solve import _block_decode, trajectory_of
+from hopper_fw.planner.solve import trajectory_of
 
 
 def _end_values(c, smooth):
@@ -36,7 +36,7 @@ def parametrizations(draw):
 @given(parametrizations(), st.data(), st.floats(0.1, 10.0))
 def test_ends_exactly_zero_for_random_decisions(paper_maneuver, par, data, scale):
     x = np.array(data.draw(st.lists(st.floats(-1, 1), min_size=2 * par.dim, max_size=2 * par.dim)))
-    z = _block_decode(par) @ (scale * x)
+    z = par.block_decode @ (scale * x)
     traj = trajectory_of(paper_maneuver, par, z)
     for poly in (traj.psi_poly, traj.l_poly):
         assert all(v == 0.0 for v in _end_values(poly, par.smooth_ends)), poly

@@ -18,16 +18,14 @@ from hopper_fw.cli import main
 from hopper_fw.compiler.manifest import read_manifest
 from hopper_fw.errors import InputError, StreamError, StreamInterruptedError, VerifyError
 
-from .test_compiler import GOLDEN_PLAN, PAPER_PROFILE
+from .conftest import PAPER_PROFILE
 
 _channel = iter(range(10**6))
 
 
 @pytest.fixture(scope="module")
-def build(tmp_path_factory):
-    out = tmp_path_factory.mktemp("build")
-    assert main(["compile", GOLDEN_PLAN, "--profile", PAPER_PROFILE, "-o", str(out)]) == 0
-    return read_manifest(out)
+def build(golden_build):
+    return read_manifest(golden_build)
 
 
 @pytest.fixture(scope="module")

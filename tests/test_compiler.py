@@ -21,24 +21,19 @@ from hopper_fw.compiler.quantize import (
     round_half_away,
 )
 from hopper_fw.compiler.toolchain import ARM_FLAGS, cortex_m4_sizes
-from hopper_fw.compiler.verify import GCC_FLAGS, _parse, _run_harness
+from hopper_fw.compiler.verify import GCC_FLAGS, parse_harness, run_harness
 from hopper_fw.errors import CompileError
 from hopper_fw.planner.planfile import read_plan
 from hopper_fw.planner.poly import exact_zero_ends, horner
 
-from .conftest import PROFILES, ROOT
+from .conftest import GOLDEN, GOLDEN_PLAN, PAPER_PROFILE, PROFILES
 
-GOLDEN = os.path.join(ROOT, "tests", "golden")
-GOLDEN_PLAN = os.path.join(GOLDEN, "paper_example.plan.json")
-PAPER_PROFILE = os.path.join(PROFILES, "paper_example.yaml")
 GXX_FLAGS = ["-std=c++11", "-Wall", "-Wextra", "-Werror", "-pedantic"]
 
 
 @pytest.fixture(scope="module")
-def paper_build(tmp_path_factory):
-    out = tmp_path_factory.mktemp("build")
-    assert main(["compile", GOLDEN_PLAN, "--profile", PAPER_PROFILE, "-o", str(out)]) == 0
-    return out
+def paper_build(golden_build):
+    return golden_build
 
 
 def test_golden_files_are_byte_identical(paper_build):
@@ -168,9 +163,9 @@ def test_c_evaluator_is_bit_identical_to_the_mirror(tmp_path):
         d.mkdir()
         for name, text in build.files.items():
             (d / name).write_text(text)
-        out, msg = _run_harness(read_manifest(d))
+        out, msg = run_harness(read_manifest(d))
         assert out is not None, msg
-        got = _parse(out)["axes"]["psi"]
+        got = parse_harness(out)["axes"]["psi"]
         assert np.array_equal(got["form"], build.axes[0].form_values)
         assert np.array_equal(got["table"], build.axes[0].table)
 

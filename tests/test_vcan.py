@@ -20,8 +20,7 @@ from hopper_fw.canbus import protocol as p
 from hopper_fw.cli import main
 from hopper_fw.compiler.manifest import read_manifest
 
-from .conftest import PROFILES, ROOT
-from .test_compiler import GOLDEN_PLAN, PAPER_PROFILE
+from .conftest import PAPER_PROFILE, PROFILES, ROOT
 
 pytestmark = pytest.mark.vcan
 CLI = [sys.executable, "-m", "hopper_fw.cli"]
@@ -88,10 +87,8 @@ class Bench:
 
 
 @pytest.fixture(scope="module")
-def build(tmp_path_factory):
-    out = tmp_path_factory.mktemp("build")
-    assert main(["compile", GOLDEN_PLAN, "--profile", PAPER_PROFILE, "-o", str(out)]) == 0
-    return out
+def build(golden_build):
+    return golden_build
 
 
 def _stream(build, *extra, profile=PAPER_PROFILE):

@@ -19,18 +19,15 @@ import statistics
 import sys
 import time
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 from scipy.integrate import solve_ivp
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from hopper_fw.model import Maneuver, Robot, State  # noqa: E402
-from hopper_fw.planner import PlannerConfig, plan, plan_many  # noqa: E402
-from hopper_fw.planner.objective import PenaltyObjective  # noqa: E402
-from hopper_fw.planner.physics import FastPath  # noqa: E402
-from hopper_fw.planner.pso import minimize_pso  # noqa: E402
+from hopper_fw.model import Maneuver, Robot, State
+from hopper_fw.planner import PlannerConfig, plan, plan_many
+from hopper_fw.planner.objective import PenaltyObjective
+from hopper_fw.planner.physics import FastPath
+from hopper_fw.planner.pso import minimize_pso
 
 PAPER = Maneuver(Robot(16.66, 10.0, 0.5), 5.0, State(), State(-math.pi / 4, 0.25, math.pi / 12))
 

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Sweep benchmark: random maneuvers planned by ``plan`` and by an independent reference.
 
-    python tools/bench_sweep.py [--k 40] [--seed 0] [--ref-starts 60]
+    .venv/bin/python tools/bench_sweep.py [--k 40] [--seed 0] [--ref-starts 60]
 
 K random maneuvers (random robot, duration, start, goal and family), half of them
 limited: the leg starting at its lower stop, the goal on a stop, rate limits at

@@ -88,7 +88,7 @@ def _harness_source(man: Manifest) -> str:
     return HARNESS.format(name=man.name, PREFIX=PREFIX, axes=axes)
 
 
-def _run_harness(man: Manifest, compiler: str = "gcc") -> tuple[str | None, str]:
+def run_harness(man: Manifest, compiler: str = "gcc") -> tuple[str | None, str]:
     """Compiles and runs the harness; (its output, or None, and the compiler's message)."""
     if shutil.which(compiler) is None:
         raise InputError(f"verify needs {compiler} on PATH (Debian: apt-get install gcc)")
@@ -109,7 +109,9 @@ def _run_harness(man: Manifest, compiler: str = "gcc") -> tuple[str | None, str]
         return out.stdout, " ".join(GCC_FLAGS)
 
 
-def _parse(output: str) -> dict:
+def parse_harness(output: str) -> dict:
+    """The harness' output as numbers: crc, rate, ticks, and per axis lsb (the macro),
+    table and form (the coefficient form at every tick), shapes (N + 1,), int64."""
     lines = output.splitlines()
     crc = int(lines[0].split()[1])
     parts = lines[1].split()
@@ -173,11 +175,11 @@ def verify_build(build_dir: str | Path, plan: PlanFile | None = None,
     if plan is not None:
         report.add("plan matches build", plan.checksum == man.plan_checksum,
                    f"plan {plan.checksum[:19]}..., build made from {man.plan_checksum[:19]}...")
-    output, message = _run_harness(man)
+    output, message = run_harness(man)
     report.add("harness compiles warning-free (gcc)", output is not None, message)
     if output is None:
         return report
-    got = _parse(output)
+    got = parse_harness(output)
     report.add("ticks and rate", got["ticks"] == man.ticks and got["rate"] == man.rate_hz,
                f"N = {got['ticks']}, {got['rate']} Hz")
     crc = table_crc32([(got["axes"][a]["table"], man.axes[a].type) for a in AXES])

@@ -113,6 +113,16 @@ class Parametrization:
             return np.linalg.solve(a, np.eye(a.shape[0]))
         return np.linalg.pinv(a)
 
+    @cached_property
+    def block_decode(self) -> np.ndarray:
+        """diag(M, M), shape (2 size, 2 dim): coefficients z = (a1, a2) of both controls
+        from a decision vector of both."""
+        import numpy as np
+
+        m = self.decode
+        z = np.zeros_like(m)
+        return np.block([[m, z], [z, m]])
+
     def as_dict(self) -> dict:
         return {"basis": self.basis, "segments": self.segments, "degree": self.degree,
                 "smooth_ends": self.smooth_ends}

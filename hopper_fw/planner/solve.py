@@ -66,12 +66,6 @@ class PlanResult:
         return self.swarm.nfev + (self.refinement.nfev if self.refinement else 0)
 
 
-def _block_decode(par: Parametrization) -> np.ndarray:
-    m = par.decode
-    z = np.zeros_like(m)
-    return np.block([[m, z], [z, m]])
-
-
 def trajectory_of(maneuver: Maneuver, par: Parametrization, z: np.ndarray,
                   refiner: Refiner | None = None) -> Trajectory:
     """Exact-zero-end monomial polynomials for coefficients z, shape (2 * size,).
@@ -271,7 +265,7 @@ def _starts(par: Parametrization, state: SwarmState, best: np.ndarray,
     at three scales; limited plans take LIMITED_STARTS times as many (their first phase,
     on the grid, is cheap, and limits make more local optima)."""
     count = options.starts * (LIMITED_STARTS if limited else 1)
-    decode = _block_decode(par)
+    decode = par.block_decode
     order = np.argsort(state.best_cost)
     starts = [decode @ best]
     for i in order:
@@ -367,7 +361,7 @@ def _plan(maneuver: Maneuver, config: PlannerConfig, progress: Progress | None) 
     swarm, state = minimize_pso(objective, 2 * par.dim, config.pso, rng,
                                 callback=_swarm_progress(progress, config.pso.iterations))
     if config.method == "paper":
-        z = _block_decode(par) @ swarm.x
+        z = par.block_decode @ swarm.x
         return _finish(maneuver, config, z, swarm, None, None, ())
     if progress:
         progress(1.0, "refine")
@@ -398,7 +392,7 @@ def _plan_many(maneuvers: list[Maneuver], config: PlannerConfig,
     swarm, state = minimize_pso(objective, 2 * par.dim, config.pso, rng, batch=(len(maneuvers),),
                                 callback=_swarm_progress(progress, config.pso.iterations))
     results = []
-    decode = _block_decode(par)
+    decode = par.block_decode
     for k, maneuver in enumerate(maneuvers):
         one = SolverResult(swarm.x[k], float(swarm.fun[k]), True, swarm.message, swarm.nit,
                            swarm.nfev, swarm.history[:, k])

@@ -4,7 +4,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from hopper_fw.errors import PlanningError
@@ -263,6 +263,9 @@ def limited_maneuvers(draw):
 
 @settings(max_examples=12, deadline=None)
 @given(limited_maneuvers())
+@example(  # start and goal on the lower stop: l(T) evaluated in floats read -4.7e-15
+    Maneuver(Robot(4.0, 4.0, 0.3), 3.78125, State(), State(0.0625, 0.0, 0.0),
+             Limits(l_range=(0.0, 0.0625))))
 def test_random_limited_maneuvers_hold_their_limits_exactly(man):
     cfg = PlannerConfig(parametrization=Parametrization("legendre", None, 7),
                         pso=PSOOptions(iterations=150, bounds=(-2.0, 2.0)))

@@ -7,6 +7,7 @@ one vectorised swarm of shape (K, particles, D).  Both return
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from fractions import Fraction
@@ -138,23 +139,34 @@ def _lattice_round(maneuver: Maneuver, smooth: bool, c1: np.ndarray, c2: np.ndar
 
 def _end_within_l_range(maneuver: Maneuver, smooth: bool, c2: np.ndarray) -> np.ndarray:
     """Moves u2's monomials by whole grid steps until l(T), in exact rationals, lies in
-    l_range: a goal on a bound is otherwise met only to rounding, from either side."""
+    l_range with room for the rounding of any float evaluation of it: a goal on a bound
+    is otherwise met only to rounding, from either side.
+
+    The room is 4 (n + 2) eps (|l0| + T sum |c_k| / (k + 1)), n = len(c2): a bound on
+    the error of forming the integral's n + 1 coefficients and summing them (Horner
+    at tau = 1), with a factor 2 to spare.  It is far below the goal tolerance.
+    """
     if maneuver.limits.l_range is None:
         return c2
     lo, hi = (Fraction(v) for v in maneuver.limits.l_range)
     T, l0 = Fraction(maneuver.duration), Fraction(maneuver.start.l)
+    size = abs(l0) + T * sum(abs(Fraction(c)) / (k + 1) for k, c in enumerate(c2))
+    room = 4 * (len(c2) + 2) * Fraction(np.finfo(float).eps) * size
+    if hi - lo > 4 * room:
+        lo, hi = lo + room, hi - room
     effects = [(sum(Fraction(n, k + 1) for k, n in move.items()), move)
                for move in zero_end_moves(len(c2), smooth)]
     effect, move = min((e for e in effects if e[0] != 0), key=lambda e: abs(e[0]))
     step = grid_step(c2)
+    per_move = T * effect * Fraction(step)  # change of l(T) per application of ``move``
+    end = l0 + T * sum(Fraction(c) / (k + 1) for k, c in enumerate(c2))
+    if lo <= end <= hi:
+        return c2
+    need = ((lo if end < lo else hi) - end) / per_move  # moves to reach the bound
+    count = math.ceil(need) if need > 0 else math.floor(need)  # ... and just past it
     c2 = c2.copy()
-    for _ in range(10000):
-        end = l0 + T * sum(Fraction(c) / (k + 1) for k, c in enumerate(c2))
-        if lo <= end <= hi:
-            break
-        sign = (-1 if end > hi else 1) * (1 if effect > 0 else -1)
-        for k, n in move.items():
-            c2[k] += sign * n * step
+    for k, n in move.items():
+        c2[k] += count * n * step
     return c2
 
 

@@ -20,8 +20,9 @@ def whole(key: str, value, low: int, high: int | None = None) -> int:
     return value
 
 
-def real(key: str, value, low: float = -math.inf, high: float = math.inf, *,
-         open_low: bool = False) -> float:
+def real(
+    key: str, value, low: float = -math.inf, high: float = math.inf, *, open_low: bool = False
+) -> float:
     """``value`` as a finite float in [low, high] ((low, high] with ``open_low``)."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise InputError(f"expected a number, got {value!r}", key)

@@ -72,8 +72,9 @@ def _cmd_plot(args) -> int:
     try:
         from hopper_fw.plot import plot_plan
     except ImportError:
-        raise InputError("needs matplotlib; install it with: pip install 'hopper-fw[plot]'"
-                         ) from None
+        raise InputError(
+            "needs matplotlib; install it with: pip install 'hopper-fw[plot]'"
+        ) from None
     from hopper_fw.fileio import write_atomic
 
     out = args.output or f"{plan.name}.png"
@@ -97,15 +98,19 @@ def _write_build(outdir: str, files: dict[str, str]) -> None:
 
 
 def _print_compile_summary(build, outdir: str) -> None:
-    print(f"{build.name}: {len(build.files)} files written to {outdir}/ "
-          f"({', '.join(sorted(build.files))})")
+    print(
+        f"{build.name}: {len(build.files)} files written to {outdir}/ "
+        f"({', '.join(sorted(build.files))})"
+    )
     print(f"  ticks           N = {build.ticks} at {build.rate_hz} Hz, CRC32 0x{build.crc32:08x}")
     for a in build.axes:
         dt = 1.0 / build.rate_hz
         err = int(a.table.sum()) * a.lsb * dt - a.displacement
-        print(f"  {a.name:<4} {a.fmt.type:<6} lsb {a.lsb:g}: max |entry - u| {a.max_error_lsb:.3f}"
-              f" LSB, sum error {err:+.2e} (limit {0.5 * a.lsb * dt:.1e}),"
-              f" coefficient form Q{a.form.frac_bits} within {a.form_diff_lsb} LSB")
+        print(
+            f"  {a.name:<4} {a.fmt.type:<6} lsb {a.lsb:g}: max |entry - u| {a.max_error_lsb:.3f}"
+            f" LSB, sum error {err:+.2e} (limit {0.5 * a.lsb * dt:.1e}),"
+            f" coefficient form Q{a.form.frac_bits} within {a.form_diff_lsb} LSB"
+        )
 
 
 def _load_plan_and_profile(plan_path: str, profile_path: str):
@@ -123,8 +128,9 @@ def _cmd_compile(args) -> int:
     from hopper_fw.compiler import compile_plan
 
     plan, profile = _load_plan_and_profile(args.plan, args.profile)
-    build = compile_plan(plan, profile.firmware, profile.name, profile.sha256, args.header_only,
-                         profile.description)
+    build = compile_plan(
+        plan, profile.firmware, profile.name, profile.sha256, args.header_only, profile.description
+    )
     _write_build(args.output, build.files)
     _print_compile_summary(build, args.output)
     return 0
@@ -167,12 +173,15 @@ def _cmd_build(args) -> int:
     finally:
         progress.close()
     plan = loads_plan(plan_text, f"{profile.name}.plan.json")
-    build = compile_plan(plan, profile.firmware, profile.name, profile.sha256, args.header_only,
-                         profile.description)
+    build = compile_plan(
+        plan, profile.firmware, profile.name, profile.sha256, args.header_only, profile.description
+    )
     files = {f"{profile.name}.plan.json": plan_text, **build.files}
     _write_build(args.output, files)
-    print(f"{profile.name}: planned (energy {result.energy:.10g}, terminal error "
-          f"{result.terminal_error:.2g}), plan written to {args.output}/{profile.name}.plan.json")
+    print(
+        f"{profile.name}: planned (energy {result.energy:.10g}, terminal error "
+        f"{result.terminal_error:.2g}), plan written to {args.output}/{profile.name}.plan.json"
+    )
     _print_compile_summary(build, args.output)
     report = verify_build(args.output, plan)
     _print_report(report)
@@ -196,8 +205,10 @@ def _bus_config(args, manifest=None):
     if getattr(args, "profile", None):
         profile = load_profile(args.profile)
         if manifest is not None and profile.name != manifest.name:
-            raise InputError(f"{args.profile}: profile {profile.name!r} does not match the "
-                             f"build {manifest.name!r}")
+            raise InputError(
+                f"{args.profile}: profile {profile.name!r} does not match the "
+                f"build {manifest.name!r}"
+            )
         config = profile.bus
     if getattr(args, "bitrate", None):
         config = replace(config, bitrate=args.bitrate)
@@ -214,7 +225,6 @@ def _open_bus(args, config):
 
     from hopper_fw.errors import StreamError
 
-
     if getattr(args, "interface", None) is None and config.interface:
         args.interface = config.interface
     if getattr(args, "channel", None) is None and config.channel:
@@ -222,10 +232,11 @@ def _open_bus(args, config):
     try:
         return can.cli.create_bus_from_namespace(args)
     except (can.CanError, OSError, ValueError, ImportError, argparse.ArgumentError) as exc:
-        cause = exc.__cause__ if isinstance(exc, argparse.ArgumentError) and exc.__cause__ \
-            else exc
-        where = f"{getattr(args, 'interface', None) or 'default'}/" \
-                f"{getattr(args, 'channel', None) or 'default'}"
+        cause = exc.__cause__ if isinstance(exc, argparse.ArgumentError) and exc.__cause__ else exc
+        where = (
+            f"{getattr(args, 'interface', None) or 'default'}/"
+            f"{getattr(args, 'channel', None) or 'default'}"
+        )
         raise StreamError(f"cannot open the CAN bus ({where}): {cause}") from None
 
 
@@ -259,9 +270,12 @@ def _cmd_stream(args) -> int:
 
     manifest = read_manifest(args.build)
     config = _bus_config(args, manifest)
-    options = StreamOptions(late_abort=args.late_abort / 1e3,
-                            max_bus_load=args.max_bus_load / 100,
-                            spin=args.spin / 1e6, cpu_latency_us=args.cpu_latency)
+    options = StreamOptions(
+        late_abort=args.late_abort / 1e3,
+        max_bus_load=args.max_bus_load / 100,
+        spin=args.spin / 1e6,
+        cpu_latency_us=args.cpu_latency,
+    )
     load = preflight(manifest, config, options)
     if args.dry_run and not args.log:
         raise InputError("--dry-run needs --log FILE")
@@ -279,21 +293,31 @@ def _cmd_stream(args) -> int:
             signal.signal(sig, handler)
         if bus is not None:
             bus.shutdown()
-    print(f"{manifest.name}: streamed {stats.ticks} ticks x 2 axes at {manifest.rate_hz} Hz "
-          f"({config.protocol} protocol, worst-case bus load {load:.0%})")
+    print(
+        f"{manifest.name}: streamed {stats.ticks} ticks x 2 axes at {manifest.rate_hz} Hz "
+        f"({config.protocol} protocol, worst-case bus load {load:.0%})"
+    )
     print(f"  frames sent     {stats.frames_sent} (send retries {stats.send_retries})")
     if bus is None:
         print(f"  dry run: no bus, no timing; log {args.log}")
         return 0
     print(f"  duration        {stats.duration:.6f} s (nominal {stats.expected_duration:.6f} s)")
-    print(f"  late ticks      {stats.late_ticks} "
-          f"(largest lateness {stats.max_lateness * 1e6:.0f} us)")
-    print(f"  period error    p50 {stats.period_error_p50 * 1e6:.0f} us, p99 "
-          f"{stats.period_error_p99 * 1e6:.0f} us, max {stats.period_error_max * 1e6:.0f} us")
+    print(
+        f"  late ticks      {stats.late_ticks} (largest lateness {stats.max_lateness * 1e6:.0f} us)"
+    )
+    print(
+        f"  period error    p50 {stats.period_error_p50 * 1e6:.0f} us, p99 "
+        f"{stats.period_error_p99 * 1e6:.0f} us, max {stats.period_error_max * 1e6:.0f} us"
+    )
     if options.cpu_latency_us is not None:
-        print("  cpu latency     " + (f"held at {options.cpu_latency_us} us (PM QoS)"
-                                      if stats.cpu_latency_held else
-                                      "not held (no write access to /dev/cpu_dma_latency)"))
+        print(
+            "  cpu latency     "
+            + (
+                f"held at {options.cpu_latency_us} us (PM QoS)"
+                if stats.cpu_latency_held
+                else "not held (no write access to /dev/cpu_dma_latency)"
+            )
+        )
     if stats.positions:
         print("  driver position " + ", ".join(f"{a} {v}" for a, v in stats.positions.items()))
     if args.log:
@@ -312,12 +336,18 @@ def _cmd_sim_driver(args) -> int:
     bus = _open_bus(args, BusConfig())
     bus.set_filters(driver_filters(args.protocol, args.node))
     stop = threading.Event()
-    previous = {sig: signal.signal(sig, lambda *_: stop.set())
-                for sig in (signal.SIGINT, signal.SIGTERM)}
-    driver = make_driver(args.protocol, bus, args.node, rate_hz=args.rate,
-                         heartbeat_period=args.heartbeat_period,
-                         watchdog_periods=args.watchdog_periods,
-                         fault_after_ticks=args.fault_after_ticks)
+    previous = {
+        sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)
+    }
+    driver = make_driver(
+        args.protocol,
+        bus,
+        args.node,
+        rate_hz=args.rate,
+        heartbeat_period=args.heartbeat_period,
+        watchdog_periods=args.watchdog_periods,
+        fault_after_ticks=args.fault_after_ticks,
+    )
     try:
         state = driver.run(stop=stop, once=args.once, timeout=args.timeout)
     finally:
@@ -343,8 +373,10 @@ def _cmd_dbc(args) -> int:
     else:
         fw = profile.firmware
         if fw.psi.lsb is None or fw.l.lsb is None:
-            raise InputError(f"{args.profile}: firmware lsb is auto; give --build DIR so the "
-                             f"DBC uses the LSB the compiler chose")
+            raise InputError(
+                f"{args.profile}: firmware lsb is auto; give --build DIR so the "
+                f"DBC uses the LSB the compiler chose"
+            )
         lsb, rate = {"psi": fw.psi.lsb, "l": fw.l.lsb}, fw.rate_hz
     write_atomic(args.output, generate_dbc(profile.bus, lsb, rate))
     print(f"{profile.name}: {profile.bus.protocol} DBC written to {args.output}")
@@ -362,8 +394,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("plan", help="plan a maneuver: profile (YAML) -> plan file (JSON)")
     p.add_argument("profile", help="profile YAML file, e.g. profiles/paper_example.yaml")
-    p.add_argument("-o", "--output", metavar="PLAN.json",
-                   help="plan file to write (default: NAME.plan.json)")
+    p.add_argument(
+        "-o", "--output", metavar="PLAN.json", help="plan file to write (default: NAME.plan.json)"
+    )
     p.add_argument("--seed", type=int, help="override planner.pso.seed")
     p.add_argument("--method", choices=("refined", "paper"), help="override planner.method")
     p.set_defaults(func=_cmd_plan)
@@ -377,15 +410,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("plan", help="plan file (JSON) from hopper-fw plan")
     p.add_argument("--profile", required=True, help="the profile (its firmware section)")
     p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output directory")
-    p.add_argument("--header-only", action="store_true",
-                   help="one header with static const definitions instead of .h + .c")
+    p.add_argument(
+        "--header-only",
+        action="store_true",
+        help="one header with static const definitions instead of .h + .c",
+    )
     p.set_defaults(func=_cmd_compile)
 
     p = sub.add_parser("verify", help="check a build through the C compiler (exit 4 on failure)")
     p.add_argument("build", metavar="OUTDIR", help="build directory from hopper-fw compile")
     p.add_argument("--plan", help="the plan file the build was made from")
-    p.add_argument("--theta-tol", type=float, default=1e-5, metavar="RAD",
-                   help="largest accepted theta(T) error of the ZOH re-simulation (1e-5)")
+    p.add_argument(
+        "--theta-tol",
+        type=float,
+        default=1e-5,
+        metavar="RAD",
+        help="largest accepted theta(T) error of the ZOH re-simulation (1e-5)",
+    )
     p.set_defaults(func=_cmd_verify)
 
     p = sub.add_parser("build", help="plan, compile and verify a profile in one go")
@@ -404,30 +445,63 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--log", metavar="FILE", help="also write every frame to a candump log")
     p.add_argument("--dry-run", action="store_true", help="write the log without a bus")
     p.add_argument("--estop", action="store_true", help="send Estop (odrive) after an abort")
-    p.add_argument("--late-abort", type=float, default=20.0, metavar="MS",
-                   help="abort when a tick starts later than this (default 20 ms)")
-    p.add_argument("--max-bus-load", type=float, default=70.0, metavar="PCT",
-                   help="pre-flight limit of the worst-case bus load (default 70 %%)")
-    p.add_argument("--spin", type=_microseconds, default=100.0, metavar="US",
-                   help="sleep until US before each tick, then poll the clock (default 100 us, "
-                        "at most a quarter period; 0: sleep only)")
-    p.add_argument("--cpu-latency", type=_cpu_latency, default=0, metavar="US|off",
-                   help="hold the kernel's CPU wake-up latency (PM QoS, /dev/cpu_dma_latency) "
-                        "at US microseconds while streaming, when permitted (default 0)")
+    p.add_argument(
+        "--late-abort",
+        type=float,
+        default=20.0,
+        metavar="MS",
+        help="abort when a tick starts later than this (default 20 ms)",
+    )
+    p.add_argument(
+        "--max-bus-load",
+        type=float,
+        default=70.0,
+        metavar="PCT",
+        help="pre-flight limit of the worst-case bus load (default 70 %%)",
+    )
+    p.add_argument(
+        "--spin",
+        type=_microseconds,
+        default=100.0,
+        metavar="US",
+        help="sleep until US before each tick, then poll the clock (default 100 us, "
+        "at most a quarter period; 0: sleep only)",
+    )
+    p.add_argument(
+        "--cpu-latency",
+        type=_cpu_latency,
+        default=0,
+        metavar="US|off",
+        help="hold the kernel's CPU wake-up latency (PM QoS, /dev/cpu_dma_latency) "
+        "at US microseconds while streaming, when permitted (default 0)",
+    )
     p.set_defaults(func=_cmd_stream)
 
     p = sub.add_parser("sim-driver", help="simulate a motor driver on the bus")
     p.add_argument("--protocol", choices=("hopper", "odrive"), default="hopper")
     p.add_argument("--node", type=int, required=True)
     can.cli.add_bus_arguments(p)
-    p.add_argument("--rate", type=float, default=1000.0, metavar="HZ",
-                   help="setpoint rate, for the watchdog (default 1000)")
+    p.add_argument(
+        "--rate",
+        type=float,
+        default=1000.0,
+        metavar="HZ",
+        help="setpoint rate, for the watchdog (default 1000)",
+    )
     p.add_argument("--heartbeat-period", type=float, default=0.1, metavar="S")
-    p.add_argument("--watchdog-periods", type=float, default=3.0, metavar="K",
-                   help="fault when no setpoint comes for K periods while running (3)")
+    p.add_argument(
+        "--watchdog-periods",
+        type=float,
+        default=3.0,
+        metavar="K",
+        help="fault when no setpoint comes for K periods while running (3)",
+    )
     p.add_argument("--fault-after-ticks", type=int, metavar="K", help="inject a fault")
-    p.add_argument("--once", action="store_true",
-                   help="exit when the stream has ended (done, aborted or faulted)")
+    p.add_argument(
+        "--once",
+        action="store_true",
+        help="exit when the stream has ended (done, aborted or faulted)",
+    )
     p.add_argument("--timeout", type=float, metavar="S", help="exit after S seconds")
     p.set_defaults(func=_cmd_sim_driver)
 

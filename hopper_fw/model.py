@@ -67,8 +67,9 @@ class Robot:
 
     def dk(self, l):
         """dk/dl (1/m), same shape as ``l``."""
-        return coupling_slope(np.asarray(l) + self.upper_leg_length, self.body_inertia,
-                              self.leg_mass)
+        return coupling_slope(
+            np.asarray(l) + self.upper_leg_length, self.body_inertia, self.leg_mass
+        )
 
     def B(self, q) -> np.ndarray:
         """Input matrix B(q) of eq. 3, shape (3, 2), so that q_dot = B(q) u."""
@@ -166,8 +167,9 @@ class Maneuver:
             for which in ("start", "goal"):
                 l = getattr(self, which).l
                 if not rng[0] <= l <= rng[1]:
-                    raise InputError(f"{which}.l = {l} lies outside l_range [{rng[0]}, {rng[1]}]",
-                                     "l_range")
+                    raise InputError(
+                        f"{which}.l = {l} lies outside l_range [{rng[0]}, {rng[1]}]", "l_range"
+                    )
 
 
 def simulate(
@@ -196,6 +198,12 @@ def simulate(
         return (u[0], u[1], -robot.k(q[1]) * u[0])
 
     return solve_ivp(
-        rhs, (0.0, duration), np.asarray(q0, dtype=float), method="DOP853",
-        t_eval=t_eval, rtol=rtol, atol=atol, max_step=max_step,
+        rhs,
+        (0.0, duration),
+        np.asarray(q0, dtype=float),
+        method="DOP853",
+        t_eval=t_eval,
+        rtol=rtol,
+        atol=atol,
+        max_step=max_step,
     )

@@ -131,8 +131,12 @@ class _Reader:
         if m["unit"] not in units:
             allowed = ", ".join(u for u in units if u)
             what = f"unknown unit {m['unit']!r}" if m["unit"] else "a unit is required"
-            self.fail(node, path, f"{what} in {text!r}" + (f"; use {allowed}" if allowed else
-                                                           "; give a plain number (SI)"))
+            self.fail(
+                node,
+                path,
+                f"{what} in {text!r}"
+                + (f"; use {allowed}" if allowed else "; give a plain number (SI)"),
+            )
         value = float(m["num"]) if m["num"] is not None else 1.0
         if m["pi"]:
             value *= math.pi
@@ -176,8 +180,11 @@ class _Reader:
 
     def pair(self, node, path: str, **kw) -> tuple[float, float]:
         if not isinstance(node, yaml.SequenceNode) or len(node.value) != 2:
-            self.fail(node, path, f"expected a list of two numbers [low, high], got "
-                                  f"{self._describe(node)}")
+            self.fail(
+                node,
+                path,
+                f"expected a list of two numbers [low, high], got {self._describe(node)}",
+            )
         lo, hi = (self.number(v, f"{path}[{i}]", **kw) for i, v in enumerate(node.value))
         return lo, hi
 
@@ -194,19 +201,27 @@ def parse_profile(text: str, source: str = "<profile>") -> Profile:
     r = _Reader(source)
     if root is None:
         raise ProfileError(f"{source}:1: the profile is empty")
-    top = r.mapping(root, "", ("name", "robot", "maneuver"),
-                    ("description", "limits", "planner", "firmware", "bus"))
+    top = r.mapping(
+        root,
+        "",
+        ("name", "robot", "maneuver"),
+        ("description", "limits", "planner", "firmware", "bus"),
+    )
     name = r.scalar(top["name"], "name")
     if not isinstance(name, str) or not NAME_RE.match(name):
-        r.fail(top["name"], "name", f"must be a C identifier in lower case ([a-z][a-z0-9_]*), "
-                                    f"got {top['name'].value!r}")
+        r.fail(
+            top["name"],
+            "name",
+            f"must be a C identifier in lower case ([a-z][a-z0-9_]*), got {top['name'].value!r}",
+        )
     description = ""
     if "description" in top:
         description = str(r.scalar(top["description"], "description"))
 
     rb = r.mapping(top["robot"], "robot", ("body_inertia", "leg_mass", "upper_leg_length"))
-    robot = r.make(Robot, {k: r.number(v, f"robot.{k}") for k, v in rb.items()}, rb,
-                   top["robot"], "robot")
+    robot = r.make(
+        Robot, {k: r.number(v, f"robot.{k}") for k, v in rb.items()}, rb, top["robot"], "robot"
+    )
 
     mv = r.mapping(top["maneuver"], "maneuver", ("duration", "start", "goal"))
     where = {"duration": (mv["duration"], "maneuver.duration")}
@@ -223,8 +238,13 @@ def parse_profile(text: str, source: str = "<profile>") -> Profile:
     where["l_range"] = (limit_nodes.get("l_range", top.get("limits")), "limits.l_range")
     planner = _planner(r, top.get("planner"))
     try:
-        maneuver = Maneuver(robot, r.number(mv["duration"], "maneuver.duration"),
-                            states["start"], states["goal"], limits)
+        maneuver = Maneuver(
+            robot,
+            r.number(mv["duration"], "maneuver.duration"),
+            states["start"],
+            states["goal"],
+            limits,
+        )
     except InputError as exc:
         node, path = where.get(exc.key, (top["maneuver"], "maneuver"))
         r.fail(node, path, exc.detail)
@@ -237,8 +257,20 @@ def parse_profile(text: str, source: str = "<profile>") -> Profile:
 def _bus(r: _Reader, node) -> BusConfig:
     if node is None or r.is_null(node):
         return BusConfig()
-    b = r.mapping(node, "bus", (), ("protocol", "bitrate", "heartbeat_timeout", "axes",
-                                    "estop_on_abort", "interface", "channel"))
+    b = r.mapping(
+        node,
+        "bus",
+        (),
+        (
+            "protocol",
+            "bitrate",
+            "heartbeat_timeout",
+            "axes",
+            "estop_on_abort",
+            "interface",
+            "channel",
+        ),
+    )
     kw: dict[str, object] = {}
     if "protocol" in b:
         kw["protocol"] = r.choice(b["protocol"], "bus.protocol", PROTOCOLS)
@@ -279,8 +311,9 @@ def _firmware(r: _Reader, node) -> FirmwareConfig:
             args = {}
             if "type" in spec:
                 args["type"] = r.choice(spec["type"], f"{path}.type", tuple(INT_TYPES))
-            if "lsb" in spec and not (isinstance(spec["lsb"], yaml.ScalarNode)
-                                      and spec["lsb"].value == "auto"):
+            if "lsb" in spec and not (
+                isinstance(spec["lsb"], yaml.ScalarNode) and spec["lsb"].value == "auto"
+            ):
                 args["lsb"] = r.number(spec["lsb"], f"{path}.lsb")
             kw[name] = r.make(AxisFormat, args, spec, sub, path)
     return r.make(FirmwareConfig, kw, fw, node, "firmware")
@@ -316,8 +349,9 @@ def _planner(r: _Reader, node) -> PlannerConfig:
         kw["pso"] = _pso(r, pl["pso"])
     if "refine" in pl:
         rf = r.mapping(pl["refine"], "planner.refine", (), ("starts",))
-        args = {"starts": r.integer(rf["starts"], "planner.refine.starts")} if "starts" in rf \
-            else {}
+        args = (
+            {"starts": r.integer(rf["starts"], "planner.refine.starts")} if "starts" in rf else {}
+        )
         kw["refine"] = r.make(RefineOptions, args, rf, pl["refine"], "planner.refine")
     return r.make(PlannerConfig, kw, pl, node, "planner")
 
@@ -331,8 +365,9 @@ def _parametrization(r: _Reader, node) -> Parametrization:
     if "smooth_ends" in pm:
         kw["smooth_ends"] = r.boolean(pm["smooth_ends"], f"{path}.smooth_ends")
     if "segments" in pm:
-        kw["segments"] = None if r.is_null(pm["segments"]) else r.integer(pm["segments"],
-                                                                         f"{path}.segments")
+        kw["segments"] = (
+            None if r.is_null(pm["segments"]) else r.integer(pm["segments"], f"{path}.segments")
+        )
     if "degree" in pm:
         kw["degree"] = r.integer(pm["degree"], f"{path}.degree")
     return r.make(Parametrization, kw, pm, node, path)

@@ -15,8 +15,15 @@ from hopper_fw.planner.solve import trajectory_of
 
 def _end_values(c, smooth):
     c = np.asarray(c)
-    vals = [c[0], horner(c, 1.0), math.fsum(c), float(np.sum(c)), float(np.polyval(c[::-1], 1.0)),
-            sum(c.tolist()), sum(reversed(c.tolist()))]
+    vals = [
+        c[0],
+        horner(c, 1.0),
+        math.fsum(c),
+        float(np.sum(c)),
+        float(np.polyval(c[::-1], 1.0)),
+        sum(c.tolist()),
+        sum(reversed(c.tolist())),
+    ]
     if smooth:
         d = c[1:] * np.arange(1, len(c))
         vals += [c[1], math.fsum(d), float(np.sum(d)), sum(d.tolist())]
@@ -63,8 +70,12 @@ def _cancelling(draw):
 
 
 @settings(max_examples=400)
-@given(st.one_of(st.lists(st.floats(-1e6, 1e6), min_size=3, max_size=12), _adversarial(_WIDE),
-                 _cancelling()), st.booleans())
+@given(
+    st.one_of(
+        st.lists(st.floats(-1e6, 1e6), min_size=3, max_size=12), _adversarial(_WIDE), _cancelling()
+    ),
+    st.booleans(),
+)
 @example([0.0] * 10 + [273103.0, 999999.0796513448], True)  # the bound missed c2, c3
 @example([0.0, 0.0, 0.0, 0.0, 1e-320, 0.0, 0.0, -5e-324], True)  # subnormal grid
 @example([0.0, 0.0, 2.0**990, -(2.0**990), 1.0], False)
@@ -94,8 +105,9 @@ def test_knot_interpolation_passes_through_the_knots(par):
     assert np.allclose(par.zero_end.values(knots) @ a, x, atol=1e-12)
 
 
-@pytest.mark.parametrize("degree,smooth", [(2, False), (5, False), (11, False), (4, True),
-                                           (11, True)])
+@pytest.mark.parametrize(
+    "degree,smooth", [(2, False), (5, False), (11, False), (4, True), (11, True)]
+)
 def test_basis_is_orthonormal_so_energy_is_closed_form(degree, smooth):
     b = ZeroEndBasis(degree, smooth)
     tau, w = gauss_legendre_01(degree + 4)
@@ -103,8 +115,11 @@ def test_basis_is_orthonormal_so_energy_is_closed_form(degree, smooth):
     assert np.allclose((v.T * w) @ v, np.eye(b.size), atol=1e-13)
     mono = b.monomial.astype(float)
     t = np.linspace(0, 1, 9)
-    assert np.allclose(np.polynomial.polynomial.polyval(t, mono.T).T, b.values(t),
-                       atol=1e-9 * max(1.0, np.abs(mono).max()) * 1e-6)
+    assert np.allclose(
+        np.polynomial.polynomial.polyval(t, mono.T).T,
+        b.values(t),
+        atol=1e-9 * max(1.0, np.abs(mono).max()) * 1e-6,
+    )
 
 
 def test_least_squares_mode_and_limits_of_degree():

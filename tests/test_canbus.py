@@ -53,9 +53,14 @@ class Rig:
         self.threads = {}
         for node in (1, 2):
             bus = can.Bus(interface="virtual", channel=self.channel)
-            drv = make_driver(protocol, bus, node, rate_hz=manifest.rate_hz,
-                              watchdog_periods=kw.get("watchdog", 200),
-                              fault_after_ticks=fault_after if node == 1 else None)
+            drv = make_driver(
+                protocol,
+                bus,
+                node,
+                rate_hz=manifest.rate_hz,
+                watchdog_periods=kw.get("watchdog", 200),
+                fault_after_ticks=fault_after if node == 1 else None,
+            )
             t = threading.Thread(target=self._run, args=(node, drv, bus), daemon=True)
             self.threads[node] = (t, threading.Event())
             t.start()
@@ -104,8 +109,9 @@ class Rig:
         self.bus.shutdown()
 
     def setpoints(self, node):
-        return [p.decode_setpoint(m) for m in self.frames
-                if m.arbitration_id == p.SETPOINT_BASE + node]
+        return [
+            p.decode_setpoint(m) for m in self.frames if m.arbitration_id == p.SETPOINT_BASE + node
+        ]
 
 
 def test_crc8_j1850_check_value():
@@ -127,8 +133,9 @@ def test_dbc_decodes_with_cantools(build):
     m = p.encode_setpoint(1, -1234, 77, 3, p.FLAG_LAST)
     d = db.decode_message(m.arbitration_id, m.data)
     assert d["velocity"] == pytest.approx(-1234 * 1e-4) and d["tick"] == 77 and d["last"] == 1
-    pos = db.decode_message(*(lambda m: (m.arbitration_id, m.data))(
-        p.encode_position(2, 25_000_000, 5000, 1)))
+    pos = db.decode_message(
+        *(lambda m: (m.arbitration_id, m.data))(p.encode_position(2, 25_000_000, 5000, 1))
+    )
     assert pos["position"] == pytest.approx(0.25)
     hb = db.decode_message(0x701, p.encode_heartbeat(1, 4, 2, 1, 9, 0).data)
     assert hb["state"] == "fault" and hb["fault"] == "sequence"
@@ -245,16 +252,35 @@ def test_preflight_refuses_heavy_bus_load_and_bad_artifacts(build):
     with pytest.raises(VerifyError, match="bus load"):
         preflight(fast, cfg, StreamOptions())
     assert preflight(fast, replace(cfg, bitrate=2_000_000), StreamOptions()) < 0.70
-    broken = replace(build, axes={**build.axes, "psi": replace(
-        build.axes["psi"], table=np.concatenate([[1], build.axes["psi"].table[1:]]))})
+    broken = replace(
+        build,
+        axes={
+            **build.axes,
+            "psi": replace(
+                build.axes["psi"], table=np.concatenate([[1], build.axes["psi"].table[1:]])
+            ),
+        },
+    )
     with pytest.raises(VerifyError, match="CRC32"):
         preflight(broken, cfg, StreamOptions())
 
 
 def test_dry_run_writes_a_candump_log(build, tmp_path, capsys):
     log = tmp_path / "dry.log"
-    assert main(["stream", str(build.directory), "--profile", PAPER_PROFILE, "--dry-run",
-                 "--log", str(log)]) == 0
+    assert (
+        main(
+            [
+                "stream",
+                str(build.directory),
+                "--profile",
+                PAPER_PROFILE,
+                "--dry-run",
+                "--log",
+                str(log),
+            ]
+        )
+        == 0
+    )
     frames = list(can.LogReader(str(log)))
     assert len(frames) == 2 * (build.ticks + 1)
     psi = [p.decode_setpoint(m) for m in frames if m.arbitration_id == 0x101]
@@ -283,8 +309,9 @@ def test_simulator_rejects_bad_crc_repeated_tick_and_watchdog():
         drv, bus = driver(watchdog_periods=3)
         stop = threading.Event()
         out = {}
-        t = threading.Thread(target=lambda d=drv, o=out, s=stop: o.update(
-            d.run(stop=s, once=True, timeout=5)))
+        t = threading.Thread(
+            target=lambda d=drv, o=out, s=stop: o.update(d.run(stop=s, once=True, timeout=5))
+        )
         t.start()
         time.sleep(0.05)
         host.send(p.encode_command(5, p.CMD_ARM))
@@ -338,8 +365,9 @@ def test_deadline_sleeper_never_wakes_early():
         assert time.monotonic() >= deadline
     calls = []
     real = sleeper._sleep
-    sleeper._sleep = lambda clock, flags, ts, rem: calls.append((clock, flags)) or real(
-        clock, flags, ts, rem)
+    sleeper._sleep = lambda clock, flags, ts, rem: (
+        calls.append((clock, flags)) or real(clock, flags, ts, rem)
+    )
     sleeper.sleep_until(time.monotonic() - 1.0)  # a deadline in the past: returns at once,
     assert calls == [(1, 1)]  # as an absolute CLOCK_MONOTONIC deadline (TIMER_ABSTIME) does
 
@@ -391,8 +419,9 @@ def test_spin_polls_only_the_last_part_of_each_period(short_build, monkeypatch):
     dt = 1.0 / short_build.rate_hz
     streamer = Streamer(rig.bus, short_build, BusConfig(), StreamOptions(spin=1.0, late_abort=5.0))
     assert streamer.spin_window == pytest.approx(dt / 4)  # capped at a quarter period
-    assert Streamer(rig.bus, short_build, BusConfig(),
-                    StreamOptions(spin=20e-6)).spin_window == pytest.approx(20e-6)
+    assert Streamer(
+        rig.bus, short_build, BusConfig(), StreamOptions(spin=20e-6)
+    ).spin_window == pytest.approx(20e-6)
     stats = streamer.run()
     rig.close()
     assert stats.ticks == short_build.ticks + 1 and len(asked) == stats.ticks
@@ -431,12 +460,15 @@ def test_tick_clock_sleeps_to_the_spin_window_then_polls_to_the_deadline(monkeyp
     assert clock.times == sorted(clock.times) and clock.late == 0
 
 
-@pytest.mark.parametrize("flag, value, words", [
-    ("--spin", "-3", "--spin: expected microseconds >= 0, got '-3'"),
-    ("--spin", "fast", "--spin: expected microseconds >= 0, got 'fast'"),
-    ("--cpu-latency", "bogus", "--cpu-latency: expected microseconds >= 0 or 'off'"),
-    ("--cpu-latency", "-1", "--cpu-latency: expected microseconds >= 0 or 'off'"),
-])
+@pytest.mark.parametrize(
+    "flag, value, words",
+    [
+        ("--spin", "-3", "--spin: expected microseconds >= 0, got '-3'"),
+        ("--spin", "fast", "--spin: expected microseconds >= 0, got 'fast'"),
+        ("--cpu-latency", "bogus", "--cpu-latency: expected microseconds >= 0 or 'off'"),
+        ("--cpu-latency", "-1", "--cpu-latency: expected microseconds >= 0 or 'off'"),
+    ],
+)
 def test_bad_timing_options_are_exit_2(build, capsys, flag, value, words):
     with pytest.raises(SystemExit) as info:
         main(["stream", str(build.directory), "--dry-run", "--log", "x.log", flag, value])
@@ -456,7 +488,21 @@ def test_timing_options_reach_the_streamer(build, tmp_path, capsys, monkeypatch)
 
     monkeypatch.setattr(canbus, "Streamer", spy)
     log = tmp_path / "dry.log"
-    assert main(["stream", str(build.directory), "--dry-run", "--log", str(log),
-                 "--spin", "40", "--cpu-latency", "off"]) == 0
+    assert (
+        main(
+            [
+                "stream",
+                str(build.directory),
+                "--dry-run",
+                "--log",
+                str(log),
+                "--spin",
+                "40",
+                "--cpu-latency",
+                "off",
+            ]
+        )
+        == 0
+    )
     assert seen["options"].spin == pytest.approx(40e-6)
     assert seen["options"].cpu_latency_us is None

@@ -17,8 +17,9 @@ GOOD = open(PAPER).read()
 
 
 def run_cli(*args):
-    return subprocess.run([sys.executable, "-m", "hopper_fw.cli", *args], capture_output=True,
-                          text=True, cwd=ROOT)
+    return subprocess.run(
+        [sys.executable, "-m", "hopper_fw.cli", *args], capture_output=True, text=True, cwd=ROOT
+    )
 
 
 def _edit(old, new):
@@ -51,8 +52,10 @@ BROKEN = [
     (_edit("psi_rate: null", "psi_rate: -1"), ["limits.psi_rate", "> 0"]),
     (_edit("penalty: 1.0e4", "penalty: 0"), ["planner.penalty", "> 0"]),
     (_edit("  goal:  {psi: -45 deg, l: 0.25, theta: 15 deg}\n", ""), ["maneuver.goal", "missing"]),
-    (_edit("start: {psi: 0, l: 0, theta: 0}", "start: {psi: 0, l: -0.6, theta: 0}"),
-     ["start.l", "l + d"]),
+    (
+        _edit("start: {psi: 0, l: 0, theta: 0}", "start: {psi: 0, l: -0.6, theta: 0}"),
+        ["start.l", "l + d"],
+    ),
     ("", ["empty"]),
     ("- just\n- a list\n", ["mapping"]),
 ]
@@ -118,8 +121,9 @@ def test_unwritable_output_is_bad_input_and_leaves_nothing(tmp_path, capsys):
 
 def test_planning_failure_is_exit_3(tmp_path, capsys):
     prof = tmp_path / "tight.yaml"
-    prof.write_text(_edit("psi_rate: null", "psi_rate: 0.05").replace("iterations: 600",
-                                                                       "iterations: 50"))
+    prof.write_text(
+        _edit("psi_rate: null", "psi_rate: 0.05").replace("iterations: 600", "iterations: 50")
+    )
     out = tmp_path / "plan.json"
     assert main(["plan", str(prof), "-o", str(out)]) == 3
     err = capsys.readouterr().err
@@ -174,8 +178,9 @@ def test_progress_bar_only_on_a_terminal(tmp_path):
     pid, fd = pty.fork()
     if pid == 0:  # child: stderr is the pseudo-terminal
         os.chdir(ROOT)
-        os.execv(sys.executable, [sys.executable, "-m", "hopper_fw.cli", "plan", PAPER, "-o",
-                                  str(out)])
+        os.execv(
+            sys.executable, [sys.executable, "-m", "hopper_fw.cli", "plan", PAPER, "-o", str(out)]
+        )
     chunks = []
     while True:
         try:

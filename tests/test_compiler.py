@@ -42,27 +42,34 @@ def test_golden_files_are_byte_identical(paper_build):
         want = open(os.path.join(GOLDEN, name), "rb").read()
         assert got == want, f"{name} differs from the golden file (tools/regen-golden)"
     header = (paper_build / "paper_example.h").read_text()
-    for line in ("#define PAPER_EXAMPLE_RATE_HZ                    1000u",
-                 "#define PAPER_EXAMPLE_FORMAT_VERSION             2u",
-                 "#define PAPER_EXAMPLE_PSI_VEL_LEN                5001u",
-                 "#define PAPER_EXAMPLE_PSI_VEL_LSB                1.0e-4f"
-                 " /* rad/s per LSB (exactly 1.0e-4) */",
-                 "extern const int16_t paper_example_psi_vel[PAPER_EXAMPLE_PSI_VEL_LEN];",
-                 "#define PAPER_EXAMPLE_L_VEL_LSB                  1.0e-5f"
-                 " /* m/s per LSB (exactly 1.0e-5) */",
-                 "extern const int16_t paper_example_l_vel[PAPER_EXAMPLE_L_VEL_LEN];",
-                 "#ifndef PAPER_EXAMPLE_TABLE_ATTRIBUTE",
-                 '#ifdef __cplusplus\nextern "C" {', "#ifndef PAPER_EXAMPLE_H"):
+    for line in (
+        "#define PAPER_EXAMPLE_RATE_HZ                    1000u",
+        "#define PAPER_EXAMPLE_FORMAT_VERSION             2u",
+        "#define PAPER_EXAMPLE_PSI_VEL_LEN                5001u",
+        "#define PAPER_EXAMPLE_PSI_VEL_LSB                1.0e-4f"
+        " /* rad/s per LSB (exactly 1.0e-4) */",
+        "extern const int16_t paper_example_psi_vel[PAPER_EXAMPLE_PSI_VEL_LEN];",
+        "#define PAPER_EXAMPLE_L_VEL_LSB                  1.0e-5f"
+        " /* m/s per LSB (exactly 1.0e-5) */",
+        "extern const int16_t paper_example_l_vel[PAPER_EXAMPLE_L_VEL_LEN];",
+        "#ifndef PAPER_EXAMPLE_TABLE_ATTRIBUTE",
+        '#ifdef __cplusplus\nextern "C" {',
+        "#ifndef PAPER_EXAMPLE_H",
+    ):
         assert line in header, line
     assert "DO NOT EDIT" in header and "20" + "26" not in header  # no date anywhere
     for name in ("paper_example.h", "paper_example.c"):
         text = (paper_build / name).read_text()
         banner = text[: text.index("*/")].splitlines()
         assert max(len(line) for line in banner) <= 100, name
-    defines = [ln for ln in header.splitlines() if ln.startswith("#define PAPER_EXAMPLE_")
-               and len(ln.split()) > 2]
-    assert len(defines) >= 8 and all(ln.index(ln.split()[2]) == len("#define ") + 41
-                                     for ln in defines), defines  # values aligned
+    defines = [
+        ln
+        for ln in header.splitlines()
+        if ln.startswith("#define PAPER_EXAMPLE_") and len(ln.split()) > 2
+    ]
+    assert len(defines) >= 8 and all(
+        ln.index(ln.split()[2]) == len("#define ") + 41 for ln in defines
+    ), defines  # values aligned
 
 
 @st.composite
@@ -93,8 +100,9 @@ def test_quantisation_invariants(plan, headroom, ctype):
     # test_too_coarse_a_rate_cannot_match_the_sum_and_says_so): keep to that regime.
     lsb = max(peak * headroom / top, peak / (0.3 * ticks * ticks))
     try:
-        a = quantize_axis("psi", tuple(coef), smooth, duration, ticks, AxisFormat(ctype, lsb),
-                          peak, None)
+        a = quantize_axis(
+            "psi", tuple(coef), smooth, duration, ticks, AxisFormat(ctype, lsb), peak, None
+        )
     except CompileError as exc:
         # allowed only where it is genuinely impossible: more one-LSB moves are needed to
         # match the integral than there are entries whose remainder points that way
@@ -102,8 +110,9 @@ def test_quantisation_invariants(plan, headroom, ctype):
         k = np.arange(1, ticks)
         x = horner(coef, k / ticks) / lsb
         base = round_half_away(x)
-        integral = Fraction(duration) * sum(Fraction(float(c)) / (i + 1)
-                                            for i, c in enumerate(coef))
+        integral = Fraction(duration) * sum(
+            Fraction(float(c)) / (i + 1) for i, c in enumerate(coef)
+        )
         target = round_half_away(integral / (Fraction(lsb) * Fraction(duration) / ticks))
         missing = int(target) - int(base.sum())
         possible = int(np.count_nonzero((x - base) * np.sign(missing) > 0))
@@ -124,8 +133,9 @@ def test_quantisation_invariants(plan, headroom, ctype):
 def test_too_coarse_a_rate_cannot_match_the_sum_and_says_so():
     coef = (0.0, -1.0, 1.0)  # u = -tau (1 - tau): 20 ticks lose ~1/(6 N^2) of the integral
     with pytest.raises(CompileError, match="cannot match the planned displacement"):
-        quantize_axis("psi", coef, False, 0.2, 20, AxisFormat("int16", 0.25 * 2 / 32767), 0.25,
-                      None)
+        quantize_axis(
+            "psi", coef, False, 0.2, 20, AxisFormat("int16", 0.25 * 2 / 32767), 0.25, None
+        )
 
 
 @given(st.integers(-(2**61), 2**61), st.integers(-(2**31), 2**31))
@@ -152,13 +162,29 @@ def test_c_evaluator_is_bit_identical_to_the_mirror(tmp_path):
         degree = 9 if smooth else 7
         coef = tuple(exact_zero_ends(rng.uniform(-2, 2, degree + 1), smooth))
         ticks = int(rng.integers(1000, 2000))
-        a = quantize_axis("psi", coef, smooth, ticks / 1000, ticks, AxisFormat("int32", 1e-5),
-                          _peak(np.array(coef)), None)
+        a = quantize_axis(
+            "psi",
+            coef,
+            smooth,
+            ticks / 1000,
+            ticks,
+            AxisFormat("int32", 1e-5),
+            _peak(np.array(coef)),
+            None,
+        )
         assert [eval_tick(a.form, k) for k in (0, ticks)] == [0, 0]
-        fake = plan.__class__(**{**plan.__dict__, "psi_poly": coef, "l_poly": coef,
-                                 "smooth_ends": smooth, "duration": ticks / 1000})
-        build = compile_plan(fake, FirmwareConfig(1000, AxisFormat("int32", 1e-5),
-                                                  AxisFormat("int32", 1e-5)), "rnd")
+        fake = plan.__class__(
+            **{
+                **plan.__dict__,
+                "psi_poly": coef,
+                "l_poly": coef,
+                "smooth_ends": smooth,
+                "duration": ticks / 1000,
+            }
+        )
+        build = compile_plan(
+            fake, FirmwareConfig(1000, AxisFormat("int32", 1e-5), AxisFormat("int32", 1e-5)), "rnd"
+        )
         d = tmp_path / f"t{trial}"
         d.mkdir()
         for name, text in build.files.items():
@@ -185,11 +211,24 @@ def test_compiles_warning_free_with_gcc_gxx_and_arm(tmp_path, header_only):
     user.write_text('#include "paper_example.h"\nint main(void) { return 0; }\n')
     srcs = [str(user)] + ([] if header_only else [str(out / "paper_example.c")])
     _compile(["gcc", *GCC_FLAGS, "-I", str(out), *srcs, "-o", str(tmp_path / "a")], tmp_path)
-    _compile(["g++", *GXX_FLAGS, "-x", "c++", "-I", str(out), *srcs, "-o",
-              str(tmp_path / "b.out")], tmp_path)
+    _compile(
+        ["g++", *GXX_FLAGS, "-x", "c++", "-I", str(out), *srcs, "-o", str(tmp_path / "b.out")],
+        tmp_path,
+    )
     for src in srcs:
-        _compile(["arm-none-eabi-gcc", *ARM_FLAGS, "-I", str(out), "-c", src, "-o",
-                  str(tmp_path / "x.o")], tmp_path)
+        _compile(
+            [
+                "arm-none-eabi-gcc",
+                *ARM_FLAGS,
+                "-I",
+                str(out),
+                "-c",
+                src,
+                "-o",
+                str(tmp_path / "x.o"),
+            ],
+            tmp_path,
+        )
     if not header_only:
         sizes = cortex_m4_sizes(out / "paper_example.c", out)
         assert sizes[".rodata.paper_example_psi_vel"] == 2 * 5001
@@ -202,25 +241,62 @@ def test_a_source_refuses_a_header_of_another_build(paper_build, tmp_path):
     prof = _profile_with(tmp_path, "rate_hz: 1000", "rate_hz: 500")
     assert main(["compile", GOLDEN_PLAN, "--profile", prof, "-o", str(other)]) == 0
     shutil.copy(paper_build / "paper_example.c", other / "paper_example.c")  # header of 500 Hz
-    res = subprocess.run(["gcc", *GCC_FLAGS, "-c", "-I", str(other), str(other / "paper_example.c"),
-                          "-o", str(tmp_path / "x.o")], capture_output=True, text=True)
+    res = subprocess.run(
+        [
+            "gcc",
+            *GCC_FLAGS,
+            "-c",
+            "-I",
+            str(other),
+            str(other / "paper_example.c"),
+            "-o",
+            str(tmp_path / "x.o"),
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert res.returncode != 0 and "from another build than this paper_example.c" in res.stderr
     version = "PAPER_EXAMPLE_FORMAT_VERSION             "
     stale = (paper_build / "paper_example.h").read_text().replace(version + "2u", version + "1u")
     (other / "paper_example.h").write_text(stale)
     shutil.copy(paper_build / "paper_example.c", other / "paper_example.c")
-    res = subprocess.run(["gcc", *GCC_FLAGS, "-c", "-I", str(other), str(other / "paper_example.c"),
-                          "-o", str(tmp_path / "x.o")], capture_output=True, text=True)
+    res = subprocess.run(
+        [
+            "gcc",
+            *GCC_FLAGS,
+            "-c",
+            "-I",
+            str(other),
+            str(other / "paper_example.c"),
+            "-o",
+            str(tmp_path / "x.o"),
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert res.returncode != 0 and "is not the header this paper_example.c" in res.stderr
 
 
 def test_tables_go_where_the_attribute_macro_puts_them(paper_build, tmp_path):
     obj = tmp_path / "t.o"
     attr = '-DPAPER_EXAMPLE_TABLE_ATTRIBUTE=__attribute__((section(".flash_tables")))'
-    subprocess.run(["arm-none-eabi-gcc", *ARM_FLAGS, attr, "-I", str(paper_build), "-c",
-                    str(paper_build / "paper_example.c"), "-o", str(obj)], check=True)
-    sections = subprocess.run(["arm-none-eabi-objdump", "-h", str(obj)], capture_output=True,
-                              text=True, check=True).stdout
+    subprocess.run(
+        [
+            "arm-none-eabi-gcc",
+            *ARM_FLAGS,
+            attr,
+            "-I",
+            str(paper_build),
+            "-c",
+            str(paper_build / "paper_example.c"),
+            "-o",
+            str(obj),
+        ],
+        check=True,
+    )
+    sections = subprocess.run(
+        ["arm-none-eabi-objdump", "-h", str(obj)], capture_output=True, text=True, check=True
+    ).stdout
     line = next(ln for ln in sections.splitlines() if ".flash_tables" in ln)
     plain = cortex_m4_sizes(paper_build / "paper_example.c", paper_build)  # no attribute
     rodata = sum(v for k, v in plain.items() if k.startswith(".rodata.paper_example_"))
@@ -231,12 +307,26 @@ def test_tables_go_where_the_attribute_macro_puts_them(paper_build, tmp_path):
 def test_lsb_macros_are_single_precision(paper_build, tmp_path):
     # float arithmetic with the LSB stays float: no double promotion on a Cortex-M4F
     user = tmp_path / "use.c"
-    user.write_text('#include "paper_example.h"\n'
-                    "float psi_rad_s(unsigned k) {\n"
-                    "    return (float)paper_example_psi_vel[k] * PAPER_EXAMPLE_PSI_VEL_LSB;\n}\n")
-    subprocess.run(["arm-none-eabi-gcc", *ARM_FLAGS, "-Wdouble-promotion", "-Werror",
-                    "-I", str(paper_build), "-c", str(user), "-o", str(tmp_path / "u.o")],
-                   check=True)
+    user.write_text(
+        '#include "paper_example.h"\n'
+        "float psi_rad_s(unsigned k) {\n"
+        "    return (float)paper_example_psi_vel[k] * PAPER_EXAMPLE_PSI_VEL_LSB;\n}\n"
+    )
+    subprocess.run(
+        [
+            "arm-none-eabi-gcc",
+            *ARM_FLAGS,
+            "-Wdouble-promotion",
+            "-Werror",
+            "-I",
+            str(paper_build),
+            "-c",
+            str(user),
+            "-o",
+            str(tmp_path / "u.o"),
+        ],
+        check=True,
+    )
 
 
 def test_verify_passes_and_reports_the_figures(paper_build, capsys):
@@ -258,10 +348,10 @@ def test_a_flipped_entry_fails_verify_with_exit_4(paper_build, tmp_path, capsys)
     c = (d / "paper_example.c").read_text()
     start = c.index("PAPER_EXAMPLE_TABLE_ATTRIBUTE = {", c.index("paper_example_psi_vel[PAPER"))
     row = c.index("\n", start) + 1
-    first = c[row:c.index("\n", row)]
+    first = c[row : c.index("\n", row)]
     values = first.strip().rstrip(",").split(", ")
     values[5] = str(int(values[5]) + 1)
-    c = c[:row] + "    " + ", ".join(values) + "," + c[c.index("\n", row):]
+    c = c[:row] + "    " + ", ".join(values) + "," + c[c.index("\n", row) :]
     (d / "paper_example.c").write_text(c)
     assert main(["verify", str(d)]) == 4
     captured = capsys.readouterr()
@@ -274,7 +364,7 @@ def test_a_zeroed_end_change_fails(paper_build, tmp_path, capsys):
     c = (d / "paper_example.c").read_text()
     start = c.index("PAPER_EXAMPLE_TABLE_ATTRIBUTE = {", c.index("paper_example_l_vel[PAPER"))
     row = c.index("\n", start) + 1
-    c = c[:row] + "    1" + c[row + 5:]  # first entry "    0" -> "    1"
+    c = c[:row] + "    1" + c[row + 5 :]  # first entry "    0" -> "    1"
     (d / "paper_example.c").write_text(c)
     assert main(["verify", str(d)]) == 4
     assert "FAIL  l: ends exactly zero" in capsys.readouterr().out
@@ -303,8 +393,20 @@ int main(void) {
 }
 """)
     exe = tmp_path / "check"
-    subprocess.run(["gcc", "-std=c99", "-O2", "-I", str(out), str(src),
-                    str(out / "paper_example.c"), "-o", str(exe)], check=True)
+    subprocess.run(
+        [
+            "gcc",
+            "-std=c99",
+            "-O2",
+            "-I",
+            str(out),
+            str(src),
+            str(out / "paper_example.c"),
+            "-o",
+            str(exe),
+        ],
+        check=True,
+    )
     v = subprocess.run([str(exe)], capture_output=True, text=True, check=True).stdout.split()
     assert v[:4] == ["0", "0", "0", "0"]
     s1, s2, lsb1_c, lsb2_c, rate = int(v[4]), int(v[5]), float(v[6]), float(v[7]), int(v[8])
@@ -340,13 +442,21 @@ def _bad_plan(tmp_path, how):
     return str(p)
 
 
-@pytest.mark.parametrize("case", ["truncated", "format", "nan", "rate", "overflow", "name",
-                                  "mismatch", "lsb_type"])
+@pytest.mark.parametrize(
+    "case", ["truncated", "format", "nan", "rate", "overflow", "name", "mismatch", "lsb_type"]
+)
 def test_bad_compile_input_is_exit_2_and_writes_nothing(tmp_path, capsys, case):
     plan, prof = GOLDEN_PLAN, PAPER_PROFILE
-    words = {"truncated": "not valid JSON", "format": "hopper-plan/1", "nan": "duration",
-             "rate": "whole number", "overflow": "tick", "name": "C identifier",
-             "mismatch": "not", "lsb_type": "int16, int32"}[case]
+    words = {
+        "truncated": "not valid JSON",
+        "format": "hopper-plan/1",
+        "nan": "duration",
+        "rate": "whole number",
+        "overflow": "tick",
+        "name": "C identifier",
+        "mismatch": "not",
+        "lsb_type": "int16, int32",
+    }[case]
     if case in ("truncated", "format", "nan"):
         plan = _bad_plan(tmp_path, case)
     elif case == "rate":
@@ -354,8 +464,12 @@ def test_bad_compile_input_is_exit_2_and_writes_nothing(tmp_path, capsys, case):
         td = tmp_path / "td.json"
         assert main(["plan", os.path.join(PROFILES, "touchdown_prep.yaml"), "-o", str(td)]) == 0
         plan = str(td)
-        prof = _profile_with(tmp_path, "rate_hz: 2000", "rate_hz: 1001",
-                             os.path.join(PROFILES, "touchdown_prep.yaml"))
+        prof = _profile_with(
+            tmp_path,
+            "rate_hz: 2000",
+            "rate_hz: 1001",
+            os.path.join(PROFILES, "touchdown_prep.yaml"),
+        )
     elif case == "overflow":
         prof = _profile_with(tmp_path, "lsb: 1.0e-5}", "lsb: 1.0e-7}")
     elif case == "name":
@@ -398,7 +512,11 @@ def test_build_command_plans_compiles_and_verifies(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "all" not in text or "FAIL" not in text
     assert sorted(p.name for p in out.iterdir()) == [
-        "paper_example.c", "paper_example.h", "paper_example.json", "paper_example.plan.json"]
+        "paper_example.c",
+        "paper_example.h",
+        "paper_example.json",
+        "paper_example.plan.json",
+    ]
     assert "firmware sources:" in text and str(out / "paper_example.h") in text
 
 

@@ -25,11 +25,14 @@ def test_k_and_B_follow_eq_2_and_3():
     assert r.dk(l) == pytest.approx((r.k(l + h) - r.k(l - h)) / (2 * h), rel=1e-8)
 
 
-@pytest.mark.parametrize("kwargs", [
-    dict(body_inertia=0.0, leg_mass=1.0, upper_leg_length=0.5),
-    dict(body_inertia=1.0, leg_mass=-1.0, upper_leg_length=0.5),
-    dict(body_inertia=1.0, leg_mass=1.0, upper_leg_length=float("nan")),
-])
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        dict(body_inertia=0.0, leg_mass=1.0, upper_leg_length=0.5),
+        dict(body_inertia=1.0, leg_mass=-1.0, upper_leg_length=0.5),
+        dict(body_inertia=1.0, leg_mass=1.0, upper_leg_length=float("nan")),
+    ],
+)
 def test_robot_rejects_non_physical(kwargs):
     with pytest.raises(InputError):
         Robot(**kwargs)
@@ -52,8 +55,13 @@ def robots(draw):
     return Robot(draw(st.floats(0.05 * m, max(30.0, 0.05 * m))), m, draw(st.floats(0.1, 1.0)))
 
 
-@given(robots(), st.floats(0.3, 8.0), st.integers(2, 11),
-       st.lists(st.floats(-0.5, 0.5), min_size=20, max_size=20), st.floats(-0.05, 0.05))
+@given(
+    robots(),
+    st.floats(0.3, 8.0),
+    st.integers(2, 11),
+    st.lists(st.floats(-0.5, 0.5), min_size=20, max_size=20),
+    st.floats(-0.05, 0.05),
+)
 @example(Robot(1.0, 1.0, 1.0), 1.0, 3, [0.0, 3.53268960703761e-05, 0.0, 0.5] + [0.0] * 16, 0.0)
 def test_fast_path_agrees_with_solve_ivp(robot, duration, degree, raw, l0):
     basis = ZeroEndBasis(degree)
@@ -66,11 +74,13 @@ def test_fast_path_agrees_with_solve_ivp(robot, duration, degree, raw, l0):
         v = basis.values([t / duration])[0]
         return np.array([v @ z[:n], v @ z[n:]])
 
-    sim = simulate(robot, u, duration, man.start.as_array(), rtol=1e-13, atol=1e-15,
-                   max_step=duration / 32)
+    sim = simulate(
+        robot, u, duration, man.start.as_array(), rtol=1e-13, atol=1e-15, max_step=duration / 32
+    )
     assert np.max(np.abs(final - sim.y[:, -1])) <= 1e-10
-    numeric = quad(lambda t: float(u(t) @ u(t)), 0.0, duration, epsabs=1e-14, epsrel=1e-13,
-                   limit=200)[0]
+    numeric = quad(
+        lambda t: float(u(t) @ u(t)), 0.0, duration, epsabs=1e-14, epsrel=1e-13, limit=200
+    )[0]
     assert energy == pytest.approx(numeric, rel=1e-10, abs=1e-13)
 
 

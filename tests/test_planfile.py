@@ -56,11 +56,20 @@ def _damage(text, how):
     raise AssertionError(how)
 
 
-@pytest.mark.parametrize("how,words", [
-    ("truncated", "not valid JSON"), ("format", FORMAT), ("nan", "duration"),
-    ("end_nonzero", "not exactly zero"), ("start_nonzero", "u(0)"), ("edited", "checksum"),
-    ("missing", "controls.psi"), ("type", "model.leg_mass"), ("not_object", "JSON object"),
-])
+@pytest.mark.parametrize(
+    "how,words",
+    [
+        ("truncated", "not valid JSON"),
+        ("format", FORMAT),
+        ("nan", "duration"),
+        ("end_nonzero", "not exactly zero"),
+        ("start_nonzero", "u(0)"),
+        ("edited", "checksum"),
+        ("missing", "controls.psi"),
+        ("type", "model.leg_mass"),
+        ("not_object", "JSON object"),
+    ],
+)
 def test_damaged_plan_is_rejected(tmp_path, capsys, text, how, words):
     bad = _damage(text, how)
     with pytest.raises(PlanFileError, match=None) as info:

@@ -34,8 +34,12 @@ def test_refined_energy_is_the_family_optimum(paper_plan, paper_maneuver):
     par = paper_plan.config.parametrization
     ref = Refiner(par.zero_end, paper_maneuver, RefineOptions())
     rng = np.random.default_rng(12345)
-    best = min(ref.run([rng.normal(0, s, 2 * par.zero_end.size)
-                        for s in (0.05, 0.2, 0.5) for _ in range(15)])[0].fun, np.inf)
+    best = min(
+        ref.run(
+            [rng.normal(0, s, 2 * par.zero_end.size) for s in (0.05, 0.2, 0.5) for _ in range(15)]
+        )[0].fun,
+        np.inf,
+    )
     assert paper_plan.energy <= best * (1 + 1e-9)
     assert paper_plan.energy == pytest.approx(best, rel=1e-9)
 
@@ -115,8 +119,9 @@ def test_plan_many_reaches_every_goal():
         assert res.swarm.history.shape == (201,)
 
 
-@pytest.mark.parametrize("limits", [Limits(psi_rate=0.22), Limits(l_rate=0.25),
-                                    Limits(l_range=(-0.05, 0.44))])
+@pytest.mark.parametrize(
+    "limits", [Limits(psi_rate=0.22), Limits(l_rate=0.25), Limits(l_range=(-0.05, 0.44))]
+)
 def test_limits_hold_everywhere_and_are_active(paper_maneuver, paper_plan, limits):
     res = plan(replace(paper_maneuver, limits=limits))
     t = np.linspace(0, 5, 20001)
@@ -137,8 +142,13 @@ def test_limits_hold_everywhere_and_are_active(paper_maneuver, paper_plan, limit
 
 
 def test_unreachable_goal_is_a_planning_error_naming_residual_and_limits():
-    man = Maneuver(Robot(16.66, 10.0, 0.5), 5.0, State(), State(-math.pi / 4, 0.25, math.pi / 12),
-                   Limits(psi_rate=0.05))
+    man = Maneuver(
+        Robot(16.66, 10.0, 0.5),
+        5.0,
+        State(),
+        State(-math.pi / 4, 0.25, math.pi / 12),
+        Limits(psi_rate=0.05),
+    )
     with pytest.raises(PlanningError) as info:
         plan(man, PlannerConfig(pso=PSOOptions(iterations=100), refine=RefineOptions(starts=3)))
     msg = str(info.value)
@@ -146,8 +156,9 @@ def test_unreachable_goal_is_a_planning_error_naming_residual_and_limits():
     assert "\n" not in msg
 
 
-def test_reachable_goal_that_no_optimum_accepts_is_not_called_unreachable(monkeypatch,
-                                                                           paper_maneuver):
+def test_reachable_goal_that_no_optimum_accepts_is_not_called_unreachable(
+    monkeypatch, paper_maneuver
+):
     # the feasibility solve finds the goal, but (forced here) no optimum passes the
     # quarter-margin acceptance: the error must say so, not "unreachable"
     monkeypatch.setattr(Refiner, "accepts", lambda self, z: False)
@@ -244,8 +255,11 @@ def test_limit_excess_sees_a_crossing_of_one_ulp():
 def limited_maneuvers(draw):
     robot = Robot(draw(st.floats(4.0, 25.0)), draw(st.floats(3.0, 12.0)), draw(st.floats(0.3, 0.7)))
     start = State(draw(st.floats(-0.3, 0.3)), draw(st.floats(-0.05, 0.05)), 0.0)
-    goal = State(start.psi + draw(st.floats(-0.8, 0.8)), start.l + draw(st.floats(-0.15, 0.15)),
-                 draw(st.floats(-0.25, 0.25)))
+    goal = State(
+        start.psi + draw(st.floats(-0.8, 0.8)),
+        start.l + draw(st.floats(-0.15, 0.15)),
+        draw(st.floats(-0.25, 0.25)),
+    )
     kind = draw(st.sampled_from(["lower stop", "upper stop", "rates", "cap"]))
     lo, hi = min(start.l, goal.l), max(start.l, goal.l)
     room = draw(st.floats(0.02, 0.2))
@@ -254,8 +268,10 @@ def limited_maneuvers(draw):
     elif kind == "upper stop":
         lim = Limits(l_range=(lo - room, hi))
     elif kind == "rates":
-        lim = Limits(psi_rate=draw(st.floats(0.3, 1.0)) * abs(goal.psi - start.psi) / 3.0 + 0.05,
-                     l_rate=draw(st.floats(0.05, 0.3)))
+        lim = Limits(
+            psi_rate=draw(st.floats(0.3, 1.0)) * abs(goal.psi - start.psi) / 3.0 + 0.05,
+            l_rate=draw(st.floats(0.05, 0.3)),
+        )
     else:
         lim = Limits(l_range=(lo - room, hi + 0.1 * room), l_rate=0.3)
     return Maneuver(robot, draw(st.floats(2.0, 6.0)), start, goal, lim)
@@ -264,11 +280,19 @@ def limited_maneuvers(draw):
 @settings(max_examples=12, deadline=None)
 @given(limited_maneuvers())
 @example(  # start and goal on the lower stop: l(T) evaluated in floats read -4.7e-15
-    Maneuver(Robot(4.0, 4.0, 0.3), 3.78125, State(), State(0.0625, 0.0, 0.0),
-             Limits(l_range=(0.0, 0.0625))))
+    Maneuver(
+        Robot(4.0, 4.0, 0.3),
+        3.78125,
+        State(),
+        State(0.0625, 0.0, 0.0),
+        Limits(l_range=(0.0, 0.0625)),
+    )
+)
 def test_random_limited_maneuvers_hold_their_limits_exactly(man):
-    cfg = PlannerConfig(parametrization=Parametrization("legendre", None, 7),
-                        pso=PSOOptions(iterations=150, bounds=(-2.0, 2.0)))
+    cfg = PlannerConfig(
+        parametrization=Parametrization("legendre", None, 7),
+        pso=PSOOptions(iterations=150, bounds=(-2.0, 2.0)),
+    )
     try:
         res = plan(man, cfg)
     except PlanningError as exc:  # then it must say how close it got, and what binds

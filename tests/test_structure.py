@@ -6,23 +6,30 @@ import sys
 
 import pytest
 
-SOLVERS = {"hopper_fw.planner." + m for m in
-           ("solve", "pso", "refine", "physics", "objective", "trajectory", "basis", "paper")}
+SOLVERS = {
+    "hopper_fw.planner." + m
+    for m in ("solve", "pso", "refine", "physics", "objective", "trajectory", "basis", "paper")
+}
 
 
 def _loaded(*modules: str) -> set[str]:
     """The modules a fresh interpreter has loaded after importing ``modules``."""
-    code = ("import importlib, json, sys\n"
-            f"for m in {list(modules)!r}: importlib.import_module(m)\n"
-            "print(json.dumps(sorted(sys.modules)))")
+    code = (
+        "import importlib, json, sys\n"
+        f"for m in {list(modules)!r}: importlib.import_module(m)\n"
+        "print(json.dumps(sorted(sys.modules)))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     return set(json.loads(out.stdout))
 
 
-@pytest.mark.parametrize("modules", [
-    ("hopper_fw.compiler.build", "hopper_fw.compiler.verify", "hopper_fw.compiler.manifest"),
-    ("hopper_fw.profile",),
-])
+@pytest.mark.parametrize(
+    "modules",
+    [
+        ("hopper_fw.compiler.build", "hopper_fw.compiler.verify", "hopper_fw.compiler.manifest"),
+        ("hopper_fw.profile",),
+    ],
+)
 def test_the_compiler_and_the_profile_reader_load_no_planner_solver(modules):
     loaded = _loaded(*modules)
     assert not loaded & SOLVERS, sorted(loaded & SOLVERS)
@@ -30,13 +37,20 @@ def test_the_compiler_and_the_profile_reader_load_no_planner_solver(modules):
 
 
 def test_the_streamer_loads_neither_the_planner_nor_scipy():
-    loaded = _loaded("hopper_fw.profile", "hopper_fw.canbus.streamer", "hopper_fw.canbus.dbc",
-                     "hopper_fw.canbus.simulator")
+    loaded = _loaded(
+        "hopper_fw.profile",
+        "hopper_fw.canbus.streamer",
+        "hopper_fw.canbus.dbc",
+        "hopper_fw.canbus.simulator",
+    )
     assert not {m for m in loaded if m.startswith("hopper_fw.planner.")} - {
-        "hopper_fw.planner.config"}
+        "hopper_fw.planner.config"
+    }
     assert "scipy" not in loaded
     assert not {m for m in loaded if m.startswith("hopper_fw.compiler.")} - {
-        "hopper_fw.compiler.config", "hopper_fw.compiler.manifest"}
+        "hopper_fw.compiler.config",
+        "hopper_fw.compiler.manifest",
+    }
 
 
 def test_the_readme_error_tree_lists_every_error_class_with_its_exit_status():
@@ -47,14 +61,23 @@ def test_the_readme_error_tree_lists_every_error_class_with_its_exit_status():
     from tests.conftest import ROOT
 
     readme = open(os.path.join(ROOT, "README.md"), encoding="utf-8").read()
-    tree = readme[readme.index("HopperError\n├"):]
+    tree = readme[readme.index("HopperError\n├") :]
     tree = tree[: tree.index("```")]
-    classes = [c for _, c in inspect.getmembers(errors, inspect.isclass)
-               if issubclass(c, errors.HopperError)]
+    classes = [
+        c
+        for _, c in inspect.getmembers(errors, inspect.isclass)
+        if issubclass(c, errors.HopperError)
+    ]
     assert len(classes) >= 10
     for cls in classes:
-        line = next((ln for ln in tree.splitlines() if f" {cls.__name__}" in ln
-                     or ln.startswith(cls.__name__)), None)
+        line = next(
+            (
+                ln
+                for ln in tree.splitlines()
+                if f" {cls.__name__}" in ln or ln.startswith(cls.__name__)
+            ),
+            None,
+        )
         assert line is not None, cls.__name__
         if cls is not errors.HopperError:
             assert f" {cls.exit_code} " in line, (cls.__name__, line)

@@ -29,8 +29,9 @@ CANDUMP = ["candump", "-L", "-r", str(4 << 20)]  # the recorder must not drop fr
 
 
 def _spawn(args, **kw):
-    return subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, **kw)
+    return subprocess.Popen(
+        args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw
+    )
 
 
 class Bench:
@@ -38,17 +39,33 @@ class Bench:
 
     def __init__(self, tmp_path, protocol="hopper", rate=1000, sim_args=None):
         self.log = tmp_path / "candump.log"
-        self.dump = subprocess.Popen(CANDUMP + ["vcan0"], stdout=open(self.log, "w"),
-                                     stderr=subprocess.PIPE)
+        self.dump = subprocess.Popen(
+            CANDUMP + ["vcan0"], stdout=open(self.log, "w"), stderr=subprocess.PIPE
+        )
         self.sims = {}
         for node in (1, 2):
             extra = (sim_args or {}).get(node, [])
-            self.sims[node] = _spawn(CLI + ["sim-driver", "--protocol", protocol, "--node",
-                                            str(node), *BUS, "--rate", str(rate), "--once",
-                                            # 0.5 s at 1 kHz: the rig's host stalls (2-5 ms,
-                                            # once > 50 ms) must not trip it in CI
-                                            "--timeout", "60", "--watchdog-periods", "500",
-                                            *extra])
+            self.sims[node] = _spawn(
+                CLI
+                + [
+                    "sim-driver",
+                    "--protocol",
+                    protocol,
+                    "--node",
+                    str(node),
+                    *BUS,
+                    "--rate",
+                    str(rate),
+                    "--once",
+                    # 0.5 s at 1 kHz: the rig's host stalls (2-5 ms,
+                    # once > 50 ms) must not trip it in CI
+                    "--timeout",
+                    "60",
+                    "--watchdog-periods",
+                    "500",
+                    *extra,
+                ]
+            )
         time.sleep(1.0)  # imports and first heartbeats
 
     def finish(self):
@@ -95,8 +112,9 @@ def _stream(build, *extra, profile=PAPER_PROFILE):
     # The rig shares one virtual CPU with candump, two drivers and the test: a tick can be
     # tens of ms late when a process starts (ip, cansend), so the late-tick bound is relaxed
     # here; tests/test_canbus.py checks the bound itself.
-    return _spawn(CLI + ["stream", str(build), "--profile", profile, *BUS, "--late-abort", "5000",
-                         *extra])
+    return _spawn(
+        CLI + ["stream", str(build), "--profile", profile, *BUS, "--late-abort", "5000", *extra]
+    )
 
 
 def _last_setpoints(frames):
@@ -121,8 +139,7 @@ def test_paper_profile_end_to_end_decoded_with_cantools(build, tmp_path):
     for node, axis in ((1, "psi"), (2, "l")):
         msg = db.get_message_by_name(f"setpoint_{axis}")
         table = man.axes[axis].table
-        decoded = [db.decode_message(cid, data) for _t, cid, data in frames
-                   if cid == msg.frame_id]
+        decoded = [db.decode_message(cid, data) for _t, cid, data in frames if cid == msg.frame_id]
         assert len(decoded) == man.ticks + 1
         values = [round(d["velocity"] / man.axes[axis].lsb) for d in decoded]
         assert values == table.tolist()  # every setpoint is the compiled entry
@@ -206,8 +223,20 @@ def _cansend(msg):
 def test_simulator_rejects_frames_sent_with_cansend(tmp_path, bad):
     log = tmp_path / "dump.log"
     dump = subprocess.Popen(CANDUMP + ["vcan0"], stdout=open(log, "w"))
-    sim = _spawn(CLI + ["sim-driver", "--node", "9", *BUS, "--once", "--timeout", "30",
-                        "--watchdog-periods", "100000"])
+    sim = _spawn(
+        CLI
+        + [
+            "sim-driver",
+            "--node",
+            "9",
+            *BUS,
+            "--once",
+            "--timeout",
+            "30",
+            "--watchdog-periods",
+            "100000",
+        ]
+    )
     end = time.monotonic() + 20
     while " 709#" not in log.read_text() and time.monotonic() < end:
         time.sleep(0.05)  # until the driver is up (its first heartbeat)
@@ -247,8 +276,9 @@ def test_odrive_end_to_end(build, tmp_path):
     gear, lead = 10.0, 0.01
     for node, axis in ((1, "psi"), (2, "l")):
         cid = p.odrive_id(node, p.ODRIVE_SET_INPUT_VEL)
-        vel = np.array([np.frombuffer(d[:4], "<f4")[0] for _t, c, d in frames if c == cid],
-                       dtype=float)
+        vel = np.array(
+            [np.frombuffer(d[:4], "<f4")[0] for _t, c, d in frames if c == cid], dtype=float
+        )
         table = man.axes[axis].table
         assert len(vel) == man.ticks + 1
         back = np.array([p.joint_from_motor(axis, v, gear, lead) for v in vel])
@@ -257,8 +287,7 @@ def test_odrive_end_to_end(build, tmp_path):
         assert np.all(np.abs(lsb_values - table) <= np.abs(table) * 2**-23 + 1e-9)
         assert vel[0] == 0.0 and vel[-1] == 0.0
         scale = p.motor_rev_per_s(axis, man.axes[axis].lsb, gear, lead) / man.rate_hz
-        assert results[node]["position_rev"] == pytest.approx(float(table.sum()) * scale,
-                                                              rel=1e-6)
+        assert results[node]["position_rev"] == pytest.approx(float(table.sum()) * scale, rel=1e-6)
         assert results[node]["accepted"] == man.ticks + 1
     state_cmds = [d for _t, c, d in frames if c == p.odrive_id(1, p.ODRIVE_SET_AXIS_STATE)]
     assert state_cmds[0] == (8).to_bytes(4, "little")  # closed loop before streaming
@@ -308,9 +337,9 @@ def test_socketcan_port_reads_one_frame_per_call_and_gives_the_socket_back():
         assert port.recv(0) is None
         assert time.monotonic() - start >= 0.015  # the kernel's timeout never returns early
         assert rx.socket.getsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, 16) == struct.pack(
-            "ll", 0, 20000)  # what the port asked for: 20 ms
-        frame = port.prepare(can.Message(arbitration_id=0x123, data=b"\x07",
-                                         is_extended_id=False))
+            "ll", 0, 20000
+        )  # what the port asked for: 20 ms
+        frame = port.prepare(can.Message(arbitration_id=0x123, data=b"\x07", is_extended_id=False))
         open_port(tx).send(frame)
         assert bytes(port.recv(0).data) == b"\x07"
         port.close()

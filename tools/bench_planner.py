@@ -43,8 +43,9 @@ def timed(fn, repeat):
 
 def paper_pso(config: PlannerConfig):
     par = config.parametrization
-    obj = PenaltyObjective(FastPath(par.zero_end, par.decode, nodes=config.nodes), PAPER,
-                           config.penalty)
+    obj = PenaltyObjective(
+        FastPath(par.zero_end, par.decode, nodes=config.nodes), PAPER, config.penalty
+    )
     return minimize_pso(obj, 2 * par.dim, config.pso, np.random.default_rng(config.pso.seed))[0]
 
 
@@ -53,8 +54,14 @@ class NaivePort:
     quintic through the knots with numpy.polyfit and integrate eq. 3 with
     solve_ivp (its default RK45 and tolerances)."""
 
-    def __init__(self, maneuver: Maneuver, segments: int = 5, penalty: float = 1e4,
-                 rtol: float = 1e-3, atol: float = 1e-6):
+    def __init__(
+        self,
+        maneuver: Maneuver,
+        segments: int = 5,
+        penalty: float = 1e4,
+        rtol: float = 1e-3,
+        atol: float = 1e-6,
+    ):
         self.m = maneuver
         self.tol = (rtol, atol)
         self.t_knots = np.linspace(0.0, maneuver.duration, segments + 1)
@@ -74,8 +81,13 @@ class NaivePort:
             u1, u2 = np.polyval(p1, t), np.polyval(p2, t)
             return [u1, u2, -r.k(q[1]) * u1, u1 * u1 + u2 * u2]
 
-        sol = solve_ivp(rhs, (0.0, self.m.duration), [*self.m.start.as_array(), 0.0],
-                        rtol=self.tol[0], atol=self.tol[1])
+        sol = solve_ivp(
+            rhs,
+            (0.0, self.m.duration),
+            [*self.m.start.as_array(), 0.0],
+            rtol=self.tol[0],
+            atol=self.tol[1],
+        )
         q = sol.y[:3, -1]
         self.last_final = q
         return float(sol.y[3, -1] + self.penalty * np.sum((q - self.m.goal.as_array()) ** 2))
@@ -94,40 +106,52 @@ def main() -> int:
 
     t_pso, res = timed(lambda: paper_pso(cfg), rep)
     evals = res.nfev
-    print(f"1. paper PSO 15 x 600 on the paper example: median {t_pso * 1e3:.1f} ms of {rep} runs"
-          f" ({evals} evaluations, {t_pso / evals * 1e6:.2f} us each); target <= 25 ms:"
-          f" {'met' if t_pso <= 0.025 else 'MISSED'}")
+    print(
+        f"1. paper PSO 15 x 600 on the paper example: median {t_pso * 1e3:.1f} ms of {rep} runs"
+        f" ({evals} evaluations, {t_pso / evals * 1e6:.2f} us each); target <= 25 ms:"
+        f" {'met' if t_pso <= 0.025 else 'MISSED'}"
+    )
 
     t_plan, pl = timed(lambda: plan(PAPER, cfg), max(3, rep - 2))
-    print(f"2. refined plan (PSO + {cfg.refine.starts}-start SLSQP): median {t_plan * 1e3:.0f} ms;"
-          f" energy {pl.energy:.10f}, |q(T)-qf| {pl.terminal_error:.1e}; target <= 300 ms:"
-          f" {'met' if t_plan <= 0.3 else 'MISSED'}")
+    print(
+        f"2. refined plan (PSO + {cfg.refine.starts}-start SLSQP): median {t_plan * 1e3:.0f} ms;"
+        f" energy {pl.energy:.10f}, |q(T)-qf| {pl.terminal_error:.1e}; target <= 300 ms:"
+        f" {'met' if t_plan <= 0.3 else 'MISSED'}"
+    )
     print(f"   ratio refined plan / paper PSO = {t_plan / t_pso:.1f}")
 
     rng = np.random.default_rng(0)
 
     def maneuvers(k):
-        return [Maneuver(Robot(rng.uniform(5, 20), rng.uniform(5, 12), rng.uniform(0.3, 0.7)),
-                         rng.uniform(3, 6), State(),
-                         State(rng.uniform(-0.8, 0.8), rng.uniform(-0.1, 0.25),
-                               rng.uniform(-0.3, 0.3)))
-                for _ in range(k)]
+        return [
+            Maneuver(
+                Robot(rng.uniform(5, 20), rng.uniform(5, 12), rng.uniform(0.3, 0.7)),
+                rng.uniform(3, 6),
+                State(),
+                State(rng.uniform(-0.8, 0.8), rng.uniform(-0.1, 0.25), rng.uniform(-0.3, 0.3)),
+            )
+            for _ in range(k)
+        ]
 
     paper_cfg = replace(cfg, method="paper")
     for k in (100, 1000):
         mans = maneuvers(k)
         t_k, _ = timed(lambda: plan_many(mans, paper_cfg), 1)  # noqa: B023
-        line = (f"3. plan_many, {k} maneuvers in one swarm (15 x 600 each, paper method):"
-                f" {t_k:.2f} s = {t_k / k * 1e3:.2f} ms per maneuver,"
-                f" {t_k / (k * t_pso):.3f} x the single paper PSO per maneuver")
+        line = (
+            f"3. plan_many, {k} maneuvers in one swarm (15 x 600 each, paper method):"
+            f" {t_k:.2f} s = {t_k / k * 1e3:.2f} ms per maneuver,"
+            f" {t_k / (k * t_pso):.3f} x the single paper PSO per maneuver"
+        )
         if k == 1000:
             line += f"; target <= 10 s: {'met' if t_k <= 10 else 'MISSED'}"
         print(line)
     mans = maneuvers(100)
     t_r, results = timed(lambda: plan_many(mans, cfg), 1)
     worst = max(r.terminal_error for r in results)
-    print(f"   plan_many, 100 maneuvers, refined: {t_r:.2f} s ({t_r / 100 * 1e3:.0f} ms each),"
-          f" worst |q(T)-qf| {worst:.1e}")
+    print(
+        f"   plan_many, 100 maneuvers, refined: {t_r:.2f} s ({t_r / 100 * 1e3:.0f} ms each),"
+        f" worst |q(T)-qf| {worst:.1e}"
+    )
 
     iters = 3 if args.quick else 10
     small = replace(cfg.pso, iterations=iters)
@@ -136,21 +160,28 @@ def main() -> int:
     exact = FastPath(par.zero_end, par.decode, nodes=128)
     probe = np.random.default_rng(2).uniform(-0.3, 0.3, 8)
     from hopper_fw.planner.physics import Physics
+
     reference = exact.evaluate(probe, Physics.single(PAPER))[0]
     swarm_path = FastPath(par.zero_end, par.decode, nodes=cfg.nodes)
     fast_err = np.max(np.abs(swarm_path.evaluate(probe, Physics.single(PAPER))[0] - reference))
-    print(f"4. straightforward port (same PSO, solve_ivp per evaluation), {iters} iterations;"
-          f" fast path error |q(T)| {fast_err:.0e}:")
-    for label, rtol, atol in (("solve_ivp defaults (rtol 1e-3)", 1e-3, 1e-6),
-                              ("matched accuracy (rtol 1e-10)", 1e-10, 1e-12)):
+    print(
+        f"4. straightforward port (same PSO, solve_ivp per evaluation), {iters} iterations;"
+        f" fast path error |q(T)| {fast_err:.0e}:"
+    )
+    for label, rtol, atol in (
+        ("solve_ivp defaults (rtol 1e-3)", 1e-3, 1e-6),
+        ("matched accuracy (rtol 1e-10)", 1e-10, 1e-12),
+    ):
         naive = NaivePort(PAPER, rtol=rtol, atol=atol)
         t_naive, _ = timed(lambda: minimize_pso(naive, 8, small, np.random.default_rng(1)), 1)  # noqa: B023
         per_naive = t_naive / naive.calls
         naive.one(probe)
         err = np.max(np.abs(naive.last_final - reference))
         ratio = per_naive / per_fast
-        print(f"   {label}: {per_naive * 1e3:.2f} ms per evaluation (error {err:.0e});"
-              f" ratio {ratio:.0f}x; target >= 1500x: {'met' if ratio >= 1500 else 'MISSED'}")
+        print(
+            f"   {label}: {per_naive * 1e3:.2f} ms per evaluation (error {err:.0e});"
+            f" ratio {ratio:.0f}x; target >= 1500x: {'met' if ratio >= 1500 else 'MISSED'}"
+        )
     return 0
 
 

@@ -39,9 +39,19 @@ def _compile(rate: int, out: Path) -> Path:
     text = (ROOT / "profiles/paper_example.yaml").read_text()
     prof.write_text(text.replace("rate_hz: 1000", f"rate_hz: {rate}"))
     build = out / f"build_{rate}"
-    subprocess.run(CLI + ["compile", str(ROOT / "tests/golden/paper_example.plan.json"),
-                          "--profile", str(prof), "-o", str(build)],
-                   check=True, stdout=subprocess.DEVNULL)
+    subprocess.run(
+        CLI
+        + [
+            "compile",
+            str(ROOT / "tests/golden/paper_example.plan.json"),
+            "--profile",
+            str(prof),
+            "-o",
+            str(build),
+        ],
+        check=True,
+        stdout=subprocess.DEVNULL,
+    )
     return prof, build
 
 
@@ -63,7 +73,8 @@ def _figures(stamps: np.ndarray, ticks: int, rate: int) -> dict:
     return {
         "lost": ticks + 1 - len(stamps),
         "duration_error": (stamps[-1] - stamps[0]) - ticks * dt if len(stamps) else float("nan"),
-        "p50": float(np.percentile(err, 50)), "p99": float(np.percentile(err, 99)),
+        "p50": float(np.percentile(err, 50)),
+        "p99": float(np.percentile(err, 99)),
         "max": float(err.max()),
     }
 
@@ -71,15 +82,45 @@ def _figures(stamps: np.ndarray, ticks: int, rate: int) -> dict:
 def run_streamer(rate: int, tmp: Path) -> dict:
     prof, build = _compile(rate, tmp)
     log = tmp / f"stream_{rate}.log"
-    sims = [subprocess.Popen(CLI + ["sim-driver", "--node", str(n), *BUS, "--rate", str(rate),
-                                    "--once", "--timeout", "60", "--watchdog-periods", "1000"],
-                             stdout=subprocess.DEVNULL) for n in (1, 2)]
+    sims = [
+        subprocess.Popen(
+            CLI
+            + [
+                "sim-driver",
+                "--node",
+                str(n),
+                *BUS,
+                "--rate",
+                str(rate),
+                "--once",
+                "--timeout",
+                "60",
+                "--watchdog-periods",
+                "1000",
+            ],
+            stdout=subprocess.DEVNULL,
+        )
+        for n in (1, 2)
+    ]
     time.sleep(1.0)
     dump = _candump(log)
     time.sleep(0.3)
-    res = subprocess.run(CLI + ["stream", str(build), "--profile", str(prof), *BUS,
-                                "--late-abort", "500", "--max-bus-load", "200"],
-                         capture_output=True, text=True)
+    res = subprocess.run(
+        CLI
+        + [
+            "stream",
+            str(build),
+            "--profile",
+            str(prof),
+            *BUS,
+            "--late-abort",
+            "500",
+            "--max-bus-load",
+            "200",
+        ],
+        capture_output=True,
+        text=True,
+    )
     for s in sims:
         s.wait(timeout=30)
     time.sleep(0.2)
@@ -119,19 +160,27 @@ def run_plain_sleep(rate: int, tmp: Path) -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="1 kHz only")
-    ap.add_argument("--repeat", type=int, default=1, metavar="N",
-                    help="stream N times at each rate (the plain loop runs once)")
+    ap.add_argument(
+        "--repeat",
+        type=int,
+        default=1,
+        metavar="N",
+        help="stream N times at each rate (the plain loop runs once)",
+    )
     args = ap.parse_args()
     if not os.path.exists("/sys/class/net/vcan0"):
-        os.execv(str(ROOT / "tools/vcan-run"), [str(ROOT / "tools/vcan-run"), sys.executable,
-                                                *sys.argv])
+        os.execv(
+            str(ROOT / "tools/vcan-run"), [str(ROOT / "tools/vcan-run"), sys.executable, *sys.argv]
+        )
     rates = [1000] if args.quick else [1000, 2000, 5000]
     print("hopper-fw streaming benchmark on vcan0 (candump kernel timestamps, one run)")
     print(f"{'what':<34}{'lost':>6}{'duration err':>15}{'p50':>9}{'p99':>9}{'max':>9}")
 
     def row(label, f):
-        print(f"{label:<34}{f['lost']:>6}{f['duration_error'] * 1e3:>12.3f} ms"
-              f"{f['p50'] * 1e6:>7.0f}us{f['p99'] * 1e6:>7.0f}us{f['max'] * 1e6:>7.0f}us")
+        print(
+            f"{label:<34}{f['lost']:>6}{f['duration_error'] * 1e3:>12.3f} ms"
+            f"{f['p50'] * 1e6:>7.0f}us{f['p99'] * 1e6:>7.0f}us{f['max'] * 1e6:>7.0f}us"
+        )
 
     with tempfile.TemporaryDirectory(prefix="hopper-bench-") as d:
         tmp = Path(d)
@@ -148,8 +197,10 @@ def main() -> int:
             row(f"plain time.sleep loop, {rate} Hz", b)
             if args.repeat > 1:
                 p99 = sorted(r["p99"] * 1e6 for r in runs)
-                print(f"   streamer p99 over {len(runs)} runs: median {np.median(p99):.0f} us, "
-                      f"range {p99[0]:.0f}-{p99[-1]:.0f} us")
+                print(
+                    f"   streamer p99 over {len(runs)} runs: median {np.median(p99):.0f} us, "
+                    f"range {p99[0]:.0f}-{p99[-1]:.0f} us"
+                )
             results[rate] = (runs, b)
         runs, b = results[1000]
 
@@ -157,16 +208,22 @@ def main() -> int:
             return r["lost"] == 0 and abs(r["duration_error"]) <= 1e-3 and r["p99"] <= 100e-6
 
         hits = sum(met(r) for r in runs)
-        print(f"targets at 1 kHz (0 lost, |duration error| <= 1 ms, p99 <= 100 us): met in "
-              f"{hits} of {len(runs)} run{'s' if len(runs) > 1 else ''}")
+        print(
+            f"targets at 1 kHz (0 lost, |duration error| <= 1 ms, p99 <= 100 us): met in "
+            f"{hits} of {len(runs)} run{'s' if len(runs) > 1 else ''}"
+        )
         p99 = float(np.median([r["p99"] for r in runs]))
         dur = float(np.median([abs(r["duration_error"]) for r in runs]))
-        print(f"ratio plain-loop / streamer{' (median run)' if len(runs) > 1 else ''}: "
-              f"duration error {abs(b['duration_error']) / max(dur, 1e-9):.0f}x, "
-              f"p99 {b['p99'] / max(p99, 1e-9):.2f}x")
+        print(
+            f"ratio plain-loop / streamer{' (median run)' if len(runs) > 1 else ''}: "
+            f"duration error {abs(b['duration_error']) / max(dur, 1e-9):.0f}x, "
+            f"p99 {b['p99'] / max(p99, 1e-9):.2f}x"
+        )
         if 5000 in results:
-            print("(5 kHz x 2 axes is 135 % of a 1 Mbit/s bus at worst-case stuffing: the "
-                  "pre-flight refuses it by default; run here with --max-bus-load 200 on vcan)")
+            print(
+                "(5 kHz x 2 axes is 135 % of a 1 Mbit/s bus at worst-case stuffing: the "
+                "pre-flight refuses it by default; run here with --max-bus-load 200 on vcan)"
+            )
     return 0
 
 

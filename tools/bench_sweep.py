@@ -36,8 +36,13 @@ FAMILIES = (
     Parametrization("legendre", None, 9, False),
     Parametrization("legendre", None, 7, True),
 )
-KINDS = ("start at lower stop", "goal on a stop", "rates at 90 %", "l capped",
-         "start at stop + rates")
+KINDS = (
+    "start at lower stop",
+    "goal on a stop",
+    "rates at 90 %",
+    "l capped",
+    "start at stop + rates",
+)
 
 
 def random_maneuver(rng: np.random.Generator) -> Maneuver:
@@ -80,8 +85,9 @@ def cases(k: int, seed: int):
     rng = np.random.default_rng(seed)
     for i in range(k):
         par = FAMILIES[i % len(FAMILIES)]
-        cfg = PlannerConfig(parametrization=par,
-                            pso=PSOOptions(iterations=300, bounds=(-2.0, 2.0), seed=i))
+        cfg = PlannerConfig(
+            parametrization=par, pso=PSOOptions(iterations=300, bounds=(-2.0, 2.0), seed=i)
+        )
         man = random_maneuver(rng)
         kind = "free"
         if i % 2 == 1:
@@ -105,15 +111,22 @@ def main() -> None:
         except PlanningError as exc:
             energy, error = float("nan"), str(exc)
         dt = time.perf_counter() - t0
-        ref = reference_solve(man, par.degree, par.smooth_ends, starts=args.ref_starts,
-                              seed=1000 + i)
+        ref = reference_solve(
+            man, par.degree, par.smooth_ends, starts=args.ref_starts, seed=1000 + i
+        )
         gap = (energy - ref.energy) / ref.energy if ref.success and not error else float("nan")
         rows.append((i, kind, par, energy, ref, gap, dt, error))
-        status = ("unreachable" if error else f"gap {gap:+.2e}") if ref.success else (
-            "both unreachable" if error else "reference found none")
-        print(f"{i:3d} {kind:22s} deg {par.degree:2d}{' smooth' if par.smooth_ends else '       '}"
-              f" plan {dt * 1e3:6.0f} ms  E {energy:.10g}  ref {ref.energy:.10g}"
-              f" ({ref.reached}/{ref.starts})  {status}", flush=True)
+        status = (
+            ("unreachable" if error else f"gap {gap:+.2e}")
+            if ref.success
+            else ("both unreachable" if error else "reference found none")
+        )
+        print(
+            f"{i:3d} {kind:22s} deg {par.degree:2d}{' smooth' if par.smooth_ends else '       '}"
+            f" plan {dt * 1e3:6.0f} ms  E {energy:.10g}  ref {ref.energy:.10g}"
+            f" ({ref.reached}/{ref.starts})  {status}",
+            flush=True,
+        )
     summarise(rows)
 
 
@@ -126,19 +139,29 @@ def summarise(rows) -> None:
     lim_times = np.array([r[6] for r in rows if r[1] != "free"])
     print()
     print(f"maneuvers: {k} ({sum(r[1] != 'free' for r in rows)} limited)")
-    print(f"planned: {len(planned)}/{k} = {len(planned) / k:.1%};"
-          f" reference reached: {sum(r[4].success for r in rows)}/{k}")
-    print(f"false 'unreachable': {len(false_unreachable)}"
-          + "".join(f"\n  #{r[0]} {r[1]}: {r[7][:160]}" for r in false_unreachable))
+    print(
+        f"planned: {len(planned)}/{k} = {len(planned) / k:.1%};"
+        f" reference reached: {sum(r[4].success for r in rows)}/{k}"
+    )
+    print(
+        f"false 'unreachable': {len(false_unreachable)}"
+        + "".join(f"\n  #{r[0]} {r[1]}: {r[7][:160]}" for r in false_unreachable)
+    )
     if len(gaps):
         within = float(np.mean(gaps <= 1e-6))
         q = np.quantile(gaps, [0.0, 0.5, 0.9, 0.99, 1.0])
-        print(f"energy gap (plan - ref) / ref over {len(gaps)} compared: min {q[0]:+.2e},"
-              f" median {q[1]:+.2e}, p90 {q[2]:+.2e}, p99 {q[3]:+.2e}, max {q[4]:+.2e}")
+        print(
+            f"energy gap (plan - ref) / ref over {len(gaps)} compared: min {q[0]:+.2e},"
+            f" median {q[1]:+.2e}, p90 {q[2]:+.2e}, p99 {q[3]:+.2e}, max {q[4]:+.2e}"
+        )
         print(f"gap <= 1e-6: {within:.1%} (target >= 99 %)")
-    print(f"time per plan: median {np.median(times) * 1e3:.0f} ms, max {times.max() * 1e3:.0f} ms;"
-          f" limited: median {np.median(lim_times) * 1e3:.0f} ms,"
-          f" max {lim_times.max() * 1e3:.0f} ms" if len(lim_times) else "")
+    print(
+        f"time per plan: median {np.median(times) * 1e3:.0f} ms, max {times.max() * 1e3:.0f} ms;"
+        f" limited: median {np.median(lim_times) * 1e3:.0f} ms,"
+        f" max {lim_times.max() * 1e3:.0f} ms"
+        if len(lim_times)
+        else ""
+    )
 
 
 if __name__ == "__main__":

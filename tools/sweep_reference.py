@@ -62,11 +62,11 @@ class ReferenceProblem:
         self.total = self.B.T @ self.wq  # integral_0^1 of each basis function
         self.H = (self.B * self.wq[:, None]).T @ self.B  # energy Gram matrix on [0, 1]
         ends = 10.0 ** -np.arange(3.0, 9.0)  # near the ends, where a bound may be touched
-        self.grid = np.unique(np.concatenate([np.linspace(0.0, 1.0, GRID)[1:-1], ends,
-                                              1.0 - ends]))
+        self.grid = np.unique(np.concatenate([np.linspace(0.0, 1.0, GRID)[1:-1], ends, 1.0 - ends]))
         self._rows_cache: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
-        self.dense = np.unique(np.concatenate([np.linspace(0.0, 1.0, DENSE)[1:-1], ends,
-                                               1.0 - ends]))  # the ends are fixed: no limits
+        self.dense = np.unique(
+            np.concatenate([np.linspace(0.0, 1.0, DENSE)[1:-1], ends, 1.0 - ends])
+        )  # the ends are fixed: no limits
 
     def _u_basis(self, tau) -> np.ndarray:
         tau = np.asarray(tau, dtype=float)
@@ -88,7 +88,7 @@ class ReferenceProblem:
 
     # z = (b1, b2): Bernstein coefficients of p1, p2
     def split(self, z):
-        return z[: self.nb], z[self.nb:]
+        return z[: self.nb], z[self.nb :]
 
     def energy(self, z) -> float:
         b1, b2 = self.split(z)
@@ -101,8 +101,13 @@ class ReferenceProblem:
         l = q0[1] + T * (self.IB @ b2)
         s2 = (l + r.upper_leg_length) ** 2
         k = r.leg_mass * s2 / (r.body_inertia + r.leg_mass * s2)
-        return np.array([q0[0] + T * self.total @ b1, q0[1] + T * self.total @ b2,
-                         q0[2] - T * self.wq @ (k * (self.B @ b1))])
+        return np.array(
+            [
+                q0[0] + T * self.total @ b1,
+                q0[1] + T * self.total @ b2,
+                q0[2] - T * self.wq @ (k * (self.B @ b1)),
+            ]
+        )
 
     def final_jac(self, z) -> np.ndarray:
         b1, b2 = self.split(z)
@@ -114,11 +119,15 @@ class ReferenceProblem:
         dk = 2 * r.body_inertia * r.leg_mass * s / den**2
         zero = np.zeros(self.nb)
         u1 = self.B @ b1
-        return np.array([
-            np.concatenate([T * self.total, zero]),
-            np.concatenate([zero, T * self.total]),
-            np.concatenate([-T * (self.wq * k) @ self.B, -T * T * (self.wq * dk * u1) @ self.IB]),
-        ])
+        return np.array(
+            [
+                np.concatenate([T * self.total, zero]),
+                np.concatenate([zero, T * self.total]),
+                np.concatenate(
+                    [-T * (self.wq * k) @ self.B, -T * T * (self.wq * dk * u1) @ self.IB]
+                ),
+            ]
+        )
 
     def limit_values(self, z, tau):
         """Rows of limit slack (>= 0 feasible) at tau, and their Jacobian (linear in z)."""
@@ -155,8 +164,7 @@ class ReferenceProblem:
             base = np.where(late, self.m.goal.l, self.m.start.l)
             G += [np.hstack([zero, C]), np.hstack([zero, -C])]
             h += [(base - lo) * scale, (hi - base) * scale]
-        out = (np.vstack(G), np.concatenate(h)) if G else (np.zeros((0, 2 * self.nb)),
-                                                           np.zeros(0))
+        out = (np.vstack(G), np.concatenate(h)) if G else (np.zeros((0, 2 * self.nb)), np.zeros(0))
         if len(self._rows_cache) > 64:
             self._rows_cache.clear()
         self._rows_cache[key] = out
@@ -174,15 +182,28 @@ class ReferenceProblem:
         for _round in range(ROUNDS):
             if self.m.limits.any:
                 pts = grid
-                cons = cons[:1] + [{"type": "ineq",
-                                    "fun": lambda z, p=pts: self.limit_values(z, p)[0],
-                                    "jac": lambda z, p=pts: self.limit_values(z, p)[1]}]
+                cons = cons[:1] + [
+                    {
+                        "type": "ineq",
+                        "fun": lambda z, p=pts: self.limit_values(z, p)[0],
+                        "jac": lambda z, p=pts: self.limit_values(z, p)[1],
+                    }
+                ]
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                res = minimize(lambda z: (self.energy(z), 2 * self.m.duration * np.concatenate(
-                    [self.H @ self.split(z)[0], self.H @ self.split(z)[1]])), z, jac=True,
-                    method="SLSQP", constraints=cons,
-                    options={"maxiter": maxiter, "ftol": 1e-15})
+                res = minimize(
+                    lambda z: (
+                        self.energy(z),
+                        2
+                        * self.m.duration
+                        * np.concatenate([self.H @ self.split(z)[0], self.H @ self.split(z)[1]]),
+                    ),
+                    z,
+                    jac=True,
+                    method="SLSQP",
+                    constraints=cons,
+                    options={"maxiter": maxiter, "ftol": 1e-15},
+                )
             z = res.x
             if not self.m.limits.any:
                 break
@@ -206,8 +227,9 @@ class ReferenceProblem:
         return rng.normal(0.0, scale, 2 * self.nb)
 
 
-def reference_solve(maneuver, degree: int, smooth_ends: bool, starts: int = 100,
-                    seed: int = 0, tol: float = 1e-9) -> ReferenceResult:
+def reference_solve(
+    maneuver, degree: int, smooth_ends: bool, starts: int = 100, seed: int = 0, tol: float = 1e-9
+) -> ReferenceResult:
     """Lowest energy over ``starts`` random SLSQP starts that reach the goal within ``tol``
     and violate no limit on the dense scan by more than 1e-12 (relative)."""
     with threadpool_limits(limits=1, user_api="blas"):  # SLSQP: up to 20x faster here
@@ -224,8 +246,11 @@ def _reference_solve(maneuver, degree, smooth_ends, starts, seed, tol) -> Refere
     reached = 0
     scales = [base * f for f in (0.1, 0.3, 1.0, 3.0)]
     lim = maneuver.limits
-    vtol = 1e-12 * max([v for v in (lim.psi_rate, lim.l_rate) if v is not None]
-                       + ([lim.l_range[1] - lim.l_range[0]] if lim.l_range else []) + [1.0])
+    vtol = 1e-12 * max(
+        [v for v in (lim.psi_rate, lim.l_rate) if v is not None]
+        + ([lim.l_range[1] - lim.l_range[0]] if lim.l_range else [])
+        + [1.0]
+    )
     for i in range(starts):
         z = prob.solve(prob.random_start(rng, scales[i % len(scales)]))
         res = float(np.max(np.abs(prob.final(z) - goal)))

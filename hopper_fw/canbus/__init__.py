@@ -6,13 +6,29 @@ pay for numpy (the streamer's statistics) on a small bench CPU.
 
 from hopper_fw._lazy import lazy_getattr
 
-__all__ = ["AxisBus", "BusConfig", "StreamOptions", "HopperDriver", "OdriveDriver",
-           "SimulatedDriver", "make_driver", "Streamer", "StreamStats", "preflight"]
+__all__ = [
+    "AxisBus",
+    "BusConfig",
+    "StreamOptions",
+    "HopperDriver",
+    "OdriveDriver",
+    "SimulatedDriver",
+    "make_driver",
+    "Streamer",
+    "StreamStats",
+    "preflight",
+]
 
 _WHERE = {
-    "AxisBus": "config", "BusConfig": "config", "StreamOptions": "config",
-    "HopperDriver": "simulator", "OdriveDriver": "simulator", "SimulatedDriver": "simulator",
-    "make_driver": "simulator", "Streamer": "streamer", "StreamStats": "streamer",
+    "AxisBus": "config",
+    "BusConfig": "config",
+    "StreamOptions": "config",
+    "HopperDriver": "simulator",
+    "OdriveDriver": "simulator",
+    "SimulatedDriver": "simulator",
+    "make_driver": "simulator",
+    "Streamer": "streamer",
+    "StreamStats": "streamer",
     "preflight": "streamer",
 }
 

@@ -76,8 +76,7 @@ class StreamOptions:
     cpu_latency_us: int | None = 0
 
     def __post_init__(self) -> None:
-        for name in ("late_abort", "late_threshold", "max_bus_load", "arm_timeout",
-                     "start_delay"):
+        for name in ("late_abort", "late_threshold", "max_bus_load", "arm_timeout", "start_delay"):
             if not getattr(self, name) > 0:
                 raise InputError(f"must be > 0, got {getattr(self, name)}", name)
         if not self.spin >= 0:

@@ -48,8 +48,11 @@ class DriverLink(ABC):
 
     def receive_filters(self) -> list[dict]:
         """python-can filters for the frames the streamer reads (heartbeats, positions)."""
-        return [{"can_id": cid, "can_mask": 0x7FF, "extended": False}
-                for n in self.nodes.values() for cid in self._watched_ids(n)]
+        return [
+            {"can_id": cid, "can_mask": 0x7FF, "extended": False}
+            for n in self.nodes.values()
+            for cid in self._watched_ids(n)
+        ]
 
     def _watched_ids(self, node: int) -> list[int]:
         return []
@@ -100,8 +103,11 @@ class HopperLink(DriverLink):
         state, fault, rejected, _acc = p.decode_heartbeat(msg)
         name = p.STATES.get(state, str(state))
         if name == "fault" or fault:
-            return axis, "fault", f"state {name}, fault {p.FAULTS.get(fault, fault)}, " \
-                                  f"{rejected} frames rejected"
+            return (
+                axis,
+                "fault",
+                f"state {name}, fault {p.FAULTS.get(fault, fault)}, {rejected} frames rejected",
+            )
         if name in ("armed", "running"):
             return axis, "armed", name
         return axis, "ready" if name in ("idle", "done", "aborted") else "other", name
@@ -140,8 +146,10 @@ class OdriveLink(DriverLink):
         return [p.odrive_set_axis_state(self.nodes[a], p.ODRIVE_IDLE) for a in AXES]
 
     def _watched_ids(self, node: int) -> list[int]:
-        return [p.odrive_id(node, p.ODRIVE_HEARTBEAT),
-                p.odrive_id(node, p.ODRIVE_ENCODER_ESTIMATES)]
+        return [
+            p.odrive_id(node, p.ODRIVE_HEARTBEAT),
+            p.odrive_id(node, p.ODRIVE_ENCODER_ESTIMATES),
+        ]
 
     def estop(self) -> list[can.Message]:
         return [p.odrive_estop(self.nodes[a]) for a in AXES]

@@ -78,17 +78,17 @@ class SocketcanPort(BusPort):
         self._capture = capture_message
         self._sock: socket.socket = bus.socket
         self._channel = bus.channel
-        self._saved = (self._sock.gettimeout(),
-                       self._sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO,
-                                             _TIMEVAL.size))
+        self._saved = (
+            self._sock.gettimeout(),
+            self._sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, _TIMEVAL.size),
+        )
         self._saved_rcvbuf: int | None = None
         if wait is None:
             self._sock.setblocking(False)
         else:
             self._grow_receive_buffer()
             sec, usec = divmod(max(1, round(wait * 1e6)), 1_000_000)
-            self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO,
-                                  _TIMEVAL.pack(sec, usec))
+            self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, _TIMEVAL.pack(sec, usec))
 
     def _grow_receive_buffer(self, size: int = RECEIVE_BUFFER) -> None:
         """A waiting reader is a driver: let its socket hold ``size`` bytes of frames
@@ -117,8 +117,7 @@ class SocketcanPort(BusPort):
                 return None
             raise
         bus = self.bus
-        if msg is None or not (getattr(bus, "_is_filtered", False)
-                               or bus._matches_filters(msg)):
+        if msg is None or not (getattr(bus, "_is_filtered", False) or bus._matches_filters(msg)):
             return None
         msg.channel = self._channel
         return msg

@@ -44,8 +44,16 @@ CMD_CLEAR = 3
 
 STATES = {0: "idle", 1: "armed", 2: "running", 3: "done", 4: "fault", 5: "aborted"}
 STATE = {v: k for k, v in STATES.items()}
-FAULTS = {0: "none", 1: "crc", 2: "sequence", 3: "alive", 4: "watchdog", 5: "injected",
-          6: "not_armed", 7: "length"}
+FAULTS = {
+    0: "none",
+    1: "crc",
+    2: "sequence",
+    3: "alive",
+    4: "watchdog",
+    5: "injected",
+    6: "not_armed",
+    7: "length",
+}
 FAULT = {v: k for k, v in FAULTS.items()}
 
 ODRIVE_HEARTBEAT = 0x01
@@ -87,8 +95,9 @@ def frame_crc(can_id: int, data7: bytes) -> int:
 
 
 def _sealed(can_id: int, data7: bytes) -> can.Message:
-    return can.Message(arbitration_id=can_id, is_extended_id=False,
-                       data=data7 + bytes([frame_crc(can_id, data7)]))
+    return can.Message(
+        arbitration_id=can_id, is_extended_id=False, data=data7 + bytes([frame_crc(can_id, data7)])
+    )
 
 
 def crc_ok(msg: can.Message) -> bool:
@@ -103,8 +112,7 @@ class Setpoint:
     flags: int
 
 
-def encode_setpoint(node: int, value: int, tick: int, alive: int, flags: int = 0
-                    ) -> can.Message:
+def encode_setpoint(node: int, value: int, tick: int, alive: int, flags: int = 0) -> can.Message:
     """A hopper setpoint frame; ``value`` in table LSB (int32), ``tick`` mod 2^16."""
     data7 = struct.pack("<iHB", value, tick & 0xFFFF, (alive & 0x0F) | (flags & 0xF0))
     return _sealed(SETPOINT_BASE + node, data7)
@@ -119,10 +127,10 @@ def encode_command(node: int, command: int, alive: int = 0) -> can.Message:
     return _sealed(COMMAND_BASE + node, bytes([command, 0, 0, 0, 0, 0, alive & 0x0F]))
 
 
-def encode_heartbeat(node: int, state: int, fault: int, rejected: int, accepted: int,
-                     alive: int) -> can.Message:
-    data7 = struct.pack("<BBHHB", state, fault, rejected & 0xFFFF, accepted & 0xFFFF,
-                        alive & 0x0F)
+def encode_heartbeat(
+    node: int, state: int, fault: int, rejected: int, accepted: int, alive: int
+) -> can.Message:
+    data7 = struct.pack("<BBHHB", state, fault, rejected & 0xFFFF, accepted & 0xFFFF, alive & 0x0F)
     return _sealed(HEARTBEAT_BASE + node, data7)
 
 
@@ -154,28 +162,39 @@ def odrive_split(can_id: int) -> tuple[int, int]:
 
 
 def odrive_set_axis_state(node: int, state: int) -> can.Message:
-    return can.Message(arbitration_id=odrive_id(node, ODRIVE_SET_AXIS_STATE),
-                       is_extended_id=False, data=struct.pack("<I", state))
+    return can.Message(
+        arbitration_id=odrive_id(node, ODRIVE_SET_AXIS_STATE),
+        is_extended_id=False,
+        data=struct.pack("<I", state),
+    )
 
 
 def odrive_set_input_vel(node: int, vel: float, torque_ff: float = 0.0) -> can.Message:
-    return can.Message(arbitration_id=odrive_id(node, ODRIVE_SET_INPUT_VEL),
-                       is_extended_id=False, data=struct.pack("<ff", vel, torque_ff))
+    return can.Message(
+        arbitration_id=odrive_id(node, ODRIVE_SET_INPUT_VEL),
+        is_extended_id=False,
+        data=struct.pack("<ff", vel, torque_ff),
+    )
 
 
 def odrive_estop(node: int) -> can.Message:
-    return can.Message(arbitration_id=odrive_id(node, ODRIVE_ESTOP), is_extended_id=False,
-                       data=b"")
+    return can.Message(arbitration_id=odrive_id(node, ODRIVE_ESTOP), is_extended_id=False, data=b"")
 
 
 def odrive_heartbeat(node: int, axis_error: int, axis_state: int) -> can.Message:
-    return can.Message(arbitration_id=odrive_id(node, ODRIVE_HEARTBEAT), is_extended_id=False,
-                       data=struct.pack("<IBBBB", axis_error, axis_state, 0, 0, 0))
+    return can.Message(
+        arbitration_id=odrive_id(node, ODRIVE_HEARTBEAT),
+        is_extended_id=False,
+        data=struct.pack("<IBBBB", axis_error, axis_state, 0, 0, 0),
+    )
 
 
 def odrive_encoder_estimates(node: int, pos: float, vel: float) -> can.Message:
-    return can.Message(arbitration_id=odrive_id(node, ODRIVE_ENCODER_ESTIMATES),
-                       is_extended_id=False, data=struct.pack("<ff", pos, vel))
+    return can.Message(
+        arbitration_id=odrive_id(node, ODRIVE_ENCODER_ESTIMATES),
+        is_extended_id=False,
+        data=struct.pack("<ff", pos, vel),
+    )
 
 
 def motor_rev_per_s(axis: str, si: float, gear_ratio: float, lead: float) -> float:
@@ -192,7 +211,6 @@ def joint_from_motor(axis: str, rev_s: float, gear_ratio: float, lead: float) ->
     return rev_s * lead
 
 
-def worst_case_load(frames_per_second: float, bitrate: int, bits_per_frame: int = 135
-                    ) -> float:
+def worst_case_load(frames_per_second: float, bitrate: int, bits_per_frame: int = 135) -> float:
     """Bus load of classic 8-byte standard frames, worst-case bit stuffing (fraction)."""
     return frames_per_second * bits_per_frame / bitrate

@@ -54,8 +54,10 @@ class DeadlineSleeper:
     def __init__(self) -> None:
         libc = _libc()
         self._sleep = getattr(libc, "clock_nanosleep", None) if libc is not None else None
-        if self._sleep is not None and time.get_clock_info("monotonic").implementation != \
-                "clock_gettime(CLOCK_MONOTONIC)":
+        if (
+            self._sleep is not None
+            and time.get_clock_info("monotonic").implementation != "clock_gettime(CLOCK_MONOTONIC)"
+        ):
             self._sleep = None  # pragma: no cover - time.monotonic is another clock here
         self._ts = _Timespec()
         self._ref = ctypes.byref(self._ts)

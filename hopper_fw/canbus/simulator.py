@@ -29,9 +29,16 @@ class SimulatedDriver(ABC):
 
     protocol = ""
 
-    def __init__(self, bus: can.BusABC, node: int, rate_hz: float = 1000.0,
-                 heartbeat_period: float = 0.1, watchdog_periods: float = 3.0,
-                 fault_after_ticks: int | None = None, position_every: int = 100) -> None:
+    def __init__(
+        self,
+        bus: can.BusABC,
+        node: int,
+        rate_hz: float = 1000.0,
+        heartbeat_period: float = 0.1,
+        watchdog_periods: float = 3.0,
+        fault_after_ticks: int | None = None,
+        position_every: int = 100,
+    ) -> None:
         self.bus = bus
         self.node = node
         self.period = 1.0 / rate_hz
@@ -48,8 +55,9 @@ class SimulatedDriver(ABC):
         self._next_heartbeat = 0.0
 
     # --- the template ---------------------------------------------------------
-    def run(self, stop: threading.Event | None = None, once: bool = False,
-            timeout: float | None = None) -> dict:
+    def run(
+        self, stop: threading.Event | None = None, once: bool = False, timeout: float | None = None
+    ) -> dict:
         """Serves the bus until ``stop`` is set, ``timeout`` passes or, with ``once``, the
         stream has ended; returns :meth:`final_state`.
 
@@ -139,8 +147,11 @@ class HopperDriver(SimulatedDriver):
         self._pos_alive = 0
 
     def send_heartbeat(self) -> None:
-        self._send(p.encode_heartbeat(self.node, self.state, self.fault, self.rejected,
-                                      self.accepted, self._hb_alive))
+        self._send(
+            p.encode_heartbeat(
+                self.node, self.state, self.fault, self.rejected, self.accepted, self._hb_alive
+            )
+        )
         self._hb_alive = (self._hb_alive + 1) & 0x0F
 
     def send_position(self) -> None:
@@ -169,8 +180,11 @@ class HopperDriver(SimulatedDriver):
         if cid == p.COMMAND_BASE + self.node:
             if not p.crc_ok(msg):
                 self._fault("crc", "command with a bad CRC")
-            elif msg.data[0] == p.CMD_ARM and self.state in (p.STATE["idle"], p.STATE["done"],
-                                                            p.STATE["aborted"]):
+            elif msg.data[0] == p.CMD_ARM and self.state in (
+                p.STATE["idle"],
+                p.STATE["done"],
+                p.STATE["aborted"],
+            ):
                 self.tick = self.alive = None
                 self.finished = False
                 self._set("armed")
@@ -224,16 +238,25 @@ class HopperDriver(SimulatedDriver):
             self.send_position()
 
     def housekeeping(self, now: float) -> None:
-        if (self.state == p.STATE["running"] and self.last_setpoint_at is not None
-                and now - self.last_setpoint_at > self.watchdog):
+        if (
+            self.state == p.STATE["running"]
+            and self.last_setpoint_at is not None
+            and now - self.last_setpoint_at > self.watchdog
+        ):
             self.reject(f"watchdog: no setpoint for {(now - self.last_setpoint_at) * 1e3:.1f} ms")
             self._set("fault", "watchdog")
 
     def final_state(self) -> dict:
         return {
-            "protocol": self.protocol, "node": self.node, "state": p.STATES[self.state],
-            "fault": p.FAULTS[self.fault], "accepted": self.accepted, "rejected": self.rejected,
-            "position": self.position, "last_setpoint": self.value, "last_tick": self.tick,
+            "protocol": self.protocol,
+            "node": self.node,
+            "state": p.STATES[self.state],
+            "fault": p.FAULTS[self.fault],
+            "accepted": self.accepted,
+            "rejected": self.rejected,
+            "position": self.position,
+            "last_setpoint": self.value,
+            "last_tick": self.tick,
             "rejections": self.rejections,
         }
 
@@ -302,18 +325,28 @@ class OdriveDriver(SimulatedDriver):
                 self.send_position()
 
     def housekeeping(self, now: float) -> None:
-        if (self.axis_state == p.ODRIVE_CLOSED_LOOP and self.last_setpoint_at is not None
-                and now - self.last_setpoint_at > self.watchdog):
-            self._error(p.ODRIVE_ERROR_WATCHDOG,
-                        f"watchdog: no setpoint for {(now - self.last_setpoint_at) * 1e3:.1f} ms")
+        if (
+            self.axis_state == p.ODRIVE_CLOSED_LOOP
+            and self.last_setpoint_at is not None
+            and now - self.last_setpoint_at > self.watchdog
+        ):
+            self._error(
+                p.ODRIVE_ERROR_WATCHDOG,
+                f"watchdog: no setpoint for {(now - self.last_setpoint_at) * 1e3:.1f} ms",
+            )
 
     def final_state(self) -> dict:
         return {
-            "protocol": self.protocol, "node": self.node,
+            "protocol": self.protocol,
+            "node": self.node,
             "state": "closed_loop" if self.axis_state == p.ODRIVE_CLOSED_LOOP else "idle",
-            "axis_error": self.axis_error, "fault": "none" if not self.axis_error else "error",
-            "accepted": self.accepted, "rejected": self.rejected, "position_rev": self.position,
-            "last_setpoint": self.vel, "rejections": self.rejections,
+            "axis_error": self.axis_error,
+            "fault": "none" if not self.axis_error else "error",
+            "accepted": self.accepted,
+            "rejected": self.rejected,
+            "position_rev": self.position,
+            "last_setpoint": self.vel,
+            "rejections": self.rejections,
         }
 
 
@@ -326,5 +359,7 @@ def driver_filters(protocol: str, node: int) -> list[dict]:
     kernel drops the rest (on a bench CPU the other axis' setpoints would cost a wake-up each)."""
     if protocol == "odrive":
         return [{"can_id": node << 5, "can_mask": 0x7E0, "extended": False}]
-    return [{"can_id": p.SETPOINT_BASE + node, "can_mask": 0x7FF, "extended": False},
-            {"can_id": p.COMMAND_BASE + node, "can_mask": 0x7FF, "extended": False}]
+    return [
+        {"can_id": p.SETPOINT_BASE + node, "can_mask": 0x7FF, "extended": False},
+        {"can_id": p.COMMAND_BASE + node, "can_mask": 0x7FF, "extended": False},
+    ]

@@ -124,8 +124,10 @@ class _TickClock:
             now = time.monotonic()
         lateness = now - deadline
         if lateness > self.late_abort:
-            raise _AbortError(f"tick {k} started {lateness * 1e3:.1f} ms late "
-                              f"(bound {self.late_abort * 1e3:g} ms)")
+            raise _AbortError(
+                f"tick {k} started {lateness * 1e3:.1f} ms late "
+                f"(bound {self.late_abort * 1e3:g} ms)"
+            )
         if lateness > self.late_threshold:
             self.late += 1
         self.worst = max(self.worst, lateness)
@@ -142,7 +144,9 @@ class _TickClock:
         periods = np.diff(times) if len(times) > 1 else np.zeros(1)
         err = np.abs(periods - dt)
         return {
-            "ticks": len(times), "late_ticks": self.late, "max_lateness": self.worst,
+            "ticks": len(times),
+            "late_ticks": self.late,
+            "max_lateness": self.worst,
             "period_error_p50": float(np.percentile(err, 50)),
             "period_error_p99": float(np.percentile(err, 99)),
             "period_error_max": float(err.max()),
@@ -169,13 +173,16 @@ def preflight(manifest: Manifest, config: BusConfig, options: StreamOptions) -> 
     """
     crc = table_crc32([(manifest.axes[a].table, manifest.axes[a].type) for a in AXES])
     if crc != manifest.crc32:
-        raise VerifyError(f"pre-flight: the tables' CRC32 0x{crc:08x} does not match the "
-                          f"build's 0x{manifest.crc32:08x}")
+        raise VerifyError(
+            f"pre-flight: the tables' CRC32 0x{crc:08x} does not match the "
+            f"build's 0x{manifest.crc32:08x}"
+        )
     for a in AXES:
         t = manifest.axes[a].table
         if t[0] != 0 or t[-1] != 0:
-            raise VerifyError(f"pre-flight: {a} table does not start and end at exactly 0 "
-                              f"({t[0]}, {t[-1]})")
+            raise VerifyError(
+                f"pre-flight: {a} table does not start and end at exactly 0 ({t[0]}, {t[-1]})"
+            )
     link = make_link(config, manifest)
     fps = link.frames_per_tick() * manifest.rate_hz + link.background_frames_per_second()
     load = worst_case_load(fps, config.bitrate)
@@ -183,7 +190,8 @@ def preflight(manifest: Manifest, config: BusConfig, options: StreamOptions) -> 
         raise VerifyError(
             f"pre-flight: worst-case bus load {load:.0%} at {config.bitrate} bit/s "
             f"({fps:.0f} frames/s of 135 bits) exceeds {options.max_bus_load:.0%}; lower "
-            f"rate_hz or raise the bitrate")
+            f"rate_hz or raise the bitrate"
+        )
     return load
 
 
@@ -195,8 +203,14 @@ def _buffer_full(exc: Exception) -> bool:
 class Streamer:
     """Streams ``manifest``'s tables over ``bus`` (None: dry run, the log only)."""
 
-    def __init__(self, bus: can.BusABC | None, manifest: Manifest, config: BusConfig,
-                 options: StreamOptions | None = None, log_path: str | None = None) -> None:
+    def __init__(
+        self,
+        bus: can.BusABC | None,
+        manifest: Manifest,
+        config: BusConfig,
+        options: StreamOptions | None = None,
+        log_path: str | None = None,
+    ) -> None:
         self.bus = bus
         self.manifest = manifest
         self.config = config
@@ -233,8 +247,9 @@ class Streamer:
         self._logger.on_message_received(msg)
 
     # --- sending ------------------------------------------------------------
-    def _send(self, msg: can.Message, until: float, prepared=None,
-              stamp: float | None = None) -> None:
+    def _send(
+        self, msg: can.Message, until: float, prepared=None, stamp: float | None = None
+    ) -> None:
         """Sends, retrying a full transmit buffer until ``until`` (monotonic); the log
         shows ``stamp`` (None: the wall clock when sent)."""
         msg.is_rx = False
@@ -281,8 +296,10 @@ class Streamer:
                 raise _AbortError(f"driver fault on {axis} (node {node}): {detail}")
             last = watch.last.get(axis)
             if running and last is not None and now - last > self.config.heartbeat_timeout:
-                raise _AbortError(f"lost heartbeat of {axis} (node {node}): none for "
-                                  f"{now - last:.2f} s (timeout {self.config.heartbeat_timeout} s)")
+                raise _AbortError(
+                    f"lost heartbeat of {axis} (node {node}): none for "
+                    f"{now - last:.2f} s (timeout {self.config.heartbeat_timeout} s)"
+                )
 
     def _wait_for(self, watch: _Watch, kind: str, what: str) -> None:
         deadline = time.monotonic() + self.options.arm_timeout
@@ -290,8 +307,12 @@ class Streamer:
             watch.drain(self._port)
             now = time.monotonic()
             self._check(watch, now, running=False)
-            missing = [a for a in AXES if watch.status.get(a, ("",))[0] != kind
-                       and not (kind == "ready" and a in watch.status)]
+            missing = [
+                a
+                for a in AXES
+                if watch.status.get(a, ("",))[0] != kind
+                and not (kind == "ready" and a in watch.status)
+            ]
             if not missing:
                 return
             if now > deadline:
@@ -325,16 +346,23 @@ class Streamer:
             except _AbortError as abort:
                 self._safe_stop(abort.reason)
                 cls = StreamInterruptedError if abort.interrupted else StreamError
-                raise cls(f"aborted at tick {self.next_tick}: {abort.reason}; zero setpoints "
-                          f"sent to every axis") from None
+                raise cls(
+                    f"aborted at tick {self.next_tick}: {abort.reason}; zero setpoints "
+                    f"sent to every axis"
+                ) from None
         finally:
             qos.release()
             self._port.close()
             if self._logger is not None:
                 self._logger.stop()
-        return StreamStats(frames_sent=self.frames_sent, expected_duration=n / man.rate_hz,
-                           send_retries=self.retries, positions=positions,
-                           cpu_latency_held=qos.took, **clock.record(1.0 / man.rate_hz))
+        return StreamStats(
+            frames_sent=self.frames_sent,
+            expected_duration=n / man.rate_hz,
+            send_retries=self.retries,
+            positions=positions,
+            cpu_latency_held=qos.took,
+            **clock.record(1.0 / man.rate_hz),
+        )
 
     def _arm(self, watch: _Watch) -> None:
         """Filters the bus, waits for every driver's heartbeat, arms them and waits

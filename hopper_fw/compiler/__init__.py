@@ -6,11 +6,26 @@ should not pay for the planner's scipy on a small bench computer.
 
 from hopper_fw._lazy import lazy_getattr
 
-__all__ = ["CompiledPlan", "compile_plan", "AxisFormat", "FirmwareConfig", "Manifest",
-           "read_manifest", "VerifyReport", "verify_build"]
+__all__ = [
+    "CompiledPlan",
+    "compile_plan",
+    "AxisFormat",
+    "FirmwareConfig",
+    "Manifest",
+    "read_manifest",
+    "VerifyReport",
+    "verify_build",
+]
 
-_WHERE = {"CompiledPlan": "build", "compile_plan": "build", "AxisFormat": "config",
-          "FirmwareConfig": "config", "Manifest": "manifest", "read_manifest": "manifest",
-          "VerifyReport": "verify", "verify_build": "verify"}
+_WHERE = {
+    "CompiledPlan": "build",
+    "compile_plan": "build",
+    "AxisFormat": "config",
+    "FirmwareConfig": "config",
+    "Manifest": "manifest",
+    "read_manifest": "manifest",
+    "VerifyReport": "verify",
+    "verify_build": "verify",
+}
 
 __getattr__ = lazy_getattr(__name__, _WHERE)

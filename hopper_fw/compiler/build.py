@@ -26,9 +26,14 @@ class CompiledPlan:
     rate_hz: int
 
 
-def compile_plan(plan: PlanFile, firmware: FirmwareConfig, name: str | None = None,
-                 profile_sha256: str = "", header_only: bool = False,
-                 description: str = "") -> CompiledPlan:
+def compile_plan(
+    plan: PlanFile,
+    firmware: FirmwareConfig,
+    name: str | None = None,
+    profile_sha256: str = "",
+    header_only: bool = False,
+    description: str = "",
+) -> CompiledPlan:
     """Quantises ``plan`` and generates ``NAME.h`` (+ ``NAME.c``) and ``NAME.json``.
 
     Raises :class:`~hopper_fw.errors.CompileError` (bad input, exit 2) before
@@ -39,16 +44,27 @@ def compile_plan(plan: PlanFile, firmware: FirmwareConfig, name: str | None = No
     peaks = plan.trajectory.peak_rates()
     limits = {"psi": plan.limits.psi_rate, "l": plan.limits.l_rate}
     axes = [
-        quantize_axis(axis, plan.poly(axis), plan.smooth_ends, plan.duration, ticks,
-                      firmware.axis(axis), peak, limits[axis])
+        quantize_axis(
+            axis,
+            plan.poly(axis),
+            plan.smooth_ends,
+            plan.duration,
+            ticks,
+            firmware.axis(axis),
+            peak,
+            limits[axis],
+        )
         for axis, peak in zip(AXES, peaks, strict=True)
     ]
     crc = table_crc32([(a.table, a.fmt.type) for a in axes])
     meta = {
-        "rate": firmware.rate_hz, "duration": plan.duration,
+        "rate": firmware.rate_hz,
+        "duration": plan.duration,
         "poly": {"psi": plan.psi_poly, "l": plan.l_poly},
         "description": description or f"{plan.duration:g} s, {ticks} ticks",
-        "name": name, "profile_sha": profile_sha256 or "n/a", "plan_sha": plan.checksum,
+        "name": name,
+        "profile_sha": profile_sha256 or "n/a",
+        "plan_sha": plan.checksum,
     }
     files = generate(name, axes, crc, meta, header_only)
     dt = 1.0 / firmware.rate_hz
@@ -69,8 +85,9 @@ def compile_plan(plan: PlanFile, firmware: FirmwareConfig, name: str | None = No
         "crc32": crc,
         "crc32_hex": f"0x{crc:08x}",
         "axes": {a.name: _axis_doc(a, dt) for a in axes},
-        "files": {fn: "sha256:" + hashlib.sha256(text.encode()).hexdigest()
-                  for fn, text in files.items()},
+        "files": {
+            fn: "sha256:" + hashlib.sha256(text.encode()).hexdigest() for fn, text in files.items()
+        },
     }
     files[f"{name}.json"] = dumps_manifest(doc)
     return CompiledPlan(name, files, axes, crc, ticks, firmware.rate_hz)

@@ -32,8 +32,6 @@ def table_crc32(tables: list[tuple[np.ndarray, str]]) -> int:
     return crc & 0xFFFFFFFF
 
 
-
-
 def dumps_manifest(doc: dict) -> str:
     doc = dict(doc)
     doc["format"] = FORMAT
@@ -71,8 +69,9 @@ class Manifest:
         return 1.0 / self.rate_hz
 
 
-def loads_manifest(text: str, source: str = "<manifest>", directory: Path | None = None
-                   ) -> Manifest:
+def loads_manifest(
+    text: str, source: str = "<manifest>", directory: Path | None = None
+) -> Manifest:
     try:
         doc = json.loads(text)
     except json.JSONDecodeError as exc:
@@ -94,9 +93,14 @@ def loads_manifest(text: str, source: str = "<manifest>", directory: Path | None
                 raise ManifestError(f"{source}: axes.{name}.table: expected {ticks + 1} entries")
             axes[name] = AxisBuild(name, a["type"], float(a["lsb"]), a["unit"], table)
         return Manifest(
-            name=str(doc["name"]), rate_hz=int(doc["rate_hz"]), ticks=ticks,
-            crc32=int(doc["crc32"]), axes=axes, header_only=bool(doc["header_only"]),
-            plan_checksum=str(doc["plan"]["checksum"]), document=doc,
+            name=str(doc["name"]),
+            rate_hz=int(doc["rate_hz"]),
+            ticks=ticks,
+            crc32=int(doc["crc32"]),
+            axes=axes,
+            header_only=bool(doc["header_only"]),
+            plan_checksum=str(doc["plan"]["checksum"]),
+            document=doc,
             directory=directory or Path("."),
         )
     except (KeyError, TypeError, ValueError) as exc:

@@ -66,8 +66,10 @@ def ticks_of(duration: float, rate_hz: int) -> int:
     n = Fraction(duration) * rate_hz
     nearest = round(n)
     if abs(n - nearest) > Fraction(1, 10**9) * max(1, nearest) or nearest < 2:
-        raise CompileError(f"firmware.rate_hz: T * rate_hz = {duration!r} * {rate_hz} = "
-                           f"{float(n):.9g} is not a whole number of ticks >= 2")
+        raise CompileError(
+            f"firmware.rate_hz: T * rate_hz = {duration!r} * {rate_hz} = "
+            f"{float(n):.9g} is not a whole number of ticks >= 2"
+        )
     return int(nearest)
 
 
@@ -116,14 +118,22 @@ def coefficient_form(poly_tau, lsb: float, smooth: bool, ticks: int, axis: str) 
     d = [v / Fraction(lsb) for v in p_coefficients(poly_tau, smooth)]
     tail = [sum(abs(v) for v in d[j:]) for j in range(len(d))]
     bound = float(max(tail)) if d else 0.0
-    frac = MAX_FRAC_BITS if bound == 0.0 else min(
-        MAX_FRAC_BITS, int(math.floor(math.log2(HORNER_LIMIT / 2 / bound))))
+    frac = (
+        MAX_FRAC_BITS
+        if bound == 0.0
+        else min(MAX_FRAC_BITS, int(math.floor(math.log2(HORNER_LIMIT / 2 / bound))))
+    )
     if frac < MIN_FRAC_BITS:
-        raise CompileError(f"firmware.axes.{axis}: the coefficient form needs more than 64 bits "
-                           f"(p reaches {bound:.3g} LSB); use a coarser lsb")
+        raise CompileError(
+            f"firmware.axes.{axis}: the coefficient form needs more than 64 bits "
+            f"(p reaches {bound:.3g} LSB); use a coarser lsb"
+        )
     coefs = tuple(round_half_away(v * 2**frac) for v in d)
     return CoefficientForm(
-        frac_bits=frac, coefficients=coefs, smooth=smooth, ticks=ticks,
+        frac_bits=frac,
+        coefficients=coefs,
+        smooth=smooth,
+        ticks=ticks,
         s_mul=round_half_away(Fraction(2**62, ticks)),
         w_mul=round_half_away(Fraction(2 ** (W_SHIFT + W_MUL_SHIFT), ticks * ticks)),
     )
@@ -179,8 +189,9 @@ def auto_lsb(peak: float, bound: float, fmt: AxisFormat) -> float:
     10 % headroom and p's Horner sums (``bound``, SI) fit the 64-bit coefficient form."""
     if peak == 0.0:
         return 1e-6
-    raw = max(peak * AUTO_HEADROOM / fmt.range[1],
-              bound * 2.0 ** (MIN_FRAC_BITS + 2) / HORNER_LIMIT)
+    raw = max(
+        peak * AUTO_HEADROOM / fmt.range[1], bound * 2.0 ** (MIN_FRAC_BITS + 2) / HORNER_LIMIT
+    )
     exp = math.floor(math.log10(raw)) - 2
     return math.ceil(raw / 10.0**exp) * 10.0**exp  # 3 significant digits, rounded up
 
@@ -202,8 +213,16 @@ def _samples(poly_tau, smooth: bool, ticks: int, lsb: float) -> np.ndarray:
     return out
 
 
-def quantize_axis(name: str, poly_tau, smooth: bool, duration: float, ticks: int,
-                  fmt: AxisFormat, peak: float, rate_limit: float | None) -> AxisTable:
+def quantize_axis(
+    name: str,
+    poly_tau,
+    smooth: bool,
+    duration: float,
+    ticks: int,
+    fmt: AxisFormat,
+    peak: float,
+    rate_limit: float | None,
+) -> AxisTable:
     """Table and coefficient form for one axis; raises :class:`CompileError` on overflow."""
     lsb = fmt.lsb if fmt.lsb is not None else auto_lsb(peak, horner_bound(poly_tau, smooth), fmt)
     x = _samples(poly_tau, smooth, ticks, lsb)
@@ -233,14 +252,15 @@ def quantize_axis(name: str, poly_tau, smooth: bool, duration: float, ticks: int
     table_i = table.astype(np.int64)
     diff = int(np.max(np.abs(values - table_i)))
     if diff > 1 or values[0] != 0 or values[-1] != 0:
-        raise CompileError(f"firmware.axes.{name}: the coefficient form is {diff} LSB off the "
-                           f"table (limit 1)")
-    return AxisTable(name, fmt, lsb, table_i, x, int(target), float(integral), form, values,
-                     moved)
+        raise CompileError(
+            f"firmware.axes.{name}: the coefficient form is {diff} LSB off the table (limit 1)"
+        )
+    return AxisTable(name, fmt, lsb, table_i, x, int(target), float(integral), form, values, moved)
 
 
-def _match_sum(table: np.ndarray, x: np.ndarray, target: int, rate_limit, lsb: float,
-               name: str) -> np.ndarray:
+def _match_sum(
+    table: np.ndarray, x: np.ndarray, target: int, rate_limit, lsb: float, name: str
+) -> np.ndarray:
     """Moves interior entries by one LSB, largest remainders first, until sum == target."""
     table = table.copy()
     missing = target - int(table.sum())
@@ -256,9 +276,11 @@ def _match_sum(table: np.ndarray, x: np.ndarray, target: int, rate_limit, lsb: f
         ok = ok[np.abs(table[ok] + step) <= cap]
     order = ok[np.lexsort((ok, -(rem[ok] * step)))]
     if len(order) < abs(missing):
-        raise CompileError(f"firmware.axes.{name}: cannot match the planned displacement "
-                           f"within 1 LSB per entry ({abs(missing)} one-LSB moves needed, "
-                           f"{len(order)} possible): the held samples miss the integral by more"
-                           f" than the entries can absorb; raise rate_hz or use a coarser lsb")
+        raise CompileError(
+            f"firmware.axes.{name}: cannot match the planned displacement "
+            f"within 1 LSB per entry ({abs(missing)} one-LSB moves needed, "
+            f"{len(order)} possible): the held samples miss the integral by more"
+            f" than the entries can absorb; raise rate_hz or use a coarser lsb"
+        )
     table[order[: abs(missing)]] += step
     return table

@@ -21,9 +21,22 @@ def cortex_m4_sizes(source: str | Path, include_dir: str | Path) -> dict[str, in
         raise FileNotFoundError("arm-none-eabi-gcc (Debian: gcc-arm-none-eabi) is not installed")
     with tempfile.TemporaryDirectory(prefix="hopper-arm-") as tmp:
         obj = Path(tmp) / "out.o"
-        res = subprocess.run([gcc, *ARM_FLAGS, "-fdata-sections", "-ffunction-sections",
-                              "-I", str(include_dir), "-c", str(source), "-o", str(obj)],
-                             capture_output=True, text=True)
+        res = subprocess.run(
+            [
+                gcc,
+                *ARM_FLAGS,
+                "-fdata-sections",
+                "-ffunction-sections",
+                "-I",
+                str(include_dir),
+                "-c",
+                str(source),
+                "-o",
+                str(obj),
+            ],
+            capture_output=True,
+            text=True,
+        )
         if res.returncode != 0:
             raise RuntimeError(res.stderr.strip())
         out = subprocess.run([size, "-A", str(obj)], capture_output=True, text=True, check=True)

@@ -23,8 +23,15 @@ from hopper_fw.errors import InputError
 from hopper_fw.model import STATE_NAMES, Robot
 from hopper_fw.planner.planfile import PlanFile
 
-GCC_FLAGS = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-Wconversion",
-             "-Wsign-conversion"]
+GCC_FLAGS = [
+    "-std=c99",
+    "-Wall",
+    "-Wextra",
+    "-Werror",
+    "-pedantic",
+    "-Wconversion",
+    "-Wsign-conversion",
+]
 THETA_TOLERANCE = 1e-5
 """Largest |theta_zoh(T) - theta_goal| (rad) verify accepts."""
 
@@ -83,8 +90,9 @@ class VerifyReport:
 
 def _harness_source(man: Manifest) -> str:
     prefix, PREFIX = man.name, man.name.upper()
-    axes = "".join(HARNESS_AXIS.format(prefix=prefix, PREFIX=PREFIX, axis=a, AXIS=a.upper())
-                   for a in AXES)
+    axes = "".join(
+        HARNESS_AXIS.format(prefix=prefix, PREFIX=PREFIX, axis=a, AXIS=a.upper()) for a in AXES
+    )
     return HARNESS.format(name=man.name, PREFIX=PREFIX, axes=axes)
 
 
@@ -120,25 +128,25 @@ def parse_harness(output: str) -> dict:
     while i < len(lines):
         head = lines[i].split()
         name, length, lsb = head[1], int(head[2]), float(head[3])
-        rows = np.array([[int(v) for v in row.split()] for row in lines[i + 1:i + 1 + length]],
-                        dtype=np.int64)
+        rows = np.array(
+            [[int(v) for v in row.split()] for row in lines[i + 1 : i + 1 + length]], dtype=np.int64
+        )
         after = int(lines[i + 1 + length].split()[1])
-        data["axes"][name] = {"lsb": lsb, "table": rows[:, 0], "form": rows[:, 1],
-                              "after": after}
+        data["axes"][name] = {"lsb": lsb, "table": rows[:, 0], "form": rows[:, 1], "after": after}
         i += length + 2
     return data
 
 
-def zoh_final_state(robot: Robot, start, u1: np.ndarray, u2: np.ndarray, dt: float
-                    ) -> np.ndarray:
+def zoh_final_state(robot: Robot, start, u1: np.ndarray, u2: np.ndarray, dt: float) -> np.ndarray:
     """q(T) when u1, u2 (SI, shape (N,)) are each held for dt (exact per tick up to ~1e-16)."""
     l_start = start[1] + np.concatenate([[0.0], np.cumsum(u2 * dt)])[:-1]
     x, w = np.polynomial.legendre.leggauss(4)
     frac = 0.5 * (x + 1.0) * dt  # nodes inside a tick
     l_nodes = l_start[:, None] + u2[:, None] * frac[None, :]
     k_int = (robot.k(l_nodes) @ (0.5 * w)) * dt  # integral of k(l) over each tick
-    return np.array([start[0] + np.sum(u1) * dt, start[1] + np.sum(u2) * dt,
-                     start[2] - np.sum(k_int * u1)])
+    return np.array(
+        [start[0] + np.sum(u1) * dt, start[1] + np.sum(u2) * dt, start[2] - np.sum(k_int * u1)]
+    )
 
 
 def _cortex_m4(man: Manifest, report: VerifyReport) -> None:
@@ -159,13 +167,18 @@ def _cortex_m4(man: Manifest, report: VerifyReport) -> None:
     code = sum(v for k, v in sizes.items() if k.startswith(".text"))
     coef = sum(v for k, v in sizes.items() if k.startswith(".rodata.") and k.endswith("_p_"))
     report.figures["flash"] = {**tables, "evaluator_code": code, "coefficients": coef}
-    report.add("builds warning-free for Cortex-M4", True,
-               "flash: " + ", ".join(f"{a} table {n} B" for a, n in tables.items())
-               + f", coefficient form {code} B code + {coef} B constants")
+    report.add(
+        "builds warning-free for Cortex-M4",
+        True,
+        "flash: "
+        + ", ".join(f"{a} table {n} B" for a, n in tables.items())
+        + f", coefficient form {code} B code + {coef} B constants",
+    )
 
 
-def verify_build(build_dir: str | Path, plan: PlanFile | None = None,
-                 theta_tolerance: float = THETA_TOLERANCE) -> VerifyReport:
+def verify_build(
+    build_dir: str | Path, plan: PlanFile | None = None, theta_tolerance: float = THETA_TOLERANCE
+) -> VerifyReport:
     """Runs every check on a build directory; bad input raises InputError (exit 2)."""
     man = read_manifest(build_dir)
     report = VerifyReport(str(build_dir))
@@ -173,52 +186,80 @@ def verify_build(build_dir: str | Path, plan: PlanFile | None = None,
         if not (man.directory / fn).is_file():
             raise InputError(f"{build_dir}: {fn} is missing")
     if plan is not None:
-        report.add("plan matches build", plan.checksum == man.plan_checksum,
-                   f"plan {plan.checksum[:19]}..., build made from {man.plan_checksum[:19]}...")
+        report.add(
+            "plan matches build",
+            plan.checksum == man.plan_checksum,
+            f"plan {plan.checksum[:19]}..., build made from {man.plan_checksum[:19]}...",
+        )
     output, message = run_harness(man)
     report.add("harness compiles warning-free (gcc)", output is not None, message)
     if output is None:
         return report
     got = parse_harness(output)
-    report.add("ticks and rate", got["ticks"] == man.ticks and got["rate"] == man.rate_hz,
-               f"N = {got['ticks']}, {got['rate']} Hz")
+    report.add(
+        "ticks and rate",
+        got["ticks"] == man.ticks and got["rate"] == man.rate_hz,
+        f"N = {got['ticks']}, {got['rate']} Hz",
+    )
     crc = table_crc32([(got["axes"][a]["table"], man.axes[a].type) for a in AXES])
-    report.add("CRC32 macro matches table bytes", crc == got["crc"] == man.crc32,
-               f"macro 0x{got['crc']:08x}, tables 0x{crc:08x}, manifest 0x{man.crc32:08x}")
+    report.add(
+        "CRC32 macro matches table bytes",
+        crc == got["crc"] == man.crc32,
+        f"macro 0x{got['crc']:08x}, tables 0x{crc:08x}, manifest 0x{man.crc32:08x}",
+    )
     doc = man.document
     start = np.array([doc["start"][k] for k in STATE_NAMES])
-    goal = (plan.goal.as_array() if plan is not None
-            else np.array([doc["goal"][k] for k in STATE_NAMES]))
+    goal = (
+        plan.goal.as_array()
+        if plan is not None
+        else np.array([doc["goal"][k] for k in STATE_NAMES])
+    )
     dt = 1.0 / got["rate"]
-    played = {a: _check_axis(report, man, a, got["axes"][a], goal[i] - start[i], dt)
-              for i, a in enumerate(AXES)}
+    played = {
+        a: _check_axis(report, man, a, got["axes"][a], goal[i] - start[i], dt)
+        for i, a in enumerate(AXES)
+    }
     _cortex_m4(man, report)
     _check_dynamics(report, man, start, goal, played, dt, theta_tolerance)
     return report
 
 
-def _check_axis(report: VerifyReport, man: Manifest, a: str, c: dict, displacement: float,
-                dt: float) -> np.ndarray:
+def _check_axis(
+    report: VerifyReport, man: Manifest, a: str, c: dict, displacement: float, dt: float
+) -> np.ndarray:
     """One axis' checks (table, ends, coefficient form, displacement, rate limit) on the
     harness' output ``c``; returns the setpoints played, SI (shape (N,))."""
     n = man.ticks
     table, form, lsb = c["table"], c["form"], man.axes[a].lsb
     single = float(np.float32(lsb))
-    report.add(f"{a}: LSB macro", c["lsb"] == single,
-               f"{c['lsb']!r} (float), manifest {lsb!r} -> float {single!r}")
-    report.add(f"{a}: table matches manifest", np.array_equal(table, man.axes[a].table),
-               f"{int(np.count_nonzero(table != man.axes[a].table))} entries differ")
-    report.add(f"{a}: ends exactly zero", table[0] == 0 and table[n] == 0,
-               f"table[0] = {table[0]}, table[{n}] = {table[n]}")
+    report.add(
+        f"{a}: LSB macro",
+        c["lsb"] == single,
+        f"{c['lsb']!r} (float), manifest {lsb!r} -> float {single!r}",
+    )
+    report.add(
+        f"{a}: table matches manifest",
+        np.array_equal(table, man.axes[a].table),
+        f"{int(np.count_nonzero(table != man.axes[a].table))} entries differ",
+    )
+    report.add(
+        f"{a}: ends exactly zero",
+        table[0] == 0 and table[n] == 0,
+        f"table[0] = {table[0]}, table[{n}] = {table[n]}",
+    )
     diff = int(np.max(np.abs(form - table)))
-    report.add(f"{a}: coefficient form within 1 LSB", diff <= 1 and form[0] == 0
-               and form[n] == 0 and c["after"] == 0,
-               f"max |form - table| = {diff} LSB; form(0) = {form[0]}, form(N) = {form[n]}")
+    report.add(
+        f"{a}: coefficient form within 1 LSB",
+        diff <= 1 and form[0] == 0 and form[n] == 0 and c["after"] == 0,
+        f"max |form - table| = {diff} LSB; form(0) = {form[0]}, form(N) = {form[n]}",
+    )
     played = float(np.sum(table[:n])) * lsb * dt
     err = played - displacement
-    report.add(f"{a}: playback displacement", abs(err) <= 0.5 * lsb * dt * (1 + 1e-9),
-               f"{played:.9g} vs goal {displacement:.9g}: error {err:.2e}"
-               f" (limit {0.5 * lsb * dt:.1e})")
+    report.add(
+        f"{a}: playback displacement",
+        abs(err) <= 0.5 * lsb * dt * (1 + 1e-9),
+        f"{played:.9g} vs goal {displacement:.9g}: error {err:.2e} (limit {0.5 * lsb * dt:.1e})",
+    )
     report.figures[f"{a}_displacement_error"] = err
     rate = man.document["limits"].get(f"{a}_rate")
     peak = float(np.max(np.abs(table))) * lsb
@@ -228,18 +269,31 @@ def _check_axis(report: VerifyReport, man: Manifest, a: str, c: dict, displaceme
     return table[:n].astype(float) * lsb
 
 
-def _check_dynamics(report: VerifyReport, man: Manifest, start: np.ndarray, goal: np.ndarray,
-                    played: dict, dt: float, theta_tolerance: float) -> None:
+def _check_dynamics(
+    report: VerifyReport,
+    man: Manifest,
+    start: np.ndarray,
+    goal: np.ndarray,
+    played: dict,
+    dt: float,
+    theta_tolerance: float,
+) -> None:
     """theta(T) of the setpoints as played (zero-order hold), and l within l_range."""
     doc = man.document
     final = zoh_final_state(Robot(**doc["model"]), start, played["psi"], played["l"], dt)
     theta_err = float(final[2] - goal[2])
     report.figures["theta_error"] = theta_err
-    report.add("theta(T), zero-order-hold re-simulation", abs(theta_err) <= theta_tolerance,
-               f"theta(T) - goal = {theta_err:.2e} rad (limit {theta_tolerance:.0e})")
+    report.add(
+        "theta(T), zero-order-hold re-simulation",
+        abs(theta_err) <= theta_tolerance,
+        f"theta(T) - goal = {theta_err:.2e} rad (limit {theta_tolerance:.0e})",
+    )
     if doc["limits"].get("l_range") is not None:
         lo, hi = doc["limits"]["l_range"]
         path = start[1] + np.concatenate([[0.0], np.cumsum(played["l"] * dt)])
         tol = 1e-6
-        report.add("l within l_range (ZOH)", path.min() >= lo - tol and path.max() <= hi + tol,
-                   f"l in [{path.min():.6g}, {path.max():.6g}], limit [{lo}, {hi}] +- {tol:.0e}")
+        report.add(
+            "l within l_range (ZOH)",
+            path.min() >= lo - tol and path.max() <= hi + tol,
+            f"l in [{path.min():.6g}, {path.max():.6g}], limit [{lo}, {hi}] +- {tol:.0e}",
+        )

@@ -6,16 +6,37 @@ Names are imported on use (scipy is heavy and only the planning needs it).
 from hopper_fw._lazy import lazy_getattr
 
 __all__ = [
-    "Parametrization", "ZeroEndBasis", "PlannerConfig", "PlanResult", "plan", "plan_many",
-    "PlanFile", "dumps_plan", "loads_plan", "read_plan", "PSOOptions", "RefineOptions",
-    "SolverResult", "Trajectory", "plan_profile",
+    "Parametrization",
+    "ZeroEndBasis",
+    "PlannerConfig",
+    "PlanResult",
+    "plan",
+    "plan_many",
+    "PlanFile",
+    "dumps_plan",
+    "loads_plan",
+    "read_plan",
+    "PSOOptions",
+    "RefineOptions",
+    "SolverResult",
+    "Trajectory",
+    "plan_profile",
 ]
 
 _WHERE = {
-    "Parametrization": "config", "ZeroEndBasis": "basis", "PlannerConfig": "config",
-    "PlanResult": "solve", "plan": "solve", "plan_many": "solve", "PlanFile": "planfile",
-    "dumps_plan": "planfile", "loads_plan": "planfile", "read_plan": "planfile",
-    "PSOOptions": "config", "RefineOptions": "config", "SolverResult": "result",
+    "Parametrization": "config",
+    "ZeroEndBasis": "basis",
+    "PlannerConfig": "config",
+    "PlanResult": "solve",
+    "plan": "solve",
+    "plan_many": "solve",
+    "PlanFile": "planfile",
+    "dumps_plan": "planfile",
+    "loads_plan": "planfile",
+    "read_plan": "planfile",
+    "PSOOptions": "config",
+    "RefineOptions": "config",
+    "SolverResult": "result",
     "Trajectory": "trajectory",
 }
 

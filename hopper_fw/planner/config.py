@@ -62,11 +62,15 @@ class Parametrization:
         if not isinstance(self.smooth_ends, bool):
             raise InputError(f"expected true or false, got {self.smooth_ends!r}", "smooth_ends")
         low = 4 if self.smooth_ends else 2
-        if isinstance(self.degree, bool) or not isinstance(self.degree, int) \
-                or not low <= self.degree <= MAX_DEGREE:
+        if (
+            isinstance(self.degree, bool)
+            or not isinstance(self.degree, int)
+            or not low <= self.degree <= MAX_DEGREE
+        ):
             ends = "smooth_ends needs" if self.smooth_ends else "zero ends need"
-            raise InputError(f"{ends} {low} <= degree <= {MAX_DEGREE}, got {self.degree!r}",
-                             "degree")
+            raise InputError(
+                f"{ends} {low} <= degree <= {MAX_DEGREE}, got {self.degree!r}", "degree"
+            )
         if self.basis == "legendre":
             if self.segments is not None:
                 raise InputError("applies only to basis: knots", "segments")
@@ -75,8 +79,11 @@ class Parametrization:
             object.__setattr__(self, "segments", 5)
         _whole("segments", self.segments, 2, MAX_SEGMENTS)
         if self.degree > self.segments:
-            raise InputError(f"must be <= segments ({self.segments}) to fit through the knots,"
-                             f" got {self.degree}", "degree")
+            raise InputError(
+                f"must be <= segments ({self.segments}) to fit through the knots,"
+                f" got {self.degree}",
+                "degree",
+            )
 
     @property
     def size(self) -> int:
@@ -124,8 +131,12 @@ class Parametrization:
         return np.block([[m, z], [z, m]])
 
     def as_dict(self) -> dict:
-        return {"basis": self.basis, "segments": self.segments, "degree": self.degree,
-                "smooth_ends": self.smooth_ends}
+        return {
+            "basis": self.basis,
+            "segments": self.segments,
+            "degree": self.degree,
+            "smooth_ends": self.smooth_ends,
+        }
 
 
 @dataclass(frozen=True)
@@ -218,7 +229,6 @@ class PlannerConfig:
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
-            raise InputError(f"expected one of {', '.join(METHODS)}, got {self.method!r}",
-                             "method")
+            raise InputError(f"expected one of {', '.join(METHODS)}, got {self.method!r}", "method")
         _real("penalty", self.penalty, 0.0, open_low=True)
         _whole("nodes", self.nodes, 4, 1024)

@@ -47,22 +47,31 @@ class PenaltyObjective:
             ]
             if self.limits:
                 gz = np.zeros_like(grid_u.T)
-                cols += [np.vstack([grid_u.T, gz]), np.vstack([gz, grid_u.T]),
-                         np.vstack([gz, T * grid_l.T])]
+                cols += [
+                    np.vstack([grid_u.T, gz]),
+                    np.vstack([gz, grid_u.T]),
+                    np.vstack([gz, T * grid_l.T]),
+                ]
             mats.append(np.hstack(cols))
             off = np.zeros(mats[-1].shape[1])
             off[:n] = sq * (q0[1] + d)
-            off[2 * n + 1: 2 * n + 1 + 2 * dim] = b
+            off[2 * n + 1 : 2 * n + 1 + 2 * dim] = b
             offsets.append(off)
             lim = m.limits
             inf = np.inf
-            consts.append([
-                q0[2] - qf[2], T * I, I, penalty * (dpsi * dpsi + dl * dl), penalty,
-                inf if lim.psi_rate is None else lim.psi_rate,
-                inf if lim.l_rate is None else lim.l_rate,
-                -inf if lim.l_range is None else lim.l_range[0] - q0[1],
-                inf if lim.l_range is None else lim.l_range[1] - q0[1],
-            ])
+            consts.append(
+                [
+                    q0[2] - qf[2],
+                    T * I,
+                    I,
+                    penalty * (dpsi * dpsi + dl * dl),
+                    penalty,
+                    inf if lim.psi_rate is None else lim.psi_rate,
+                    inf if lim.l_rate is None else lim.l_rate,
+                    -inf if lim.l_range is None else lim.l_range[0] - q0[1],
+                    inf if lim.l_range is None else lim.l_range[1] - q0[1],
+                ]
+            )
         self.n, self.dim, self.grid = n, dim, limit_grid
         if single:
             self._z, self._off = mats[0], offsets[0]
@@ -82,10 +91,10 @@ class PenaltyObjective:
         dth0, TI, I, c0, mu = self._c[:5]
         den = y[..., :n] * y[..., :n]
         den += I
-        s = (y[..., n:2 * n] / den).sum(-1)
+        s = (y[..., n : 2 * n] / den).sum(-1)
         dtheta = dth0 - y[..., 2 * n] + TI * s
         end = 2 * n + 1 + 2 * dim
-        cost = (y[..., 2 * n + 1: end] * x).sum(-1)
+        cost = (y[..., 2 * n + 1 : end] * x).sum(-1)
         cost += c0 + mu * dtheta * dtheta
         if self.limits:
             cost += mu * self._limit_violation(y[..., end:])
@@ -96,9 +105,9 @@ class PenaltyObjective:
         psi_rate, l_rate, l_lo, l_hi = self._c[5:]
         v = np.maximum(np.abs(g[..., :k]) - psi_rate, 0.0)
         total = (v * v).sum(-1)
-        v = np.maximum(np.abs(g[..., k:2 * k]) - l_rate, 0.0)
+        v = np.maximum(np.abs(g[..., k : 2 * k]) - l_rate, 0.0)
         total += (v * v).sum(-1)
-        l = g[..., 2 * k:]
+        l = g[..., 2 * k :]
         v = np.maximum(l_lo - l, 0.0) + np.maximum(l - l_hi, 0.0)
         total += (v * v).sum(-1)
         return total

@@ -31,7 +31,9 @@ def _tau_coefficients(printed, duration: float) -> tuple[float, ...]:
 def published_trajectory() -> Trajectory:
     """The paper's printed controls as a trajectory of the stated model."""
     return Trajectory(
-        PAPER_ROBOT, PAPER_DURATION, PAPER_START,
+        PAPER_ROBOT,
+        PAPER_DURATION,
+        PAPER_START,
         _tau_coefficients(PAPER_U1_T, PAPER_DURATION),
         _tau_coefficients(PAPER_U2_T, PAPER_DURATION),
     )
@@ -49,4 +51,3 @@ def published_result() -> dict:
         "energy": traj.energy(),
         "trajectory": traj,
     }
-

@@ -104,8 +104,9 @@ class FastPath:
     coefficients; the identity works on the coefficients themselves.
     """
 
-    def __init__(self, basis: ZeroEndBasis, decode: np.ndarray | None = None,
-                 nodes: int = DEFAULT_NODES) -> None:
+    def __init__(
+        self, basis: ZeroEndBasis, decode: np.ndarray | None = None, nodes: int = DEFAULT_NODES
+    ) -> None:
         self.basis = basis
         m = np.eye(basis.size) if decode is None else np.asarray(decode, dtype=float)
         self.dim = m.shape[1]
@@ -135,7 +136,7 @@ class FastPath:
         final[..., 0] = start[..., 0] + T * y1[..., n]
         final[..., 1] = start[..., 1] + T * y2[..., n]
         final[..., 2] = start[..., 2] - T * (ku @ self.weights)
-        energy = T * ((y1[..., n + 1:] ** 2).sum(-1) + (y2[..., n + 1:] ** 2).sum(-1))
+        energy = T * ((y1[..., n + 1 :] ** 2).sum(-1) + (y2[..., n + 1 :] ** 2).sum(-1))
         return final, energy
 
     def theta_gradient(self, x: np.ndarray, phys: Physics) -> np.ndarray:
@@ -158,7 +159,7 @@ class FastPath:
 
     def energy_matrix(self) -> np.ndarray:
         """H with energy = T x^T H x, shape (2 * dim, 2 * dim)."""
-        m = self._z1[:, self.nodes + 1:]
+        m = self._z1[:, self.nodes + 1 :]
         h1 = m @ m.T
         z = np.zeros_like(h1)
         return np.block([[h1, z], [z, h1]])

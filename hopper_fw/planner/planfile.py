@@ -87,8 +87,11 @@ def plan_document(result: PlanResult, name: str, profile_sha256: str = "") -> di
         "goal": m.goal.as_dict(),
         "limits": m.limits.as_dict(),
         "controls": {
-            axis: {"poly_tau": [float(c) for c in poly], "unit": VELOCITY_UNIT[axis],
-                   "degree": len(poly) - 1}
+            axis: {
+                "poly_tau": [float(c) for c in poly],
+                "unit": VELOCITY_UNIT[axis],
+                "degree": len(poly) - 1,
+            }
             for axis, poly in zip(AXES, (traj.psi_poly, traj.l_poly), strict=True)
         },
         "smooth_ends": cfg.parametrization.smooth_ends,
@@ -125,8 +128,7 @@ def plan_document(result: PlanResult, name: str, profile_sha256: str = "") -> di
 
 def dumps_plan(result: PlanResult, name: str, profile_sha256: str = "") -> str:
     """The plan file's text."""
-    return json.dumps(plan_document(result, name, profile_sha256), indent=2,
-                      allow_nan=False) + "\n"
+    return json.dumps(plan_document(result, name, profile_sha256), indent=2, allow_nan=False) + "\n"
 
 
 # --- reading -------------------------------------------------------------------
@@ -178,8 +180,9 @@ def loads_plan(text: str, source: str = "<plan>") -> PlanFile:
     try:
         doc = json.loads(text, parse_constant=lambda s: float("nan"))
     except json.JSONDecodeError as exc:
-        raise PlanFileError(f"{source}:{exc.lineno}:{exc.colno}: not valid JSON: {exc.msg}"
-                            ) from None
+        raise PlanFileError(
+            f"{source}:{exc.lineno}:{exc.colno}: not valid JSON: {exc.msg}"
+        ) from None
     try:
         return _validate(doc)
     except PlanFileError as exc:
@@ -197,8 +200,9 @@ def _validate(doc) -> PlanFile:
     name = _get(doc, "name")
     if not isinstance(name, str) or not name:
         raise PlanFileError("name: expected a non-empty string")
-    robot = Robot(*(_number(doc, f"model.{k}")
-                    for k in ("body_inertia", "leg_mass", "upper_leg_length")))
+    robot = Robot(
+        *(_number(doc, f"model.{k}") for k in ("body_inertia", "leg_mass", "upper_leg_length"))
+    )
     duration = _number(doc, "duration")
     if duration <= 0.0:
         raise PlanFileError(f"duration: must be > 0, got {duration}")
@@ -208,8 +212,11 @@ def _validate(doc) -> PlanFile:
     lim = doc.get("limits") or {}
     if not isinstance(lim, dict):
         raise PlanFileError("limits: expected an object")
-    limits = Limits(lim.get("psi_rate"), lim.get("l_rate"),
-                    None if lim.get("l_range") is None else tuple(lim["l_range"]))
+    limits = Limits(
+        lim.get("psi_rate"),
+        lim.get("l_rate"),
+        None if lim.get("l_range") is None else tuple(lim["l_range"]),
+    )
     psi_poly, l_poly = _poly(doc, "psi", smooth), _poly(doc, "l", smooth)
     start, goal = _state(doc, "start"), _state(doc, "goal")
     checksum = doc.get("checksum")
@@ -239,6 +246,7 @@ def read_plan(path: str | Path) -> PlanFile:
     try:
         text = Path(path).read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
-        raise PlanFileError(f"{path}: cannot read plan: {getattr(exc, 'strerror', None) or exc}"
-                            ) from None
+        raise PlanFileError(
+            f"{path}: cannot read plan: {getattr(exc, 'strerror', None) or exc}"
+        ) from None
     return loads_plan(text, str(path))

@@ -101,7 +101,6 @@ def horner(coef: np.ndarray, tau):
     return out
 
 
-
 def _real_roots_01(poly: np.ndarray) -> np.ndarray:
     p = np.trim_zeros(poly, "b")
     if len(p) <= 1:

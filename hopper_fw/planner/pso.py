@@ -77,8 +77,9 @@ def next_position(state: SwarmState, velocity: np.ndarray, options: PSOOptions) 
     return np.clip(x, options.bounds[0], options.bounds[1], out=x)
 
 
-def update_bests(state: SwarmState, position: np.ndarray, velocity: np.ndarray,
-                 cost: np.ndarray) -> SwarmState:
+def update_bests(
+    state: SwarmState, position: np.ndarray, velocity: np.ndarray, cost: np.ndarray
+) -> SwarmState:
     """Moves the swarm to ``position`` and keeps each particle's and the swarm's best."""
     better = cost < state.best_cost
     best_position = np.where(better[..., None], position, state.best_position)
@@ -133,4 +134,3 @@ def minimize_pso(
         history=history,
     )
     return result, state
-

@@ -78,8 +78,16 @@ class _Side:
     (by default its derivative), ignoring roots within ``clearance`` of an end.
     """
 
-    def __init__(self, name: str, P: np.ndarray, p0: np.ndarray, bound: float, margin,
-                 R: np.ndarray | None = None, clearance: float = 0.0) -> None:
+    def __init__(
+        self,
+        name: str,
+        P: np.ndarray,
+        p0: np.ndarray,
+        bound: float,
+        margin,
+        R: np.ndarray | None = None,
+        clearance: float = 0.0,
+    ) -> None:
         self.name, self.P, self.p0, self.bound, self.margin = name, P, p0, bound, margin
         self.R = np.polynomial.polynomial.polyder(P, axis=0) if R is None else R
         self.clearance = clearance
@@ -145,8 +153,11 @@ class LimitConstraints:
 
     def as_slsqp(self) -> dict:
         """The constraint for scipy's SLSQP."""
-        return {"type": "ineq", "fun": lambda z: self.evaluate(z)[0],
-                "jac": lambda z: self.evaluate(z)[1]}
+        return {
+            "type": "ineq",
+            "fun": lambda z: self.evaluate(z)[0],
+            "jac": lambda z: self.evaluate(z)[1],
+        }
 
 
 def _constant(value: float):
@@ -175,8 +186,9 @@ def _interior_roots(coef: np.ndarray, clear: float = 0.0) -> np.ndarray:
 class Refiner:
     """Solves the equality-constrained minimum-energy problem for one maneuver."""
 
-    def __init__(self, basis: ZeroEndBasis, maneuver: Maneuver, options: RefineOptions,
-                 nodes: int = 96) -> None:  # 96: physics.DEFAULT_NODES
+    def __init__(
+        self, basis: ZeroEndBasis, maneuver: Maneuver, options: RefineOptions, nodes: int = 96
+    ) -> None:  # 96: physics.DEFAULT_NODES
         self.basis = basis
         self.maneuver = maneuver
         self.options = options
@@ -200,8 +212,7 @@ class Refiner:
             q = np.polynomial.polynomial.polydiv(self._mono[:, i], w)[0][: self.n]
             self._quotient[: len(q), i] = q
         self._limit_sides = self._sides()
-        self.limits = LimitConstraints(self._limit_sides, self.grid) if self._limit_sides \
-            else None
+        self.limits = LimitConstraints(self._limit_sides, self.grid) if self._limit_sides else None
         self._ends = self._end_rows()
         self._grid = self._grid_rows()
 
@@ -259,12 +270,16 @@ class Refiner:
         zero = np.zeros_like(mono)
         margin = self._margins()
         sides = []
-        for name, rate, P in (("psi_rate", lim.psi_rate, np.hstack([mono, zero])),
-                              ("l_rate", lim.l_rate, np.hstack([zero, mono]))):
+        for name, rate, P in (
+            ("psi_rate", lim.psi_rate, np.hstack([mono, zero])),
+            ("l_rate", lim.l_rate, np.hstack([zero, mono])),
+        ):
             if rate is not None:
                 flat = _constant(margin[name])
-                sides += [_Side(name, P, np.zeros(len(P)), rate, flat, clearance=END_CLEARANCE),
-                          _Side(name, -P, np.zeros(len(P)), rate, flat, clearance=END_CLEARANCE)]
+                sides += [
+                    _Side(name, P, np.zeros(len(P)), rate, flat, clearance=END_CLEARANCE),
+                    _Side(name, -P, np.zeros(len(P)), rate, flat, clearance=END_CLEARANCE),
+                ]
         if lim.l_range is not None:
             lo, hi = lim.l_range
             l0, lf = self.maneuver.start.l, self.maneuver.goal.l
@@ -279,8 +294,7 @@ class Refiner:
             R = np.hstack([np.zeros_like(self._quotient), self._quotient])
             sides += [
                 _Side("l_max", P, p0, hi, lambda tau: self._fade(tau, hi - l0, hi - lf, m), R),
-                _Side("l_min", -P, -p0, -lo, lambda tau: self._fade(tau, l0 - lo, lf - lo, m),
-                      R),
+                _Side("l_min", -P, -p0, -lo, lambda tau: self._fade(tau, l0 - lo, lf - lo, m), R),
             ]
         return sides
 
@@ -301,8 +315,12 @@ class Refiner:
         at_start = P[k]  # coefficient of tau^k of l
         at_end = np.array([comb(j, k) * (-1) ** k for j in range(len(P))]) @ P  # of (1 - tau)^k
         rows = []
-        for slack, row, upper in ((hi - l0, at_start, True), (l0 - lo, at_start, False),
-                                  (hi - lf, at_end, True), (lf - lo, at_end, False)):
+        for slack, row, upper in (
+            (hi - l0, at_start, True),
+            (l0 - lo, at_start, False),
+            (hi - lf, at_end, True),
+            (lf - lo, at_end, False),
+        ):
             if slack < m:
                 rows.append(-row if upper else row)
         if not rows:
@@ -321,8 +339,13 @@ class Refiner:
             vals = np.polynomial.polynomial.polyval(tau, coef)
             i = int(np.argmax(vals))
             flip = -1.0 if side.name == "l_min" else 1.0
-            e = Extremum(side.name, float(tau[i]), flip * float(vals[i]), flip * side.bound,
-                         float(vals[i] - side.bound))
+            e = Extremum(
+                side.name,
+                float(tau[i]),
+                flip * float(vals[i]),
+                flip * side.bound,
+                float(vals[i] - side.bound),
+            )
             if side.name not in out or e.excess > out[side.name].excess:
                 out[side.name] = e
         return list(out.values())
@@ -344,15 +367,22 @@ class Refiner:
 
         callback = None
         if settled is not None:
+
             def callback(intermediate_result):
                 if settled(intermediate_result.x):
                     raise StopIteration
 
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            return minimize(fun, z0, jac=True, method="SLSQP", constraints=constraints,
-                            callback=callback,
-                            options={"maxiter": self.options.maxiter, "ftol": 1e-15})
+            return minimize(
+                fun,
+                z0,
+                jac=True,
+                method="SLSQP",
+                constraints=constraints,
+                callback=callback,
+                options={"maxiter": self.options.maxiter, "ftol": 1e-15},
+            )
 
     def _settled(self, value, feasible):
         """A stopping test: value(x) changed by <= 1e-13 relative over 4 iterations, at
@@ -366,7 +396,8 @@ class Refiner:
             seen.append(value(x))
             recent = seen[-5:]
             return len(recent) == 5 and max(recent) - min(recent) <= 1e-13 * max(
-                abs(recent[-1]), 1e-300)
+                abs(recent[-1]), 1e-300
+            )
 
         return settled
 
@@ -395,8 +426,7 @@ class Refiner:
         g, c = np.vstack(G), np.concatenate(h)
         return {"type": "ineq", "fun": lambda z: g @ z + c, "jac": lambda z: g}
 
-    def solve_from(self, z0: np.ndarray, exact: bool = True
-                   ) -> tuple[np.ndarray, int, int, str]:
+    def solve_from(self, z0: np.ndarray, exact: bool = True) -> tuple[np.ndarray, int, int, str]:
         """One local solve from z0: (z, iterations, evaluations, message).
 
         ``exact=False`` takes the limits at the grid points only (smooth and several
@@ -438,8 +468,9 @@ class Refiner:
 
         return all(e.excess <= allowed(e) for e in self.extrema(z))
 
-    def run(self, starts: list[np.ndarray]
-            ) -> tuple[SolverResult, list[tuple[float, np.ndarray]], Closest | None]:
+    def run(
+        self, starts: list[np.ndarray]
+    ) -> tuple[SolverResult, list[tuple[float, np.ndarray]], Closest | None]:
         """Best feasible optimum over ``starts``, every local optimum found, and (only when
         the goal was not reached) the closest point within the limits.
 
@@ -449,8 +480,11 @@ class Refiner:
         """
         zero = np.zeros(2 * self.n)
         if not np.any(self.residual(zero)):  # goal = start: standing still is the optimum
-            return SolverResult(zero, 0.0, True, "goal reached exactly (no motion)", 0, 1), [
-                (0.0, zero)], None
+            return (
+                SolverResult(zero, 0.0, True, "goal reached exactly (no motion)", 0, 1),
+                [(0.0, zero)],
+                None,
+            )
         nit = nfev = 0
         found: list[tuple[float, np.ndarray]] = []
         message = ""
@@ -527,8 +561,12 @@ class Refiner:
 
         def solve(z0, limits):
             s0 = float(np.max(np.abs(self._equality_fun(z0))))
-            res = self._slsqp(fun, np.append(z0, s0), [goal, *limits, *ends],
-                              self._settled(lambda v: float(v[-1]), lambda v: True))
+            res = self._slsqp(
+                fun,
+                np.append(z0, s0),
+                [goal, *limits, *ends],
+                self._settled(lambda v: float(v[-1]), lambda v: True),
+            )
             return res.x[:-1]
 
         def holds(z) -> bool:
@@ -536,15 +574,19 @@ class Refiner:
             return all(e.excess <= 1e-3 * margin[e.name] for e in self.extrema(z))
 
         def found(z) -> Closest:
-            binding = tuple(sorted({e.name for e in self.extrema(z)
-                                    if e.excess > -1e-6 * max(abs(e.limit), 1e-3)}))
+            binding = tuple(
+                sorted(
+                    {e.name for e in self.extrema(z) if e.excess > -1e-6 * max(abs(e.limit), 1e-3)}
+                )
+            )
             return Closest(z, float(np.max(np.abs(self.residual(z)))), binding)
 
         tries = [np.zeros(n2), *starts]
         if self.limits is not None:  # phase 1: on the grid; phase 2 from its best
             relaxed = [solve(z0, [_padded(self._grid, n2)]) for z0 in tries]
-            scored = sorted(((float(np.max(np.abs(self.residual(z)))), i)
-                             for i, z in enumerate(relaxed)))
+            scored = sorted(
+                ((float(np.max(np.abs(self.residual(z)))), i) for i, z in enumerate(relaxed))
+            )
             tries = []
             for r, i in scored:
                 if all(abs(r - rr) > 1e-9 * max(r, 1e-300) for rr, _ in tries):
@@ -569,9 +611,13 @@ class Refiner:
 
 def _padded(con: dict, n: int) -> dict:
     """A linear SLSQP constraint on z, restated on v = (z, s) with s unused (len(z) = n)."""
-    return {"type": con["type"], "fun": lambda v: con["fun"](v[:n]),
-            "jac": lambda v: np.hstack([con["jac"](v[:n]),
-                                        np.zeros((len(con["fun"](v[:n])), len(v) - n))])}
+    return {
+        "type": con["type"],
+        "fun": lambda v: con["fun"](v[:n]),
+        "jac": lambda v: np.hstack(
+            [con["jac"](v[:n]), np.zeros((len(con["fun"](v[:n])), len(v) - n))]
+        ),
+    }
 
 
 def newton_step(jac: np.ndarray, residual: np.ndarray) -> np.ndarray:

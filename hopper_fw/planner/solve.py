@@ -67,8 +67,9 @@ class PlanResult:
         return self.swarm.nfev + (self.refinement.nfev if self.refinement else 0)
 
 
-def trajectory_of(maneuver: Maneuver, par: Parametrization, z: np.ndarray,
-                  refiner: Refiner | None = None) -> Trajectory:
+def trajectory_of(
+    maneuver: Maneuver, par: Parametrization, z: np.ndarray, refiner: Refiner | None = None
+) -> Trajectory:
     """Exact-zero-end monomial polynomials for coefficients z, shape (2 * size,).
 
     With a ``refiner``, the monomials are also corrected by Newton steps on
@@ -97,12 +98,18 @@ def trajectory_of(maneuver: Maneuver, par: Parametrization, z: np.ndarray,
     if refiner is not None:
         c1, c2 = _lattice_round(maneuver, par.smooth_ends, c1, c2)
         c2 = _end_within_l_range(maneuver, par.smooth_ends, c2)
-    return Trajectory(maneuver.robot, maneuver.duration, maneuver.start,
-                      tuple(float(c) for c in c1), tuple(float(c) for c in c2))
+    return Trajectory(
+        maneuver.robot,
+        maneuver.duration,
+        maneuver.start,
+        tuple(float(c) for c in c1),
+        tuple(float(c) for c in c2),
+    )
 
 
-def _lattice_round(maneuver: Maneuver, smooth: bool, c1: np.ndarray, c2: np.ndarray,
-                   passes: int = 400):
+def _lattice_round(
+    maneuver: Maneuver, smooth: bool, c1: np.ndarray, c2: np.ndarray, passes: int = 400
+):
     """Moves the monomials by whole grid steps (ends stay exactly zero) towards the goal.
 
     At high degree the grid of :func:`exact_zero_ends` is coarse enough
@@ -154,8 +161,10 @@ def _end_within_l_range(maneuver: Maneuver, smooth: bool, c2: np.ndarray) -> np.
     room = 4 * (len(c2) + 2) * Fraction(np.finfo(float).eps) * size
     if hi - lo > 4 * room:
         lo, hi = lo + room, hi - room
-    effects = [(sum(Fraction(n, k + 1) for k, n in move.items()), move)
-               for move in zero_end_moves(len(c2), smooth)]
+    effects = [
+        (sum(Fraction(n, k + 1) for k, n in move.items()), move)
+        for move in zero_end_moves(len(c2), smooth)
+    ]
     effect, move = min((e for e in effects if e[0] != 0), key=lambda e: abs(e[0]))
     step = grid_step(c2)
     per_move = T * effect * Fraction(step)  # change of l(T) per application of ``move``
@@ -259,20 +268,32 @@ def _what_would_reach(maneuver: Maneuver, config: PlannerConfig, near, starts) -
         hit = smallest(lambda f, name=name: _relaxed(maneuver, name, f))
         if hit is not None:
             lim = hit[1].limits
-            value = (getattr(lim, name) if name.endswith("rate")
-                     else lim.l_range[1] if name == "l_max" else lim.l_range[0])
+            value = (
+                getattr(lim, name)
+                if name.endswith("rate")
+                else lim.l_range[1]
+                if name == "l_max"
+                else lim.l_range[0]
+            )
             found.append(f"{name} {value:.4g}")
     if found:
         return "reachable, as found, with " + " or with ".join(found) + " (one change at a time)"
     if not near.binding:
         return "no limit binds there: the family itself cannot reach it (raise the degree)"
-    return (f"no duration up to {_LOOSER[-1]:g}x and no single binding limit up to"
-            f" {_LOOSER[-1]:g}x looser reached it")
+    return (
+        f"no duration up to {_LOOSER[-1]:g}x and no single binding limit up to"
+        f" {_LOOSER[-1]:g}x looser reached it"
+    )
 
 
-def _starts(par: Parametrization, state: SwarmState, best: np.ndarray,
-            options: RefineOptions, rng: np.random.Generator, limited: bool = False
-            ) -> list[np.ndarray]:
+def _starts(
+    par: Parametrization,
+    state: SwarmState,
+    best: np.ndarray,
+    options: RefineOptions,
+    rng: np.random.Generator,
+    limited: bool = False,
+) -> list[np.ndarray]:
     """Refinement starts: the swarm's best, the best distinct particles, then random draws
     at three scales; limited plans take LIMITED_STARTS times as many (their first phase,
     on the grid, is cheap, and limits make more local optima)."""
@@ -293,8 +314,13 @@ def _starts(par: Parametrization, state: SwarmState, best: np.ndarray,
     return starts
 
 
-def _refine(maneuver: Maneuver, config: PlannerConfig, state: SwarmState,
-            best: np.ndarray, rng: np.random.Generator):
+def _refine(
+    maneuver: Maneuver,
+    config: PlannerConfig,
+    state: SwarmState,
+    best: np.ndarray,
+    rng: np.random.Generator,
+):
     par = config.parametrization
     refiner = Refiner(par.zero_end, maneuver, config.refine)
     starts = _starts(par, state, best, config.refine, rng, maneuver.limits.any)
@@ -308,7 +334,8 @@ def _refine(maneuver: Maneuver, config: PlannerConfig, state: SwarmState,
             f"planning failed: the goal is reachable within the limits (|q(T) - qf| ="
             f" {near.residual:.3g} found), but no optimum from {len(starts) + 1} starts kept"
             f" every limit a quarter margin ({LIMIT_MARGIN:g} relative) inside its bound;"
-            f" limits there: {_limit_report(refiner.extrema(near.x))}")
+            f" limits there: {_limit_report(refiner.extrema(near.x))}"
+        )
     if not result.success:
         r = refiner.residual(near.x)
         binding = ", ".join(near.binding) or "none"
@@ -322,9 +349,15 @@ def _refine(maneuver: Maneuver, config: PlannerConfig, state: SwarmState,
     return refiner, result, tuple(optima)
 
 
-def _finish(maneuver: Maneuver, config: PlannerConfig, z: np.ndarray, swarm: SolverResult,
-            refiner: Refiner | None, refinement: SolverResult | None,
-            optima: tuple[float, ...]) -> PlanResult:
+def _finish(
+    maneuver: Maneuver,
+    config: PlannerConfig,
+    z: np.ndarray,
+    swarm: SolverResult,
+    refiner: Refiner | None,
+    refinement: SolverResult | None,
+    optima: tuple[float, ...],
+) -> PlanResult:
     par = config.parametrization
     if refiner is None:
         refiner = Refiner(par.zero_end, maneuver, config.refine)
@@ -340,11 +373,23 @@ def _finish(maneuver: Maneuver, config: PlannerConfig, z: np.ndarray, swarm: Sol
         )
     if config.method == "refined" and error > GOAL_TOLERANCE:
         raise PlanningError(f"goal missed after refinement: |q(T) - qf| = {error:.3g}")
-    message = (refinement.message if refinement is not None
-               else f"penalty PSO (mu = {config.penalty:g}); goal not enforced")
+    message = (
+        refinement.message
+        if refinement is not None
+        else f"penalty PSO (mu = {config.penalty:g}); goal not enforced"
+    )
     return PlanResult(
-        maneuver=maneuver, config=config, trajectory=traj, x=z, success=True, message=message,
-        energy=traj.energy(), final=final, swarm=swarm, refinement=refinement, optima=optima,
+        maneuver=maneuver,
+        config=config,
+        trajectory=traj,
+        x=z,
+        success=True,
+        message=message,
+        energy=traj.energy(),
+        final=final,
+        swarm=swarm,
+        refinement=refinement,
+        optima=optima,
     )
 
 
@@ -358,8 +403,9 @@ def _one_blas_thread():
     return threadpool_limits(limits=1, user_api="blas")
 
 
-def plan(maneuver: Maneuver, config: PlannerConfig | None = None,
-         progress: Progress | None = None) -> PlanResult:
+def plan(
+    maneuver: Maneuver, config: PlannerConfig | None = None, progress: Progress | None = None
+) -> PlanResult:
     """Plans one maneuver; raises :class:`PlanningError` when the goal is unreachable."""
     with _one_blas_thread():
         return _plan(maneuver, config or PlannerConfig(), progress)
@@ -370,8 +416,13 @@ def _plan(maneuver: Maneuver, config: PlannerConfig, progress: Progress | None) 
     rng = np.random.default_rng(config.pso.seed)
     path = FastPath(par.zero_end, par.decode, nodes=config.nodes)
     objective = PenaltyObjective(path, maneuver, config.penalty)
-    swarm, state = minimize_pso(objective, 2 * par.dim, config.pso, rng,
-                                callback=_swarm_progress(progress, config.pso.iterations))
+    swarm, state = minimize_pso(
+        objective,
+        2 * par.dim,
+        config.pso,
+        rng,
+        callback=_swarm_progress(progress, config.pso.iterations),
+    )
     if config.method == "paper":
         z = par.block_decode @ swarm.x
         return _finish(maneuver, config, z, swarm, None, None, ())
@@ -381,8 +432,11 @@ def _plan(maneuver: Maneuver, config: PlannerConfig, progress: Progress | None) 
     return _finish(maneuver, config, refinement.x, swarm, refiner, refinement, optima)
 
 
-def plan_many(maneuvers: Sequence[Maneuver], config: PlannerConfig | None = None,
-              progress: Progress | None = None) -> list[PlanResult]:
+def plan_many(
+    maneuvers: Sequence[Maneuver],
+    config: PlannerConfig | None = None,
+    progress: Progress | None = None,
+) -> list[PlanResult]:
     """Plans K maneuvers with one vectorised swarm of shape (K, particles, D).
 
     The refined method then refines each maneuver from its own swarm.  A
@@ -395,27 +449,42 @@ def plan_many(maneuvers: Sequence[Maneuver], config: PlannerConfig | None = None
         return _plan_many(maneuvers, config or PlannerConfig(), progress)
 
 
-def _plan_many(maneuvers: list[Maneuver], config: PlannerConfig,
-               progress: Progress | None) -> list[PlanResult]:
+def _plan_many(
+    maneuvers: list[Maneuver], config: PlannerConfig, progress: Progress | None
+) -> list[PlanResult]:
     par = config.parametrization
     rng = np.random.default_rng(config.pso.seed)
     path = FastPath(par.zero_end, par.decode, nodes=config.nodes)
     objective = PenaltyObjective(path, maneuvers, config.penalty)
-    swarm, state = minimize_pso(objective, 2 * par.dim, config.pso, rng, batch=(len(maneuvers),),
-                                callback=_swarm_progress(progress, config.pso.iterations))
+    swarm, state = minimize_pso(
+        objective,
+        2 * par.dim,
+        config.pso,
+        rng,
+        batch=(len(maneuvers),),
+        callback=_swarm_progress(progress, config.pso.iterations),
+    )
     results = []
     decode = par.block_decode
     for k, maneuver in enumerate(maneuvers):
-        one = SolverResult(swarm.x[k], float(swarm.fun[k]), True, swarm.message, swarm.nit,
-                           swarm.nfev, swarm.history[:, k])
+        one = SolverResult(
+            swarm.x[k],
+            float(swarm.fun[k]),
+            True,
+            swarm.message,
+            swarm.nit,
+            swarm.nfev,
+            swarm.history[:, k],
+        )
         try:
             if config.method == "paper":
                 results.append(_finish(maneuver, config, decode @ swarm.x[k], one, None, None, ()))
                 continue
             sub = SwarmState(*(getattr(state, f)[k] for f in SwarmState.__dataclass_fields__))
             refiner, refinement, optima = _refine(maneuver, config, sub, swarm.x[k], rng)
-            results.append(_finish(maneuver, config, refinement.x, one, refiner, refinement,
-                                   optima))
+            results.append(
+                _finish(maneuver, config, refinement.x, one, refiner, refinement, optima)
+            )
         except PlanningError as exc:
             raise PlanningError(f"maneuver {k}: {exc}") from None
         if progress:

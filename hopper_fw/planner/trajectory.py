@@ -74,8 +74,15 @@ class Trajectory:
 
     def simulate(self, t_eval=None, rtol: float = 1e-12, atol: float = 1e-14):
         """Reference solve_ivp simulation of eq. 3 under these controls."""
-        return simulate(self.robot, lambda t: self.controls(t), self.duration,
-                        self.start.as_array(), t_eval=t_eval, rtol=rtol, atol=atol)
+        return simulate(
+            self.robot,
+            lambda t: self.controls(t),
+            self.duration,
+            self.start.as_array(),
+            t_eval=t_eval,
+            rtol=rtol,
+            atol=atol,
+        )
 
     def peak_rates(self) -> tuple[float, float]:
         """Exact max |u1| (rad/s) and max |u2| (m/s) over [0, T]."""
@@ -90,8 +97,9 @@ class Trajectory:
     def l_poly_exact(self) -> list[Fraction]:
         """Ascending tau-coefficients of l(tau), exact rationals of the float coefficients."""
         T = Fraction(self.duration)
-        return [Fraction(self.start.l)] + [T * Fraction(c) / (k + 1)
-                                           for k, c in enumerate(self.l_poly)]
+        return [Fraction(self.start.l)] + [
+            T * Fraction(c) / (k + 1) for k, c in enumerate(self.l_poly)
+        ]
 
     def limit_excess(self, limits: Limits) -> list[tuple[str, float, float]]:
         """(name, tau, excess) per limit: how far the worst extreme lies beyond it (<= 0 kept).
@@ -129,8 +137,11 @@ def _exact_extreme(exact: list[Fraction], coef: np.ndarray, key) -> tuple[float,
     d = np.trim_zeros(d, "b")
     if len(d) > 1:
         r = npoly.polyroots(d)
-        cand += [float(min(max(x.real, 0.0), 1.0)) for x in r if abs(x.imag) < 1e-7
-                 and -1e-9 <= x.real <= 1.0 + 1e-9]
+        cand += [
+            float(min(max(x.real, 0.0), 1.0))
+            for x in r
+            if abs(x.imag) < 1e-7 and -1e-9 <= x.real <= 1.0 + 1e-9
+        ]
     best = None
     for tau in cand:
         t = Fraction(tau)

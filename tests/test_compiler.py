@@ -240,41 +240,21 @@ def test_a_source_refuses_a_header_of_another_build(paper_build, tmp_path):
     other = tmp_path / "other"
     prof = _profile_with(tmp_path, "rate_hz: 1000", "rate_hz: 500")
     assert main(["compile", GOLDEN_PLAN, "--profile", prof, "-o", str(other)]) == 0
-    shutil.copy(paper_build / "paper_example.c", other / "paper_example.c")  # header of 500 Hz
-    res = subprocess.run(
-        [
-            "gcc",
-            *GCC_FLAGS,
-            "-c",
-            "-I",
-            str(other),
-            str(other / "paper_example.c"),
-            "-o",
-            str(tmp_path / "x.o"),
-        ],
-        capture_output=True,
-        text=True,
-    )
-    assert res.returncode != 0 and "from another build than this paper_example.c" in res.stderr
+
+    def compile_paper_c_against(header: str) -> str:
+        """gcc's complaint compiling the 1 kHz paper_example.c against ``header``."""
+        (other / "paper_example.h").write_text(header)
+        shutil.copy(paper_build / "paper_example.c", other / "paper_example.c")
+        cmd = ["gcc", *GCC_FLAGS, "-c", "-I", str(other), str(other / "paper_example.c")]
+        res = subprocess.run([*cmd, "-o", str(tmp_path / "x.o")], capture_output=True, text=True)
+        assert res.returncode != 0
+        return res.stderr
+
+    header_500 = (other / "paper_example.h").read_text()
+    assert "from another build than this paper_example.c" in compile_paper_c_against(header_500)
     version = "PAPER_EXAMPLE_FORMAT_VERSION             "
     stale = (paper_build / "paper_example.h").read_text().replace(version + "2u", version + "1u")
-    (other / "paper_example.h").write_text(stale)
-    shutil.copy(paper_build / "paper_example.c", other / "paper_example.c")
-    res = subprocess.run(
-        [
-            "gcc",
-            *GCC_FLAGS,
-            "-c",
-            "-I",
-            str(other),
-            str(other / "paper_example.c"),
-            "-o",
-            str(tmp_path / "x.o"),
-        ],
-        capture_output=True,
-        text=True,
-    )
-    assert res.returncode != 0 and "is not the header this paper_example.c" in res.stderr
+    assert "is not the header this paper_example.c" in compile_paper_c_against(stale)
 
 
 def test_tables_go_where_the_attribute_macro_puts_them(paper_build, tmp_path):

@@ -280,6 +280,16 @@ class _Names:
         self.PREFIX = name.upper()
         self.guard = f"{self.PREFIX}_H"
 
+    def of(self, axis: str) -> dict[str, str]:
+        """The template fields that name ``axis``: prefix, PREFIX, axis, AXIS, meaning."""
+        return {
+            "prefix": self.prefix,
+            "PREFIX": self.PREFIX,
+            "axis": axis,
+            "AXIS": axis.upper(),
+            "meaning": MEANING[axis],
+        }
+
 
 def _ctype(axis: AxisTable) -> str:
     return f"{axis.fmt.type}_t"
@@ -305,11 +315,7 @@ def _generate_axis_decl(n: _Names, axis: AxisTable, header_only: bool) -> str:
     macro = f"{n.PREFIX}_{axis.name.upper()}_VEL"
     unit = VELOCITY_UNIT[axis.name]
     return template.format(
-        prefix=n.prefix,
-        PREFIX=n.PREFIX,
-        axis=axis.name,
-        AXIS=axis.name.upper(),
-        meaning=MEANING[axis.name],
+        **n.of(axis.name),
         unit=unit,
         ctype=_ctype(axis),
         length=_define(f"{macro}_LEN", f"{len(axis.table)}u"),
@@ -320,10 +326,7 @@ def _generate_axis_decl(n: _Names, axis: AxisTable, header_only: bool) -> str:
 
 
 def _generate_checks(n: _Names, axes) -> str:
-    lines = "\n".join(
-        CHECK_LINE.format(prefix=n.prefix, PREFIX=n.PREFIX, axis=a.name, AXIS=a.name.upper())
-        for a in axes
-    )
+    lines = "\n".join(CHECK_LINE.format(**n.of(a.name)) for a in axes)
     return CHECKS.format(prefix=n.prefix, lines=lines)
 
 
@@ -332,11 +335,7 @@ def _generate_table(n: _Names, axis: AxisTable, meta: dict, header_only: bool) -
     moved = axis.moved
     dt_disp = axis.target_sum * axis.lsb / meta["rate"]
     return TABLE.format(
-        prefix=n.prefix,
-        PREFIX=n.PREFIX,
-        axis=axis.name,
-        AXIS=axis.name.upper(),
-        meaning=MEANING[axis.name],
+        **n.of(axis.name),
         unit=unit,
         unit_int=unit.split("/")[0],
         lsb=c_float(axis.lsb),
@@ -378,9 +377,7 @@ def _generate_helpers(n: _Names, axes, header_only: bool) -> str:
 def _generate_evaluator(n: _Names, axis: AxisTable, header_only: bool) -> str:
     form = axis.form
     return EVALUATOR.format(
-        prefix=n.prefix,
-        PREFIX=n.PREFIX,
-        axis=axis.name,
+        **n.of(axis.name),
         frac=form.frac_bits,
         count=len(form.coefficients),
         last=len(form.coefficients) - 1,

@@ -412,23 +412,45 @@ def plan(
 
 
 def _plan(maneuver: Maneuver, config: PlannerConfig, progress: Progress | None) -> PlanResult:
+    swarm, state, rng = _swarm(maneuver, config, progress)
+    if progress and config.method == "refined":
+        progress(1.0, "refine")
+    return _after_swarm(maneuver, config, swarm, state, swarm.x, rng)
+
+
+def _swarm(maneuvers, config: PlannerConfig, progress: Progress | None):
+    """The paper's PSO on one maneuver, or on a list of K as one (K, particles, D) swarm:
+    (SolverResult, SwarmState, the generator the refinement continues with)."""
     par = config.parametrization
     rng = np.random.default_rng(config.pso.seed)
     path = FastPath(par.zero_end, par.decode, nodes=config.nodes)
-    objective = PenaltyObjective(path, maneuver, config.penalty)
+    objective = PenaltyObjective(path, maneuvers, config.penalty)
+    batch = (len(maneuvers),) if isinstance(maneuvers, list) else ()
     swarm, state = minimize_pso(
         objective,
         2 * par.dim,
         config.pso,
         rng,
+        batch=batch,
         callback=_swarm_progress(progress, config.pso.iterations),
     )
+    return swarm, state, rng
+
+
+def _after_swarm(
+    maneuver: Maneuver,
+    config: PlannerConfig,
+    swarm: SolverResult,
+    state: SwarmState,
+    best: np.ndarray,
+    rng: np.random.Generator,
+) -> PlanResult:
+    """The paper method's plan from the swarm's best, or the refined plan from its swarm."""
     if config.method == "paper":
-        z = par.block_decode @ swarm.x
-        return _finish(maneuver, config, z, swarm, None, None, ())
-    if progress:
-        progress(1.0, "refine")
-    refiner, refinement, optima = _refine(maneuver, config, state, swarm.x, rng)
+        return _finish(
+            maneuver, config, config.parametrization.block_decode @ best, swarm, None, None, ()
+        )
+    refiner, refinement, optima = _refine(maneuver, config, state, best, rng)
     return _finish(maneuver, config, refinement.x, swarm, refiner, refinement, optima)
 
 
@@ -452,20 +474,8 @@ def plan_many(
 def _plan_many(
     maneuvers: list[Maneuver], config: PlannerConfig, progress: Progress | None
 ) -> list[PlanResult]:
-    par = config.parametrization
-    rng = np.random.default_rng(config.pso.seed)
-    path = FastPath(par.zero_end, par.decode, nodes=config.nodes)
-    objective = PenaltyObjective(path, maneuvers, config.penalty)
-    swarm, state = minimize_pso(
-        objective,
-        2 * par.dim,
-        config.pso,
-        rng,
-        batch=(len(maneuvers),),
-        callback=_swarm_progress(progress, config.pso.iterations),
-    )
+    swarm, state, rng = _swarm(maneuvers, config, progress)
     results = []
-    decode = par.block_decode
     for k, maneuver in enumerate(maneuvers):
         one = SolverResult(
             swarm.x[k],
@@ -476,15 +486,9 @@ def _plan_many(
             swarm.nfev,
             swarm.history[:, k],
         )
+        sub = SwarmState(*(getattr(state, f)[k] for f in SwarmState.__dataclass_fields__))
         try:
-            if config.method == "paper":
-                results.append(_finish(maneuver, config, decode @ swarm.x[k], one, None, None, ()))
-                continue
-            sub = SwarmState(*(getattr(state, f)[k] for f in SwarmState.__dataclass_fields__))
-            refiner, refinement, optima = _refine(maneuver, config, sub, swarm.x[k], rng)
-            results.append(
-                _finish(maneuver, config, refinement.x, one, refiner, refinement, optima)
-            )
+            results.append(_after_swarm(maneuver, config, one, sub, swarm.x[k], rng))
         except PlanningError as exc:
             raise PlanningError(f"maneuver {k}: {exc}") from None
         if progress:

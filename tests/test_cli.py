@@ -194,3 +194,30 @@ def test_progress_bar_only_on_a_terminal(tmp_path):
     text = b"".join(chunks).decode(errors="replace")
     assert os.waitstatus_to_exitcode(status) == 0
     assert "swarm [" in text and "100%" in text and "energy" in text
+
+
+@pytest.mark.parametrize(
+    "old,new,key",
+    [
+        ("particles: 15", "particles: 1", "planner.pso.particles"),
+        ("l_range: null", "l_range: [0.1, 0.3]", "limits.l_range"),
+        (
+            "start: {psi: 0, l: 0, theta: 0}",
+            "start: {psi: 0, l: -0.6, theta: 0}",
+            "maneuver.start.l",
+        ),
+        ("rate_hz: 1000", "rate_hz: 0", "firmware.rate_hz"),
+        ("{node: 2, lead: 0.01}", "{node: 99, lead: 0.01}", "bus.axes.l.node"),
+        ("duration: 5.0", "duration: -5", "maneuver.duration"),
+    ],
+)
+def test_a_dataclass_error_points_at_the_line_of_its_key(old, new, key):
+    # the key travels with the error (InputError.key), not parsed out of its text
+    from hopper_fw.errors import ProfileError
+    from hopper_fw.profile import parse_profile
+
+    text = _edit(old, new)
+    line = next(i + 1 for i, ln in enumerate(text.splitlines()) if new in ln)
+    with pytest.raises(ProfileError) as info:
+        parse_profile(text, "p.yaml")
+    assert str(info.value).startswith(f"p.yaml:{line}: {key}: "), str(info.value)

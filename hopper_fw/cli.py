@@ -384,6 +384,7 @@ def _cmd_dbc(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The command line: one sub-parser per command (``_parser_*``)."""
     parser = argparse.ArgumentParser(
         prog="hopper-fw",
         description="Motor commands for the flight phase of a one-legged hopping robot.",
@@ -391,7 +392,18 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"hopper-fw {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
+    _parser_plan(sub)
+    _parser_plot(sub)
+    _parser_compile(sub)
+    _parser_verify(sub)
+    _parser_build(sub)
+    _parser_stream(sub)
+    _parser_sim_driver(sub)
+    _parser_dbc(sub)
+    return parser
 
+
+def _parser_plan(sub) -> None:
     p = sub.add_parser("plan", help="plan a maneuver: profile (YAML) -> plan file (JSON)")
     p.add_argument("profile", help="profile YAML file, e.g. profiles/paper_example.yaml")
     p.add_argument(
@@ -401,11 +413,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--method", choices=("refined", "paper"), help="override planner.method")
     p.set_defaults(func=_cmd_plan)
 
+
+def _parser_plot(sub) -> None:
     p = sub.add_parser("plot", help="plot a plan: configuration and controls over time")
     p.add_argument("plan", help="plan file (JSON)")
     p.add_argument("-o", "--output", metavar="PLOT.png", help="image to write (default NAME.png)")
     p.set_defaults(func=_cmd_plot)
 
+
+def _parser_compile(sub) -> None:
     p = sub.add_parser("compile", help="compile a plan into fixed-point tables and C sources")
     p.add_argument("plan", help="plan file (JSON) from hopper-fw plan")
     p.add_argument("--profile", required=True, help="the profile (its firmware section)")
@@ -417,6 +433,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=_cmd_compile)
 
+
+def _parser_verify(sub) -> None:
     p = sub.add_parser("verify", help="check a build through the C compiler (exit 4 on failure)")
     p.add_argument("build", metavar="OUTDIR", help="build directory from hopper-fw compile")
     p.add_argument("--plan", help="the plan file the build was made from")
@@ -429,6 +447,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=_cmd_verify)
 
+
+def _parser_build(sub) -> None:
     p = sub.add_parser("build", help="plan, compile and verify a profile in one go")
     p.add_argument("profile", help="profile YAML file")
     p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output directory")
@@ -436,6 +456,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--header-only", action="store_true", help="single-header output")
     p.set_defaults(func=_cmd_build)
 
+
+def _parser_stream(sub) -> None:
     import can.cli
 
     p = sub.add_parser("stream", help="stream a build's setpoints to the drivers over CAN")
@@ -477,6 +499,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=_cmd_stream)
 
+
+def _parser_sim_driver(sub) -> None:
+    import can.cli
+
     p = sub.add_parser("sim-driver", help="simulate a motor driver on the bus")
     p.add_argument("--protocol", choices=("hopper", "odrive"), default="hopper")
     p.add_argument("--node", type=int, required=True)
@@ -505,12 +531,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=float, metavar="S", help="exit after S seconds")
     p.set_defaults(func=_cmd_sim_driver)
 
+
+def _parser_dbc(sub) -> None:
     p = sub.add_parser("dbc", help="write a DBC file of the bus with the build's scales")
     p.add_argument("--profile", required=True)
     p.add_argument("--build", metavar="DIR", help="build whose LSBs to use (needed for lsb: auto)")
     p.add_argument("-o", "--output", required=True, metavar="FILE.dbc")
     p.set_defaults(func=_cmd_dbc)
-    return parser
 
 
 def main(argv: list[str] | None = None) -> int:

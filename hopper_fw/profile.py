@@ -19,6 +19,7 @@ import yaml
 
 from hopper_fw.axes import AXES
 from hopper_fw.canbus.config import PROTOCOLS, AxisBus, BusConfig
+from hopper_fw.checks import c_name, comment_text
 from hopper_fw.compiler.config import INT_TYPES, AxisFormat, FirmwareConfig
 from hopper_fw.errors import InputError, ProfileError
 from hopper_fw.model import STATE_NAMES, Limits, Maneuver, Robot, State
@@ -31,7 +32,6 @@ from hopper_fw.planner.config import (
     RefineOptions,
 )
 
-NAME_RE = re.compile(r"[a-z][a-z0-9_]*\Z")
 _NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
 _QUANTITY = re.compile(
     rf"\s*(?P<sign>[-+]?)\s*(?:(?P<num>{_NUMBER})\s*\*?\s*)?(?P<pi>pi)?"
@@ -155,6 +155,13 @@ class _Reader:
             self.fail(node, path, f"expected a whole number, got {node.value!r}")
         return value
 
+    def checked(self, check, node, path: str, value):
+        """``check(path, value)`` (a :mod:`hopper_fw.checks` function), reported at ``node``."""
+        try:
+            return check(path, value)
+        except InputError as exc:
+            self.fail(node, path, exc.detail)
+
     def make(self, cls, kw: dict, nodes: dict, node, path: str):
         """``cls(**kw)``; an :class:`InputError` it raises is reported at the YAML node
         of its ``key`` (``nodes[key]``, else the section's ``node``), as ``path.key``."""
@@ -207,16 +214,11 @@ def parse_profile(text: str, source: str = "<profile>") -> Profile:
         ("name", "robot", "maneuver"),
         ("description", "limits", "planner", "firmware", "bus"),
     )
-    name = r.scalar(top["name"], "name")
-    if not isinstance(name, str) or not NAME_RE.match(name):
-        r.fail(
-            top["name"],
-            "name",
-            f"must be a C identifier in lower case ([a-z][a-z0-9_]*), got {top['name'].value!r}",
-        )
+    name = r.checked(c_name, top["name"], "name", r.scalar(top["name"], "name"))
     description = ""
     if "description" in top:
-        description = str(r.scalar(top["description"], "description"))
+        text = r.scalar(top["description"], "description")
+        description = r.checked(comment_text, top["description"], "description", str(text))
 
     rb = r.mapping(top["robot"], "robot", ("body_inertia", "leg_mass", "upper_leg_length"))
     robot = r.make(

@@ -56,6 +56,14 @@ BROKEN = [
         _edit("start: {psi: 0, l: 0, theta: 0}", "start: {psi: 0, l: -0.6, theta: 0}"),
         ["start.l", "l + d"],
     ),
+    (_edit("name: paper_example", "name: stdint"), ["name", "shadow", "<stdint.h>"]),
+    (_edit("name: paper_example", "name: " + "n" * 60), ["name", "at most 48"]),
+    (
+        _edit("description: Yang", 'description: "ok */ #define X 1 /* ok"\n#'),
+        ["description", "'*/' cannot stand in a C comment"],
+    ),
+    (_edit("description: Yang", 'description: "two\\nlines"\n#'), ["description", "printable"]),
+    (_edit("description: Yang", 'description: "what??/"\n#'), ["description", "'??'"]),
     ("", ["empty"]),
     ("- just\n- a list\n", ["mapping"]),
 ]

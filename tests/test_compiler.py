@@ -1,6 +1,7 @@
 import json
 import math
 import os
+import re
 import shutil
 import subprocess
 from fractions import Fraction
@@ -508,3 +509,19 @@ def test_every_shipped_profile_builds(tmp_path, capsys, profile):
     for axis in man.axes.values():
         assert axis.table[0] == 0 and axis.table[-1] == 0
     assert math.isfinite(man.document["axes"]["psi"]["displacement_error"])
+
+
+@pytest.mark.parametrize(
+    "kw,words",
+    [
+        ({"name": "stdio"}, "shadow the standard header <stdio.h>"),
+        ({"name": "bad */ name"}, "C identifier"),
+        ({"description": "ok */\n#define X 1\n/* ok"}, "printable ASCII"),
+        ({"description": "ok */ #define X 1 /* ok"}, "cannot stand in a C comment"),
+    ],
+)
+def test_text_that_would_break_the_c_is_refused(kw, words):
+    plan = read_plan(GOLDEN_PLAN)
+    fw = FirmwareConfig(1000, AxisFormat("int16", 1e-4), AxisFormat("int16", 1e-5))
+    with pytest.raises(CompileError, match=re.escape(words)):
+        compile_plan(plan, fw, **kw)

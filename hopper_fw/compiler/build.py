@@ -7,10 +7,12 @@ from dataclasses import dataclass
 
 from hopper_fw import __version__
 from hopper_fw.axes import AXES, VELOCITY_UNIT
+from hopper_fw.checks import c_name, comment_text
 from hopper_fw.compiler.cgen import generate
 from hopper_fw.compiler.config import FirmwareConfig
 from hopper_fw.compiler.manifest import dumps_manifest, table_crc32
 from hopper_fw.compiler.quantize import AxisTable, quantize_axis, ticks_of
+from hopper_fw.errors import CompileError, InputError
 from hopper_fw.planner.planfile import PlanFile
 
 
@@ -37,9 +39,14 @@ def compile_plan(
     """Quantises ``plan`` and generates ``NAME.h`` (+ ``NAME.c``) and ``NAME.json``.
 
     Raises :class:`~hopper_fw.errors.CompileError` (bad input, exit 2) before
-    producing anything when a value does not fit or T * rate is not whole.
+    producing anything when a value does not fit or T * rate is not whole, or when
+    the name or description could not stand in C as they are.
     """
-    name = name or plan.name
+    try:
+        name = c_name("name", name or plan.name)
+        description = comment_text("description", description) if description else ""
+    except InputError as exc:
+        raise CompileError(str(exc)) from None
     ticks = ticks_of(plan.duration, firmware.rate_hz)
     peaks = plan.trajectory.peak_rates()
     limits = {"psi": plan.limits.psi_rate, "l": plan.limits.l_rate}

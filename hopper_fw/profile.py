@@ -217,8 +217,8 @@ def parse_profile(text: str, source: str = "<profile>") -> Profile:
     name = r.checked(c_name, top["name"], "name", r.scalar(top["name"], "name"))
     description = ""
     if "description" in top:
-        text = r.scalar(top["description"], "description")
-        description = r.checked(comment_text, top["description"], "description", str(text))
+        given = str(r.scalar(top["description"], "description"))
+        description = r.checked(comment_text, top["description"], "description", given)
 
     rb = r.mapping(top["robot"], "robot", ("body_inertia", "leg_mass", "upper_leg_length"))
     robot = r.make(

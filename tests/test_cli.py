@@ -229,3 +229,12 @@ def test_a_dataclass_error_points_at_the_line_of_its_key(old, new, key):
     with pytest.raises(ProfileError) as info:
         parse_profile(text, "p.yaml")
     assert str(info.value).startswith(f"p.yaml:{line}: {key}: "), str(info.value)
+
+
+def test_the_profile_hash_is_of_the_file_bytes():
+    import hashlib
+
+    from hopper_fw.profile import load_profile
+
+    profile = load_profile(PAPER)
+    assert profile.sha256 == hashlib.sha256(open(PAPER, "rb").read()).hexdigest()

@@ -14,6 +14,7 @@ import pytest
 from hopper_fw.canbus import BusConfig, Streamer, StreamOptions, make_driver, preflight
 from hopper_fw.canbus import protocol as p
 from hopper_fw.canbus.dbc import generate_dbc
+from hopper_fw.canbus.port import BusPort
 from hopper_fw.cli import main
 from hopper_fw.compiler.manifest import read_manifest
 from hopper_fw.errors import InputError, StreamError, StreamInterruptedError, VerifyError
@@ -205,6 +206,63 @@ def test_request_stop_is_an_interrupt_with_zero_setpoints(short_build):
     assert info.value.exit_code == 130
     rig.close()
     assert all(sp.value == 0 and sp.flags & p.FLAG_ABORT for sp in _last_setpoints(rig).values())
+
+
+class _InjectedError(Exception):
+    """An unexpected failure, injected."""
+
+
+@pytest.mark.parametrize("where", ["frame building", "send", "log write", "KeyboardInterrupt"])
+def test_any_failure_once_armed_ends_in_the_safe_stop(short_build, tmp_path, monkeypatch, where):
+    # issue 10: not only the streamer's own aborts: whatever raises after arming
+    rig = Rig(short_build)
+    log = str(tmp_path / "run.log") if where == "log write" else None
+    streamer = Streamer(rig.bus, short_build, BusConfig(), StreamOptions(late_abort=5.0), log)
+    calls = {"n": 0}
+    if where == "frame building":  # a frame that cannot be built: nothing may move
+        setpoint = streamer.link.setpoint
+
+        def failing(axis, k, value, last):
+            if k == 300:
+                raise OverflowError("float too large to pack with f format")
+            return setpoint(axis, k, value, last)
+
+        monkeypatch.setattr(streamer.link, "setpoint", failing)
+    elif where in ("send", "KeyboardInterrupt"):
+        port_send = BusPort.send
+
+        def send(self, prepared):
+            calls["n"] += 1
+            if calls["n"] == 400:  # once, in the middle of the stream
+                raise _InjectedError("injected") if where == "send" else KeyboardInterrupt
+            port_send(self, prepared)
+
+        monkeypatch.setattr(BusPort, "send", send)
+    else:  # the log's disk fills up 150 ticks in
+        rig.when_setpoints(300, lambda: calls.update(n=1))
+
+        class FullDisk(can.Printer):
+            def on_message_received(self, msg):
+                if calls["n"]:
+                    raise OSError(28, "No space left on device")
+
+        monkeypatch.setattr(can, "Logger", lambda path: FullDisk())
+    expected = StreamInterruptedError if where == "KeyboardInterrupt" else StreamError
+    with pytest.raises(expected) as info:
+        streamer.run()
+    rig.close()
+    msg = str(info.value)
+    assert "\n" not in msg
+    if where == "frame building":
+        assert "nothing was sent" in msg
+        assert not rig.setpoints(1) and not rig.setpoints(2)  # built before arming
+        commands = (p.COMMAND_BASE + 1, p.COMMAND_BASE + 2)
+        assert not [m for m in rig.frames if m.arbitration_id in commands]
+        return
+    assert "zero setpoints sent to every axis" in msg
+    last = _last_setpoints(rig)
+    assert all(sp.value == 0 and sp.flags & p.FLAG_ABORT for sp in last.values()), last
+    assert all(r["state"] == "aborted" for r in rig.results.values()), rig.results
 
 
 def test_no_heartbeat_aborts_before_streaming(short_build):

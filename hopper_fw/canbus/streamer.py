@@ -273,7 +273,11 @@ class Streamer:
                 raise _AbortError(f"bus error: {exc}") from None
 
     def _safe_stop(self, reason: str) -> None:
-        """Zero setpoints (abort flag) to every axis while the bus takes frames; Estop if asked."""
+        """Zero setpoints (abort flag) to every axis while the bus takes frames; Estop if asked.
+
+        Nothing here may raise: a bus that no longer takes frames or a log that can
+        no longer be written ends the attempt for that frame (a failed log is dropped,
+        so that it cannot keep the frames off the bus)."""
         frames = [m for a in AXES for m in self.link.abort(a, self.next_tick & 0xFFFF)]
         if self.config.estop_on_abort:
             frames += self.link.estop()
@@ -282,6 +286,12 @@ class Streamer:
                 self._send(m, time.monotonic() + 0.01)
             except _AbortError:
                 pass  # the bus no longer takes frames: nothing more can be sent
+            except Exception:  # the log failed: send without it
+                self._logger = None
+                try:
+                    self._send(m, time.monotonic() + 0.01)
+                except Exception:  # nothing more can be done for this frame
+                    pass
 
     # --- the run ------------------------------------------------------------
     def _check(self, watch: _Watch, now: float, running: bool) -> None:
@@ -333,23 +343,28 @@ class Streamer:
         qos = CpuLatencyRequest(opts.cpu_latency_us or 0)
         try:
             try:
+                frames = self._prepare_frames(n)  # before arming: nothing moves if one fails
+            except (ValueError, OverflowError, ArithmeticError) as exc:
+                raise StreamError(
+                    f"cannot build the setpoint frames ({exc}); nothing was sent"
+                ) from None
+            try:
                 watch = _Watch(self.link, self._log if self._logger else None)
                 if live:
                     tight_timer_slack()
                     if opts.cpu_latency_us is not None:
                         qos.acquire()
                     self._arm(watch)
-                self._stream(watch, clock, self._prepare_frames(n))
+                self._stream(watch, clock, frames)
                 for m in self.link.finish():
                     self._send(m, time.monotonic() + 0.01)
                 positions = self._final_positions(watch) if live else {}
             except _AbortError as abort:
-                self._safe_stop(abort.reason)
-                cls = StreamInterruptedError if abort.interrupted else StreamError
-                raise cls(
-                    f"aborted at tick {self.next_tick}: {abort.reason}; zero setpoints "
-                    f"sent to every axis"
-                ) from None
+                self._abort(abort.reason, abort.interrupted)
+            except KeyboardInterrupt:
+                self._abort("interrupted", True)
+            except Exception as exc:  # whatever fails once armed: the safe stop
+                self._abort(f"{type(exc).__name__}: {exc}", False)
         finally:
             qos.release()
             self._port.close()
@@ -363,6 +378,14 @@ class Streamer:
             cpu_latency_held=qos.took,
             **clock.record(1.0 / man.rate_hz),
         )
+
+    def _abort(self, reason: str, interrupted: bool):
+        """The safe stop, then the error (exit 5, or 130 when interrupted)."""
+        self._safe_stop(reason)
+        cls = StreamInterruptedError if interrupted else StreamError
+        raise cls(
+            f"aborted at tick {self.next_tick}: {reason}; zero setpoints sent to every axis"
+        ) from None
 
     def _arm(self, watch: _Watch) -> None:
         """Filters the bus, waits for every driver's heartbeat, arms them and waits

@@ -310,7 +310,7 @@ class Refiner:
         l0, lf = self.maneuver.start.l, self.maneuver.goal.l
         m = self._margins()["l_max"]
         k = self.basis.zero_order + 1
-        need = m / _RAMP**k
+        need = self._end_need()
         P = next(side.P for side in self._limit_sides if side.name == "l_max")
         at_start = P[k]  # coefficient of tau^k of l
         at_end = np.array([comb(j, k) * (-1) ** k for j in range(len(P))]) @ P  # of (1 - tau)^k
@@ -327,6 +327,11 @@ class Refiner:
             return None
         g = np.vstack(rows)
         return {"type": "ineq", "fun": lambda z: g @ z - need, "jac": lambda z: g}
+
+    def _end_need(self) -> float:
+        """The least leading coefficient with which l leaves a bound at an end that sits
+        on it: that of the faded margin (see :meth:`_fade`)."""
+        return self._margins()["l_max"] / _RAMP ** (self.basis.zero_order + 1)
 
     # --- exact limit checks --------------------------------------------------
     def extrema(self, z: np.ndarray) -> list[Extremum]:
@@ -455,8 +460,9 @@ class Refiner:
         exactly again)."""
         if np.max(np.abs(self.residual(z))) > self.options.tolerance:
             return False
-        margin = self._margins()
-        if self._ends is not None and self._ends["fun"](z).min() < -1e-3 * margin["l_max"]:
+        # where l leaves a bound at an end: its leading coefficient a quarter of the row's
+        # requirement inside (the row asks for the faded margin's, as the extrema do)
+        if self._ends is not None and self._ends["fun"](z).min() < -0.75 * self._end_need():
             return False
         fade = {side.name: side.margin for side in self._limit_sides}
 
@@ -512,6 +518,9 @@ class Refiner:
         for _, z0 in distinct:  # until exact_starts of them hold exactly
             z, it, fe, message = self.solve_from(z0)
             nit, nfev = nit + it, nfev + fe
+            if not self.accepts(z):  # SLSQP can stall near the kinks: once more from there
+                z, it, fe, message = self.solve_from(z)
+                nit, nfev = nit + it, nfev + fe
             if self.accepts(z):
                 found.append((self.energy(z), z))
                 if len(found) >= self.options.exact_starts:

@@ -303,8 +303,8 @@ def test_random_limited_maneuvers_hold_their_limits_exactly(man):
     assert np.all(res.trajectory.controls(np.array([0.0, man.duration])) == 0.0)
 
 
-def _sweep_case(index):
-    """Maneuver ``index`` of tools/bench_sweep.py's default sweep (seed 0)."""
+def _sweep_case(index, seed=0):
+    """Maneuver ``index`` of tools/bench_sweep.py's sweep ``seed``."""
     import importlib.util
     import sys
 
@@ -315,15 +315,20 @@ def _sweep_case(index):
             module = importlib.util.module_from_spec(spec)
             sys.modules[name] = module
             spec.loader.exec_module(module)
-    for i, kind, par, cfg, man in sys.modules["bench_sweep"].cases(index + 1, 0):
+    for i, kind, par, cfg, man in sys.modules["bench_sweep"].cases(index + 1, seed):
         if i == index:
             return kind, par, cfg, man
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("index", [1, 3, 5])  # start at its stop, goal on a stop, rates at 90 %
-def test_limited_sweep_cases_no_worse_than_the_reference(index):
-    kind, par, cfg, man = _sweep_case(index)
+@pytest.mark.parametrize(
+    "index,seed",
+    # start at its stop, goal on a stop, rates at 90 %; then a start at the stop whose exact
+    # solve stalled next to the optimum (46.30 against 38.97 before the fix)
+    [(1, 0), (3, 0), (5, 0), (21, 1)],
+)
+def test_limited_sweep_cases_no_worse_than_the_reference(index, seed):
+    kind, par, cfg, man = _sweep_case(index, seed)
     res = plan(man, cfg)
     _holds_exactly(res)
     ref = _reference().reference_solve(man, par.degree, par.smooth_ends, starts=4, seed=index)

@@ -39,11 +39,13 @@ class _Progress:
 
 
 def _cmd_plan(args) -> int:
-    from hopper_fw.fileio import write_atomic
+    from hopper_fw.fileio import check_output, write_atomic
     from hopper_fw.planner import plan_profile
     from hopper_fw.profile import load_profile
 
     profile = load_profile(args.profile).with_overrides(seed=args.seed, method=args.method)
+    out = args.output or f"{profile.name}.plan.json"
+    check_output(out, (args.profile,))  # before planning, not after
     progress = _Progress()
     start = time.perf_counter()
     try:
@@ -51,8 +53,7 @@ def _cmd_plan(args) -> int:
     finally:
         progress.close()
     elapsed = time.perf_counter() - start
-    out = args.output or f"{profile.name}.plan.json"
-    write_atomic(out, text)
+    write_atomic(out, text, (args.profile,))
     traj = result.trajectory
     peak = traj.peak_rates()
     lo, hi = traj.l_range()
@@ -78,23 +79,33 @@ def _cmd_plot(args) -> int:
     from hopper_fw.fileio import write_atomic
 
     out = args.output or f"{plan.name}.png"
-    write_atomic(out, plot_plan(plan, fmt=out.rsplit(".", 1)[-1] if "." in out else "png"))
+    fmt = out.rsplit(".", 1)[-1] if "." in out else "png"
+    write_atomic(out, plot_plan(plan, fmt=fmt), (args.plan,))
     print(f"{plan.name}: plot written to {out}")
     return 0
 
 
-def _write_build(outdir: str, files: dict[str, str]) -> None:
+def _write_build(outdir: str, files: dict[str, str], inputs=(), header_only=False) -> None:
+    """Writes a build's files into ``outdir``; a header-only build removes the ``.c`` an
+    earlier build of the same name left there (it would not match the new header)."""
     from pathlib import Path
 
-    from hopper_fw.fileio import write_atomic
+    from hopper_fw.fileio import check_output, write_atomic
 
     out = Path(outdir)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise InputError(f"{outdir}: cannot create output directory: {exc.strerror}") from None
+    for name in files:  # every target first: nothing is written if one is refused
+        check_output(out / name, inputs)
     for name, text in files.items():
-        write_atomic(out / name, text)
+        write_atomic(out / name, text, inputs)
+    if header_only:
+        for name in files:
+            stale = out / (name[: -len(".h")] + ".c") if name.endswith(".h") else None
+            if stale is not None and stale.is_file():
+                stale.unlink()
 
 
 def _print_compile_summary(build, outdir: str) -> None:
@@ -131,7 +142,7 @@ def _cmd_compile(args) -> int:
     build = compile_plan(
         plan, profile.firmware, profile.name, profile.sha256, args.header_only, profile.description
     )
-    _write_build(args.output, build.files)
+    _write_build(args.output, build.files, (args.plan, args.profile), args.header_only)
     _print_compile_summary(build, args.output)
     return 0
 
@@ -177,7 +188,7 @@ def _cmd_build(args) -> int:
         plan, profile.firmware, profile.name, profile.sha256, args.header_only, profile.description
     )
     files = {f"{profile.name}.plan.json": plan_text, **build.files}
-    _write_build(args.output, files)
+    _write_build(args.output, files, (args.profile,), args.header_only)
     print(
         f"{profile.name}: planned (energy {result.energy:.10g}, terminal error "
         f"{result.terminal_error:.2g}), plan written to {args.output}/{profile.name}.plan.json"
@@ -279,8 +290,12 @@ def _cmd_stream(args) -> int:
     load = preflight(manifest, config, options)
     if args.dry_run and not args.log:
         raise InputError("--dry-run needs --log FILE")
+    if args.log:
+        from hopper_fw.fileio import check_output
+
+        check_output(args.log, (args.profile,))
     bus = None if args.dry_run else _open_bus(args, config)
-    streamer = Streamer(bus, manifest, config, options, log_path=args.log)
+    streamer = Streamer(bus, manifest, config, options, args.log, args.log_format)
 
     def on_signal(signum, _frame):
         streamer.request_stop(signal.Signals(signum).name, interrupted=signum == signal.SIGINT)
@@ -378,7 +393,7 @@ def _cmd_dbc(args) -> int:
                 f"DBC uses the LSB the compiler chose"
             )
         lsb, rate = {"psi": fw.psi.lsb, "l": fw.l.lsb}, fw.rate_hz
-    write_atomic(args.output, generate_dbc(profile.bus, lsb, rate))
+    write_atomic(args.output, generate_dbc(profile.bus, lsb, rate), (args.profile,))
     print(f"{profile.name}: {profile.bus.protocol} DBC written to {args.output}")
     return 0
 
@@ -464,7 +479,13 @@ def _parser_stream(sub) -> None:
     p.add_argument("build", metavar="BUILD_DIR", help="build directory (its manifest)")
     p.add_argument("--profile", help="profile with the bus section (protocol, nodes, ...)")
     can.cli.add_bus_arguments(p)
-    p.add_argument("--log", metavar="FILE", help="also write every frame to a candump log")
+    p.add_argument("--log", metavar="FILE", help="also write every frame to a log (candump)")
+    p.add_argument(
+        "--log-format",
+        choices=("candump", "asc", "blf", "csv", "trc"),
+        default="candump",
+        help="the log's format, whatever FILE's suffix (default candump: can-utils' -L)",
+    )
     p.add_argument("--dry-run", action="store_true", help="write the log without a bus")
     p.add_argument("--estop", action="store_true", help="send Estop (odrive) after an abort")
     p.add_argument(

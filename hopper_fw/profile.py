@@ -22,6 +22,7 @@ from hopper_fw.canbus.config import PROTOCOLS, AxisBus, BusConfig
 from hopper_fw.checks import c_name, comment_text
 from hopper_fw.compiler.config import INT_TYPES, AxisFormat, FirmwareConfig
 from hopper_fw.errors import InputError, ProfileError
+from hopper_fw.fileio import read_input
 from hopper_fw.model import STATE_NAMES, Limits, Maneuver, Robot, State
 from hopper_fw.planner.config import (
     BASES,
@@ -37,6 +38,8 @@ _QUANTITY = re.compile(
     rf"\s*(?P<sign>[-+]?)\s*(?:(?P<num>{_NUMBER})\s*\*?\s*)?(?P<pi>pi)?"
     rf"(?:\s*/\s*(?P<den>{_NUMBER}))?\s*(?P<unit>[a-z°/]+)?\s*\Z"
 )
+MAX_PROFILE = 1 << 20
+"""Largest profile file (bytes)."""
 ANGLE_UNITS = {None: 1.0, "rad": 1.0, "deg": math.pi / 180.0, "°": math.pi / 180.0}
 RATE_UNITS = {None: 1.0, "rad/s": 1.0, "deg/s": math.pi / 180.0, "°/s": math.pi / 180.0}
 
@@ -396,11 +399,10 @@ def _pso(r: _Reader, node) -> PSOOptions:
 
 def load_profile(path: str | Path) -> Profile:
     """Reads and validates a profile file."""
-    p = Path(path)
     try:
-        data = p.read_bytes()
-    except OSError as exc:
-        raise ProfileError(f"{path}: cannot read profile: {exc.strerror or exc}") from None
+        data = read_input(path, "profile", MAX_PROFILE)
+    except InputError as exc:
+        raise ProfileError(str(exc)) from None
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError:

@@ -246,7 +246,7 @@ def test_any_failure_once_armed_ends_in_the_safe_stop(short_build, tmp_path, mon
                 if calls["n"]:
                     raise OSError(28, "No space left on device")
 
-        monkeypatch.setattr(can, "Logger", lambda path: FullDisk())
+        monkeypatch.setattr(can, "CanutilsLogWriter", lambda path: FullDisk())
     expected = StreamInterruptedError if where == "KeyboardInterrupt" else StreamError
     with pytest.raises(expected) as info:
         streamer.run()
@@ -540,9 +540,9 @@ def test_timing_options_reach_the_streamer(build, tmp_path, capsys, monkeypatch)
     seen = {}
     real = canbus.Streamer
 
-    def spy(bus, manifest, config, options, log_path=None):
+    def spy(bus, manifest, config, options, log_path=None, log_format="candump"):
         seen["options"] = options
-        return real(bus, manifest, config, options, log_path=log_path)
+        return real(bus, manifest, config, options, log_path, log_format)
 
     monkeypatch.setattr(canbus, "Streamer", spy)
     log = tmp_path / "dry.log"

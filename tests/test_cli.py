@@ -238,3 +238,90 @@ def test_the_profile_hash_is_of_the_file_bytes():
 
     profile = load_profile(PAPER)
     assert profile.sha256 == hashlib.sha256(open(PAPER, "rb").read()).hexdigest()
+
+
+# --- hostile outputs and inputs (issue 10) --------------------------------------------
+
+
+def _one_line_exit_2(capsys, argv):
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    return err
+
+
+def test_outputs_that_are_not_regular_files_or_are_the_input_are_refused(tmp_path, capsys):
+    prof = tmp_path / "p.yaml"
+    prof.write_bytes(open(PAPER, "rb").read())
+    before = prof.read_bytes()
+    err = _one_line_exit_2(capsys, ["plan", str(prof), "-o", str(prof)])
+    assert "it is the input" in err and prof.read_bytes() == before
+    fifo = tmp_path / "out.json"
+    os.mkfifo(fifo)
+    err = _one_line_exit_2(capsys, ["plan", str(prof), "-o", str(fifo)])
+    assert "not a regular file" in err and stat_is_fifo(fifo)
+    err = _one_line_exit_2(capsys, ["dbc", "--profile", str(prof), "-o", str(fifo)])
+    assert "not a regular file" in err and stat_is_fifo(fifo)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out.json", "p.yaml"]
+
+
+def stat_is_fifo(path) -> bool:
+    import stat
+
+    return stat.S_ISFIFO(os.stat(path).st_mode)
+
+
+def test_inputs_that_are_not_regular_files_are_refused_without_waiting(tmp_path):
+    fifo = tmp_path / "p.yaml"
+    os.mkfifo(fifo)  # reading it would block forever
+    r = subprocess.run(
+        [sys.executable, "-m", "hopper_fw.cli", "plan", str(fifo), "-o", str(tmp_path / "x.json")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode == 2 and "not a regular file" in r.stderr
+    assert r.stderr.count("\n") == 1
+
+
+def test_a_fifo_in_a_build_directory_does_not_hang_verify(golden_build, tmp_path):
+    import shutil
+
+    d = tmp_path / "b"
+    shutil.copytree(golden_build, d)
+    os.mkfifo(d / "stray.json")
+    r = subprocess.run(
+        [sys.executable, "-m", "hopper_fw.cli", "verify", str(d)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 0, r.stderr
+
+
+def test_the_log_format_is_candump_whatever_the_suffix(golden_build, tmp_path, capsys):
+    log = tmp_path / "run.csv"
+    argv = ["stream", str(golden_build), "--profile", PAPER, "--dry-run", "--log", str(log)]
+    assert main(argv) == 0
+    first = log.read_text().splitlines()[0]
+    assert first.startswith("(") and "#" in first and "," not in first, first  # candump -L
+    capsys.readouterr()
+    csv = tmp_path / "run2.csv"
+    assert main(argv[:-1] + [str(csv), "--log-format", "csv"]) == 0
+    assert "," in csv.read_text().splitlines()[0]
+    err = _one_line_exit_2(capsys, argv[:-1] + [str(tmp_path / "no" / "dir.log")])
+    assert "cannot write the log" in err
+
+
+def test_header_only_into_a_build_removes_its_stale_source(golden_build, tmp_path, capsys):
+    import shutil
+
+    from .conftest import GOLDEN_PLAN
+
+    d = tmp_path / "b"
+    shutil.copytree(golden_build, d)
+    assert (d / "paper_example.c").exists()
+    argv = ["compile", GOLDEN_PLAN, "--profile", PAPER, "-o", str(d), "--header-only"]
+    assert main(argv) == 0
+    assert not (d / "paper_example.c").exists()
+    assert main(["verify", str(d)]) == 0

@@ -28,7 +28,7 @@ from hopper_fw.canbus.port import BusPort, open_port
 from hopper_fw.canbus.protocol import worst_case_load
 from hopper_fw.canbus.realtime import CpuLatencyRequest, DeadlineSleeper, tight_timer_slack
 from hopper_fw.compiler.manifest import Manifest, table_crc32
-from hopper_fw.errors import StreamError, StreamInterruptedError, VerifyError
+from hopper_fw.errors import InputError, StreamError, StreamInterruptedError, VerifyError
 
 
 @dataclass(frozen=True)
@@ -195,6 +195,28 @@ def preflight(manifest: Manifest, config: BusConfig, options: StreamOptions) -> 
     return load
 
 
+LOG_FORMATS = ("candump", "asc", "blf", "csv", "trc")
+"""Log formats of ``stream --log``: candump (can-utils' -L form) unless asked otherwise."""
+
+
+def open_log(path: str, fmt: str = "candump"):
+    """A python-can writer of format ``fmt`` (never chosen by the file's suffix);
+    InputError when the format is unknown or the file cannot be created."""
+    writers = {
+        "candump": "CanutilsLogWriter",
+        "asc": "ASCWriter",
+        "blf": "BLFWriter",
+        "csv": "CSVWriter",
+        "trc": "TRCWriter",
+    }
+    if fmt not in writers:
+        raise InputError(f"unknown log format {fmt!r}; expected one of {', '.join(LOG_FORMATS)}")
+    try:
+        return getattr(can, writers[fmt])(path)
+    except OSError as exc:
+        raise InputError(f"{path}: cannot write the log: {exc.strerror or exc}") from None
+
+
 def _buffer_full(exc: Exception) -> bool:
     code = getattr(exc, "error_code", None) or getattr(exc, "errno", None)
     return code in (errno.ENOBUFS, errno.EAGAIN) or "Transmit buffer full" in str(exc)
@@ -210,6 +232,7 @@ class Streamer:
         config: BusConfig,
         options: StreamOptions | None = None,
         log_path: str | None = None,
+        log_format: str = "candump",
     ) -> None:
         self.bus = bus
         self.manifest = manifest
@@ -217,6 +240,7 @@ class Streamer:
         self.options = options or StreamOptions()
         self.link = make_link(config, manifest)
         self.log_path = log_path
+        self.log_format = log_format
         self._stop: tuple[str, bool] | None = None
         self._logger = None
         self.frames_sent = 0
@@ -336,7 +360,7 @@ class Streamer:
         n = man.ticks
         opts = self.options
         if self.log_path:
-            self._logger = can.Logger(self.log_path)
+            self._logger = open_log(self.log_path, self.log_format)
         self._port = open_port(self.bus)
         live = self._port.live
         clock = (_TickClock if live else _NominalClock)(self.spin_window, opts)

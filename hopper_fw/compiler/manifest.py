@@ -17,8 +17,8 @@ import numpy as np
 
 from hopper_fw.axes import AXES
 from hopper_fw.compiler.config import INT_TYPES
-from hopper_fw.errors import ManifestError
-from hopper_fw.fileio import content_checksum
+from hopper_fw.errors import InputError, ManifestError
+from hopper_fw.fileio import content_checksum, read_input
 
 FORMAT = "hopper-build/1"
 
@@ -114,9 +114,9 @@ def read_manifest(build_dir: str | Path) -> Manifest:
         raise ManifestError(f"{d}: not a build directory")
     found = []
     for p in sorted(d.glob("*.json")):
-        try:
-            text = p.read_text(encoding="utf-8")
-        except (OSError, UnicodeDecodeError):
+        try:  # a regular file of bounded size (a FIFO named *.json must not hang us)
+            text = read_input(p, "manifest").decode("utf-8")
+        except (InputError, UnicodeDecodeError):
             continue
         if f'"format": "{FORMAT}"' in text:
             found.append((p, text))

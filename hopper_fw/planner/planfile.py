@@ -21,7 +21,7 @@ import numpy as np
 from hopper_fw import __version__
 from hopper_fw.axes import AXES, VELOCITY_UNIT
 from hopper_fw.errors import InputError, PlanFileError
-from hopper_fw.fileio import content_checksum
+from hopper_fw.fileio import content_checksum, read_input
 from hopper_fw.model import STATE_NAMES, Limits, Robot, State
 from hopper_fw.planner.poly import horner
 
@@ -31,6 +31,8 @@ if TYPE_CHECKING:  # the reader (compiler, streamer) must not load the planner's
 
 FORMAT = "hopper-plan/1"
 MAX_COEFFICIENTS = 16
+MAX_PLAN = 1 << 20
+"""Largest plan file (bytes): a plan is a few kB."""
 
 
 @dataclass(frozen=True)
@@ -244,9 +246,9 @@ def _validate(doc) -> PlanFile:
 def read_plan(path: str | Path) -> PlanFile:
     """Reads and validates a plan file."""
     try:
-        text = Path(path).read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise PlanFileError(
-            f"{path}: cannot read plan: {getattr(exc, 'strerror', None) or exc}"
-        ) from None
+        text = read_input(path, "plan", MAX_PLAN).decode("utf-8")
+    except InputError as exc:
+        raise PlanFileError(str(exc)) from None
+    except UnicodeDecodeError:
+        raise PlanFileError(f"{path}: cannot read plan: not UTF-8 text") from None
     return loads_plan(text, str(path))

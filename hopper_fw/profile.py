@@ -33,13 +33,14 @@ from hopper_fw.planner.config import (
     RefineOptions,
 )
 
-_NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+_NUMBER = r"(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"  # unsigned: one sign, in front
 _QUANTITY = re.compile(
     rf"\s*(?P<sign>[-+]?)\s*(?:(?P<num>{_NUMBER})\s*\*?\s*)?(?P<pi>pi)?"
     rf"(?:\s*/\s*(?P<den>{_NUMBER}))?\s*(?P<unit>[a-z°/]+)?\s*\Z"
 )
 MAX_PROFILE = 1 << 20
 """Largest profile file (bytes)."""
+_LEADING_ZERO = re.compile(r"[-+]?0[0-9]")  # 0123: octal in YAML 1.1, decimal in 1.2
 ANGLE_UNITS = {None: 1.0, "rad": 1.0, "deg": math.pi / 180.0, "°": math.pi / 180.0}
 RATE_UNITS = {None: 1.0, "rad/s": 1.0, "deg/s": math.pi / 180.0, "°/s": math.pi / 180.0}
 
@@ -107,9 +108,33 @@ class _Reader:
         return f"{node.value!r}" if node.value != "" else "nothing"
 
     def scalar(self, node, path: str):
+        """The node's value; plain numbers and booleans that YAML 1.1 (PyYAML) and 1.2
+        read differently are refused: 01000 (octal in 1.1, 1000 in 1.2), 1:30
+        (sexagesimal in 1.1), 1_000, yes/no/on/off (booleans in 1.1 only)."""
         if not isinstance(node, yaml.ScalarNode):
             self.fail(node, path, f"expected a single value, got {self._describe(node)}")
-        return self._constructor.construct_object(node)
+        value = self._constructor.construct_object(node)
+        text = node.value
+        if node.style is None and not isinstance(value, str) and value is not None:
+            if isinstance(value, bool) and text.lower() not in ("true", "false"):
+                self.fail(
+                    node,
+                    path,
+                    f"{text!r} is a boolean only in YAML 1.1: write true "
+                    f"or false (or quote it for text)",
+                )
+            if (
+                isinstance(value, (int, float))
+                and not isinstance(value, bool)
+                and (":" in text or "_" in text or _LEADING_ZERO.match(text))
+            ):
+                self.fail(
+                    node,
+                    path,
+                    f"{text!r} reads differently in YAML 1.1 and 1.2 (octal, sexagesimal"
+                    f" or digit groups): write the number in plain decimal",
+                )
+        return value
 
     def is_null(self, node) -> bool:
         return isinstance(node, yaml.ScalarNode) and node.tag == "tag:yaml.org,2002:null"
@@ -203,6 +228,8 @@ def parse_profile(text: str, source: str = "<profile>") -> Profile:
     """Validates profile text; raises :class:`ProfileError` naming file, line and key."""
     try:
         root = yaml.compose(text, Loader=yaml.SafeLoader)
+    except RecursionError:
+        raise ProfileError(f"{source}: nested too deeply to be a profile") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"{source}:{mark.line + 1}:{mark.column + 1}" if mark else source
@@ -242,10 +269,11 @@ def parse_profile(text: str, source: str = "<profile>") -> Profile:
     limits, limit_nodes = _limits(r, top.get("limits"))
     where["l_range"] = (limit_nodes.get("l_range", top.get("limits")), "limits.l_range")
     planner = _planner(r, top.get("planner"))
+    duration = r.number(mv["duration"], "maneuver.duration")
     try:
         maneuver = Maneuver(
             robot,
-            r.number(mv["duration"], "maneuver.duration"),
+            duration,
             states["start"],
             states["goal"],
             limits,

@@ -64,6 +64,12 @@ BROKEN = [
     ),
     (_edit("description: Yang", 'description: "two\\nlines"\n#'), ["description", "printable"]),
     (_edit("description: Yang", 'description: "what??/"\n#'), ["description", "'??'"]),
+    (_edit("rate_hz: 1000", "rate_hz: 01000"), ["firmware.rate_hz", "YAML 1.1 and 1.2"]),
+    (_edit("duration: 5.0", "duration: 1:30"), ["maneuver.duration", "sexagesimal"]),
+    (_edit("rate_hz: 1000", "rate_hz: 1_000"), ["firmware.rate_hz", "plain decimal"]),
+    (_edit("psi: -45 deg", 'psi: "--45 deg"'), ["maneuver.goal.psi", "expected a number"]),
+    (_edit("smooth_ends: false", "smooth_ends: no"), ["smooth_ends", "only in YAML 1.1"]),
+    ("name: x\nrobot: " + "[" * 5000, ["nested too deeply"]),
     ("", ["empty"]),
     ("- just\n- a list\n", ["mapping"]),
 ]

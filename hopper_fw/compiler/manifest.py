@@ -74,6 +74,8 @@ def loads_manifest(
 ) -> Manifest:
     try:
         doc = json.loads(text)
+    except RecursionError:
+        raise ManifestError(f"{source}: nested too deeply to be a manifest") from None
     except json.JSONDecodeError as exc:
         raise ManifestError(f"{source}:{exc.lineno}: not valid JSON: {exc.msg}") from None
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:

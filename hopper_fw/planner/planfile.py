@@ -181,6 +181,8 @@ def loads_plan(text: str, source: str = "<plan>") -> PlanFile:
     """Parses and validates plan text; raises :class:`PlanFileError` (exit 2) when damaged."""
     try:
         doc = json.loads(text, parse_constant=lambda s: float("nan"))
+    except RecursionError:
+        raise PlanFileError(f"{source}: nested too deeply to be a plan file") from None
     except json.JSONDecodeError as exc:
         raise PlanFileError(
             f"{source}:{exc.lineno}:{exc.colno}: not valid JSON: {exc.msg}"

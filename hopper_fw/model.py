@@ -21,6 +21,11 @@ import numpy as np
 from hopper_fw.errors import InputError
 
 STATE_NAMES = ("psi", "l", "theta")
+PHYSICAL = (1e-6, 1e6)
+"""Range of the robot's inertia (kg m^2), leg mass (kg) and upper leg length (m): beyond
+it the planner's matrices become singular or its floats overflow."""
+DURATION = (1e-3, 1e6)
+"""Range of a maneuver's duration (s)."""
 
 
 def _check_finite(name: str, value: float) -> float:
@@ -57,8 +62,10 @@ class Robot:
     def __post_init__(self) -> None:
         for name in ("body_inertia", "leg_mass", "upper_leg_length"):
             value = _check_finite(name, getattr(self, name))
-            if value <= 0.0:
-                raise InputError(f"must be > 0, got {value!r}", name)
+            if not PHYSICAL[0] <= value <= PHYSICAL[1]:  # kg m^2, kg, m
+                raise InputError(
+                    f"must be > 0 and in [{PHYSICAL[0]:g}, {PHYSICAL[1]:g}], got {value!r}", name
+                )
             object.__setattr__(self, name, value)
 
     def k(self, l):
@@ -153,8 +160,11 @@ class Maneuver:
 
     def __post_init__(self) -> None:
         duration = _check_finite("duration", self.duration)
-        if duration <= 0.0:
-            raise InputError(f"must be > 0, got {duration!r}", "duration")
+        if not DURATION[0] <= duration <= DURATION[1]:
+            raise InputError(
+                f"must be > 0 and in [{DURATION[0]:g}, {DURATION[1]:g}] s, got {duration!r}",
+                "duration",
+            )
         object.__setattr__(self, "duration", duration)
         d = self.robot.upper_leg_length
         for which in ("start", "goal"):

@@ -20,7 +20,7 @@ import yaml
 from hopper_fw.axes import AXES
 from hopper_fw.canbus.config import PROTOCOLS, AxisBus, BusConfig
 from hopper_fw.checks import c_name, comment_text
-from hopper_fw.compiler.config import INT_TYPES, AxisFormat, FirmwareConfig
+from hopper_fw.compiler.config import INT_TYPES, AxisFormat, FirmwareConfig, check_ticks
 from hopper_fw.errors import InputError, ProfileError
 from hopper_fw.fileio import read_input
 from hopper_fw.model import STATE_NAMES, Limits, Maneuver, Robot, State
@@ -282,6 +282,13 @@ def parse_profile(text: str, source: str = "<profile>") -> Profile:
         node, path = where.get(exc.key, (top["maneuver"], "maneuver"))
         r.fail(node, path, exc.detail)
     firmware = _firmware(r, top.get("firmware"))
+    try:  # a build this long could not be compiled: say so now, not after planning
+        check_ticks(maneuver.duration, firmware.rate_hz)
+    except InputError as exc:
+        fw = top.get("firmware")
+        rate = fw.value if isinstance(fw, yaml.MappingNode) else []
+        node = next((v for k, v in rate if getattr(k, "value", None) == "rate_hz"), None)
+        r.fail(node or mv["duration"], "firmware.rate_hz", exc.detail)
     bus = _bus(r, top.get("bus"))
     digest = hashlib.sha256(text.encode()).hexdigest()
     return Profile(name, maneuver, planner, source, digest, description, firmware, bus)

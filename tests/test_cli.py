@@ -70,6 +70,16 @@ BROKEN = [
     (_edit("psi: -45 deg", 'psi: "--45 deg"'), ["maneuver.goal.psi", "expected a number"]),
     (_edit("smooth_ends: false", "smooth_ends: no"), ["smooth_ends", "only in YAML 1.1"]),
     ("name: x\nrobot: " + "[" * 5000, ["nested too deeply"]),
+    (
+        _edit("{node: 1, gear_ratio: 10.0}", "{node: 1, gear_ratio: 1.0e300}"),
+        ["bus.axes.psi.gear_ratio", "1e+06"],
+    ),
+    (_edit("lsb: 1.0e-4}", "lsb: 1.0e300}"), ["firmware.axes.psi.lsb", "float32"]),
+    (_edit("body_inertia: 16.66", "body_inertia: 1.0e-300"), ["robot.body_inertia", "1e-06"]),
+    (_edit("duration: 5.0", "duration: 1.0e-300"), ["maneuver.duration", "0.001"]),
+    (_edit("bounds: [-1.0, 1.0]", "bounds: [-1.0e308, 1.0e308]"), ["planner.pso.bounds"]),
+    (_edit("duration: 5.0", "duration: 1.0e6"), ["firmware.rate_hz", "1000000 a build"]),
+    (_edit("rate_hz: 1000", "rate_hz: 1000000"), ["firmware.rate_hz", "ticks, more than"]),
     ("", ["empty"]),
     ("- just\n- a list\n", ["mapping"]),
 ]

@@ -21,8 +21,9 @@ class AxisBus:
 
     def __post_init__(self) -> None:
         whole("node", self.node, 0, 63)
-        real("gear_ratio", self.gear_ratio, 0.0, open_low=True)
-        real("lead", self.lead, 0.0, open_low=True)
+        # ranges in which every ODrive conversion (float32 rev/s) stays finite and exact
+        real("gear_ratio", self.gear_ratio, 1e-6, 1e6)  # motor turns per joint turn
+        real("lead", self.lead, 1e-9, 1e3)  # metres per motor turn
 
 
 @dataclass(frozen=True)

@@ -10,6 +10,13 @@ from hopper_fw.errors import InputError
 INT_TYPES = {"int16": (-(2**15), 2**15 - 1, 2), "int32": (-(2**31), 2**31 - 1, 4)}
 """C type -> (min, max, bytes)."""
 
+MAX_TICKS = 1_000_000
+"""Most ticks a build may have: 2 MB of int16 table per axis, more than a flight
+controller's flash, and a .c of about 14 MB; refused before anything is allocated."""
+
+LSB_RANGE = (1e-15, 1e6)
+"""Range of a given LSB (SI units per count): its C macro is a float32."""
+
 AUTO_HEADROOM = 1.10
 """lsb: auto leaves 10 % headroom above the peak setpoint."""
 
@@ -24,8 +31,12 @@ class AxisFormat:
     def __post_init__(self) -> None:
         if self.type not in INT_TYPES:
             raise InputError(f"expected int16 or int32, got {self.type!r}", "type")
-        if self.lsb is not None and not (self.lsb > 0.0 and self.lsb < float("inf")):
-            raise InputError(f"must be a finite number > 0 or auto, got {self.lsb!r}", "lsb")
+        if self.lsb is not None and not (LSB_RANGE[0] <= self.lsb <= LSB_RANGE[1]):
+            raise InputError(
+                f"must be auto or a number in [{LSB_RANGE[0]:g}, {LSB_RANGE[1]:g}]"
+                f" (a float32 in the C sources), got {self.lsb!r}",
+                "lsb",
+            )
 
     @property
     def range(self) -> tuple[int, int]:
@@ -50,3 +61,13 @@ class FirmwareConfig:
 
     def axis(self, name: str) -> AxisFormat:
         return {"psi": self.psi, "l": self.l}[name]
+
+
+def check_ticks(duration: float, rate_hz: int) -> None:
+    """Refuses T * rate_hz above :data:`MAX_TICKS` (key ``rate_hz``), before planning."""
+    if duration * rate_hz > MAX_TICKS + 0.5:
+        raise InputError(
+            f"T * rate_hz = {duration!r} * {rate_hz} = {duration * rate_hz:.6g} ticks, more"
+            f" than the {MAX_TICKS} a build may have: lower rate_hz or shorten the maneuver",
+            "rate_hz",
+        )

@@ -26,7 +26,7 @@ from math import comb
 
 import numpy as np
 
-from hopper_fw.compiler.config import AUTO_HEADROOM, AxisFormat
+from hopper_fw.compiler.config import AUTO_HEADROOM, MAX_TICKS, AxisFormat
 from hopper_fw.errors import CompileError
 
 S_SHIFT = 31  # s = 2 tau - 1 in Q31
@@ -69,6 +69,12 @@ def ticks_of(duration: float, rate_hz: int) -> int:
         raise CompileError(
             f"firmware.rate_hz: T * rate_hz = {duration!r} * {rate_hz} = "
             f"{float(n):.9g} is not a whole number of ticks >= 2"
+        )
+    if nearest > MAX_TICKS:
+        raise CompileError(
+            f"firmware.rate_hz: T * rate_hz = {duration!r} * {rate_hz} = {nearest} ticks, more"
+            f" than the {MAX_TICKS} a build may have (tables of {MAX_TICKS + 1} entries per"
+            f" axis): lower rate_hz or shorten the maneuver"
         )
     return int(nearest)
 

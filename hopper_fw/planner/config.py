@@ -168,9 +168,11 @@ class PSOOptions:
             raise InputError(f"expected [first, last], got {list(self.inertia)}", "inertia")
         for w in self.inertia:
             _real("inertia", w, 0.0, 1.5)
-        lo, hi = (_real("bounds", b) for b in self.bounds)
-        if not lo < hi:
-            raise InputError(f"lower must be below upper, got [{lo}, {hi}]", "bounds")
+        lo, hi = (_real("bounds", b, -1e6, 1e6) for b in self.bounds)
+        if not hi - lo >= 1e-9:
+            raise InputError(
+                f"lower must be below upper (by 1e-9 at least), got [{lo}, {hi}]", "bounds"
+            )
         if self.velocity_clamp is not None:
             _real("velocity_clamp", self.velocity_clamp, 0.0, open_low=True)
 

@@ -125,6 +125,7 @@ def _print_compile_summary(build, outdir: str) -> None:
 
 
 def _load_plan_and_profile(plan_path: str, profile_path: str):
+    from hopper_fw.consistency import plan_mismatch
     from hopper_fw.planner.planfile import read_plan
     from hopper_fw.profile import load_profile
 
@@ -132,6 +133,9 @@ def _load_plan_and_profile(plan_path: str, profile_path: str):
     profile = load_profile(profile_path)
     if plan.name != profile.name:
         raise InputError(f"{plan_path}: plan is for profile {plan.name!r}, not {profile.name!r}")
+    diff = plan_mismatch(plan, profile)
+    if diff:
+        raise InputError(f"{plan_path}: not planned from {profile_path} as it is now ({diff})")
     return plan, profile
 
 
@@ -215,17 +219,28 @@ def _bus_config(args, manifest=None):
     config = BusConfig()
     if getattr(args, "profile", None):
         profile = load_profile(args.profile)
-        if manifest is not None and profile.name != manifest.name:
-            raise InputError(
-                f"{args.profile}: profile {profile.name!r} does not match the "
-                f"build {manifest.name!r}"
-            )
+        if manifest is not None:
+            _check_build_matches(manifest, profile, args.profile)
         config = profile.bus
     if getattr(args, "bitrate", None):
         config = replace(config, bitrate=args.bitrate)
     if getattr(args, "estop", False):
         config = replace(config, estop_on_abort=True)
     return config
+
+
+def _check_build_matches(manifest, profile, profile_path: str) -> None:
+    from hopper_fw.consistency import manifest_mismatch
+
+    if profile.name != manifest.name:
+        raise InputError(
+            f"{profile_path}: profile {profile.name!r} does not match the build {manifest.name!r}"
+        )
+    diff = manifest_mismatch(manifest, profile)
+    if diff:
+        raise InputError(
+            f"{manifest.directory}: not built from {profile_path} as it is now ({diff})"
+        )
 
 
 def _open_bus(args, config):
@@ -383,6 +398,7 @@ def _cmd_dbc(args) -> int:
     profile = load_profile(args.profile)
     if args.build:
         man = read_manifest(args.build)
+        _check_build_matches(man, profile, args.profile)
         lsb = {a: man.axes[a].lsb for a in AXES}
         rate = man.rate_hz
     else:

@@ -341,3 +341,51 @@ def test_header_only_into_a_build_removes_its_stale_source(golden_build, tmp_pat
     assert main(argv) == 0
     assert not (d / "paper_example.c").exists()
     assert main(["verify", str(d)]) == 0
+
+
+@pytest.mark.parametrize(
+    "old,new,field",
+    [
+        ("body_inertia: 16.66", "body_inertia: 17.0", "robot.body_inertia"),
+        ("goal:  {psi: -45 deg", "goal:  {psi: -40 deg", "goal.psi"),
+        ("limits: {psi_rate: null", "limits: {psi_rate: 5.0", "limits.psi_rate"),
+    ],
+)
+def test_compile_refuses_a_plan_from_another_version_of_the_profile(
+    tmp_path, capsys, old, new, field
+):
+    from .conftest import GOLDEN_PLAN
+
+    prof = tmp_path / "p.yaml"
+    prof.write_text(_edit(old, new))
+    out = tmp_path / "b"
+    err = _one_line_exit_2(capsys, ["compile", GOLDEN_PLAN, "--profile", str(prof), "-o", str(out)])
+    assert "not planned from" in err and field in err, err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    "old,new,field",
+    [
+        ("lsb: 1.0e-4}", "lsb: 2.0e-4}", "firmware.psi.lsb"),
+        ("rate_hz: 1000", "rate_hz: 500", "firmware.rate_hz"),
+        ("leg_mass: 10.0", "leg_mass: 11.0", "robot.leg_mass"),
+    ],
+)
+def test_dbc_and_stream_refuse_a_build_from_another_version_of_the_profile(
+    golden_build, tmp_path, capsys, old, new, field
+):
+    prof = tmp_path / "p.yaml"
+    prof.write_text(_edit(old, new))
+    dbc = tmp_path / "x.dbc"
+    err = _one_line_exit_2(
+        capsys, ["dbc", "--profile", str(prof), "--build", str(golden_build), "-o", str(dbc)]
+    )
+    assert "not built from" in err and field in err, err
+    log = tmp_path / "x.log"
+    err = _one_line_exit_2(
+        capsys,
+        ["stream", str(golden_build), "--profile", str(prof), "--dry-run", "--log", str(log)],
+    )
+    assert "not built from" in err and field in err, err
+    assert not dbc.exists() and not log.exists()

@@ -1,0 +1,90 @@
+"""Does a plan file or build manifest belong to this profile?  Compared field by field.
+
+The stages meet through their files, and a file outlives the profile it was made
+from: a profile edited since (other inertia, another goal, other LSBs) under the
+same name must not be combined with the old plan or build.  Each function returns
+the first field that differs, with both values, or None; the CLI refuses on it.
+Duck-typed on the plan file's and manifest's documents, so that no stage is imported.
+"""
+
+from __future__ import annotations
+
+from hopper_fw.axes import AXES
+
+
+def _maneuver_fields(profile) -> dict[str, object]:
+    m = profile.maneuver
+    return {
+        "robot": m.robot.as_dict(),
+        "duration": m.duration,
+        "start": m.start.as_dict(),
+        "goal": m.goal.as_dict(),
+        "limits": m.limits.as_dict(),
+    }
+
+
+def _first_difference(mine: dict, theirs: dict, where: str = "") -> str | None:
+    for key, value in mine.items():
+        other = theirs.get(key) if isinstance(theirs, dict) else None
+        path = f"{where}{key}"
+        if isinstance(value, dict):
+            found = _first_difference(value, other if isinstance(other, dict) else {}, path + ".")
+            if found:
+                return found
+        elif value != other:
+            return f"{path}: profile {value!r}, file {other!r}"
+    return None
+
+
+def plan_mismatch(plan, profile) -> str | None:
+    """The first field in which ``plan`` (a PlanFile) was not made from ``profile``."""
+    doc = plan.document
+    theirs = {
+        "name": doc.get("name"),
+        "robot": doc.get("model"),
+        "duration": doc.get("duration"),
+        "start": doc.get("start"),
+        "goal": doc.get("goal"),
+        "limits": doc.get("limits"),
+        "smooth_ends": doc.get("smooth_ends"),
+    }
+    mine = {
+        "name": profile.name,
+        **_maneuver_fields(profile),
+        "smooth_ends": profile.planner.parametrization.smooth_ends,
+    }
+    return _first_difference(mine, theirs)
+
+
+def manifest_mismatch(manifest, profile) -> str | None:
+    """The first field in which ``manifest`` (a build) was not made from ``profile``:
+    name, maneuver, rate and each axis' type and (unless ``lsb: auto``) LSB."""
+    doc = manifest.document
+    theirs = {
+        "name": doc.get("name"),
+        "robot": doc.get("model"),
+        "duration": doc.get("duration"),
+        "start": doc.get("start"),
+        "goal": doc.get("goal"),
+        "limits": doc.get("limits"),
+        "firmware": {
+            "rate_hz": doc.get("rate_hz"),
+            **{a: {"type": manifest.axes[a].type, "lsb": manifest.axes[a].lsb} for a in AXES},
+        },
+    }
+    fw = profile.firmware
+    mine = {
+        "name": profile.name,
+        **_maneuver_fields(profile),
+        "firmware": {
+            "rate_hz": fw.rate_hz,
+            **{
+                a: {
+                    "type": fw.axis(a).type,
+                    "lsb": fw.axis(a).lsb if fw.axis(a).lsb is not None else manifest.axes[a].lsb,
+                }
+                for a in AXES
+            },
+        },
+    }
+    return _first_difference(mine, theirs)

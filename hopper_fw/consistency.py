@@ -23,6 +23,15 @@ def _maneuver_fields(profile) -> dict[str, object]:
     }
 
 
+def _document_fields(doc: dict) -> dict[str, object]:
+    """The same fields as recorded in a plan file's or manifest's document."""
+    return {
+        "name": doc.get("name"),
+        "robot": doc.get("model"),
+        **{k: doc.get(k) for k in ("duration", "start", "goal", "limits")},
+    }
+
+
 def _first_difference(mine: dict, theirs: dict, where: str = "") -> str | None:
     for key, value in mine.items():
         other = theirs.get(key) if isinstance(theirs, dict) else None
@@ -39,15 +48,7 @@ def _first_difference(mine: dict, theirs: dict, where: str = "") -> str | None:
 def plan_mismatch(plan, profile) -> str | None:
     """The first field in which ``plan`` (a PlanFile) was not made from ``profile``."""
     doc = plan.document
-    theirs = {
-        "name": doc.get("name"),
-        "robot": doc.get("model"),
-        "duration": doc.get("duration"),
-        "start": doc.get("start"),
-        "goal": doc.get("goal"),
-        "limits": doc.get("limits"),
-        "smooth_ends": doc.get("smooth_ends"),
-    }
+    theirs = {**_document_fields(doc), "smooth_ends": doc.get("smooth_ends")}
     mine = {
         "name": profile.name,
         **_maneuver_fields(profile),
@@ -61,12 +62,7 @@ def manifest_mismatch(manifest, profile) -> str | None:
     name, maneuver, rate and each axis' type and (unless ``lsb: auto``) LSB."""
     doc = manifest.document
     theirs = {
-        "name": doc.get("name"),
-        "robot": doc.get("model"),
-        "duration": doc.get("duration"),
-        "start": doc.get("start"),
-        "goal": doc.get("goal"),
-        "limits": doc.get("limits"),
+        **_document_fields(doc),
         "firmware": {
             "rate_hz": doc.get("rate_hz"),
             **{a: {"type": manifest.axes[a].type, "lsb": manifest.axes[a].lsb} for a in AXES},

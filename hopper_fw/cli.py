@@ -7,6 +7,7 @@ failed, 5 streaming aborted, 130 interrupted.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 
@@ -222,8 +223,11 @@ def _bus_config(args, manifest=None):
         if manifest is not None:
             _check_build_matches(manifest, profile, args.profile)
         config = profile.bus
-    if getattr(args, "bitrate", None):
-        config = replace(config, bitrate=args.bitrate)
+    if getattr(args, "bitrate", None) is not None:  # -b 0 is refused, not ignored
+        try:
+            config = replace(config, bitrate=args.bitrate)
+        except InputError as exc:
+            raise InputError(f"-b/--bitrate: {exc.detail}") from None
     if getattr(args, "estop", False):
         config = replace(config, estop_on_abort=True)
     return config
@@ -264,6 +268,35 @@ def _open_bus(args, config):
             f"{getattr(args, 'channel', None) or 'default'}"
         )
         raise StreamError(f"cannot open the CAN bus ({where}): {cause}") from None
+
+
+def _positive(text: str) -> float:
+    """A finite number > 0 (argparse type)."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
+    return value
+
+
+def _node_id(text: str) -> int:
+    """A CAN node id, 0..63 (argparse type)."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not 0 <= value <= 63:
+        raise argparse.ArgumentTypeError(f"expected a node id in [0, 63], got {text!r}")
+    return value
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with its errors as one line (no usage block) and exit status 2."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message}\n")
 
 
 def _microseconds(text: str) -> float:
@@ -366,9 +399,18 @@ def _cmd_sim_driver(args) -> int:
     bus = _open_bus(args, BusConfig())
     bus.set_filters(driver_filters(args.protocol, args.node))
     stop = threading.Event()
-    previous = {
-        sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)
-    }
+    got: list[int] = []
+
+    def on_signal(signum, _frame):
+        got.append(signum)
+        stop.set()
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    print(
+        f"hopper-fw sim-driver: {args.protocol} node {args.node} running (SIGINT stops it)",
+        file=sys.stderr,
+        flush=True,
+    )
     driver = make_driver(
         args.protocol,
         bus,
@@ -385,6 +427,8 @@ def _cmd_sim_driver(args) -> int:
             signal.signal(sig, handler)
         bus.shutdown()
     print(json.dumps(state, sort_keys=True), flush=True)
+    if signal.SIGINT in got:
+        return EXIT_INTERRUPTED
     return 0
 
 
@@ -416,7 +460,7 @@ def _cmd_dbc(args) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     """The command line: one sub-parser per command (``_parser_*``)."""
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="hopper-fw",
         description="Motor commands for the flight phase of a one-legged hopping robot.",
     )
@@ -471,7 +515,7 @@ def _parser_verify(sub) -> None:
     p.add_argument("--plan", help="the plan file the build was made from")
     p.add_argument(
         "--theta-tol",
-        type=float,
+        type=_positive,
         default=1e-5,
         metavar="RAD",
         help="largest accepted theta(T) error of the ZOH re-simulation (1e-5)",
@@ -506,14 +550,14 @@ def _parser_stream(sub) -> None:
     p.add_argument("--estop", action="store_true", help="send Estop (odrive) after an abort")
     p.add_argument(
         "--late-abort",
-        type=float,
+        type=_positive,
         default=20.0,
         metavar="MS",
         help="abort when a tick starts later than this (default 20 ms)",
     )
     p.add_argument(
         "--max-bus-load",
-        type=float,
+        type=_positive,
         default=70.0,
         metavar="PCT",
         help="pre-flight limit of the worst-case bus load (default 70 %%)",
@@ -542,19 +586,19 @@ def _parser_sim_driver(sub) -> None:
 
     p = sub.add_parser("sim-driver", help="simulate a motor driver on the bus")
     p.add_argument("--protocol", choices=("hopper", "odrive"), default="hopper")
-    p.add_argument("--node", type=int, required=True)
+    p.add_argument("--node", type=_node_id, required=True)
     can.cli.add_bus_arguments(p)
     p.add_argument(
         "--rate",
-        type=float,
+        type=_positive,
         default=1000.0,
         metavar="HZ",
         help="setpoint rate, for the watchdog (default 1000)",
     )
-    p.add_argument("--heartbeat-period", type=float, default=0.1, metavar="S")
+    p.add_argument("--heartbeat-period", type=_positive, default=0.1, metavar="S")
     p.add_argument(
         "--watchdog-periods",
-        type=float,
+        type=_positive,
         default=3.0,
         metavar="K",
         help="fault when no setpoint comes for K periods while running (3)",
@@ -565,7 +609,7 @@ def _parser_sim_driver(sub) -> None:
         action="store_true",
         help="exit when the stream has ended (done, aborted or faulted)",
     )
-    p.add_argument("--timeout", type=float, metavar="S", help="exit after S seconds")
+    p.add_argument("--timeout", type=_positive, metavar="S", help="exit after S seconds")
     p.set_defaults(func=_cmd_sim_driver)
 
 

@@ -389,3 +389,58 @@ def test_dbc_and_stream_refuse_a_build_from_another_version_of_the_profile(
     )
     assert "not built from" in err and field in err, err
     assert not dbc.exists() and not log.exists()
+
+
+@pytest.mark.parametrize(
+    "argv,words",
+    [
+        (["verify", "{build}", "--theta-tol", "nan"], "--theta-tol"),
+        (["verify", "{build}", "--theta-tol", "-1"], "--theta-tol"),
+        (["sim-driver", "--node", "999", "-i", "virtual", "-c", "x"], "--node"),
+        (["sim-driver", "--node", "1", "--rate", "nan", "-i", "virtual", "-c", "x"], "--rate"),
+        (["sim-driver", "--node", "1", "--rate", "0", "-i", "virtual", "-c", "x"], "--rate"),
+        (
+            ["sim-driver", "--node", "1", "--heartbeat-period", "0", "-i", "virtual"],
+            "--heartbeat-period",
+        ),
+        (["sim-driver", "--node", "1", "--timeout", "nan", "-i", "virtual"], "--timeout"),
+        (["stream", "{build}", "-b", "0", "--dry-run", "--log", "{tmp}/x.log"], "bitrate"),
+        (["plan", PAPER, "--seed", "-1"], "--seed"),
+    ],
+)
+def test_bad_options_are_one_line_and_exit_2(golden_build, tmp_path, capsys, argv, words):
+    argv = [a.format(build=golden_build, tmp=tmp_path) for a in argv]
+    with pytest.raises(SystemExit) as info:  # argparse's own exit, or main's status
+        raise SystemExit(main(argv))
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and words in err, err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_sim_driver_exits_130_on_sigint(tmp_path):
+    import signal
+
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "hopper_fw.cli",
+            "sim-driver",
+            "--node",
+            "1",
+            "-i",
+            "virtual",
+            "-c",
+            "sigint-test",
+            "--timeout",
+            "60",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    assert "running" in proc.stderr.readline()  # its handlers are in place
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, (out, err)

@@ -525,3 +525,32 @@ def test_text_that_would_break_the_c_is_refused(kw, words):
     fw = FirmwareConfig(1000, AxisFormat("int16", 1e-4), AxisFormat("int16", 1e-5))
     with pytest.raises(CompileError, match=re.escape(words)):
         compile_plan(plan, fw, **kw)
+
+
+def test_a_broken_compiler_is_the_environment_exit_2(paper_build, tmp_path, capsys, monkeypatch):
+    # gcc without cc1 (a half-installed compiler): bad environment, not a failed check
+    fake = tmp_path / "bin"
+    fake.mkdir()
+    gcc = fake / "gcc"
+    gcc.write_text(
+        "#!/bin/sh\necho \"gcc: fatal error: cannot execute 'cc1': No such file\" >&2\nexit 1\n"
+    )
+    gcc.chmod(0o755)
+    monkeypatch.setenv("PATH", f"{fake}:{os.environ['PATH']}")
+    assert main(["verify", str(paper_build)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "cannot execute 'cc1'" in err, err
+
+
+def test_goal_equal_to_start_builds_all_zero_tables(tmp_path, capsys):
+    text = open(PAPER_PROFILE).read()
+    text = text.replace(
+        "goal:  {psi: -45 deg, l: 0.25, theta: 15 deg}", "goal:  {psi: 0, l: 0, theta: 0}"
+    )
+    text = text.replace("lsb: 1.0e-4}", "lsb: auto}").replace("lsb: 1.0e-5}", "lsb: auto}")
+    prof = tmp_path / "still.yaml"
+    prof.write_text(text)
+    out = tmp_path / "b"
+    assert main(["build", str(prof), "-o", str(out)]) == 0
+    man = read_manifest(out)
+    assert all(not np.any(man.axes[a].table) for a in ("psi", "l"))

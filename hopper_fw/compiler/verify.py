@@ -100,7 +100,13 @@ def run_harness(man: Manifest, compiler: str = "gcc") -> tuple[str | None, str]:
     """Compiles and runs the harness; (its output, or None, and the compiler's message)."""
     if shutil.which(compiler) is None:
         raise InputError(f"verify needs {compiler} on PATH (Debian: apt-get install gcc)")
+    for name in [f"{man.name}.h"] + ([] if man.header_only else [f"{man.name}.c"]):
+        try:  # an unreadable source is bad input (exit 2), not a failed check
+            (man.directory / name).read_bytes()
+        except OSError as exc:
+            raise InputError(f"{man.directory / name}: cannot read: {exc.strerror}") from None
     with tempfile.TemporaryDirectory(prefix="hopper-verify-") as tmp:
+        _check_compiler(compiler, Path(tmp))
         src = Path(tmp) / "harness.c"
         src.write_text(_harness_source(man))
         sources = [str(src)]
@@ -115,6 +121,22 @@ def run_harness(man: Manifest, compiler: str = "gcc") -> tuple[str | None, str]:
         if out.returncode != 0:
             return None, f"harness exited {out.returncode}"
         return out.stdout, " ".join(GCC_FLAGS)
+
+
+def _check_compiler(compiler: str, tmp: Path) -> None:
+    """Refuses a compiler that cannot build an empty program (a missing cc1 or libc
+    headers): the environment is at fault (exit 2), not the build."""
+    probe = tmp / "probe.c"
+    probe.write_text("#include <stdint.h>\n#include <stdio.h>\nint main(void) { return 0; }\n")
+    res = subprocess.run(
+        [compiler, str(probe), "-o", str(tmp / "probe")], capture_output=True, text=True
+    )
+    if res.returncode != 0:
+        first = (res.stderr.strip().splitlines() or ["failed"])[0]
+        raise InputError(
+            f"{compiler} does not build an empty C program ({first}); "
+            f"install a working C compiler (Debian: apt-get install gcc libc6-dev)"
+        )
 
 
 def parse_harness(output: str) -> dict:

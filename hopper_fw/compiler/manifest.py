@@ -8,7 +8,6 @@ CRC, the quantisation figures and the hashes of the generated sources.
 from __future__ import annotations
 
 import json
-import math
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,7 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from hopper_fw.axes import AXES
-from hopper_fw.compiler.config import INT_TYPES
+from hopper_fw.checks import c_name, whole
+from hopper_fw.compiler.config import INT_TYPES, LSB_RANGE, MAX_TICKS
 from hopper_fw.errors import InputError, ManifestError
 from hopper_fw.fileio import content_checksum, read_input
 
@@ -83,29 +83,48 @@ def loads_manifest(
         raise ManifestError(f"{source}: format is {got!r}, expected {FORMAT!r}")
     if doc.get("checksum") != content_checksum(doc):
         raise ManifestError(f"{source}: checksum does not match: the manifest was edited")
-    try:
-        ticks = int(doc["ticks"])
+    try:  # a re-signed manifest is still checked field by field
+        ticks = whole("ticks", doc["ticks"], 2, MAX_TICKS)
         axes = {}
         for name in AXES:
             a = doc["axes"][name]
-            if a["type"] not in INT_TYPES or not (math.isfinite(a["lsb"]) and a["lsb"] > 0):
+            if (
+                a["type"] not in INT_TYPES
+                or isinstance(a["lsb"], bool)
+                or not (LSB_RANGE[0] <= a["lsb"] <= LSB_RANGE[1])
+            ):
                 raise ManifestError(f"{source}: axes.{name}: bad type or lsb")
-            table = np.array(a["table"], dtype=np.int64)
-            if table.shape != (ticks + 1,):
-                raise ManifestError(f"{source}: axes.{name}.table: expected {ticks + 1} entries")
-            axes[name] = AxisBuild(name, a["type"], float(a["lsb"]), a["unit"], table)
+            table = a["table"]
+            low, high, _ = INT_TYPES[a["type"]]
+            if (
+                not isinstance(table, list)
+                or len(table) != ticks + 1
+                or not all(type(v) is int and low <= v <= high for v in table)
+            ):
+                raise ManifestError(
+                    f"{source}: axes.{name}.table: expected {ticks + 1} whole"
+                    f" numbers in the range of {a['type']}"
+                )
+            axes[name] = AxisBuild(
+                name, a["type"], float(a["lsb"]), str(a["unit"]), np.array(table, dtype=np.int64)
+            )
+        header_only = doc["header_only"]
+        if not isinstance(header_only, bool):
+            raise ManifestError(f"{source}: header_only: expected true or false")
         return Manifest(
-            name=str(doc["name"]),
-            rate_hz=int(doc["rate_hz"]),
+            name=c_name("name", doc["name"]),
+            rate_hz=whole("rate_hz", doc["rate_hz"], 1, 10**6),
             ticks=ticks,
-            crc32=int(doc["crc32"]),
+            crc32=whole("crc32", doc["crc32"], 0, 2**32 - 1),
             axes=axes,
-            header_only=bool(doc["header_only"]),
+            header_only=header_only,
             plan_checksum=str(doc["plan"]["checksum"]),
             document=doc,
             directory=directory or Path("."),
         )
-    except (KeyError, TypeError, ValueError) as exc:
+    except InputError as exc:
+        raise ManifestError(f"{source}: {exc}") from None
+    except (KeyError, TypeError, ValueError, OverflowError) as exc:
         raise ManifestError(f"{source}: missing or malformed field ({exc})") from None
 
 

@@ -154,6 +154,15 @@ def _number(doc: dict, path: str) -> float:
     return float(value)
 
 
+def _finite(value, path: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise PlanFileError(f"{path}: expected a number, got {value!r}")
+    value = float(value)  # OverflowError for a huge int: caught in loads_plan
+    if not math.isfinite(value):
+        raise PlanFileError(f"{path}: not finite ({value!r})")
+    return value
+
+
 def _state(doc: dict, path: str) -> State:
     return State(*(_number(doc, f"{path}.{k}") for k in STATE_NAMES))
 
@@ -193,6 +202,8 @@ def loads_plan(text: str, source: str = "<plan>") -> PlanFile:
         raise PlanFileError(f"{source}: {exc}") from None
     except InputError as exc:
         raise PlanFileError(f"{source}: {exc}") from None
+    except (TypeError, ValueError, OverflowError, KeyError) as exc:
+        raise PlanFileError(f"{source}: malformed field ({type(exc).__name__}: {exc})") from None
 
 
 def _validate(doc) -> PlanFile:
@@ -216,11 +227,13 @@ def _validate(doc) -> PlanFile:
     lim = doc.get("limits") or {}
     if not isinstance(lim, dict):
         raise PlanFileError("limits: expected an object")
-    limits = Limits(
-        lim.get("psi_rate"),
-        lim.get("l_rate"),
-        None if lim.get("l_range") is None else tuple(lim["l_range"]),
-    )
+    rates = [None if lim.get(k) is None else _number(lim, k) for k in ("psi_rate", "l_rate")]
+    span = lim.get("l_range")
+    if span is not None:
+        if not isinstance(span, list) or len(span) != 2:
+            raise PlanFileError(f"limits.l_range: expected [low, high] or null, got {span!r}")
+        span = tuple(_finite(v, f"limits.l_range[{i}]") for i, v in enumerate(span))
+    limits = Limits(*rates, span)
     psi_poly, l_poly = _poly(doc, "psi", smooth), _poly(doc, "l", smooth)
     start, goal = _state(doc, "start"), _state(doc, "goal")
     checksum = doc.get("checksum")

@@ -1,0 +1,167 @@
+"""Hostile files through the CLI, in-process: only the documented statuses, one line, no
+traceback (issue 10).  Derandomised: the same examples every run (a counterexample is a
+bug to fix, and CI must not depend on luck)."""
+
+import json
+import math
+import shutil
+
+import pytest
+import yaml
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from hopper_fw.cli import main
+from hopper_fw.fileio import content_checksum
+
+from .conftest import GOLDEN_PLAN, PAPER_PROFILE
+
+STATUSES = {0, 2, 3, 4, 5}
+
+HOSTILE = st.one_of(
+    st.none(),
+    st.booleans(),
+    st.integers(min_value=-(10**30), max_value=10**30),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.sampled_from(
+        [
+            0,
+            -1,
+            1e-300,
+            1e300,
+            -1e308,
+            2**63,
+            2**40,
+            "",
+            "auto",
+            "nan",
+            "1e999",
+            "-45 deg",
+            "pi/0",
+            "--1",
+            "0x10",
+            "é",
+            "*/",
+            [],
+            {},
+            [1, 2, 3],
+            {"x": 1},
+            [[[[]]]],
+        ]
+    ),
+    st.text(max_size=20),
+)
+
+FUZZ = settings(
+    max_examples=60,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
+
+
+def _leaves(node, path=()):
+    """(path, value) of every scalar in a JSON-like tree."""
+    if isinstance(node, dict):
+        for k, v in node.items():
+            yield from _leaves(v, (*path, k))
+    elif isinstance(node, list):
+        for i, v in enumerate(node):
+            yield from _leaves(v, (*path, i))
+    else:
+        yield path, node
+
+
+def _set(tree, path, value):
+    node = tree
+    for key in path[:-1]:
+        node = node[key]
+    node[path[-1]] = value
+
+
+def _run(argv, capsys):
+    status = main(argv)
+    out = capsys.readouterr()
+    assert status in STATUSES, (status, out.err)
+    assert "Traceback" not in out.err
+    if status != 0:
+        assert out.err.count("\n") == 1, out.err
+    return status
+
+
+PROFILE = yaml.safe_load(open(PAPER_PROFILE))
+PROFILE_LEAVES = [p for p, _ in _leaves(PROFILE)]
+
+
+@FUZZ
+@given(st.sampled_from(PROFILE_LEAVES), HOSTILE)
+def test_a_mutated_profile_gets_a_status_and_one_line(tmp_path, capsys, path, value):
+    doc = json.loads(json.dumps(PROFILE))
+    _set(doc, path, value)
+    prof = tmp_path / "p.yaml"
+    prof.write_text(yaml.safe_dump(doc, allow_unicode=True))
+    _run(["dbc", "--profile", str(prof), "-o", str(tmp_path / "x.dbc")], capsys)
+    out = tmp_path / "b"
+    status = _run(["compile", GOLDEN_PLAN, "--profile", str(prof), "-o", str(out)], capsys)
+    assert status != 0 or (out / "paper_example.json").exists()
+
+
+PLAN = json.load(open(GOLDEN_PLAN))
+PLAN_LEAVES = [p for p, _ in _leaves(PLAN) if p[0] != "checksum"]
+
+
+@FUZZ
+@given(st.sampled_from(PLAN_LEAVES), HOSTILE)
+def test_a_mutated_re_signed_plan_gets_a_status_and_one_line(tmp_path, capsys, path, value):
+    doc = json.loads(json.dumps(PLAN))
+    _set(doc, path, value)
+    try:
+        doc["checksum"] = content_checksum(doc)  # re-signed: past the checksum, into the fields
+    except ValueError:  # NaN or infinity: not valid JSON, so it cannot be re-signed
+        return
+    plan = tmp_path / "p.json"
+    plan.write_text(json.dumps(doc, allow_nan=False))
+    out = tmp_path / "b"
+    _run(["compile", str(plan), "--profile", PAPER_PROFILE, "-o", str(out)], capsys)
+
+
+@pytest.fixture(scope="module")
+def golden_manifest(golden_build):
+    name = next(p for p in golden_build.iterdir() if p.name == "paper_example.json")
+    doc = json.load(open(name))
+    leaves = [
+        p
+        for p, _ in _leaves(doc)
+        if p[0] not in ("checksum",)
+        and not (p[0] == "axes" and p[2:3] == ("table",) and p[3] not in (0, 1, 5000))
+    ]
+    return doc, leaves
+
+
+@FUZZ
+@given(st.data(), HOSTILE)
+def test_a_mutated_re_signed_manifest_gets_a_status_and_one_line(
+    golden_build, golden_manifest, tmp_path, capsys, data, value
+):
+    doc, leaves = golden_manifest
+    path = data.draw(st.sampled_from(leaves))
+    doc = json.loads(json.dumps(doc))
+    _set(doc, path, value)
+    if isinstance(value, float) and not math.isfinite(value):
+        return
+    doc["checksum"] = content_checksum(doc)
+    d = tmp_path / "b"
+    shutil.copytree(golden_build, d, dirs_exist_ok=True)
+    (d / "paper_example.json").write_text(json.dumps(doc))
+    _run(
+        [
+            "stream",
+            str(d),
+            "--profile",
+            PAPER_PROFILE,
+            "--dry-run",
+            "--log",
+            str(tmp_path / "x.log"),
+        ],
+        capsys,
+    )

@@ -86,27 +86,17 @@ def _cmd_plot(args) -> int:
     return 0
 
 
-def _write_build(outdir: str, files: dict[str, str], inputs=(), header_only=False) -> None:
-    """Writes a build's files into ``outdir``; a header-only build removes the ``.c`` an
-    earlier build of the same name left there (it would not match the new header)."""
+def _write_build(stage, outdir: str, files: dict[str, str], inputs=()) -> None:
+    """Writes a build's files into the staging directory ``stage`` of ``outdir`` (see
+    :func:`hopper_fw.fileio.staged_build`); none may replace an input."""
     from pathlib import Path
 
     from hopper_fw.fileio import check_output, write_atomic
 
-    out = Path(outdir)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise InputError(f"{outdir}: cannot create output directory: {exc.strerror}") from None
     for name in files:  # every target first: nothing is written if one is refused
-        check_output(out / name, inputs)
+        check_output(Path(outdir) / name, inputs)
     for name, text in files.items():
-        write_atomic(out / name, text, inputs)
-    if header_only:
-        for name in files:
-            stale = out / (name[: -len(".h")] + ".c") if name.endswith(".h") else None
-            if stale is not None and stale.is_file():
-                stale.unlink()
+        write_atomic(stage / name, text, inputs)
 
 
 def _print_compile_summary(build, outdir: str) -> None:
@@ -142,12 +132,14 @@ def _load_plan_and_profile(plan_path: str, profile_path: str):
 
 def _cmd_compile(args) -> int:
     from hopper_fw.compiler import compile_plan
+    from hopper_fw.fileio import staged_build
 
     plan, profile = _load_plan_and_profile(args.plan, args.profile)
     build = compile_plan(
         plan, profile.firmware, profile.name, profile.sha256, args.header_only, profile.description
     )
-    _write_build(args.output, build.files, (args.plan, args.profile), args.header_only)
+    with staged_build(args.output, profile.name) as stage:
+        _write_build(stage, args.output, build.files, (args.plan, args.profile))
     _print_compile_summary(build, args.output)
     return 0
 
@@ -178,6 +170,7 @@ def _cmd_verify(args) -> int:
 def _cmd_build(args) -> int:
     from hopper_fw.compiler import compile_plan, verify_build
     from hopper_fw.errors import VerifyError
+    from hopper_fw.fileio import staged_build
     from hopper_fw.planner import plan_profile
     from hopper_fw.planner.planfile import loads_plan
     from hopper_fw.profile import load_profile
@@ -193,16 +186,21 @@ def _cmd_build(args) -> int:
         plan, profile.firmware, profile.name, profile.sha256, args.header_only, profile.description
     )
     files = {f"{profile.name}.plan.json": plan_text, **build.files}
-    _write_build(args.output, files, (args.profile,), args.header_only)
-    print(
-        f"{profile.name}: planned (energy {result.energy:.10g}, terminal error "
-        f"{result.terminal_error:.2g}), plan written to {args.output}/{profile.name}.plan.json"
-    )
-    _print_compile_summary(build, args.output)
-    report = verify_build(args.output, plan)
-    _print_report(report)
-    if not report.ok:
-        raise VerifyError(f"{len(report.failed)} check(s) failed: {', '.join(report.failed)}")
+    with staged_build(args.output, profile.name) as stage:  # in place only once verified
+        _write_build(stage, args.output, files, (args.profile,))
+        print(
+            f"{profile.name}: planned (energy {result.energy:.10g}, terminal error "
+            f"{result.terminal_error:.2g}), plan {args.output}/{profile.name}.plan.json"
+        )
+        _print_compile_summary(build, args.output)
+        report = verify_build(stage, plan)
+        report.build = args.output
+        _print_report(report)
+        if not report.ok:
+            raise VerifyError(
+                f"{len(report.failed)} check(s) failed: {', '.join(report.failed)};"
+                f" {args.output} left as it was"
+            )
     h = f"{args.output}/{profile.name}.h"
     c = "" if args.header_only else f" and {args.output}/{profile.name}.c"
     print(f"firmware sources: {h}{c}; manifest {args.output}/{profile.name}.json")

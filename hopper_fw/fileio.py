@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import stat
 import tempfile
@@ -95,3 +96,81 @@ def content_checksum(doc: dict) -> str:
     body = {k: v for k, v in doc.items() if k != "checksum"}
     canon = json.dumps(body, sort_keys=True, separators=(",", ":"), allow_nan=False)
     return "sha256:" + hashlib.sha256(canon.encode()).hexdigest()
+
+
+BUILD_SUFFIXES = (".h", ".c", ".json", ".plan.json")
+"""The files a build named NAME consists of: NAME + one of these."""
+
+
+@contextlib.contextmanager
+def staged_build(outdir: str | Path, name: str):
+    """A staging directory beside ``outdir`` for the build ``name``; on success it takes
+    ``outdir``'s place whole, on any failure (or signal) it is removed and ``outdir``
+    stays byte for byte as it was.
+
+    ``outdir`` must be absent, empty, or hold only an earlier build of ``name``
+    (NAME.h, .c, .json, .plan.json); its plan file, which ``compile`` does not write
+    (it may be the input), is carried over.  A lock file beside ``outdir``
+    refuses a second build into it while this one runs.
+    """
+    import fcntl
+    import shutil
+
+    out = Path(outdir)
+    parent = out.parent if str(out.parent) else Path(".")
+    own = {name + s for s in BUILD_SUFFIXES}
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out}: refusing to build into it: it exists and is not a directory")
+    if out.is_dir():
+        other = sorted(p.name for p in out.iterdir() if p.name not in own or not p.is_file())
+        if other:
+            raise InputError(
+                f"{out}: refusing to build into it: it holds files of no build"
+                f" named {name!r} ({', '.join(other[:3])}); use an empty directory"
+            )
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+        lock = open(parent / f".{out.name}.lock", "w")  # noqa: SIM115 - held for the build
+    except OSError as exc:
+        raise InputError(f"{out}: cannot create output directory: {exc.strerror}") from None
+    try:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            raise InputError(f"{out}: another build into it is running") from None
+        stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.staging-", dir=parent))
+        try:
+            kept = out / f"{name}.plan.json"  # compile writes no plan: an input plan stays
+            if kept.is_file():
+                shutil.copy2(kept, stage / kept.name)
+            yield stage
+            os.chmod(stage, 0o755)
+            _swap_into_place(stage, out)
+        finally:
+            shutil.rmtree(stage, ignore_errors=True)
+    finally:
+        lock.close()
+
+
+def _swap_into_place(stage: Path, out: Path) -> None:
+    """Puts ``stage`` at ``out``: an atomic exchange where the kernel has it
+    (renameat2 RENAME_EXCHANGE), else two renames; the old ``out`` ends at ``stage``."""
+    if not out.exists():
+        os.rename(stage, out)
+        stage.mkdir()  # (removed by the caller)
+        return
+    import ctypes
+
+    libc = ctypes.CDLL(None, use_errno=True)
+    renameat2 = getattr(libc, "renameat2", None)
+    if renameat2 is not None:
+        at_fdcwd, rename_exchange = -100, 2
+        if (
+            renameat2(at_fdcwd, os.fsencode(stage), at_fdcwd, os.fsencode(out), rename_exchange)
+            == 0
+        ):
+            return
+    old = stage.with_name(stage.name + "-old")
+    os.rename(out, old)
+    os.rename(stage, out)
+    os.rename(old, stage)

@@ -444,3 +444,69 @@ def test_sim_driver_exits_130_on_sigint(tmp_path):
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, (out, err)
+
+
+def _snapshot(d):
+    return {p.name: p.read_bytes() for p in sorted(d.iterdir())}
+
+
+def test_a_build_that_fails_verify_leaves_outdir_as_it_was(
+    golden_build, tmp_path, capsys, monkeypatch
+):
+    import shutil
+
+    import hopper_fw.compiler as compiler
+
+    out = tmp_path / "b"
+    shutil.copytree(golden_build, out)
+    before = _snapshot(out)
+    real = compiler.verify_build
+
+    def failing(*a, **kw):
+        report = real(*a, **kw)
+        report.add("injected failure", False, "for the test")
+        return report
+
+    monkeypatch.setattr(compiler, "verify_build", failing)
+    assert main(["build", PAPER, "-o", str(out)]) == 4
+    err = capsys.readouterr().err
+    assert "left as it was" in err and err.count("\n") == 1
+    assert _snapshot(out) == before  # byte for byte, no file added or removed
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".b.lock", "b"]  # no staging left
+
+
+def test_outdir_with_other_files_or_a_running_build_is_refused(golden_build, tmp_path, capsys):
+    import fcntl
+
+    from .conftest import GOLDEN_PLAN
+
+    shared = tmp_path / "shared"
+    shared.mkdir()
+    (shared / "notes.txt").write_text("mine")
+    err = _one_line_exit_2(capsys, ["compile", GOLDEN_PLAN, "--profile", PAPER, "-o", str(shared)])
+    assert "holds files of no build named 'paper_example'" in err
+    assert _snapshot(shared) == {"notes.txt": b"mine"}
+    out = tmp_path / "b"
+    with open(tmp_path / ".b.lock", "w") as lock:  # another build is running
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        err = _one_line_exit_2(capsys, ["compile", GOLDEN_PLAN, "--profile", PAPER, "-o", str(out)])
+    assert "another build into it is running" in err and not out.exists()
+
+
+def test_compile_keeps_its_input_plan_in_outdir(tmp_path, capsys):
+    import shutil
+
+    from .conftest import GOLDEN_PLAN
+
+    out = tmp_path / "b"
+    out.mkdir()
+    plan = out / "paper_example.plan.json"
+    shutil.copy(GOLDEN_PLAN, plan)
+    assert main(["compile", str(plan), "--profile", PAPER, "-o", str(out)]) == 0
+    assert sorted(p.name for p in out.iterdir()) == [
+        "paper_example.c",
+        "paper_example.h",
+        "paper_example.json",
+        "paper_example.plan.json",
+    ]
+    assert plan.read_bytes() == open(GOLDEN_PLAN, "rb").read()

@@ -262,7 +262,8 @@ def limited_maneuvers(draw):
     )
     kind = draw(st.sampled_from(["lower stop", "upper stop", "rates", "cap"]))
     lo, hi = min(start.l, goal.l), max(start.l, goal.l)
-    room = draw(st.floats(0.02, 0.2))
+    # room below lo stays above the hip (l > -d): min(l) >= -0.2 and d >= 0.3
+    room = min(draw(st.floats(0.02, 0.2)), lo + robot.upper_leg_length - 0.01)
     if kind == "lower stop":  # the leg starts (or ends) on the lower stop
         lim = Limits(l_range=(lo, hi + room))
     elif kind == "upper stop":

@@ -510,3 +510,21 @@ def test_compile_keeps_its_input_plan_in_outdir(tmp_path, capsys):
         "paper_example.plan.json",
     ]
     assert plan.read_bytes() == open(GOLDEN_PLAN, "rb").read()
+
+
+def test_verify_and_stream_see_a_source_edited_after_the_build(golden_build, tmp_path, capsys):
+    import shutil
+
+    d = tmp_path / "b"
+    shutil.copytree(golden_build, d)
+    h = d / "paper_example.h"
+    h.write_text(h.read_text().replace("DO NOT EDIT", "EDITED ANYWAY"))  # still compiles
+    assert main(["verify", str(d)]) == 4
+    out = capsys.readouterr()
+    assert "FAIL  sources match the manifest's hashes" in out.out, out.out
+    assert "paper_example.h" in out.out
+    log = tmp_path / "x.log"
+    assert main(["stream", str(d), "--profile", PAPER, "--dry-run", "--log", str(log)]) == 4
+    err = capsys.readouterr().err
+    assert "files changed since it was made (paper_example.h)" in err and err.count("\n") == 1
+    assert not log.exists()

@@ -27,7 +27,7 @@ from hopper_fw.canbus.links import DriverLink, make_link
 from hopper_fw.canbus.port import BusPort, open_port
 from hopper_fw.canbus.protocol import worst_case_load
 from hopper_fw.canbus.realtime import CpuLatencyRequest, DeadlineSleeper, tight_timer_slack
-from hopper_fw.compiler.manifest import Manifest, table_crc32
+from hopper_fw.compiler.manifest import Manifest, source_mismatches, table_crc32
 from hopper_fw.errors import InputError, StreamError, StreamInterruptedError, VerifyError
 
 
@@ -171,6 +171,12 @@ def preflight(manifest: Manifest, config: BusConfig, options: StreamOptions) -> 
 
     Raises :class:`VerifyError` (exit 4) when something does not check.
     """
+    edited = source_mismatches(manifest)
+    if edited:
+        raise VerifyError(
+            f"pre-flight: the build's files changed since it was made ({', '.join(edited)}):"
+            f" rebuild it"
+        )
     crc = table_crc32([(manifest.axes[a].table, manifest.axes[a].type) for a in AXES])
     if crc != manifest.crc32:
         raise VerifyError(

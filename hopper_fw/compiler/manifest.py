@@ -145,3 +145,20 @@ def read_manifest(build_dir: str | Path) -> Manifest:
         raise ManifestError(f"{d}: expected one {FORMAT} manifest, found {len(found)}")
     path, text = found[0]
     return loads_manifest(text, str(path), d)
+
+
+def source_mismatches(manifest: Manifest) -> list[str]:
+    """The build's source files whose bytes differ from the hashes its manifest records
+    (or that are missing): [] when the directory holds what the build wrote."""
+    import hashlib
+
+    bad = []
+    for name, digest in sorted((manifest.document.get("files") or {}).items()):
+        try:
+            data = (manifest.directory / name).read_bytes()
+        except OSError:
+            bad.append(f"{name} (missing)")
+            continue
+        if "sha256:" + hashlib.sha256(data).hexdigest() != digest:
+            bad.append(name)
+    return bad

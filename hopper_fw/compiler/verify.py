@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from hopper_fw.axes import AXES
-from hopper_fw.compiler.manifest import Manifest, read_manifest, table_crc32
+from hopper_fw.compiler.manifest import Manifest, read_manifest, source_mismatches, table_crc32
 from hopper_fw.compiler.toolchain import cortex_m4_sizes
 from hopper_fw.errors import InputError
 from hopper_fw.model import STATE_NAMES, Robot
@@ -207,6 +207,14 @@ def verify_build(
     for fn in [f"{man.name}.h"] + ([] if man.header_only else [f"{man.name}.c"]):
         if not (man.directory / fn).is_file():
             raise InputError(f"{build_dir}: {fn} is missing")
+    edited = source_mismatches(man)
+    report.add(
+        "sources match the manifest's hashes",
+        not edited,
+        "all files as the build wrote them"
+        if not edited
+        else "changed since the build: " + ", ".join(edited),
+    )
     if plan is not None:
         report.add(
             "plan matches build",

@@ -118,19 +118,9 @@ def staged_build(outdir: str | Path, name: str):
 
     out = Path(outdir)
     parent = out.parent if str(out.parent) else Path(".")
-    own = {name + s for s in BUILD_SUFFIXES}
-    if out.exists() and not out.is_dir():
-        raise InputError(f"{out}: refusing to build into it: it exists and is not a directory")
-    if out.is_dir():
-        other = sorted(p.name for p in out.iterdir() if p.name not in own or not p.is_file())
-        if other:
-            raise InputError(
-                f"{out}: refusing to build into it: it holds files of no build"
-                f" named {name!r} ({', '.join(other[:3])}); use an empty directory"
-            )
     try:
         parent.mkdir(parents=True, exist_ok=True)
-        lock = open(parent / f".{out.name}.lock", "w")  # noqa: SIM115 - held for the build
+        lock = open(parent / f".{out.name}.lock", "w")  # held for the whole build
     except OSError as exc:
         raise InputError(f"{out}: cannot create output directory: {exc.strerror}") from None
     try:
@@ -138,6 +128,7 @@ def staged_build(outdir: str | Path, name: str):
             fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
             raise InputError(f"{out}: another build into it is running") from None
+        _check_build_directory(out, name)  # under the lock: nobody changes it meanwhile
         stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.staging-", dir=parent))
         try:
             kept = out / f"{name}.plan.json"  # compile writes no plan: an input plan stays
@@ -152,12 +143,26 @@ def staged_build(outdir: str | Path, name: str):
         lock.close()
 
 
+def _check_build_directory(out: Path, name: str) -> None:
+    """Refuses an ``out`` that is not a directory, or that holds anything but a build of
+    ``name``."""
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out}: refusing to build into it: it exists and is not a directory")
+    if out.is_dir():
+        own = {name + s for s in BUILD_SUFFIXES}
+        other = sorted(p.name for p in out.iterdir() if p.name not in own or not p.is_file())
+        if other:
+            raise InputError(
+                f"{out}: refusing to build into it: it holds files of no build"
+                f" named {name!r} ({', '.join(other[:3])}); use an empty directory"
+            )
+
+
 def _swap_into_place(stage: Path, out: Path) -> None:
     """Puts ``stage`` at ``out``: an atomic exchange where the kernel has it
     (renameat2 RENAME_EXCHANGE), else two renames; the old ``out`` ends at ``stage``."""
     if not out.exists():
         os.rename(stage, out)
-        stage.mkdir()  # (removed by the caller)
         return
     import ctypes
 

@@ -406,6 +406,14 @@ def test_dbc_and_stream_refuse_a_build_from_another_version_of_the_profile(
         (["sim-driver", "--node", "1", "--timeout", "nan", "-i", "virtual"], "--timeout"),
         (["stream", "{build}", "-b", "0", "--dry-run", "--log", "{tmp}/x.log"], "bitrate"),
         (["plan", PAPER, "--seed", "-1"], "--seed"),
+        (
+            ["stream", "{build}", "--dry-run", "--log", "{tmp}/x.log", "--log-format", "xyz"],
+            "--log-format",
+        ),
+        (
+            ["stream", "{build}", "--dry-run", "--log", "{tmp}/x.log", "--late-abort", "inf"],
+            "--late-abort",
+        ),
     ],
 )
 def test_bad_options_are_one_line_and_exit_2(golden_build, tmp_path, capsys, argv, words):

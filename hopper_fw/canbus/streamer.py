@@ -15,6 +15,7 @@ while the bus still takes frames, then raises :class:`StreamError`.
 from __future__ import annotations
 
 import errno
+import struct
 import time
 from dataclasses import dataclass, field
 
@@ -317,11 +318,21 @@ class Streamer:
             except _AbortError:
                 pass  # the bus no longer takes frames: nothing more can be sent
             except Exception:  # the log failed: send without it
-                self._logger = None
+                self._close_log()
                 try:
                     self._send(m, time.monotonic() + 0.01)
                 except Exception:  # nothing more can be done for this frame
                     pass
+
+    def _close_log(self) -> None:
+        """Stops the log writer; a log that cannot be flushed (full disk) is given up
+        quietly: it must not replace the run's own outcome."""
+        logger, self._logger = self._logger, None
+        if logger is not None:
+            try:
+                logger.stop()
+            except Exception:  # the run's result or error stands
+                pass
 
     # --- the run ------------------------------------------------------------
     def _check(self, watch: _Watch, now: float, running: bool) -> None:
@@ -374,7 +385,7 @@ class Streamer:
         try:
             try:
                 frames = self._prepare_frames(n)  # before arming: nothing moves if one fails
-            except (ValueError, OverflowError, ArithmeticError) as exc:
+            except (ValueError, ArithmeticError, struct.error) as exc:
                 raise StreamError(
                     f"cannot build the setpoint frames ({exc}); nothing was sent"
                 ) from None
@@ -398,8 +409,7 @@ class Streamer:
         finally:
             qos.release()
             self._port.close()
-            if self._logger is not None:
-                self._logger.stop()
+            self._close_log()
         return StreamStats(
             frames_sent=self.frames_sent,
             expected_duration=n / man.rate_hz,

@@ -303,6 +303,16 @@ def test_full_transmit_buffer_is_retried_within_the_tick(short_build):
     assert [p.decode_setpoint(m).value for m in sp] == short_build.axes["psi"].table.tolist()
 
 
+def test_a_transmit_buffer_that_stays_full_aborts_the_stream(short_build):
+    bus = FlakyBus(fail_every=1)  # every send: ENOBUFS
+    streamer = Streamer(bus, short_build, BusConfig(), StreamOptions(late_abort=5.0))
+    streamer._wait_for = lambda *a: None  # no drivers on this bus
+    streamer.link.arm = lambda: []
+    with pytest.raises(StreamError, match="transmit buffer full for a whole tick"):
+        streamer.run()
+    assert bus.sent == [] and streamer.retries >= 1
+
+
 def test_preflight_refuses_heavy_bus_load_and_bad_artifacts(build):
     cfg = BusConfig()
     assert preflight(build, cfg, StreamOptions()) == pytest.approx((2 * 1000 + 220) * 135 / 1e6)

@@ -281,11 +281,13 @@ class Streamer:
     def _send(
         self, msg: can.Message, until: float, prepared=None, stamp: float | None = None
     ) -> None:
-        """Sends, retrying a full transmit buffer until ``until`` (monotonic); the log
-        shows ``stamp`` (None: the wall clock when sent)."""
+        """Sends, retrying a full transmit buffer until ``until`` (monotonic), and at least
+        once whatever the clock says (a stall of this process is not a full buffer); the
+        log shows ``stamp`` (None: the wall clock when sent)."""
         msg.is_rx = False
         if prepared is None:
             prepared = self._port.prepare(msg)
+        first = True
         while True:
             try:
                 self._port.send(prepared)
@@ -295,7 +297,8 @@ class Streamer:
                     self._log(msg)
                 return
             except (can.CanError, OSError) as exc:
-                if _buffer_full(exc) and time.monotonic() < until:
+                if _buffer_full(exc) and (first or time.monotonic() < until):
+                    first = False
                     self.retries += 1
                     time.sleep(0.00005)
                     continue

@@ -153,17 +153,36 @@ def _print_report(report) -> None:
         print(f"  note  {note}")
 
 
+def _record_verification(report, directory) -> None:
+    """Rewrites the manifest verified by ``report`` with its verification record."""
+    from hopper_fw.compiler.manifest import with_verification
+    from hopper_fw.fileio import write_atomic
+
+    man = report.manifest
+    text = with_verification(man, report.record())
+    if man.path.read_text() != text:
+        write_atomic(man.path, text)
+    print(f"verification recorded in {directory}/{man.path.name}")
+
+
 def _cmd_verify(args) -> int:
-    from hopper_fw.compiler import verify_build
+    import contextlib
+
+    from hopper_fw.compiler import read_manifest, verify_build
     from hopper_fw.errors import VerifyError
+    from hopper_fw.fileio import build_lock
     from hopper_fw.planner.planfile import read_plan
 
     plan = read_plan(args.plan) if args.plan else None
-    report = verify_build(args.build, plan, args.theta_tol)
-    _print_report(report)
-    if not report.ok:
-        raise VerifyError(f"{len(report.failed)} check(s) failed: {', '.join(report.failed)}")
-    print(f"all {len(report.checks)} checks passed")
+    read_manifest(args.build)  # a missing build is refused before anything is locked
+    with build_lock(args.build) if args.record else contextlib.nullcontext():
+        report = verify_build(args.build, plan, args.theta_tol)
+        _print_report(report)
+        if not report.ok:
+            raise VerifyError(f"{len(report.failed)} check(s) failed: {', '.join(report.failed)}")
+        print(f"all {len(report.checks)} checks passed")
+        if args.record:
+            _record_verification(report, args.build)
     return 0
 
 
@@ -201,6 +220,7 @@ def _cmd_build(args) -> int:
                 f"{len(report.failed)} check(s) failed: {', '.join(report.failed)};"
                 f" {args.output} left as it was"
             )
+        _record_verification(report, args.output)
     h = f"{args.output}/{profile.name}.h"
     c = "" if args.header_only else f" and {args.output}/{profile.name}.c"
     print(f"firmware sources: {h}{c}; manifest {args.output}/{profile.name}.json")
@@ -517,6 +537,12 @@ def _parser_verify(sub) -> None:
         default=1e-5,
         metavar="RAD",
         help="largest accepted theta(T) error of the ZOH re-simulation (1e-5)",
+    )
+    p.add_argument(
+        "--no-record",
+        dest="record",
+        action="store_false",
+        help="check only: leave the manifest without a verification record (stream needs one)",
     )
     p.set_defaults(func=_cmd_verify)
 

@@ -103,6 +103,39 @@ BUILD_SUFFIXES = (".h", ".c", ".json", ".plan.json")
 
 
 @contextlib.contextmanager
+def build_lock(outdir: str | Path):
+    """Holds the lock of the build directory ``outdir``: a file ``.OUTDIR.lock`` beside
+    it (the parent directory is created if need be), removed again on release.  Refuses
+    at once if another command holds it."""
+    import fcntl
+
+    out = Path(outdir)
+    parent = out.parent if str(out.parent) else Path(".")
+    path = parent / f".{out.name}.lock"
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+        lock = open(path, "w")
+    except OSError as exc:
+        raise InputError(f"{out}: cannot lock the build directory: {exc.strerror}") from None
+    try:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            # the holder before us may have removed the file after we opened it: then
+            # our lock is on a file nobody else sees, and it does not count
+            if os.stat(path).st_ino != os.fstat(lock.fileno()).st_ino:
+                raise OSError
+        except OSError:
+            raise InputError(f"{out}: another build into it is running") from None
+        try:
+            yield
+        finally:
+            with contextlib.suppress(OSError):
+                os.unlink(path)  # still holding the lock: nobody can have taken it
+    finally:
+        lock.close()
+
+
+@contextlib.contextmanager
 def staged_build(outdir: str | Path, name: str):
     """A staging directory beside ``outdir`` for the build ``name``; on success it takes
     ``outdir``'s place whole, on any failure (or signal) it is removed and ``outdir``
@@ -110,24 +143,14 @@ def staged_build(outdir: str | Path, name: str):
 
     ``outdir`` must be absent, empty, or hold only an earlier build of ``name``
     (NAME.h, .c, .json, .plan.json); its plan file, which ``compile`` does not write
-    (it may be the input), is carried over.  A lock file beside ``outdir``
+    (it may be the input), is carried over.  The build lock (:func:`build_lock`)
     refuses a second build into it while this one runs.
     """
-    import fcntl
     import shutil
 
     out = Path(outdir)
     parent = out.parent if str(out.parent) else Path(".")
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-        lock = open(parent / f".{out.name}.lock", "w")  # held for the whole build
-    except OSError as exc:
-        raise InputError(f"{out}: cannot create output directory: {exc.strerror}") from None
-    try:
-        try:
-            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            raise InputError(f"{out}: another build into it is running") from None
+    with build_lock(out):
         _check_build_directory(out, name)  # under the lock: nobody changes it meanwhile
         stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.staging-", dir=parent))
         try:
@@ -139,8 +162,6 @@ def staged_build(outdir: str | Path, name: str):
             _swap_into_place(stage, out)
         finally:
             shutil.rmtree(stage, ignore_errors=True)
-    finally:
-        lock.close()
 
 
 def _check_build_directory(out: Path, name: str) -> None:

@@ -33,13 +33,27 @@ def paper_plan(paper_maneuver):
 
 
 @pytest.fixture(scope="session")
-def golden_build(tmp_path_factory):
-    """The golden plan compiled with the paper profile: a build directory (read only:
-    copy it before changing anything)."""
+def compiled_build(tmp_path_factory):
+    """The golden plan compiled with the paper profile, not verified: a build directory
+    (read only: copy it before changing anything)."""
     from hopper_fw.cli import main
 
-    out = tmp_path_factory.mktemp("golden-build")
+    out = tmp_path_factory.mktemp("compiled-build")
     assert main(["compile", GOLDEN_PLAN, "--profile", PAPER_PROFILE, "-o", str(out)]) == 0
+    return out
+
+
+@pytest.fixture(scope="session")
+def golden_build(compiled_build, tmp_path_factory):
+    """``compiled_build`` verified: its manifest holds the verification record, so it
+    can be streamed (read only: copy it before changing anything)."""
+    import shutil
+
+    from hopper_fw.cli import main
+
+    out = tmp_path_factory.mktemp("golden-build") / "build"
+    shutil.copytree(compiled_build, out)
+    assert main(["verify", str(out), "--plan", GOLDEN_PLAN]) == 0
     return out
 
 

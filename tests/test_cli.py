@@ -480,7 +480,7 @@ def test_a_build_that_fails_verify_leaves_outdir_as_it_was(
     err = capsys.readouterr().err
     assert "left as it was" in err and err.count("\n") == 1
     assert _snapshot(out) == before  # byte for byte, no file added or removed
-    assert sorted(p.name for p in tmp_path.iterdir()) == [".b.lock", "b"]  # no staging left
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["b"]  # no staging, no lock left
 
 
 def test_outdir_with_other_files_or_a_running_build_is_refused(golden_build, tmp_path, capsys):
@@ -536,3 +536,57 @@ def test_verify_and_stream_see_a_source_edited_after_the_build(golden_build, tmp
     err = capsys.readouterr().err
     assert "files changed since it was made (paper_example.h)" in err and err.count("\n") == 1
     assert not log.exists()
+
+
+def test_stream_plays_only_a_verified_build_and_verify_records_it(compiled_build, tmp_path, capsys):
+    import json
+    import shutil
+
+    from hopper_fw.compiler.manifest import dumps_manifest
+
+    d = tmp_path / "b"
+    shutil.copytree(compiled_build, d)
+    manifest = d / "paper_example.json"
+    log = tmp_path / "x.log"
+    stream = ["stream", str(d), "--profile", PAPER, "--dry-run", "--log", str(log)]
+    err = _one_line_exit_2(capsys, stream)
+    assert "never verified" in err and "hopper-fw verify" in err and not log.exists()
+
+    before = manifest.read_bytes()
+    assert main(["verify", str(d), "--no-record"]) == 0  # checks only
+    assert manifest.read_bytes() == before
+    assert main(["verify", str(d)]) == 0
+    assert "verification recorded in" in capsys.readouterr().out
+    record = json.loads(manifest.read_text())["verification"]
+    assert record["checks"][0] == "sources match the manifest's hashes"
+    assert record["compiler"].startswith("gcc") and record["theta_tolerance"] == 1e-5
+    assert json.loads(before)["verification"] is None
+    recorded = manifest.read_bytes()
+    assert main(["verify", str(d)]) == 0  # verifying again records the same bytes
+    assert manifest.read_bytes() == recorded
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["b"]  # no lock file left
+    assert main(stream) == 0 and log.exists()
+    log.unlink()
+
+    # a manifest changed and re-signed keeps a record that is not for its contents
+    doc = json.loads(recorded)
+    doc["description"] = "changed after verify"
+    manifest.write_text(dumps_manifest(doc))
+    assert main(stream) == 4
+    err = capsys.readouterr().err
+    assert "verification record is for other contents" in err and err.count("\n") == 1
+    assert not log.exists()
+
+
+def test_a_failed_verify_records_nothing(golden_build, tmp_path, capsys):
+    import shutil
+
+    d = tmp_path / "b"
+    shutil.copytree(golden_build, d)
+    (d / "paper_example.json").write_bytes(
+        (d / "paper_example.json").read_bytes().replace(b'"verification": {', b'"verification":{')
+    )
+    before = _snapshot(d)
+    assert main(["verify", str(d), "--theta-tol", "1e-300"]) == 4
+    assert "theta(T)" in capsys.readouterr().err
+    assert _snapshot(d) == before

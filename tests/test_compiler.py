@@ -37,9 +37,9 @@ def paper_build(golden_build):
     return golden_build
 
 
-def test_golden_files_are_byte_identical(paper_build):
+def test_golden_files_are_byte_identical(compiled_build, paper_build):
     for name in ("paper_example.h", "paper_example.c", "paper_example.json"):
-        got = (paper_build / name).read_bytes()
+        got = (compiled_build / name).read_bytes()
         want = open(os.path.join(GOLDEN, name), "rb").read()
         assert got == want, f"{name} differs from the golden file (tools/regen-golden)"
     header = (paper_build / "paper_example.h").read_text()
@@ -499,6 +499,8 @@ def test_build_command_plans_compiles_and_verifies(tmp_path, capsys):
         "paper_example.plan.json",
     ]
     assert "firmware sources:" in text and str(out / "paper_example.h") in text
+    record = read_manifest(out).document["verification"]  # ready to stream
+    assert record["checks"][0] == "sources match the manifest's hashes"
 
 
 @pytest.mark.parametrize("profile", sorted(os.listdir(PROFILES)))

@@ -51,7 +51,8 @@ def _compile(rate: int, out: Path) -> Path:
         ],
         check=True,
         stdout=subprocess.DEVNULL,
-    )
+    )  # stream plays only a verified build
+    subprocess.run(CLI + ["verify", str(build)], check=True, stdout=subprocess.DEVNULL)
     return prof, build
 
 

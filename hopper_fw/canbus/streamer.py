@@ -28,7 +28,13 @@ from hopper_fw.canbus.links import DriverLink, make_link
 from hopper_fw.canbus.port import BusPort, open_port
 from hopper_fw.canbus.protocol import worst_case_load
 from hopper_fw.canbus.realtime import CpuLatencyRequest, DeadlineSleeper, tight_timer_slack
-from hopper_fw.compiler.manifest import Manifest, source_mismatches, table_crc32
+from hopper_fw.compiler.manifest import (
+    NEVER_VERIFIED,
+    Manifest,
+    source_mismatches,
+    table_crc32,
+    verification_problem,
+)
 from hopper_fw.errors import InputError, StreamError, StreamInterruptedError, VerifyError
 
 
@@ -170,8 +176,17 @@ class _NominalClock(_TickClock):
 def preflight(manifest: Manifest, config: BusConfig, options: StreamOptions) -> float:
     """Checks the artifact (CRC, zero ends) and the bus load; returns the load (fraction).
 
-    Raises :class:`VerifyError` (exit 4) when something does not check.
+    Raises :class:`InputError` (exit 2) for a build that was never verified and
+    :class:`VerifyError` (exit 4) when something does not check.
     """
+    unverified = verification_problem(manifest)
+    if unverified == NEVER_VERIFIED:
+        raise InputError(
+            f"{manifest.directory}: refusing to stream: {unverified}; run"
+            f" `hopper-fw verify {manifest.directory}` first (or make it with `hopper-fw build`)"
+        )
+    if unverified:
+        raise VerifyError(f"pre-flight: {unverified}: verify it again")
     edited = source_mismatches(manifest)
     if edited:
         raise VerifyError(

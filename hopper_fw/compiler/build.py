@@ -95,6 +95,7 @@ def compile_plan(
         "files": {
             fn: "sha256:" + hashlib.sha256(text.encode()).hexdigest() for fn, text in files.items()
         },
+        "verification": None,  # hopper-fw verify records its checks here
     }
     files[f"{name}.json"] = dumps_manifest(doc)
     return CompiledPlan(name, files, axes, crc, ticks, firmware.rate_hz)

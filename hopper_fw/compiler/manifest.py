@@ -63,6 +63,8 @@ class Manifest:
     plan_checksum: str
     document: dict
     directory: Path
+    path: Path | None = None
+    """The manifest file itself (None when loaded from text)."""
 
     @property
     def dt(self) -> float:
@@ -70,7 +72,10 @@ class Manifest:
 
 
 def loads_manifest(
-    text: str, source: str = "<manifest>", directory: Path | None = None
+    text: str,
+    source: str = "<manifest>",
+    directory: Path | None = None,
+    path: Path | None = None,
 ) -> Manifest:
     try:
         doc = json.loads(text)
@@ -111,6 +116,11 @@ def loads_manifest(
         header_only = doc["header_only"]
         if not isinstance(header_only, bool):
             raise ManifestError(f"{source}: header_only: expected true or false")
+        record = doc.get("verification")
+        if record is not None and not (
+            isinstance(record, dict) and isinstance(record.get("subject"), str)
+        ):
+            raise ManifestError(f"{source}: verification: expected null or a record")
         return Manifest(
             name=c_name("name", doc["name"]),
             rate_hz=whole("rate_hz", doc["rate_hz"], 1, 10**6),
@@ -121,6 +131,7 @@ def loads_manifest(
             plan_checksum=str(doc["plan"]["checksum"]),
             document=doc,
             directory=directory or Path("."),
+            path=path,
         )
     except InputError as exc:
         raise ManifestError(f"{source}: {exc}") from None
@@ -144,7 +155,35 @@ def read_manifest(build_dir: str | Path) -> Manifest:
     if len(found) != 1:
         raise ManifestError(f"{d}: expected one {FORMAT} manifest, found {len(found)}")
     path, text = found[0]
-    return loads_manifest(text, str(path), d)
+    return loads_manifest(text, str(path), d, path)
+
+
+def verification_subject(doc: dict) -> str:
+    """'sha256:<hex>' of a manifest's content without its verification record (and
+    checksum): what a verification record vouches for."""
+    return content_checksum({k: v for k, v in doc.items() if k != "verification"})
+
+
+def with_verification(manifest: Manifest, record: dict) -> str:
+    """The manifest's text with ``record`` (what verify checked) as its verification
+    record, bound to the manifest's content."""
+    doc = dict(manifest.document)
+    doc["verification"] = {**record, "subject": verification_subject(doc)}
+    return dumps_manifest(doc)
+
+
+NEVER_VERIFIED = "the build was never verified"
+
+
+def verification_problem(manifest: Manifest) -> str | None:
+    """Why ``manifest`` does not count as verified, or None when its record vouches for
+    exactly its content (the sources are checked by :func:`source_mismatches`)."""
+    record = manifest.document.get("verification")
+    if record is None:
+        return NEVER_VERIFIED
+    if record.get("subject") != verification_subject(manifest.document):
+        return "its verification record is for other contents (the manifest was changed)"
+    return None
 
 
 def source_mismatches(manifest: Manifest) -> list[str]:

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hopper_fw import __version__
 from hopper_fw.axes import AXES
 from hopper_fw.compiler.manifest import Manifest, read_manifest, source_mismatches, table_crc32
 from hopper_fw.compiler.toolchain import cortex_m4_sizes
@@ -75,6 +76,10 @@ class VerifyReport:
     checks: list[Check] = field(default_factory=list)
     figures: dict = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+    manifest: Manifest | None = None
+    compiler: str = ""
+    """The host compiler's identification (``gcc --version``, first line)."""
+    theta_tolerance: float = THETA_TOLERANCE
 
     def add(self, name: str, passed: bool, detail: str) -> None:
         self.checks.append(Check(name, bool(passed), detail))
@@ -86,6 +91,20 @@ class VerifyReport:
     @property
     def failed(self) -> list[str]:
         return [c.name for c in self.checks if not c.passed]
+
+    def record(self) -> dict:
+        """What the manifest keeps of a passed verification (no dates: reproducible)."""
+        if not self.ok:
+            raise ValueError("only a passed verification is recorded")
+        return {
+            "tool": f"hopper-fw {__version__} verify",
+            "compiler": self.compiler,
+            "flags": " ".join(GCC_FLAGS),
+            "checks": [c.name for c in self.checks],
+            "theta_tolerance": self.theta_tolerance,
+            "theta_error": self.figures.get("theta_error"),
+            "flash": self.figures.get("flash"),
+        }
 
 
 def _harness_source(man: Manifest) -> str:
@@ -137,6 +156,15 @@ def _check_compiler(compiler: str, tmp: Path) -> None:
             f"{compiler} does not build an empty C program ({first}); "
             f"install a working C compiler (Debian: apt-get install gcc libc6-dev)"
         )
+
+
+def compiler_identity(compiler: str = "gcc") -> str:
+    """The first line of ``compiler --version`` (e.g. 'gcc (Debian 12.2.0-14) 12.2.0')."""
+    try:
+        res = subprocess.run([compiler, "--version"], capture_output=True, text=True, timeout=60)
+    except (OSError, subprocess.SubprocessError):
+        return compiler
+    return (res.stdout.strip().splitlines() or [compiler])[0]
 
 
 def parse_harness(output: str) -> dict:
@@ -203,7 +231,7 @@ def verify_build(
 ) -> VerifyReport:
     """Runs every check on a build directory; bad input raises InputError (exit 2)."""
     man = read_manifest(build_dir)
-    report = VerifyReport(str(build_dir))
+    report = VerifyReport(str(build_dir), manifest=man, theta_tolerance=theta_tolerance)
     for fn in [f"{man.name}.h"] + ([] if man.header_only else [f"{man.name}.c"]):
         if not (man.directory / fn).is_file():
             raise InputError(f"{build_dir}: {fn} is missing")
@@ -222,6 +250,7 @@ def verify_build(
             f"plan {plan.checksum[:19]}..., build made from {man.plan_checksum[:19]}...",
         )
     output, message = run_harness(man)
+    report.compiler = compiler_identity()
     report.add("harness compiles warning-free (gcc)", output is not None, message)
     if output is None:
         return report

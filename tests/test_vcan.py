@@ -214,6 +214,77 @@ def test_sigint_sends_zero_setpoints_and_exits_130(build, tmp_path):
     assert all(r["rejected"] == 0 for r in results.values()), results
 
 
+def _assert_safe_stop_recorded(bench, results, build, stopped_after: int):
+    """candump's record: every setpoint up to the failure is the compiled entry, and the
+    last setpoint of each axis is a zero with the abort flag."""
+    man = read_manifest(build)
+    frames = bench.frames()
+    for cid, axis in ((0x101, "psi"), (0x102, "l")):
+        sps = [p.decode_setpoint(type("M", (), {"data": d})()) for _t, c, d in frames if c == cid]
+        assert sps[-1].value == 0 and sps[-1].flags & p.FLAG_ABORT, sps[-1]
+        played = sps[:-1]
+        assert len(played) >= stopped_after  # it was streaming, not refused before arming
+        table = man.axes[axis].table
+        assert [sp.value for sp in played] == table[: len(played)].tolist()
+    assert all(r["state"] == "aborted" for r in results.values()), results
+    assert all(r["rejected"] == 0 for r in results.values()), results
+
+
+@pytest.mark.parametrize("where", ["send", "log write", "SIGTERM"])
+def test_any_failure_after_arming_ends_with_zero_setpoints_on_the_bus(
+    build, tmp_path, monkeypatch, capsys, where
+):
+    # issue 10: a send that raises, a log on a full disk, a signal: the streamer runs on
+    # real SocketCAN (in this process, with the failure injected, or as a process that
+    # gets SIGTERM) and candump, another process, records what reached the bus
+    import can
+
+    from hopper_fw.canbus.port import SocketcanPort
+
+    bench = Bench(tmp_path)
+    if where == "SIGTERM":
+        s = _stream(build)
+        bench.wait_streaming()
+        time.sleep(0.5)
+        s.send_signal(signal.SIGTERM)
+        _, err = s.communicate(timeout=10)
+        status = s.returncode
+    else:
+        calls = {"n": 0}
+        if where == "send":
+            real_send = SocketcanPort.send
+
+            def send(self, prepared):
+                calls["n"] += 1
+                if calls["n"] == 1500:  # a setpoint some 700 ticks in
+                    raise RuntimeError("injected: the driver library raised")
+                real_send(self, prepared)
+
+            monkeypatch.setattr(SocketcanPort, "send", send)
+            extra = []
+        else:
+
+            class FullDisk(can.CanutilsLogWriter):
+                def on_message_received(self, msg):
+                    calls["n"] += 1
+                    if calls["n"] > 1500:
+                        raise OSError(28, "No space left on device")
+                    super().on_message_received(msg)
+
+            monkeypatch.setattr(can, "CanutilsLogWriter", FullDisk)
+            extra = ["--log", str(tmp_path / "run.log")]
+        argv = ["stream", str(build), "--profile", PAPER_PROFILE, *BUS, "--late-abort", "5000"]
+        status = main(argv + extra)
+        err = capsys.readouterr().err
+    results = bench.finish()
+    assert status == 5, err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    assert "zero setpoints sent to every axis" in err
+    words = {"send": "injected", "log write": "No space left", "SIGTERM": "SIGTERM"}[where]
+    assert words in err, err
+    _assert_safe_stop_recorded(bench, results, build, 1 if where == "SIGTERM" else 500)
+
+
 def _cansend(msg):
     frame = f"{msg.arbitration_id:03X}#{bytes(msg.data).hex().upper()}"
     subprocess.run(["cansend", "vcan0", frame], check=True)

@@ -68,6 +68,8 @@ def _cmd_plan(args) -> int:
 
 
 def _cmd_plot(args) -> int:
+    from pathlib import Path
+
     from hopper_fw.planner.planfile import read_plan
 
     plan = read_plan(args.plan)
@@ -77,10 +79,11 @@ def _cmd_plot(args) -> int:
         raise InputError(
             "needs matplotlib; install it with: pip install 'hopper-fw[plot]'"
         ) from None
-    from hopper_fw.fileio import write_atomic
+    from hopper_fw.fileio import check_output, write_atomic
 
     out = args.output or f"{plan.name}.png"
-    fmt = out.rsplit(".", 1)[-1] if "." in out else "png"
+    fmt = out.rsplit(".", 1)[-1].lower() if "." in Path(out).name else "png"
+    check_output(out, (args.plan,))  # before the drawing: refuse at once
     write_atomic(out, plot_plan(plan, fmt=fmt), (args.plan,))
     print(f"{plan.name}: plot written to {out}")
     return 0
@@ -271,8 +274,6 @@ def _open_bus(args, config):
     import can
     import can.cli
 
-    from hopper_fw.errors import StreamError
-
     if getattr(args, "interface", None) is None and config.interface:
         args.interface = config.interface
     if getattr(args, "channel", None) is None and config.channel:
@@ -285,7 +286,8 @@ def _open_bus(args, config):
             f"{getattr(args, 'interface', None) or 'default'}/"
             f"{getattr(args, 'channel', None) or 'default'}"
         )
-        raise StreamError(f"cannot open the CAN bus ({where}): {cause}") from None
+        # the environment, before anything was sent: exit 2, like a missing compiler
+        raise InputError(f"cannot open the CAN bus ({where}): {cause}") from None
 
 
 def _positive(text: str) -> float:
@@ -646,10 +648,14 @@ def _parser_dbc(sub) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Runs one command; returns its exit status (argparse's 0 or 2 included)."""
     parser = build_parser()
-    args = parser.parse_args(argv)
-    if getattr(args, "seed", None) is not None and args.seed < 0:
-        parser.error("--seed must be >= 0")
+    try:
+        args = parser.parse_args(argv)
+        if getattr(args, "seed", None) is not None and args.seed < 0:
+            parser.error("--seed must be >= 0")
+    except SystemExit as exc:  # --help, or a bad option: one line, already printed
+        return exc.code if isinstance(exc.code, int) else 2
     try:
         return args.func(args)
     except HopperError as exc:
@@ -659,10 +665,24 @@ def main(argv: list[str] | None = None) -> int:
         print(f"hopper-fw {args.command}: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
     except BrokenPipeError:  # e.g. `hopper-fw verify build | head`: stop quietly, like SIGPIPE
-        import os
-
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        _drop_stdout()
         return 141
+    except OSError as exc:  # the environment: e.g. stdout on a full disk (`> /dev/full`)
+        _drop_stdout()
+        where = f"{exc.filename}: " if exc.filename else "cannot write its output: "
+        print(f"hopper-fw {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return InputError.exit_code
+
+
+def _drop_stdout() -> None:
+    """Points stdout at /dev/null, so that the interpreter's last flush of what could
+    not be written neither fails nor prints."""
+    import os
+
+    try:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError):  # no real stdout (captured in tests)
+        pass
 
 
 if __name__ == "__main__":

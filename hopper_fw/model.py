@@ -26,6 +26,8 @@ PHYSICAL = (1e-6, 1e6)
 it the planner's matrices become singular or its floats overflow."""
 DURATION = (1e-3, 1e6)
 """Range of a maneuver's duration (s)."""
+STATE_MAX = 1e6
+"""Largest |psi| (rad), |l| (m) and |theta| (rad) of a start or goal."""
 
 
 def _check_finite(name: str, value: float) -> float:
@@ -100,7 +102,10 @@ class State:
 
     def __post_init__(self) -> None:
         for name in STATE_NAMES:
-            object.__setattr__(self, name, _check_finite(name, getattr(self, name)))
+            value = _check_finite(name, getattr(self, name))
+            if abs(value) > STATE_MAX:
+                raise InputError(f"must be within +-{STATE_MAX:g}, got {value!r}", name)
+            object.__setattr__(self, name, value)
 
     def as_array(self) -> np.ndarray:
         """Shape (3,)."""

@@ -10,9 +10,18 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from hopper_fw.errors import InputError  # noqa: E402
+
 
 def plot_plan(plan, fmt: str = "png", samples: int = 501) -> bytes:
     """Configuration q(t) with the goal marked (top) and the controls u(t) (bottom); image bytes."""
+    formats = plt.figure().canvas.get_supported_filetypes()
+    plt.close("all")
+    if fmt not in formats:
+        raise InputError(
+            f"cannot draw a .{fmt} file: the output's suffix names the format, one of"
+            f" {', '.join(sorted(formats))}"
+        )
     traj = plan.trajectory
     t = np.linspace(0.0, plan.duration, samples)
     q, u = traj.at_time(t)

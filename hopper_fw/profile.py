@@ -143,11 +143,15 @@ class _Reader:
         """A number (or a quantity with one of ``units``); its range is checked where the
         value is used (the dataclasses), see :meth:`make`."""
         value = self.scalar(node, path)
-        if isinstance(value, bool) or value is None:
+        if isinstance(value, bool) or not isinstance(value, (int, float, str)):
+            # None, and what YAML reads as a date or timestamp (2024-01-01)
             self.fail(node, path, f"expected a number, got {node.value or 'nothing'!r}")
         if isinstance(value, str):
             value = self._quantity(node, path, value, units or {None: 1.0})
-        value = float(value)
+        try:
+            value = float(value)
+        except OverflowError:
+            value = math.inf
         if not math.isfinite(value):
             self.fail(node, path, f"must be finite, got {node.value}")
         return value
@@ -260,11 +264,12 @@ def parse_profile(text: str, source: str = "<profile>") -> Profile:
     states = {}
     for which in ("start", "goal"):
         st = r.mapping(mv[which], f"maneuver.{which}", STATE_NAMES)
-        states[which] = State(
-            psi=r.number(st["psi"], f"maneuver.{which}.psi", units=ANGLE_UNITS),
-            l=r.number(st["l"], f"maneuver.{which}.l"),
-            theta=r.number(st["theta"], f"maneuver.{which}.theta", units=ANGLE_UNITS),
-        )
+        values = {
+            "psi": r.number(st["psi"], f"maneuver.{which}.psi", units=ANGLE_UNITS),
+            "l": r.number(st["l"], f"maneuver.{which}.l"),
+            "theta": r.number(st["theta"], f"maneuver.{which}.theta", units=ANGLE_UNITS),
+        }
+        states[which] = r.make(State, values, st, mv[which], f"maneuver.{which}")
         where[f"{which}.l"] = (st["l"], f"maneuver.{which}.l")
     limits, limit_nodes = _limits(r, top.get("limits"))
     where["l_range"] = (limit_nodes.get("l_range", top.get("limits")), "limits.l_range")

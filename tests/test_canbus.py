@@ -538,10 +538,9 @@ def test_tick_clock_sleeps_to_the_spin_window_then_polls_to_the_deadline(monkeyp
     ],
 )
 def test_bad_timing_options_are_exit_2(build, capsys, flag, value, words):
-    with pytest.raises(SystemExit) as info:
-        main(["stream", str(build.directory), "--dry-run", "--log", "x.log", flag, value])
-    assert info.value.code == 2
-    assert words in capsys.readouterr().err
+    assert main(["stream", str(build.directory), "--dry-run", "--log", "x.log", flag, value]) == 2
+    err = capsys.readouterr().err
+    assert words in err and err.count("\n") == 1
 
 
 def test_timing_options_reach_the_streamer(build, tmp_path, capsys, monkeypatch):

@@ -418,7 +418,7 @@ def test_dbc_and_stream_refuse_a_build_from_another_version_of_the_profile(
 )
 def test_bad_options_are_one_line_and_exit_2(golden_build, tmp_path, capsys, argv, words):
     argv = [a.format(build=golden_build, tmp=tmp_path) for a in argv]
-    with pytest.raises(SystemExit) as info:  # argparse's own exit, or main's status
+    with pytest.raises(SystemExit) as info:  # main's status, argparse's errors included
         raise SystemExit(main(argv))
     assert info.value.code == 2
     err = capsys.readouterr().err

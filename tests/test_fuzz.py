@@ -5,6 +5,8 @@ bug to fix, and CI must not depend on luck)."""
 import json
 import math
 import shutil
+import tempfile
+from pathlib import Path
 
 import pytest
 import yaml
@@ -104,6 +106,23 @@ def test_a_mutated_profile_gets_a_status_and_one_line(tmp_path, capsys, path, va
     out = tmp_path / "b"
     status = _run(["compile", GOLDEN_PLAN, "--profile", str(prof), "-o", str(out)], capsys)
     assert status != 0 or (out / "paper_example.json").exists()
+
+
+QUICK = json.loads(json.dumps(PROFILE))
+QUICK["planner"]["pso"].update(particles=6, iterations=40)  # the swarm is not under test
+
+
+@FUZZ
+@given(st.sampled_from(PROFILE_LEAVES), HOSTILE)
+def test_a_mutated_profile_plans_or_gets_a_status_and_one_line(tmp_path, capsys, path, value):
+    doc = json.loads(json.dumps(QUICK))
+    _set(doc, path, value)
+    here = Path(tempfile.mkdtemp(dir=tmp_path))  # tmp_path is shared by the examples
+    prof = here / "p.yaml"
+    prof.write_text(yaml.safe_dump(doc, allow_unicode=True))
+    out = here / "plan.json"
+    status = _run(["plan", str(prof), "-o", str(out)], capsys)
+    assert out.exists() == (status == 0)  # a plan, or nothing at all
 
 
 PLAN = json.load(open(GOLDEN_PLAN))

@@ -26,6 +26,11 @@ class AxisBus:
         real("lead", self.lead, 1e-9, 1e3)  # metres per motor turn
 
 
+HEARTBEAT_TIMEOUT_MAX = 10.0
+"""Longest heartbeat timeout (s) a profile may set: beyond it a dead driver would go
+unnoticed for most of a maneuver."""
+
+
 @dataclass(frozen=True)
 class BusConfig:
     """Protocol, nominal bitrate (for the bus-load check), heartbeat timeout (s), axes;
@@ -45,7 +50,8 @@ class BusConfig:
         if self.protocol not in PROTOCOLS:
             raise InputError(f"expected hopper or odrive, got {self.protocol!r}", "protocol")
         whole("bitrate", self.bitrate, 1000, 10**7)
-        real("heartbeat_timeout", self.heartbeat_timeout, 0.0, open_low=True)
+        # a dead driver must be noticed: at most HEARTBEAT_TIMEOUT_MAX seconds
+        real("heartbeat_timeout", self.heartbeat_timeout, 0.0, HEARTBEAT_TIMEOUT_MAX, open_low=True)
         if self.psi.node == self.l.node:
             raise InputError(f"psi and l need different nodes, both are {self.psi.node}", "axes")
 

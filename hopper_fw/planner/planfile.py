@@ -182,7 +182,9 @@ def _poly(doc: dict, axis: str, smooth: bool) -> tuple[float, ...]:
         checks += [("du/dt(0)", c[1]), ("du/dt(T)", math.fsum(d))]
     for what, value in checks:
         if value != 0.0:
-            raise PlanFileError(f"controls.{axis}: {what} = {value!r}, not exactly zero")
+            raise PlanFileError(
+                f"controls.{axis}.poly_tau: {what} = {float(value)!r}, not exactly zero"
+            )
     return tuple(float(v) for v in c)
 
 

@@ -630,5 +630,9 @@ def _padded(con: dict, n: int) -> dict:
 
 
 def newton_step(jac: np.ndarray, residual: np.ndarray) -> np.ndarray:
-    """Minimum-norm dz with jac @ dz = residual (jac shape (m, n), m <= n)."""
-    return jac.T @ np.linalg.solve(jac @ jac.T, residual)
+    """Minimum-norm dz with jac @ dz = residual (jac shape (m, n), m <= n); the
+    least-squares one when jac loses rank (far goals, rounding)."""
+    try:
+        return jac.T @ np.linalg.solve(jac @ jac.T, residual)
+    except np.linalg.LinAlgError:
+        return np.linalg.lstsq(jac, residual, rcond=None)[0]

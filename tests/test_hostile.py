@@ -1,0 +1,620 @@
+"""The hostile-case matrix of issue 10: each case runs one command through the CLI
+in-process and asserts its exit status, one line on stderr naming the fault (no
+traceback), and that nothing in the working directory was written or changed.
+
+Every case works in a fresh directory holding a copy of the paper profile
+(``p.yaml``), the golden plan (``plan.json``), a verified build (``b/``) and an
+unverified one (``c/``); ``prepare`` breaks one of them first.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import os
+import shutil
+import stat
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from hopper_fw.cli import main
+from hopper_fw.fileio import content_checksum
+
+from .conftest import GOLDEN_PLAN, PAPER_PROFILE
+
+
+@dataclass(frozen=True)
+class Case:
+    """``argv`` may name {ws} (the working directory); ``words`` must be in the line."""
+
+    id: str
+    argv: str
+    status: int
+    words: str
+    prepare: Callable[[Path], None] | None = None
+    during: Callable[[Path], contextlib.AbstractContextManager] | None = None
+    env: dict | None = None
+
+
+# -- breaking the inputs --------------------------------------------------------------
+
+
+def profile_edit(old: str, new: str) -> Callable[[Path], None]:
+    def prepare(ws: Path) -> None:
+        text = (ws / "p.yaml").read_text()
+        assert old in text, old  # the case breaks what it says it breaks
+        (ws / "p.yaml").write_text(text.replace(old, new, 1))
+
+    return prepare
+
+
+def profile_text(data: bytes) -> Callable[[Path], None]:
+    def prepare(ws: Path) -> None:
+        (ws / "p.yaml").write_bytes(data)
+
+    return prepare
+
+
+def _resign(path: Path, change: Callable[[dict], None]) -> None:
+    doc = json.loads(path.read_text())
+    change(doc)
+    doc["checksum"] = content_checksum(doc)
+    path.write_text(json.dumps(doc, indent=1))
+
+
+def plan_resigned(change: Callable[[dict], None]) -> Callable[[Path], None]:
+    return lambda ws: _resign(ws / "plan.json", change)
+
+
+def manifest_resigned(change: Callable[[dict], None], build: str = "b"):
+    return lambda ws: _resign(ws / build / "paper_example.json", change)
+
+
+def file_edit(rel: str, old: bytes, new: bytes) -> Callable[[Path], None]:
+    def prepare(ws: Path) -> None:
+        data = (ws / rel).read_bytes()
+        assert old in data, old
+        (ws / rel).write_bytes(data.replace(old, new, 1))
+
+    return prepare
+
+
+def fifo(rel: str) -> Callable[[Path], None]:
+    def prepare(ws: Path) -> None:
+        target = ws / rel
+        if target.exists():
+            target.unlink()
+        os.mkfifo(target)
+
+    return prepare
+
+
+def fake_gcc(script: str) -> Callable[[Path], None]:
+    def prepare(ws: Path) -> None:
+        (ws / "bin").mkdir()
+        gcc = ws / "bin" / "gcc"
+        gcc.write_text("#!/bin/sh\n" + script + "\n")
+        gcc.chmod(0o755)
+
+    return prepare
+
+
+def locked(rel: str):
+    @contextlib.contextmanager
+    def hold(ws: Path):
+        with open(ws / f".{rel}.lock", "w") as lock:  # another build is running
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            yield
+
+    return hold
+
+
+def patched(target: str, effect):
+    """A ``during`` that makes ``target`` (dotted) raise or behave as ``effect``."""
+    from unittest import mock
+
+    return lambda ws: mock.patch(target, side_effect=effect)
+
+
+def failing_verify(*args, **kw):
+    from hopper_fw.compiler.verify import verify_build
+
+    report = verify_build(*args, **kw)
+    report.add("injected failure", False, "for the test")
+    return report
+
+
+class _FullStdout:
+    def write(self, text):
+        raise OSError(28, "No space left on device")
+
+    def flush(self):
+        pass
+
+
+@contextlib.contextmanager
+def stdout_on_full_disk(ws: Path):
+    import sys
+
+    saved, sys.stdout = sys.stdout, _FullStdout()
+    try:
+        yield
+    finally:
+        sys.stdout = saved
+
+
+def _both(*steps):
+    def prepare(ws: Path) -> None:
+        for step in steps:
+            step(ws)
+
+    return prepare
+
+
+def _set(path: str, value):
+    """A change that sets the dotted ``path`` of a document to ``value``."""
+
+    def change(doc: dict) -> None:
+        *head, last = path.split(".")
+        for key in head:
+            doc = doc[int(key)] if isinstance(doc, list) else doc[key]
+        if isinstance(doc, list):
+            doc[int(last)] = value
+        else:
+            doc[last] = value
+
+    return change
+
+
+PLAN = "plan {ws}/p.yaml -o {ws}/out.json"
+COMPILE = "compile {ws}/plan.json --profile {ws}/p.yaml -o {ws}/out"
+VERIFY = "verify {ws}/b"
+STREAM = "stream {ws}/b --profile {ws}/p.yaml --dry-run --log {ws}/run.log"
+DBC = "dbc --profile {ws}/p.yaml --build {ws}/b -o {ws}/x.dbc"
+SIM = "sim-driver --node 1 -i virtual -c hostile --once --timeout 0.1"
+
+CASES = [
+    # -- profiles: strict reading ------------------------------------------------------
+    Case("yaml-1.1-octal", PLAN, 2, "rate_hz", profile_edit("rate_hz: 1000", "rate_hz: 01000")),
+    Case("sexagesimal", PLAN, 2, "duration", profile_edit("duration: 5.0", "duration: 1:30")),
+    Case(
+        "yes-as-bool",
+        PLAN,
+        2,
+        "smooth_ends",
+        profile_edit("smooth_ends: false", "smooth_ends: yes"),
+    ),
+    Case("underscore-digits", PLAN, 2, "rate_hz", profile_edit("rate_hz: 1000", "rate_hz: 1_000")),
+    Case("double-sign-angle", PLAN, 2, "psi", profile_edit("psi: -45 deg", "psi: --45 deg")),
+    Case("unknown-angle-unit", PLAN, 2, "psi", profile_edit("psi: -45 deg", "psi: -45 grad")),
+    Case(
+        "400-digits",
+        PLAN,
+        2,
+        "body_inertia",
+        profile_edit("body_inertia: 16.66", "body_inertia: " + "1" * 400),
+    ),
+    Case(
+        "date-duration", PLAN, 2, "duration", profile_edit("duration: 5.0", "duration: 2024-01-01")
+    ),
+    Case(
+        "nan-inertia",
+        PLAN,
+        2,
+        "body_inertia",
+        profile_edit("body_inertia: 16.66", "body_inertia: .nan"),
+    ),
+    Case("inf-duration", PLAN, 2, "duration", profile_edit("duration: 5.0", "duration: .inf")),
+    Case("string-mass", PLAN, 2, "leg_mass", profile_edit("leg_mass: 10.0", "leg_mass: heavy")),
+    Case("unknown-key", PLAN, 2, "leg_mas", profile_edit("leg_mass:", "leg_mas:")),
+    Case("missing-section", PLAN, 2, "robot", profile_edit("robot:", "robut:")),
+    Case("yaml-syntax", PLAN, 2, "p.yaml", profile_edit("robot: {", "robot: {{")),
+    Case("empty-profile", PLAN, 2, "p.yaml", profile_text(b"")),
+    Case("not-utf8", PLAN, 2, "p.yaml", profile_text(b"name: \xff\xfe\n")),
+    Case("nested-deep", PLAN, 2, "nested", profile_text(b"name: " + b"[" * 20000 + b"]" * 20000)),
+    Case(
+        "alias-bomb",
+        PLAN,
+        2,
+        "p.yaml",
+        profile_text(
+            b"a: &a [x, x, x, x, x, x, x, x, x]\nb: &b [*a, *a, *a, *a, *a, *a, *a, *a, *a]\n"
+            b"c: &c [*b, *b, *b, *b, *b, *b, *b, *b, *b]\nd: [*c, *c, *c, *c, *c, *c, *c, *c, *c]\n"
+        ),
+    ),
+    Case("too-large", PLAN, 2, "bytes", profile_text(b"# " + b"x" * (2 << 20) + b"\n")),
+    Case("profile-missing", "plan {ws}/nope.yaml -o {ws}/out.json", 2, "nope.yaml"),
+    Case("profile-directory", "plan {ws}/b -o {ws}/out.json", 2, "not a regular file"),
+    Case("profile-fifo", PLAN, 2, "not a regular file", fifo("p.yaml")),
+    # -- profiles: bounds at load ------------------------------------------------------
+    Case(
+        "absurd-goal",
+        PLAN,
+        2,
+        "goal.psi",
+        profile_edit("psi: -45 deg", "psi: -1.0e22"),
+    ),
+    Case(
+        "heartbeat-forever",
+        PLAN,
+        2,
+        "heartbeat_timeout",
+        profile_edit("heartbeat_timeout: 0.3", "heartbeat_timeout: 3.7e10"),
+    ),
+    Case(
+        "tiny-inertia",
+        PLAN,
+        2,
+        "body_inertia",
+        profile_edit("body_inertia: 16.66", "body_inertia: 1.0e-300"),
+    ),
+    Case("negative-mass", PLAN, 2, "leg_mass", profile_edit("leg_mass: 10.0", "leg_mass: -10.0")),
+    Case("tiny-duration", PLAN, 2, "duration", profile_edit("duration: 5.0", "duration: 1.0e-300")),
+    Case("too-many-ticks", PLAN, 2, "ticks", profile_edit("duration: 5.0", "duration: 1.0e6")),
+    Case("rate-1mhz", PLAN, 2, "ticks", profile_edit("rate_hz: 1000", "rate_hz: 1000000")),
+    Case("rate-zero", PLAN, 2, "rate_hz", profile_edit("rate_hz: 1000", "rate_hz: 0")),
+    Case(
+        "huge-gear-ratio",
+        PLAN,
+        2,
+        "gear_ratio",
+        profile_edit("gear_ratio: 10.0", "gear_ratio: 1.0e300"),
+    ),
+    Case("huge-lsb", PLAN, 2, "lsb", profile_edit("lsb: 1.0e-4", "lsb: 1.0e300")),
+    Case("tiny-lsb", PLAN, 2, "lsb", profile_edit("lsb: 1.0e-4", "lsb: 1.0e-300")),
+    Case("huge-pso-bounds", PLAN, 2, "bounds", profile_edit("[-1.0, 1.0]", "[-1.0e308, 1.0e308]")),
+    Case(
+        "tiny-pso-bounds", PLAN, 2, "bounds", profile_edit("[-1.0, 1.0]", "[-1.0e-300, 1.0e-300]")
+    ),
+    Case("zero-particles", PLAN, 2, "particles", profile_edit("particles: 15", "particles: 0")),
+    Case(
+        "bad-int-type",
+        PLAN,
+        2,
+        "type",
+        profile_edit("type: int16, lsb: 1.0e-4", "type: int12, lsb: 1.0e-4"),
+    ),
+    Case("node-999", PLAN, 2, "node", profile_edit("node: 1", "node: 999")),
+    Case("bitrate-zero", PLAN, 2, "bitrate", profile_edit("bitrate: 1000000", "bitrate: 0")),
+    # -- profiles: text that would become C ----------------------------------------------
+    Case("name-stdio", PLAN, 2, "<stdio.h>", profile_edit("name: paper_example", "name: stdio")),
+    Case(
+        "name-too-long", PLAN, 2, "name", profile_edit("name: paper_example", "name: " + "n" * 60)
+    ),
+    Case("name-not-c", PLAN, 2, "name", profile_edit("name: paper_example", "name: paper-example")),
+    Case(
+        "comment-injection",
+        PLAN,
+        2,
+        "description",
+        profile_edit("description: Yang", 'description: "ok */\\n#define X 1\\n/* ok" #'),
+    ),
+    Case(
+        "trigraph",
+        PLAN,
+        2,
+        "description",
+        profile_edit("description: Yang", "description: ??= Yang"),
+    ),
+    # -- planning ------------------------------------------------------------------------
+    Case(
+        "unreachable",
+        PLAN,
+        3,
+        "closest",
+        profile_edit("limits: {psi_rate: null", "limits: {psi_rate: 0.01"),
+    ),
+    # -- plan files ----------------------------------------------------------------------
+    Case("plan-not-json", COMPILE, 2, "plan.json", file_edit("plan.json", b"{", b"[")),
+    Case(
+        "plan-edited",
+        COMPILE,
+        2,
+        "checksum",
+        file_edit("plan.json", b'"duration": 5.0', b'"duration": 4.0'),
+    ),
+    Case(
+        "plan-nan-result",
+        COMPILE,
+        2,
+        "plan.json",
+        file_edit("plan.json", b'"energy": ', b'"energy": NaN, "x": '),
+    ),
+    Case("plan-resigned-duration", COMPILE, 2, "duration", plan_resigned(_set("duration", 0))),
+    Case(
+        "plan-resigned-coefficients",
+        COMPILE,
+        2,
+        "poly_tau",
+        plan_resigned(_set("controls.psi.poly_tau", [1.0])),
+    ),
+    Case(
+        "plan-resigned-nonzero-start",
+        COMPILE,
+        2,
+        "poly_tau",
+        plan_resigned(_set("controls.l.poly_tau.0", 1e-3)),
+    ),
+    Case(
+        "plan-resigned-deep",
+        COMPILE,
+        2,
+        "plan.json",
+        plan_resigned(_set("result", [[[[[[[[1]]]]]]]])),
+    ),
+    Case(
+        "plan-other-profile",
+        COMPILE,
+        2,
+        "body_inertia",
+        profile_edit("body_inertia: 16.66", "body_inertia: 17.0"),
+    ),
+    Case("plan-other-goal", COMPILE, 2, "goal", profile_edit("theta: 15 deg", "theta: 14 deg")),
+    Case(
+        "plan-other-name",
+        COMPILE,
+        2,
+        "plan is for profile",
+        profile_edit("name: paper_example", "name: other"),
+    ),
+    Case("plan-fifo", COMPILE, 2, "not a regular file", fifo("plan.json")),
+    Case(
+        "compile-into-file",
+        "compile {ws}/plan.json --profile {ws}/p.yaml -o {ws}/p.yaml",
+        2,
+        "not a directory",
+    ),
+    Case(
+        "compile-into-shared",
+        "compile {ws}/plan.json --profile {ws}/p.yaml -o {ws}/shared",
+        2,
+        "holds files",
+        lambda ws: ((ws / "shared").mkdir(), (ws / "shared" / "notes.txt").write_text("mine")),
+    ),
+    Case("compile-locked", COMPILE, 2, "another build", during=locked("out")),
+    # -- manifests and builds ------------------------------------------------------------
+    Case(
+        "manifest-edited",
+        VERIFY,
+        2,
+        "checksum",
+        file_edit("b/paper_example.json", b'"rate_hz": 1000', b'"rate_hz": 999'),
+    ),
+    Case("manifest-rate-zero", VERIFY, 2, "rate_hz", manifest_resigned(_set("rate_hz", 0))),
+    Case(
+        "manifest-entry-2^40",
+        VERIFY,
+        2,
+        "table",
+        manifest_resigned(_set("axes.psi.table.7", 2**40)),
+    ),
+    Case("manifest-ticks", VERIFY, 2, "table", manifest_resigned(_set("ticks", 4000))),
+    Case("manifest-lsb", VERIFY, 2, "lsb", manifest_resigned(_set("axes.l.lsb", 1e300))),
+    Case(
+        "manifest-deep",
+        VERIFY,
+        2,
+        "paper_example.json",
+        file_edit("b/paper_example.json", b"{", b"[" * 50000 + b"{"),
+    ),
+    Case(
+        "two-manifests",
+        VERIFY,
+        2,
+        "found 2",
+        lambda ws: shutil.copy(ws / "b/paper_example.json", ws / "b/again.json"),
+    ),
+    Case("no-build", "verify {ws}/nowhere", 2, "not a build directory"),
+    Case(
+        "source-missing",
+        VERIFY,
+        2,
+        "paper_example.c",
+        lambda ws: (ws / "b/paper_example.c").unlink(),
+    ),
+    Case(
+        "source-edited-verify",
+        VERIFY,
+        4,
+        "sources match",
+        file_edit("b/paper_example.h", b"DO NOT EDIT", b"EDITED"),
+    ),
+    Case(
+        "source-edited-stream",
+        STREAM,
+        4,
+        "files changed",
+        file_edit("b/paper_example.h", b"DO NOT EDIT", b"EDITED"),
+    ),
+    Case(
+        "stream-unverified",
+        "stream {ws}/c --profile {ws}/p.yaml --dry-run --log {ws}/run.log",
+        2,
+        "never verified",
+    ),
+    Case(
+        "stream-record-of-other-contents",
+        STREAM,
+        4,
+        "record is for other contents",
+        manifest_resigned(_set("description", "changed")),
+    ),
+    Case(
+        "stream-other-profile",
+        STREAM,
+        2,
+        "not built from",
+        profile_edit("leg_mass: 10.0", "leg_mass: 11.0"),
+    ),
+    Case("dbc-other-profile", DBC, 2, "lsb", profile_edit("lsb: 1.0e-5", "lsb: 2.0e-5")),
+    # -- options ---------------------------------------------------------------------------
+    Case("theta-tol-nan", VERIFY + " --theta-tol nan", 2, "--theta-tol"),
+    Case("theta-tol-negative", VERIFY + " --theta-tol -1", 2, "--theta-tol"),
+    Case("bitrate-option-zero", STREAM + " -b 0", 2, "--bitrate"),
+    Case("late-abort-inf", STREAM + " --late-abort inf", 2, "--late-abort"),
+    Case("log-format-unknown", STREAM + " --log-format xyz", 2, "--log-format"),
+    Case(
+        "log-missing-directory",
+        "stream {ws}/b --profile {ws}/p.yaml --dry-run --log {ws}/no/run.log",
+        2,
+        "cannot write the log",
+    ),
+    Case(
+        "log-device",
+        "stream {ws}/b --profile {ws}/p.yaml --dry-run --log /dev/null",
+        2,
+        "not a regular file",
+    ),
+    Case(
+        "log-is-profile",
+        "stream {ws}/b --profile {ws}/p.yaml --dry-run --log {ws}/p.yaml",
+        2,
+        "is the input",
+    ),
+    Case("dry-run-without-log", "stream {ws}/b --profile {ws}/p.yaml --dry-run", 2, "--log"),
+    Case("plan-output-is-input", "plan {ws}/p.yaml -o {ws}/p.yaml", 2, "is the input"),
+    Case("plan-output-device", "plan {ws}/p.yaml -o /dev/null", 2, "not a regular file"),
+    Case("plan-output-directory", "plan {ws}/p.yaml -o {ws}/b", 2, "not a regular file"),
+    Case("plan-seed-word", "plan {ws}/p.yaml -o {ws}/out.json --seed abc", 2, "--seed"),
+    Case("plan-method-bogus", "plan {ws}/p.yaml -o {ws}/out.json --method bogus", 2, "--method"),
+    Case("plot-output-is-input", "plot {ws}/plan.json -o {ws}/plan.json", 2, "is the input"),
+    Case("unknown-command", "launch {ws}/p.yaml", 2, "launch"),
+    Case("sim-node-999", "sim-driver --node 999 -i virtual -c hostile", 2, "--node"),
+    Case("sim-rate-zero", SIM + " --rate 0", 2, "--rate"),
+    Case("sim-rate-nan", SIM + " --rate nan", 2, "--rate"),
+    Case("sim-heartbeat-zero", SIM + " --heartbeat-period 0", 2, "--heartbeat-period"),
+    Case("sim-timeout-nan", SIM + " --timeout nan", 2, "--timeout"),
+    # -- environments ---------------------------------------------------------------------
+    Case(
+        "verify-no-gcc",
+        VERIFY,
+        2,
+        "needs gcc",
+        env={"PATH": "{ws}/bin"},
+        prepare=lambda ws: (ws / "bin").mkdir(),
+    ),
+    Case(
+        "verify-broken-gcc",
+        VERIFY,
+        2,
+        "empty C program",
+        fake_gcc("echo 'cc1: not found' >&2; exit 1"),
+        env={"PATH": "{ws}/bin"},
+    ),
+    Case(
+        "build-no-gcc",
+        "build {ws}/p.yaml -o {ws}/b",
+        2,
+        "needs gcc",
+        env={"PATH": "{ws}/bin"},
+        prepare=lambda ws: (ws / "bin").mkdir(),
+    ),
+    Case(
+        "stdout-full-disk", VERIFY + " --no-record", 2, "No space left", during=stdout_on_full_disk
+    ),
+    Case(
+        "build-disk-full",
+        "build {ws}/p.yaml -o {ws}/b",
+        2,
+        "No space left",
+        during=patched("os.fsync", OSError(28, "No space left on device")),
+    ),
+    Case(
+        "compile-disk-full",
+        "compile {ws}/plan.json --profile {ws}/p.yaml -o {ws}/c",
+        2,
+        "No space left",
+        during=patched("os.fsync", OSError(28, "No space left on device")),
+    ),
+    Case(
+        "build-interrupted",
+        "build {ws}/p.yaml -o {ws}/b",
+        130,
+        "interrupted",
+        during=patched("hopper_fw.compiler.verify_build", KeyboardInterrupt),
+    ),
+    Case(
+        "compile-interrupted",
+        "compile {ws}/plan.json --profile {ws}/p.yaml -o {ws}/c",
+        130,
+        "interrupted",
+        during=patched("hopper_fw.compiler.build.generate", KeyboardInterrupt),
+    ),
+    Case(
+        "build-fails-verify",
+        "build {ws}/p.yaml -o {ws}/b",
+        4,
+        "left as it was",
+        during=patched("hopper_fw.compiler.verify_build", failing_verify),
+    ),
+    Case(
+        "verify-interrupted",
+        VERIFY,
+        130,
+        "interrupted",
+        during=patched("hopper_fw.compiler.verify.run_harness", KeyboardInterrupt),
+    ),
+    Case(
+        "bus-cannot-open",
+        "stream {ws}/b --profile {ws}/p.yaml -i socketcan -c nosuch0",
+        2,
+        "cannot open the CAN bus",
+    ),
+]
+
+
+def _snapshot(root: Path) -> dict:
+    """Every entry below ``root``: its kind, and a file's bytes."""
+    out = {}
+    for dirpath, dirnames, filenames in os.walk(root):
+        for name in sorted(dirnames + filenames):
+            p = Path(dirpath) / name
+            st = os.lstat(p)
+            if stat.S_ISREG(st.st_mode):
+                out[str(p.relative_to(root))] = p.read_bytes()
+            else:
+                out[str(p.relative_to(root))] = stat.S_IFMT(st.st_mode)
+    return out
+
+
+@pytest.fixture(scope="module")
+def inputs(golden_build, compiled_build):
+    return golden_build, compiled_build
+
+
+def test_the_matrix_is_large_and_its_ids_unique():
+    assert len(CASES) >= 60
+    assert len({c.id for c in CASES}) == len(CASES)
+
+
+@pytest.mark.parametrize("case", CASES, ids=lambda c: c.id)
+def test_hostile_case(case, inputs, tmp_path, capsys, monkeypatch):
+    verified, unverified = inputs
+    ws = tmp_path / "ws"
+    ws.mkdir()
+    shutil.copy(PAPER_PROFILE, ws / "p.yaml")
+    shutil.copy(GOLDEN_PLAN, ws / "plan.json")
+    shutil.copytree(verified, ws / "b")
+    shutil.copytree(unverified, ws / "c")
+    if case.prepare:
+        case.prepare(ws)
+    for key, value in (case.env or {}).items():
+        monkeypatch.setenv(key, value.format(ws=ws))
+    before = _snapshot(tmp_path)
+    argv = [a.format(ws=ws) for a in case.argv.split()]
+    capsys.readouterr()
+    with case.during(ws) if case.during else contextlib.nullcontext():
+        status = main(argv)
+    err = capsys.readouterr().err
+    assert status == case.status, err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    assert case.words in err, err
+    after = _snapshot(tmp_path)
+    if case.during:  # the lock file the case itself holds
+        after = {k: v for k, v in after.items() if not k.endswith(".lock")}
+        before = {k: v for k, v in before.items() if not k.endswith(".lock")}
+    assert after == before, sorted(set(after) ^ set(before)) or "a file changed"

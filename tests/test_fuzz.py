@@ -14,6 +14,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from hopper_fw.cli import main
+from hopper_fw.compiler.manifest import verification_subject
 from hopper_fw.fileio import content_checksum
 
 from .conftest import GOLDEN_PLAN, PAPER_PROFILE
@@ -125,6 +126,51 @@ def test_a_mutated_profile_plans_or_gets_a_status_and_one_line(tmp_path, capsys,
     assert out.exists() == (status == 0)  # a plan, or nothing at all
 
 
+QUICK_TEXT = yaml.safe_dump(QUICK, allow_unicode=True, sort_keys=False)
+
+SPLICES = st.one_of(
+    st.binary(min_size=1, max_size=8),
+    st.sampled_from(
+        [
+            b"\x00",
+            b"\xff\xfe",
+            b"\xef\xbb\xbf",
+            b"\t",
+            b"\r",
+            b": ",
+            b"- ",
+            b"{",
+            b"&a",
+            b"*a",
+            b"!!python/object:os.system",
+            b"9" * 400,
+            b"[" * 5000,
+            b"\xe2\x80\xa8",
+        ]
+    ),
+)
+
+
+@FUZZ
+@given(
+    st.sampled_from(["utf-8", "utf-8-sig", "utf-16", "utf-32", "latin-1"]),
+    st.integers(min_value=0, max_value=len(QUICK_TEXT.encode())),
+    SPLICES,
+)
+def test_a_profile_re_encoded_or_with_bytes_spliced_in_gets_a_status_and_one_line(
+    tmp_path, capsys, encoding, at, splice
+):
+    data = QUICK_TEXT.encode(encoding, errors="replace")
+    at = min(at, len(data))
+    data = data[:at] + splice + data[at:]
+    here = Path(tempfile.mkdtemp(dir=tmp_path))
+    prof = here / "p.yaml"
+    prof.write_bytes(data)
+    out = here / "plan.json"
+    status = _run(["plan", str(prof), "-o", str(out)], capsys)
+    assert out.exists() == (status == 0)
+
+
 PLAN = json.load(open(GOLDEN_PLAN))
 PLAN_LEAVES = [p for p, _ in _leaves(PLAN) if p[0] != "checksum"]
 
@@ -168,6 +214,8 @@ def test_a_mutated_re_signed_manifest_gets_a_status_and_one_line(
     _set(doc, path, value)
     if isinstance(value, float) and not math.isfinite(value):
         return
+    if isinstance(doc.get("verification"), dict):  # forged, so the streamer reads it
+        doc["verification"]["subject"] = verification_subject(doc)
     doc["checksum"] = content_checksum(doc)
     d = tmp_path / "b"
     shutil.copytree(golden_build, d, dirs_exist_ok=True)

@@ -544,15 +544,24 @@ def test_a_broken_compiler_is_the_environment_exit_2(paper_build, tmp_path, caps
     assert err.count("\n") == 1 and "cannot execute 'cc1'" in err, err
 
 
-def test_goal_equal_to_start_builds_all_zero_tables(tmp_path, capsys):
-    text = open(PAPER_PROFILE).read()
-    text = text.replace(
-        "goal:  {psi: -45 deg, l: 0.25, theta: 15 deg}", "goal:  {psi: 0, l: 0, theta: 0}"
+@pytest.mark.parametrize("smooth", [False, True])
+def test_goal_equal_to_start_builds_all_zero_tables(tmp_path, capsys, smooth):
+    # issue 10: with lsb: auto the planner's residue must not be scaled up to full range
+    prof = tmp_path / "stay.yaml"
+    prof.write_text(
+        "name: stay_put\n"
+        "robot: {body_inertia: 16.66, leg_mass: 10.0, upper_leg_length: 0.5}\n"
+        "maneuver:\n  duration: 1.0\n"
+        "  start: {psi: 10 deg, l: 0.1, theta: 5 deg}\n"
+        "  goal:  {psi: 10 deg, l: 0.1, theta: 5 deg}\n"
+        f"planner: {{parametrization: {{smooth_ends: {str(smooth).lower()}}}}}\n"
+        "firmware:\n  rate_hz: 1000\n"
+        "  axes: {psi: {type: int16, lsb: auto}, l: {type: int16, lsb: auto}}\n"
     )
-    text = text.replace("lsb: 1.0e-4}", "lsb: auto}").replace("lsb: 1.0e-5}", "lsb: auto}")
-    prof = tmp_path / "still.yaml"
-    prof.write_text(text)
     out = tmp_path / "b"
     assert main(["build", str(prof), "-o", str(out)]) == 0
     man = read_manifest(out)
-    assert all(not np.any(man.axes[a].table) for a in ("psi", "l"))
+    for axis in man.axes.values():
+        assert not axis.table.any() and axis.table.shape == (1001,)
+    plan = read_plan(out / "stay_put.plan.json")
+    assert not any(plan.psi_poly) and not any(plan.l_poly) and plan.energy == 0.0

@@ -245,6 +245,21 @@ CASES = [
         "heartbeat_timeout",
         profile_edit("heartbeat_timeout: 0.3", "heartbeat_timeout: 3.7e10"),
     ),
+    Case("profile-dev-zero", "plan /dev/zero -o {ws}/out.json", 2, "not a regular file"),
+    Case(
+        "plan-nested-deep",
+        COMPILE,
+        2,
+        "plan.json",
+        file_edit("plan.json", b'"result": {', b'"result": ' + b"[" * 50000 + b"{"),
+    ),
+    Case(
+        "source-a-directory",
+        VERIFY,
+        2,
+        "paper_example.c",
+        lambda ws: ((ws / "b/paper_example.c").unlink(), (ws / "b/paper_example.c").mkdir()),
+    ),
     Case(
         "tiny-inertia",
         PLAN,

@@ -230,6 +230,35 @@ def _assert_safe_stop_recorded(bench, results, build, stopped_after: int):
     assert all(r["rejected"] == 0 for r in results.values()), results
 
 
+def test_a_frame_that_cannot_be_built_stops_before_anything_moves(
+    build, tmp_path, monkeypatch, capsys
+):
+    # every frame is built before arming: a conversion error puts nothing on the bus
+    from hopper_fw.canbus.links import HopperLink
+
+    real = HopperLink.setpoint
+
+    def failing(self, axis, tick, value, last):
+        if tick == 3000:
+            raise OverflowError("float too large to pack with f format")
+        return real(self, axis, tick, value, last)
+
+    monkeypatch.setattr(HopperLink, "setpoint", failing)
+    bench = Bench(tmp_path)
+    argv = ["stream", str(build), "--profile", PAPER_PROFILE, *BUS, "--late-abort", "5000"]
+    status = main(argv)
+    err = capsys.readouterr().err
+    for sim in bench.sims.values():
+        sim.terminate()  # --once drivers wait for a stream that never comes
+    bench.finish()
+    assert status == 5 and err.count("\n") == 1 and "nothing was sent" in err, err
+    frames = bench.frames()
+    assert {p.HEARTBEAT_BASE + 1, p.HEARTBEAT_BASE + 2} <= {f[1] for f in frames}  # recorded
+    assert not [f for f in frames if f[1] in (0x101, 0x102)]  # no setpoint, no arming
+    commands = {f[1] for f in frames} & {p.COMMAND_BASE + 1, p.COMMAND_BASE + 2}
+    assert not commands, commands
+
+
 @pytest.mark.parametrize("where", ["send", "log write", "SIGTERM"])
 def test_any_failure_after_arming_ends_with_zero_setpoints_on_the_bus(
     build, tmp_path, monkeypatch, capsys, where

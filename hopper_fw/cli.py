@@ -301,6 +301,13 @@ def _positive(text: str) -> float:
     return value
 
 
+def _seconds_or_off(text: str) -> float | str | None:
+    """Seconds > 0, 'off' (None) or 'default' (the protocol's own; argparse type)."""
+    if text in ("off", "default"):
+        return None if text == "off" else text
+    return _positive(text)
+
+
 def _node_id(text: str) -> int:
     """A CAN node id, 0..63 (argparse type)."""
     try:
@@ -437,8 +444,9 @@ def _cmd_sim_driver(args) -> int:
         args.node,
         rate_hz=args.rate,
         heartbeat_period=args.heartbeat_period,
-        watchdog_periods=args.watchdog_periods,
+        watchdog_timeout=args.watchdog_timeout,
         fault_after_ticks=args.fault_after_ticks,
+        **({"vel_ramp_rate": args.vel_ramp_rate} if args.protocol == "odrive" else {}),
     )
     try:
         state = driver.run(stop=stop, once=args.once, timeout=args.timeout)
@@ -623,11 +631,19 @@ def _parser_sim_driver(sub) -> None:
     )
     p.add_argument("--heartbeat-period", type=_positive, default=0.1, metavar="S")
     p.add_argument(
-        "--watchdog-periods",
+        "--watchdog-timeout",
+        type=_seconds_or_off,
+        default="default",
+        metavar="S|off|default",
+        help="fault when nothing comes for S seconds while running (hopper: 0.1;"
+        " odrive: off, as a new ODrive; any valid frame feeds it)",
+    )
+    p.add_argument(
+        "--vel-ramp-rate",
         type=_positive,
-        default=3.0,
-        metavar="K",
-        help="fault when no setpoint comes for K periods while running (3)",
+        default=1.0,
+        metavar="REV/S^2",
+        help="odrive: controller.config.vel_ramp_rate for the vel_ramp input mode (1)",
     )
     p.add_argument("--fault-after-ticks", type=int, metavar="K", help="inject a fault")
     p.add_argument(

@@ -18,7 +18,7 @@ from pathlib import Path
 import yaml
 
 from hopper_fw.axes import AXES
-from hopper_fw.canbus.config import PROTOCOLS, AxisBus, BusConfig
+from hopper_fw.canbus.config import ODRIVE_INPUT_MODES, PROTOCOLS, AxisBus, BusConfig, OdriveConfig
 from hopper_fw.checks import c_name, comment_text
 from hopper_fw.compiler.config import INT_TYPES, AxisFormat, FirmwareConfig, check_ticks
 from hopper_fw.errors import InputError, ProfileError
@@ -314,9 +314,20 @@ def _bus(r: _Reader, node) -> BusConfig:
             "estop_on_abort",
             "interface",
             "channel",
+            "odrive",
         ),
     )
     kw: dict[str, object] = {}
+    if "odrive" in b and not r.is_null(b["odrive"]):
+        od = r.mapping(b["odrive"], "bus.odrive", (), ("input_mode", "vel_ramp_rate"))
+        args = {}
+        if "input_mode" in od:
+            args["input_mode"] = r.choice(
+                od["input_mode"], "bus.odrive.input_mode", ODRIVE_INPUT_MODES
+            )
+        if "vel_ramp_rate" in od:
+            args["vel_ramp_rate"] = r.number(od["vel_ramp_rate"], "bus.odrive.vel_ramp_rate")
+        kw["odrive"] = r.make(OdriveConfig, args, od, b["odrive"], "bus.odrive")
     if "protocol" in b:
         kw["protocol"] = r.choice(b["protocol"], "bus.protocol", PROTOCOLS)
     if "bitrate" in b:

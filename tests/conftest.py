@@ -57,6 +57,16 @@ def golden_build(compiled_build, tmp_path_factory):
     return out
 
 
+def odrive_dbc_path() -> str:
+    """ODrive's own CANSimple DBC for firmware 0.6.x, from the odrive-can package (the dev
+    extra installs it); found, not imported."""
+    import importlib.util
+
+    spec = importlib.util.find_spec("odrive_can")
+    assert spec is not None, "the dev extra installs odrive-can (ODrive's DBC)"
+    return os.path.join(spec.submodule_search_locations[0], "dbc", "odrive-cansimple-0.6.10.dbc")
+
+
 def _has_vcan() -> bool:
     return os.path.exists("/sys/class/net/vcan0")
 

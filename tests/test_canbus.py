@@ -38,6 +38,11 @@ def short_build(tmp_path_factory):
     return read_manifest(out)
 
 
+SETPOINT_IDS = {p.SETPOINT_BASE + n for n in (1, 2)} | {
+    p.odrive_id(n, p.ODRIVE_SET_INPUT_VEL) for n in (1, 2)
+}
+
+
 class Rig:
     """Two simulated drivers and a recorder on one virtual channel."""
 
@@ -59,8 +64,9 @@ class Rig:
                 bus,
                 node,
                 rate_hz=manifest.rate_hz,
-                watchdog_periods=kw.get("watchdog", 200),
+                watchdog_timeout=kw.get("watchdog", 0.2),
                 fault_after_ticks=fault_after if node == 1 else None,
+                **({"vel_ramp_rate": kw["vel_ramp_rate"]} if "vel_ramp_rate" in kw else {}),
             )
             t = threading.Thread(target=self._run, args=(node, drv, bus), daemon=True)
             self.threads[node] = (t, threading.Event())
@@ -95,7 +101,7 @@ class Rig:
             m = self.recorder.recv(timeout=0.01)
             if m is not None:
                 self.frames.append(m)
-                if m.arbitration_id in (p.SETPOINT_BASE + 1, p.SETPOINT_BASE + 2):
+                if m.arbitration_id in SETPOINT_IDS:
                     seen += 1
                     for hook in [h for h in self._hooks if h[0] == seen]:
                         hook[1]()
@@ -374,7 +380,7 @@ def test_simulator_rejects_bad_crc_repeated_tick_and_watchdog():
         return make_driver("hopper", bus, 5, rate_hz=1000, **kw), bus
 
     for case in ("crc", "sequence", "watchdog"):
-        drv, bus = driver(watchdog_periods=3)
+        drv, bus = driver(watchdog_timeout=0.003)
         stop = threading.Event()
         out = {}
         t = threading.Thread(

@@ -20,7 +20,7 @@ from hopper_fw.canbus import protocol as p
 from hopper_fw.cli import main
 from hopper_fw.compiler.manifest import read_manifest
 
-from .conftest import PAPER_PROFILE, PROFILES, ROOT
+from .conftest import PAPER_PROFILE, PROFILES, ROOT, odrive_dbc_path
 
 pytestmark = pytest.mark.vcan
 CLI = [sys.executable, "-m", "hopper_fw.cli"]
@@ -57,12 +57,12 @@ class Bench:
                     "--rate",
                     str(rate),
                     "--once",
-                    # 0.5 s at 1 kHz: the rig's host stalls (2-5 ms,
-                    # once > 50 ms) must not trip it in CI
+                    # 0.5 s: the rig's host stalls (2-5 ms, once > 50 ms)
+                    # must not trip it in CI (the hopper default is 0.1 s)
                     "--timeout",
                     "60",
-                    "--watchdog-periods",
-                    "500",
+                    "--watchdog-timeout",
+                    "0.5",
                     *extra,
                 ]
             )
@@ -83,14 +83,19 @@ class Bench:
         self.dump.wait(timeout=5)
         return results
 
-    def wait_streaming(self, timeout=30.0):
+    def wait_streaming(self, timeout=30.0, setpoint=" 101#"):
         """Until the first setpoint is on the bus (process start-up is slow in the rig)."""
+        self.wait_for(setpoint, timeout=timeout, why="the stream did not start")
+
+    def wait_for(self, *texts, timeout=30.0, why="candump did not record it"):
+        """Until candump has recorded each of ``texts`` (e.g. ' 701#')."""
         end = time.monotonic() + timeout
         while time.monotonic() < end:
-            if " 101#" in self.log.read_text():
+            log = self.log.read_text()
+            if all(t in log for t in texts):
                 return
             time.sleep(0.05)
-        raise AssertionError("the stream did not start")
+        raise AssertionError(f"{why}: {texts}")
 
     def frames(self):
         out = []
@@ -195,6 +200,35 @@ def test_driver_fault_or_death_ends_with_zero_setpoints(build, tmp_path, how):
         assert results[1]["fault"] == "injected"
 
 
+@pytest.mark.parametrize("protocol", ["hopper", "odrive"])
+def test_a_streamer_killed_outright_trips_the_drivers_watchdogs(build, tmp_path, protocol):
+    # SIGKILL: no safe stop is possible, so the drives' own watchdogs must act.  The
+    # hopper drivers' default (0.1 s) fires; an ODrive's fires where it was configured,
+    # and one left at ODrive's default (off) stays in closed loop, as a real one would
+    if protocol == "hopper":
+        sim_args = {n: ["--watchdog-timeout", "default"] for n in (1, 2)}
+        profile, setpoint = PAPER_PROFILE, " 101#"
+    else:
+        sim_args = {1: ["--watchdog-timeout", "0.5"], 2: ["--watchdog-timeout", "off"]}
+        sim_args[2] += ["--timeout", "4"]  # it never ends on its own: it would stay moving
+        profile, setpoint = _odrive_profile(tmp_path), " 02D#"
+    bench = Bench(tmp_path, protocol=protocol, sim_args=sim_args)
+    s = _stream(build, profile=profile)
+    bench.wait_streaming(setpoint=setpoint)
+    time.sleep(0.5)
+    s.kill()
+    s.wait(timeout=10)
+    results = bench.finish()
+    if protocol == "hopper":
+        for node in (1, 2):
+            assert results[node]["state"] == "fault", results[node]
+            assert results[node]["fault"] == "watchdog", results[node]
+    else:
+        assert results[1]["axis_error"] == p.ODRIVE_ERROR["WATCHDOG_TIMER_EXPIRED"], results[1]
+        assert results[1]["state"] == "idle"
+        assert results[2]["state"] == "closed_loop" and results[2]["axis_error"] == 0
+
+
 def test_sigint_sends_zero_setpoints_and_exits_130(build, tmp_path):
     bench = Bench(tmp_path)
     s = _stream(build)
@@ -245,6 +279,7 @@ def test_a_frame_that_cannot_be_built_stops_before_anything_moves(
 
     monkeypatch.setattr(HopperLink, "setpoint", failing)
     bench = Bench(tmp_path)
+    bench.wait_for(" 701#", " 702#")  # the drivers are up and candump records them
     argv = ["stream", str(build), "--profile", PAPER_PROFILE, *BUS, "--late-abort", "5000"]
     status = main(argv)
     err = capsys.readouterr().err
@@ -333,8 +368,8 @@ def test_simulator_rejects_frames_sent_with_cansend(tmp_path, bad):
             "--once",
             "--timeout",
             "30",
-            "--watchdog-periods",
-            "100000",
+            "--watchdog-timeout",
+            "off",
         ]
     )
     end = time.monotonic() + 20
@@ -363,34 +398,95 @@ def test_simulator_rejects_frames_sent_with_cansend(tmp_path, bad):
     assert any(bytes.fromhex(ln.split("#")[1])[0] == p.STATE["fault"] for ln in hb)
 
 
-def test_odrive_end_to_end(build, tmp_path):
+def _odrive_profile(tmp_path):
     prof = tmp_path / "odrive.yaml"
     prof.write_text(open(PAPER_PROFILE).read().replace("protocol: hopper", "protocol: odrive"))
+    return str(prof)
+
+
+def _by_odrive_dbc(db, frames):
+    """(time, message name, signals) of every frame, decoded by ODrive's DBC with its exact
+    lengths (a frame it does not know, or of another length, fails the test)."""
+    out = []
+    for t, cid, data in frames:
+        spec = db.get_message_by_frame_id(cid)
+        assert len(data) == spec.length, (spec.name, data.hex())
+        out.append((t, spec.name, db.decode_message(cid, data, decode_choices=False)))
+    return out
+
+
+def test_odrive_end_to_end(build, tmp_path):
+    # drives that start in position control, as real ones, and frames judged by
+    # ODrive's own DBC as candump recorded them
+    db = cantools.database.load_file(odrive_dbc_path())
     bench = Bench(tmp_path, protocol="odrive")
-    s = _stream(build, profile=str(prof))
+    s = _stream(build, profile=_odrive_profile(tmp_path))
     out, err = s.communicate(timeout=60)
     assert s.returncode == 0, err
     results = bench.finish()
     man = read_manifest(build)
-    frames = bench.frames()
+    decoded = _by_odrive_dbc(db, bench.frames())
     gear, lead = 10.0, 0.01
     for node, axis in ((1, "psi"), (2, "l")):
-        cid = p.odrive_id(node, p.ODRIVE_SET_INPUT_VEL)
-        vel = np.array(
-            [np.frombuffer(d[:4], "<f4")[0] for _t, c, d in frames if c == cid], dtype=float
-        )
+        mine = [(n.split("_", 1)[1], v) for _t, n, v in decoded if n.startswith(f"Axis{node}_")]
+        host = [(n, v) for n, v in mine if n not in ("Heartbeat", "Get_Encoder_Estimates")]
+        assert [n for n, _ in host[:3]] == ["Clear_Errors", "Set_Controller_Mode", "Set_Axis_State"]
+        assert host[1][1] == {"Control_Mode": 2, "Input_Mode": 1}  # velocity, passthrough
+        assert host[2][1] == {"Axis_Requested_State": 8}  # closed loop
+        assert host[-1] == ("Set_Axis_State", {"Axis_Requested_State": 1})  # idle at the end
+        vel = np.array([v["Input_Vel"] for n, v in host if n == "Set_Input_Vel"])
         table = man.axes[axis].table
         assert len(vel) == man.ticks + 1
+        assert vel[0] == 0.0 and vel[-1] == 0.0  # exactly zero on the wire
         back = np.array([p.joint_from_motor(axis, v, gear, lead) for v in vel])
-        lsb_values = back / man.axes[axis].lsb
         # float32 keeps 24 bits: the conversion back agrees with the table to that precision
+        lsb_values = back / man.axes[axis].lsb
         assert np.all(np.abs(lsb_values - table) <= np.abs(table) * 2**-23 + 1e-9)
-        assert vel[0] == 0.0 and vel[-1] == 0.0
-        scale = p.motor_rev_per_s(axis, man.axes[axis].lsb, gear, lead) / man.rate_hz
-        assert results[node]["position_rev"] == pytest.approx(float(table.sum()) * scale, rel=1e-6)
+        # the drive ends where the plan goes, in motor turns
+        planned = man.document["axes"][axis]["displacement_planned"]
+        want = p.motor_rev_per_s(axis, planned, gear, lead)
+        assert results[node]["position_rev"] == pytest.approx(want, rel=1e-6)
         assert results[node]["accepted"] == man.ticks + 1
-    state_cmds = [d for _t, c, d in frames if c == p.odrive_id(1, p.ODRIVE_SET_AXIS_STATE)]
-    assert state_cmds[0] == (8).to_bytes(4, "little")  # closed loop before streaming
+        assert results[node]["ignored"] == 0 and results[node]["rejected"] == 0, results[node]
+        beats = [v for n, v in mine if n == "Heartbeat"]
+        assert beats and all(b["Axis_Error"] == 0 for b in beats)
+
+
+@pytest.mark.parametrize("how", ["fault", "killed", "SIGINT"])
+def test_odrive_faults_end_with_zero_then_idle_on_the_bus(build, tmp_path, how):
+    db = cantools.database.load_file(odrive_dbc_path())
+    sim_args = {1: ["--fault-after-ticks", "800"]} if how == "fault" else None
+    bench = Bench(tmp_path, protocol="odrive", sim_args=sim_args)
+    s = _stream(build, profile=_odrive_profile(tmp_path))
+    if how != "fault":
+        bench.wait_streaming(setpoint=" 02D#")
+        time.sleep(0.5)
+        if how == "killed":
+            bench.sims[2].kill()
+        else:
+            s.send_signal(signal.SIGINT)
+    _, err = s.communicate(timeout=30)
+    results = bench.finish()
+    assert s.returncode == (130 if how == "SIGINT" else 5), err
+    words = {
+        "fault": "driver fault on psi (node 1): axis error 0x2000 (MOTOR_OVER_TEMP)",
+        "killed": "lost heartbeat of l",
+        "SIGINT": "SIGINT",
+    }[how]
+    assert words in err and err.count("\n") == 1, err
+    decoded = _by_odrive_dbc(db, bench.frames())
+    for node in (1, 2):  # the killed drive's too: the streamer cannot know it is gone
+        host = [
+            (n.split("_", 1)[1], v)
+            for _t, n, v in decoded
+            if n.startswith(f"Axis{node}_") and "Heartbeat" not in n and "Encoder" not in n
+        ]
+        assert host[-2] == ("Set_Input_Vel", {"Input_Vel": 0.0, "Input_Torque_FF": 0.0})
+        assert host[-1] == ("Set_Axis_State", {"Axis_Requested_State": 1})
+        if not (how == "killed" and node == 2):
+            assert results[node]["state"] == "idle", results[node]
+    if how == "fault":
+        assert results[1]["axis_error"] == p.ODRIVE_ERROR["MOTOR_OVER_TEMP"]
 
 
 def test_can_utils_are_real_peers(tmp_path):

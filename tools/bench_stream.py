@@ -96,8 +96,8 @@ def run_streamer(rate: int, tmp: Path) -> dict:
                 "--once",
                 "--timeout",
                 "60",
-                "--watchdog-periods",
-                "1000",
+                "--watchdog-timeout",
+                "1",
             ],
             stdout=subprocess.DEVNULL,
         )

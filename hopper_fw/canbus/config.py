@@ -8,6 +8,8 @@ from hopper_fw.checks import real, whole
 from hopper_fw.errors import InputError
 
 PROTOCOLS = ("hopper", "odrive")
+ODRIVE_INPUT_MODES = ("passthrough", "vel_ramp")
+"""Input modes of ODrive velocity control this project drives (CANSimple values 1, 2)."""
 
 
 @dataclass(frozen=True)
@@ -24,6 +26,32 @@ class AxisBus:
         # ranges in which every ODrive conversion (float32 rev/s) stays finite and exact
         real("gear_ratio", self.gear_ratio, 1e-6, 1e6)  # motor turns per joint turn
         real("lead", self.lead, 1e-9, 1e3)  # metres per motor turn
+
+
+@dataclass(frozen=True)
+class OdriveConfig:
+    """ODrive specifics (the profile's ``bus.odrive``): the input mode selected with
+    velocity control ("passthrough", or "vel_ramp"), and for vel_ramp the ramp rate
+    configured on the drive (``controller.config.vel_ramp_rate``, motor rev/s^2), which
+    the pre-flight checks every step of the table against (CANSimple cannot set it)."""
+
+    input_mode: str = "passthrough"
+    vel_ramp_rate: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.input_mode not in ODRIVE_INPUT_MODES:
+            raise InputError(
+                f"expected one of {', '.join(ODRIVE_INPUT_MODES)}, got {self.input_mode!r}",
+                "input_mode",
+            )
+        if self.input_mode == "vel_ramp":
+            if self.vel_ramp_rate is None:
+                raise InputError(
+                    "vel_ramp needs the drive's vel_ramp_rate (rev/s^2)", "vel_ramp_rate"
+                )
+            real("vel_ramp_rate", self.vel_ramp_rate, 0.0, 1e9, open_low=True)
+        elif self.vel_ramp_rate is not None:
+            raise InputError("only with input_mode: vel_ramp", "vel_ramp_rate")
 
 
 HEARTBEAT_TIMEOUT_MAX = 10.0
@@ -45,6 +73,7 @@ class BusConfig:
     estop_on_abort: bool = False
     interface: str | None = None
     channel: str | None = None
+    odrive: OdriveConfig = field(default_factory=OdriveConfig)
 
     def __post_init__(self) -> None:
         if self.protocol not in PROTOCOLS:

@@ -19,7 +19,7 @@ NS_ :
 
 BS_:
 
-BU_: HOST {nodes}
+BU_: {nodes}
 
 """
 
@@ -106,51 +106,77 @@ def _generate_hopper(config: BusConfig, lsb: dict[str, float], rate_hz: int) -> 
     return "\n".join(msgs), comments + "".join(values)
 
 
+ODRIVE_MESSAGES = (
+    # (command, name, sender, [(signal, start, length, signed, float, unit)]): a subset of
+    # ODrive's odrive-cansimple-0.6.10.dbc, the frames this project sends and reads
+    (p.ODRIVE_HEARTBEAT, "Heartbeat", "drive", [
+        ("Axis_Error", 0, 32, False, False, ""),
+        ("Axis_State", 32, 8, False, False, ""),
+        ("Procedure_Result", 40, 8, False, False, ""),
+        ("Trajectory_Done_Flag", 48, 1, False, False, ""),
+    ]),
+    (p.ODRIVE_ESTOP, "Estop", "host", []),
+    (p.ODRIVE_SET_AXIS_STATE, "Set_Axis_State", "host", [
+        ("Axis_Requested_State", 0, 32, False, False, ""),
+    ]),
+    (p.ODRIVE_ENCODER_ESTIMATES, "Get_Encoder_Estimates", "drive", [
+        ("Pos_Estimate", 0, 32, False, True, "rev"),
+        ("Vel_Estimate", 32, 32, False, True, "rev/s"),
+    ]),
+    (p.ODRIVE_SET_CONTROLLER_MODE, "Set_Controller_Mode", "host", [
+        ("Control_Mode", 0, 32, False, False, ""),
+        ("Input_Mode", 32, 32, False, False, ""),
+    ]),
+    (p.ODRIVE_SET_INPUT_VEL, "Set_Input_Vel", "host", [
+        ("Input_Vel", 0, 32, False, True, "rev/s"),
+        ("Input_Torque_FF", 32, 32, False, True, "Nm"),
+    ]),
+    (p.ODRIVE_CLEAR_ERRORS, "Clear_Errors", "host", [
+        ("Identify", 0, 8, False, False, ""),
+    ]),
+)  # fmt: skip
+
+ODRIVE_FLOAT = ' SG_ {name} : {start}|32@1+ (1,0) [0|0] "{unit}" {receiver}\n'
+
+
 def _generate_odrive(config: BusConfig) -> tuple[str, str]:
-    msgs = []
+    msgs, floats, comments = [], [], []
     for axis in AXES:
-        node = config.axis(axis).node
-        ecu = axis.upper()
-        msgs.append(
-            MESSAGE.format(
-                id=p.odrive_id(node, p.ODRIVE_SET_INPUT_VEL),
-                name=f"set_input_vel_{axis}",
-                sender="HOST",
-            )
-            + ' SG_ input_vel : 0|32@1- (1,0) [-1e+38|1e+38] "rev/s" '
-            + ecu
-            + "\n"
-            + ' SG_ input_torque_ff : 32|32@1- (1,0) [-1e+38|1e+38] "Nm" '
-            + ecu
-            + "\n"
+        ax = config.axis(axis)
+        ecu = f"ODrive_Axis{ax.node}"
+        for cmd, name, sender, signals in ODRIVE_MESSAGES:
+            cid = p.odrive_id(ax.node, cmd)
+            src, dst = (ecu, "Master") if sender == "drive" else ("Master", ecu)
+            text = f"BO_ {cid} Axis{ax.node}_{name}: {p.ODRIVE_LENGTH[cmd]} {src}\n"
+            for sig, start, length, signed, is_float, unit in signals:
+                if is_float:
+                    text += ODRIVE_FLOAT.format(name=sig, start=start, unit=unit, receiver=dst)
+                    floats.append(f"SIG_VALTYPE_ {cid} {sig} : 1;\n")
+                else:
+                    text += _sig(sig, start, length, signed, 1, unit, dst)
+            msgs.append(text)
+        joint = (
+            f"psi (rad/s) = Input_Vel * 2 pi / {ax.gear_ratio!r} (gear ratio)"
+            if axis == "psi"
+            else f"l (m/s) = Input_Vel * {ax.lead!r} (lead, m per motor turn)"
         )
-        msgs.append(
-            MESSAGE.format(
-                id=p.odrive_id(node, p.ODRIVE_HEARTBEAT), name=f"heartbeat_{axis}", sender=ecu
-            )
-            + _sig("axis_error", 0, 32, False, 1, "", "HOST")
-            + _sig("axis_state", 32, 8, False, 1, "", "HOST")
+        comments.append(
+            f'CM_ BO_ {p.odrive_id(ax.node, p.ODRIVE_SET_INPUT_VEL)} "{axis} axis, node'
+            f' {ax.node}: {joint}";\n'
         )
-        msgs.append(
-            MESSAGE.format(
-                id=p.odrive_id(node, p.ODRIVE_SET_AXIS_STATE),
-                name=f"set_axis_state_{axis}",
-                sender="HOST",
-            ).replace(": 8 ", ": 4 ")
-            + _sig("axis_requested_state", 0, 32, False, 1, "", ecu)
-        )
-    floats = "".join(
-        f"SIG_VALTYPE_ {p.odrive_id(config.axis(a).node, p.ODRIVE_SET_INPUT_VEL)} {s} : 1;\n"
-        for a in AXES
-        for s in ("input_vel", "input_torque_ff")
+    head = (
+        "CM_ \"ODrive CANSimple, firmware 0.6.x: the frames hopper-fw uses, as in ODrive's"
+        ' odrive-cansimple-0.6.10.dbc";\n'
     )
-    return "\n".join(msgs), floats
+    return "\n".join(msgs), head + "".join(comments) + "".join(floats)
 
 
 def generate_dbc(config: BusConfig, lsb: dict[str, float], rate_hz: int) -> str:
     """DBC text of the configured protocol; ``lsb``: table LSB per axis (SI units)."""
     if config.protocol == "hopper":
         body, tail = _generate_hopper(config, lsb, rate_hz)
+        nodes = "HOST PSI L"
     else:
         body, tail = _generate_odrive(config)
-    return HEADER.format(version=__version__, nodes="PSI L") + body + "\n\n" + tail
+        nodes = "Master " + " ".join(f"ODrive_Axis{config.axis(a).node}" for a in AXES)
+    return HEADER.format(version=__version__, nodes=nodes) + body + "\n\n" + tail

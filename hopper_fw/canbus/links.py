@@ -6,6 +6,7 @@ import struct
 from abc import ABC, abstractmethod
 
 import can
+import numpy as np
 
 from hopper_fw.axes import AXES
 from hopper_fw.canbus import protocol as p
@@ -59,6 +60,10 @@ class DriverLink(ABC):
 
     def frames_per_tick(self) -> int:
         return len(AXES)
+
+    def preflight_problem(self) -> str | None:
+        """Why the drives as configured could not play the build as it is (None: they can)."""
+        return None
 
     def background_frames_per_second(self) -> float:
         """Heartbeats (10 Hz each) and position reports the drivers add (worst case)."""
@@ -121,7 +126,16 @@ class HopperLink(DriverLink):
 
 
 class OdriveLink(DriverLink):
-    """ODrive CANSimple: Set_Input_Vel in motor rev/s from the axis' gear ratio or lead."""
+    """ODrive CANSimple (firmware 0.6.x): Set_Input_Vel in motor rev/s from the axis'
+    gear ratio or lead, in velocity control.
+
+    Arming, per axis: Clear_Errors, Set_Controller_Mode (VELOCITY_CONTROL with the
+    profile's input mode), Set_Axis_State CLOSED_LOOP_CONTROL; armed once a heartbeat
+    says closed loop with no error.  End: zero, then IDLE.  Abort: zero, IDLE (and
+    Estop when asked).  A drive that reports an error, or leaves closed loop, once
+    armed is a fault; before that, an error is what Clear_Errors is there for (a
+    heartbeat sent before the drive read it may still carry it).
+    """
 
     def __init__(self, config: BusConfig, manifest: Manifest) -> None:
         super().__init__(config, manifest)
@@ -129,20 +143,54 @@ class OdriveLink(DriverLink):
         for a in AXES:
             ax = config.axis(a)
             self._scale[a] = p.motor_rev_per_s(a, manifest.axes[a].lsb, ax.gear_ratio, ax.lead)
+        self._input_mode = p.ODRIVE_INPUT_MODE[config.odrive.input_mode]
+        self._armed: set[str] = set()
+        self._finishing = False
 
     def rev_per_s(self, axis: str, value: int) -> float:
         return value * self._scale[axis]
+
+    def preflight_problem(self) -> str | None:
+        """With vel_ramp, the drive ramps Input_Vel at its vel_ramp_rate: a table that steps
+        faster would not be played as compiled."""
+        rate = self.config.odrive.vel_ramp_rate
+        if self.config.odrive.input_mode != "vel_ramp":
+            return None
+        for a in AXES:
+            steps = np.abs(np.diff(self.manifest.axes[a].table))
+            need = float(steps.max()) * abs(self._scale[a]) * self.manifest.rate_hz
+            if need > rate:
+                return (
+                    f"{a}: the table steps at up to {need:.6g} rev/s^2, faster than the"
+                    f" drive's vel_ramp_rate {rate:g} rev/s^2: it would not follow (raise"
+                    f" vel_ramp_rate on the drive, or use input_mode: passthrough)"
+                )
+        return None
 
     def setpoint(self, axis: str, tick: int, value: int, last: bool) -> can.Message:
         return p.odrive_set_input_vel(self.nodes[axis], self.rev_per_s(axis, value), 0.0)
 
     def abort(self, axis: str, tick: int) -> list[can.Message]:
-        return [p.odrive_set_input_vel(self.nodes[axis], 0.0, 0.0)]
+        node = self.nodes[axis]
+        self._finishing = True
+        return [
+            p.odrive_set_input_vel(node, 0.0, 0.0),
+            p.odrive_set_axis_state(node, p.ODRIVE_IDLE),
+        ]
 
     def arm(self) -> list[can.Message]:
-        return [p.odrive_set_axis_state(self.nodes[a], p.ODRIVE_CLOSED_LOOP) for a in AXES]
+        frames = []
+        for a in AXES:
+            node = self.nodes[a]
+            frames += [
+                p.odrive_clear_errors(node),
+                p.odrive_set_controller_mode(node, p.ODRIVE_VELOCITY_CONTROL, self._input_mode),
+                p.odrive_set_axis_state(node, p.ODRIVE_CLOSED_LOOP),
+            ]
+        return frames
 
     def finish(self) -> list[can.Message]:
+        self._finishing = True
         return [p.odrive_set_axis_state(self.nodes[a], p.ODRIVE_IDLE) for a in AXES]
 
     def _watched_ids(self, node: int) -> list[int]:
@@ -156,17 +204,26 @@ class OdriveLink(DriverLink):
 
     def heartbeat(self, msg):
         node, cmd = p.odrive_split(msg.arbitration_id)
-        if cmd != p.ODRIVE_HEARTBEAT or len(msg.data) < 5:
+        if cmd != p.ODRIVE_HEARTBEAT or msg.is_extended_id:
             return None
         axis = self._axis_of_node(node)
         if axis is None:
             return None
-        error, state = struct.unpack_from("<IB", bytes(msg.data))
-        if error:
-            return axis, "fault", f"axis error 0x{error:x}, state {state}"
-        if state == p.ODRIVE_CLOSED_LOOP:
+        if len(msg.data) != p.ODRIVE_LENGTH[p.ODRIVE_HEARTBEAT]:
+            return axis, "other", f"heartbeat of {len(msg.data)} bytes (the DBC has 8)"
+        hb = p.decode_odrive_heartbeat(msg)
+        state = f"state {hb.axis_state}"
+        if hb.axis_error:
+            error = f"axis error {p.odrive_error_text(hb.axis_error)}, {state}"
+            if axis in self._armed and not self._finishing:
+                return axis, "fault", error
+            return axis, "other", error
+        if hb.axis_state == p.ODRIVE_CLOSED_LOOP:
+            self._armed.add(axis)
             return axis, "armed", "closed loop"
-        return axis, "ready", f"state {state}"
+        if axis in self._armed and not self._finishing:
+            return axis, "fault", f"left closed loop ({state}, no error)"
+        return axis, "ready", state
 
     def position(self, msg):
         node, cmd = p.odrive_split(msg.arbitration_id)

@@ -15,10 +15,18 @@ The CRC is CRC-8 SAE J1850 (poly 0x1D, init 0xFF, xor-out 0xFF) over the
 the spirit of AUTOSAR end-to-end protection; the 4-bit alive counter
 advances by one per frame of a kind.
 
-**odrive** (ODrive CANSimple): ID = node << 5 | command; Set_Axis_State
-(0x07, uint32), Set_Input_Vel (0x0D, float32 rev/s + float32 torque
-feed-forward), Heartbeat (0x01: uint32 axis error, uint8 axis state, ...),
-Estop (0x02), Get_Encoder_Estimates (0x09: float32 pos rev, float32 vel rev/s).
+**odrive** (ODrive CANSimple, firmware 0.6.x: ODrive Pro, S1, Micro), exactly as
+ODrive's ``odrive-cansimple-0.6.10.dbc``: ID = node << 5 | command, little-endian;
+all frames 8 bytes unless said::
+
+    0x01 Heartbeat              drive -> host  uint32 Axis_Error | uint8 Axis_State |
+                                               uint8 Procedure_Result | bit Trajectory_Done
+    0x02 Estop (0 bytes)        host -> drive
+    0x07 Set_Axis_State         host -> drive  uint32 Axis_Requested_State
+    0x09 Get_Encoder_Estimates  drive -> host  float32 Pos_Estimate rev | float32 Vel_Estimate rev/s
+    0x0B Set_Controller_Mode    host -> drive  uint32 Control_Mode | uint32 Input_Mode
+    0x0D Set_Input_Vel          host -> drive  float32 Input_Vel rev/s | float32 Input_Torque_FF Nm
+    0x18 Clear_Errors (1 byte)  host -> drive  uint8 Identify
 """
 
 from __future__ import annotations
@@ -60,12 +68,52 @@ ODRIVE_HEARTBEAT = 0x01
 ODRIVE_ESTOP = 0x02
 ODRIVE_SET_AXIS_STATE = 0x07
 ODRIVE_ENCODER_ESTIMATES = 0x09
+ODRIVE_SET_CONTROLLER_MODE = 0x0B
 ODRIVE_SET_INPUT_VEL = 0x0D
+ODRIVE_CLEAR_ERRORS = 0x18
+ODRIVE_LENGTH = {
+    ODRIVE_HEARTBEAT: 8,
+    ODRIVE_ESTOP: 0,
+    ODRIVE_SET_AXIS_STATE: 8,
+    ODRIVE_ENCODER_ESTIMATES: 8,
+    ODRIVE_SET_CONTROLLER_MODE: 8,
+    ODRIVE_SET_INPUT_VEL: 8,
+    ODRIVE_CLEAR_ERRORS: 1,
+}
+"""Data length of each CANSimple frame used here, as ODrive's DBC (0.6.10) has it."""
 ODRIVE_IDLE = 1
 ODRIVE_CLOSED_LOOP = 8
-ODRIVE_ERROR_WATCHDOG = 0x800
-ODRIVE_ERROR_ESTOP = 0x4000
-ODRIVE_ERROR_INJECTED = 0x1
+ODRIVE_VELOCITY_CONTROL = 2
+ODRIVE_POSITION_CONTROL = 3
+ODRIVE_PASSTHROUGH = 1
+ODRIVE_VEL_RAMP = 2
+ODRIVE_INPUT_MODE = {"passthrough": ODRIVE_PASSTHROUGH, "vel_ramp": ODRIVE_VEL_RAMP}
+ODRIVE_ERRORS = {
+    0x00000001: "INITIALIZING",
+    0x00000002: "SYSTEM_LEVEL",
+    0x00000004: "TIMING_ERROR",
+    0x00000008: "MISSING_ESTIMATE",
+    0x00000010: "BAD_CONFIG",
+    0x00000020: "DRV_FAULT",
+    0x00000040: "MISSING_INPUT",
+    0x00000100: "DC_BUS_OVER_VOLTAGE",
+    0x00000200: "DC_BUS_UNDER_VOLTAGE",
+    0x00000400: "DC_BUS_OVER_CURRENT",
+    0x00000800: "DC_BUS_OVER_REGEN_CURRENT",
+    0x00001000: "CURRENT_LIMIT_VIOLATION",
+    0x00002000: "MOTOR_OVER_TEMP",
+    0x00004000: "INVERTER_OVER_TEMP",
+    0x00008000: "VELOCITY_LIMIT_VIOLATION",
+    0x00010000: "POSITION_LIMIT_VIOLATION",
+    0x01000000: "WATCHDOG_TIMER_EXPIRED",
+    0x02000000: "ESTOP_REQUESTED",
+    0x04000000: "SPINOUT_DETECTED",
+    0x08000000: "BRAKE_RESISTOR_DISARMED",
+    0x10000000: "THERMISTOR_DISCONNECTED",
+    0x40000000: "CALIBRATION_ERROR",
+}
+"""ODriveError flags of firmware 0.6.x (0x800 and 0x4000 meant watchdog and estop in 0.5.x)."""
+ODRIVE_ERROR = {v: k for k, v in ODRIVE_ERRORS.items()}
 
 
 def _crc8_table() -> list[int]:
@@ -161,40 +209,69 @@ def odrive_split(can_id: int) -> tuple[int, int]:
     return can_id >> 5, can_id & 0x1F
 
 
+def _odrive_frame(node: int, command: int, data: bytes) -> can.Message:
+    assert len(data) == ODRIVE_LENGTH[command]
+    return can.Message(arbitration_id=odrive_id(node, command), is_extended_id=False, data=data)
+
+
 def odrive_set_axis_state(node: int, state: int) -> can.Message:
-    return can.Message(
-        arbitration_id=odrive_id(node, ODRIVE_SET_AXIS_STATE),
-        is_extended_id=False,
-        data=struct.pack("<I", state),
+    return _odrive_frame(node, ODRIVE_SET_AXIS_STATE, struct.pack("<II", state, 0))
+
+
+def odrive_set_controller_mode(node: int, control_mode: int, input_mode: int) -> can.Message:
+    return _odrive_frame(
+        node, ODRIVE_SET_CONTROLLER_MODE, struct.pack("<II", control_mode, input_mode)
     )
+
+
+def odrive_clear_errors(node: int, identify: bool = False) -> can.Message:
+    return _odrive_frame(node, ODRIVE_CLEAR_ERRORS, bytes([int(identify)]))
 
 
 def odrive_set_input_vel(node: int, vel: float, torque_ff: float = 0.0) -> can.Message:
-    return can.Message(
-        arbitration_id=odrive_id(node, ODRIVE_SET_INPUT_VEL),
-        is_extended_id=False,
-        data=struct.pack("<ff", vel, torque_ff),
-    )
+    """``vel`` in motor rev/s; float32 packing raises OverflowError beyond its range."""
+    return _odrive_frame(node, ODRIVE_SET_INPUT_VEL, struct.pack("<ff", vel, torque_ff))
 
 
 def odrive_estop(node: int) -> can.Message:
-    return can.Message(arbitration_id=odrive_id(node, ODRIVE_ESTOP), is_extended_id=False, data=b"")
+    return _odrive_frame(node, ODRIVE_ESTOP, b"")
 
 
-def odrive_heartbeat(node: int, axis_error: int, axis_state: int) -> can.Message:
-    return can.Message(
-        arbitration_id=odrive_id(node, ODRIVE_HEARTBEAT),
-        is_extended_id=False,
-        data=struct.pack("<IBBBB", axis_error, axis_state, 0, 0, 0),
-    )
+@dataclass(frozen=True)
+class OdriveHeartbeat:
+    axis_error: int
+    axis_state: int
+    procedure_result: int
+    trajectory_done: bool
+
+
+def odrive_heartbeat(
+    node: int,
+    axis_error: int,
+    axis_state: int,
+    procedure_result: int = 0,
+    trajectory_done: bool = False,
+) -> can.Message:
+    data = struct.pack("<IBBBB", axis_error, axis_state, procedure_result, int(trajectory_done), 0)
+    return _odrive_frame(node, ODRIVE_HEARTBEAT, data)
+
+
+def decode_odrive_heartbeat(msg: can.Message) -> OdriveHeartbeat:
+    error, state, result, flags = struct.unpack_from("<IBBB", bytes(msg.data))
+    return OdriveHeartbeat(error, state, result, bool(flags & 1))
 
 
 def odrive_encoder_estimates(node: int, pos: float, vel: float) -> can.Message:
-    return can.Message(
-        arbitration_id=odrive_id(node, ODRIVE_ENCODER_ESTIMATES),
-        is_extended_id=False,
-        data=struct.pack("<ff", pos, vel),
-    )
+    return _odrive_frame(node, ODRIVE_ENCODER_ESTIMATES, struct.pack("<ff", pos, vel))
+
+
+def odrive_error_text(code: int) -> str:
+    """'0x1000000 (WATCHDOG_TIMER_EXPIRED)': the 0.6.x flags set in ``code``."""
+    names = [n for bit, n in ODRIVE_ERRORS.items() if code & bit]
+    unknown = code & ~sum(ODRIVE_ERRORS)
+    if unknown:
+        names.append(f"unknown 0x{unknown:x}")
+    return f"0x{code:x} ({'|'.join(names)})" if names else f"0x{code:x}"
 
 
 def motor_rev_per_s(axis: str, si: float, gear_ratio: float, lead: float) -> float:

@@ -3,10 +3,16 @@
 It behaves like a driver: heartbeats, arming, zero-order-hold integration
 of the setpoints it accepts into a position, the protocol's checks (CRC,
 alive counter, tick sequence; a corrupt or out-of-order frame is rejected,
-counted, and faults the driver), a watchdog (no setpoint for
-``watchdog_periods`` periods while running: fault and stop) and position
-reports.  :meth:`SimulatedDriver.run` is the template: one receive loop
-that hands frames to :meth:`handle` and calls :meth:`housekeeping`.
+counted, and faults the driver), a watchdog (``watchdog_timeout`` seconds
+without a setpoint while running: fault and stop) and position reports.
+:meth:`SimulatedDriver.run` is the template: one receive loop that hands
+frames to :meth:`handle` and calls :meth:`housekeeping`.
+
+The ODrive simulator is an ODrive of firmware 0.6.x as it comes out of the box:
+idle, in position control (Set_Input_Vel moves it only once
+Set_Controller_Mode selects velocity control), frames checked against the
+lengths of ODrive's DBC, 0.6.x error codes, and a watchdog that is off unless
+configured, fed by any valid frame, as ``axis.config.watchdog_timeout``.
 """
 
 from __future__ import annotations
@@ -24,10 +30,16 @@ from hopper_fw.canbus.port import open_port
 MAX_REJECTIONS_KEPT = 20
 
 
+PROTOCOL_DEFAULT = "default"
+"""``watchdog_timeout`` for the protocol's own default."""
+
+
 class SimulatedDriver(ABC):
-    """One simulated driver on ``bus`` at ``node``; ``rate_hz`` sets the watchdog period."""
+    """One simulated driver on ``bus`` at ``node``; ``rate_hz``: the setpoint rate (each
+    accepted setpoint is held for 1 / rate_hz s); ``watchdog_timeout`` (s, None: off)."""
 
     protocol = ""
+    default_watchdog: float | None = None
 
     def __init__(
         self,
@@ -35,7 +47,7 @@ class SimulatedDriver(ABC):
         node: int,
         rate_hz: float = 1000.0,
         heartbeat_period: float = 0.1,
-        watchdog_periods: float = 3.0,
+        watchdog_timeout: float | None | str = PROTOCOL_DEFAULT,
         fault_after_ticks: int | None = None,
         position_every: int = 100,
     ) -> None:
@@ -43,7 +55,9 @@ class SimulatedDriver(ABC):
         self.node = node
         self.period = 1.0 / rate_hz
         self.heartbeat_period = heartbeat_period
-        self.watchdog = watchdog_periods * self.period
+        self.watchdog = (
+            self.default_watchdog if watchdog_timeout == PROTOCOL_DEFAULT else watchdog_timeout
+        )
         self.fault_after_ticks = fault_after_ticks
         self.position_every = position_every
         self.accepted = 0
@@ -66,7 +80,7 @@ class SimulatedDriver(ABC):
         from the system clock only when nothing arrives: a frame costs one receive
         call, so on a shared CPU the simulator leaves the sender alone.
         """
-        port = open_port(self.bus, wait=min(max(self.watchdog, 0.001), 0.02))
+        port = open_port(self.bus, wait=min(max(self.watchdog or 0.02, 0.001), 0.02))
         try:
             return self._serve(port, stop, once, timeout)
         finally:
@@ -133,6 +147,8 @@ class HopperDriver(SimulatedDriver):
     """The hopper protocol's driver: integer position = sum of accepted setpoints (LSB * ticks)."""
 
     protocol = "hopper"
+    default_watchdog = 0.1
+    """s: survives the stalls of tens of milliseconds of a host that is not real-time."""
 
     def __init__(self, *args, **kw) -> None:
         super().__init__(*args, **kw)
@@ -239,7 +255,8 @@ class HopperDriver(SimulatedDriver):
 
     def housekeeping(self, now: float) -> None:
         if (
-            self.state == p.STATE["running"]
+            self.watchdog is not None
+            and self.state == p.STATE["running"]
             and self.last_setpoint_at is not None
             and now - self.last_setpoint_at > self.watchdog
         ):
@@ -262,77 +279,132 @@ class HopperDriver(SimulatedDriver):
 
 
 class OdriveDriver(SimulatedDriver):
-    """An ODrive (CANSimple) axis: integrates Set_Input_Vel (rev/s) into a position (rev)."""
+    """An ODrive axis of firmware 0.6.x (CANSimple): integrates the Set_Input_Vel it
+    obeys (rev/s) into a position (rev).
+
+    ``vel_ramp_rate`` (rev/s^2) is ``controller.config.vel_ramp_rate``, used in the
+    VEL_RAMP input mode (ODrive's default is 1).  Set_Input_Vel moves the axis only in
+    closed loop with velocity control; otherwise it is ignored, as on the drive, and
+    counted in ``ignored``.
+    """
 
     protocol = "odrive"
+    default_watchdog = None  # axis.config.enable_watchdog is off by default
 
-    def __init__(self, *args, **kw) -> None:
+    CONTROL_MODES = {0: "voltage", 1: "torque", 2: "velocity", 3: "position"}
+
+    def __init__(self, *args, vel_ramp_rate: float = 1.0, **kw) -> None:
         super().__init__(*args, **kw)
         self.axis_state = p.ODRIVE_IDLE
         self.axis_error = 0
+        self.control_mode = p.ODRIVE_POSITION_CONTROL
+        self.input_mode = p.ODRIVE_PASSTHROUGH
+        self.vel_ramp_rate = vel_ramp_rate
         self.position = 0.0
+        self.input_vel = 0.0
         self.vel = 0.0
+        self.ignored = 0
+        self.errors: list[str] = []
         self.was_running = False
+        self.last_frame_at: float | None = None
 
     def send_heartbeat(self) -> None:
-        self._send(p.odrive_heartbeat(self.node, self.axis_error, self.axis_state))
+        self._send(
+            p.odrive_heartbeat(self.node, self.axis_error, self.axis_state, trajectory_done=True)
+        )
 
     def send_position(self) -> None:
         self._send(p.odrive_encoder_estimates(self.node, self.position, self.vel))
 
     def _error(self, code: int, why: str) -> None:
-        self.reject(why)
+        """The drive's own error (not a refused frame): latched until Clear_Errors."""
+        if len(self.errors) < MAX_REJECTIONS_KEPT:
+            self.errors.append(f"{p.odrive_error_text(code)}: {why}")
         self.axis_error |= code
+        self._idle()
+
+    def _idle(self) -> None:
         self.axis_state = p.ODRIVE_IDLE
-        self.vel = 0.0
-        self.finished = True
+        self.vel = self.input_vel = 0.0
+        self.finished = self.was_running
         self.send_position()
         self.send_heartbeat()
 
     def handle(self, msg: can.Message, now: float) -> None:
         node, cmd = p.odrive_split(msg.arbitration_id)
-        if node != self.node or msg.is_extended_id:
+        if node != self.node or msg.is_extended_id or cmd not in p.ODRIVE_LENGTH:
             return
-        if cmd == p.ODRIVE_SET_AXIS_STATE and len(msg.data) >= 4:
-            (state,) = struct.unpack_from("<I", bytes(msg.data))
-            if state == p.ODRIVE_CLOSED_LOOP and not self.axis_error:
+        if cmd in (p.ODRIVE_HEARTBEAT, p.ODRIVE_ENCODER_ESTIMATES):
+            return  # the drive's own messages
+        if len(msg.data) != p.ODRIVE_LENGTH[cmd]:
+            self.reject(
+                f"command 0x{cmd:02x} of {len(msg.data)} bytes (the DBC has {p.ODRIVE_LENGTH[cmd]})"
+            )
+            return
+        self.last_frame_at = now  # any valid frame feeds the watchdog
+        data = bytes(msg.data)
+        if cmd == p.ODRIVE_CLEAR_ERRORS:
+            self.axis_error = 0
+            self.send_heartbeat()
+        elif cmd == p.ODRIVE_SET_CONTROLLER_MODE:
+            control, inp = struct.unpack("<II", data)
+            if control not in self.CONTROL_MODES or inp > 8:
+                self.reject(f"Set_Controller_Mode {control}, {inp}: no such mode")
+                return
+            self.control_mode, self.input_mode = control, inp
+        elif cmd == p.ODRIVE_SET_AXIS_STATE:
+            self._set_axis_state(struct.unpack_from("<I", data)[0])
+        elif cmd == p.ODRIVE_ESTOP:
+            self._error(p.ODRIVE_ERROR["ESTOP_REQUESTED"], "estop")
+        elif cmd == p.ODRIVE_SET_INPUT_VEL:
+            self._input_vel(*struct.unpack("<ff", data))
+
+    def _set_axis_state(self, state: int) -> None:
+        if state == p.ODRIVE_CLOSED_LOOP:
+            if self.axis_error:  # the request fails; the error stays until cleared
+                self.reject(f"closed loop refused: axis error 0x{self.axis_error:x}")
+            else:
                 self.axis_state = state
                 self.finished = False
-            elif state == p.ODRIVE_IDLE:
-                self.axis_state = state
-                self.vel = 0.0
-                self.finished = self.was_running
-                self.send_position()
-            self.send_heartbeat()
-        elif cmd == p.ODRIVE_ESTOP:
-            self._error(p.ODRIVE_ERROR_ESTOP, "estop")
-        elif cmd == p.ODRIVE_SET_INPUT_VEL:
-            if len(msg.data) != 8:
-                self.reject(f"Set_Input_Vel of {len(msg.data)} bytes")
-                return
-            if self.axis_state != p.ODRIVE_CLOSED_LOOP:
-                self.reject("Set_Input_Vel while not in closed loop")
-                return
-            vel, _torque = struct.unpack("<ff", bytes(msg.data))
+        elif state == p.ODRIVE_IDLE:
+            self._idle()
+            return
+        else:
+            self.reject(f"axis state {state} is not simulated")
+        self.send_heartbeat()
+
+    def _input_vel(self, vel: float, _torque_ff: float) -> None:
+        self.input_vel = vel
+        if (
+            self.axis_state != p.ODRIVE_CLOSED_LOOP
+            or self.control_mode != p.ODRIVE_VELOCITY_CONTROL
+        ):
+            self.ignored += 1  # stored, but it moves nothing
+            return
+        if self.input_mode == p.ODRIVE_VEL_RAMP:
+            step = self.vel_ramp_rate * self.period
+            self.vel += min(max(vel - self.vel, -step), step)
+        else:
             self.vel = vel
-            self.position += vel * self.period  # zero-order hold over one tick
-            self.accepted += 1
-            self.was_running = True
-            self.last_setpoint_at = now
-            if self.fault_after_ticks is not None and self.accepted >= self.fault_after_ticks:
-                self._error(p.ODRIVE_ERROR_INJECTED, "injected fault")
-            elif self.accepted % self.position_every == 0:
-                self.send_position()
+        self.position += self.vel * self.period  # zero-order hold over one tick
+        self.accepted += 1
+        self.was_running = True
+        self.last_setpoint_at = self.last_frame_at
+        if self.fault_after_ticks is not None and self.accepted >= self.fault_after_ticks:
+            self._error(p.ODRIVE_ERROR["MOTOR_OVER_TEMP"], "injected fault")
+        elif self.accepted % self.position_every == 0:
+            self.send_position()
 
     def housekeeping(self, now: float) -> None:
         if (
-            self.axis_state == p.ODRIVE_CLOSED_LOOP
-            and self.last_setpoint_at is not None
-            and now - self.last_setpoint_at > self.watchdog
+            self.watchdog is not None
+            and self.axis_state == p.ODRIVE_CLOSED_LOOP
+            and self.last_frame_at is not None
+            and now - self.last_frame_at > self.watchdog
         ):
             self._error(
-                p.ODRIVE_ERROR_WATCHDOG,
-                f"watchdog: no setpoint for {(now - self.last_setpoint_at) * 1e3:.1f} ms",
+                p.ODRIVE_ERROR["WATCHDOG_TIMER_EXPIRED"],
+                f"watchdog: no frame for {(now - self.last_frame_at) * 1e3:.1f} ms",
             )
 
     def final_state(self) -> dict:
@@ -340,13 +412,16 @@ class OdriveDriver(SimulatedDriver):
             "protocol": self.protocol,
             "node": self.node,
             "state": "closed_loop" if self.axis_state == p.ODRIVE_CLOSED_LOOP else "idle",
+            "control_mode": self.CONTROL_MODES[self.control_mode],
             "axis_error": self.axis_error,
-            "fault": "none" if not self.axis_error else "error",
+            "fault": "none" if not self.axis_error else p.odrive_error_text(self.axis_error),
             "accepted": self.accepted,
+            "ignored": self.ignored,
             "rejected": self.rejected,
             "position_rev": self.position,
             "last_setpoint": self.vel,
             "rejections": self.rejections,
+            "errors": self.errors,
         }
 
 

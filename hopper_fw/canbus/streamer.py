@@ -206,6 +206,9 @@ def preflight(manifest: Manifest, config: BusConfig, options: StreamOptions) -> 
                 f"pre-flight: {a} table does not start and end at exactly 0 ({t[0]}, {t[-1]})"
             )
     link = make_link(config, manifest)
+    problem = link.preflight_problem()
+    if problem:
+        raise VerifyError(f"pre-flight: {problem}")
     fps = link.frames_per_tick() * manifest.rate_hz + link.background_frames_per_second()
     load = worst_case_load(fps, config.bitrate)
     if load > options.max_bus_load:
@@ -385,7 +388,12 @@ class Streamer:
             if not missing:
                 return
             if now > deadline:
-                nodes = ", ".join(f"{a} (node {self.link.nodes[a]})" for a in missing)
+                nodes = ", ".join(
+                    f"{a} (node {self.link.nodes[a]}"
+                    + (f"; last: {watch.status[a][1]}" if a in watch.status else "")
+                    + ")"
+                    for a in missing
+                )
                 raise _AbortError(f"no {what} from {nodes} within {self.options.arm_timeout} s")
             time.sleep(0.005)
 

@@ -308,6 +308,17 @@ def _seconds_or_off(text: str) -> float | str | None:
     return _positive(text)
 
 
+def _node_count(text: str) -> int:
+    """A whole number in [1, 2^31 - 1] (argparse type)."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if not 1 <= value <= 2**31 - 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
+    return value
+
+
 def _node_id(text: str) -> int:
     """A CAN node id, 0..63 (argparse type)."""
     try:
@@ -415,6 +426,18 @@ def _cmd_stream(args) -> int:
     return 0
 
 
+def _protocol_options(args) -> dict:
+    """The simulator options only one protocol has."""
+    if args.protocol == "odrive":
+        return {"vel_ramp_rate": args.vel_ramp_rate}
+    if args.protocol == "cia402":
+        return {
+            "velocity_unit": args.velocity_unit,
+            "increments_per_rev": args.increments_per_rev,
+        }
+    return {}
+
+
 def _cmd_sim_driver(args) -> int:
     import json
     import signal
@@ -446,7 +469,7 @@ def _cmd_sim_driver(args) -> int:
         heartbeat_period=args.heartbeat_period,
         watchdog_timeout=args.watchdog_timeout,
         fault_after_ticks=args.fault_after_ticks,
-        **({"vel_ramp_rate": args.vel_ramp_rate} if args.protocol == "odrive" else {}),
+        **_protocol_options(args),
     )
     try:
         state = driver.run(stop=stop, once=args.once, timeout=args.timeout)
@@ -619,7 +642,7 @@ def _parser_sim_driver(sub) -> None:
     import can.cli
 
     p = sub.add_parser("sim-driver", help="simulate a motor driver on the bus")
-    p.add_argument("--protocol", choices=("hopper", "odrive"), default="hopper")
+    p.add_argument("--protocol", choices=("hopper", "odrive", "cia402"), default="hopper")
     p.add_argument("--node", type=_node_id, required=True)
     can.cli.add_bus_arguments(p)
     p.add_argument(
@@ -644,6 +667,19 @@ def _parser_sim_driver(sub) -> None:
         default=1.0,
         metavar="REV/S^2",
         help="odrive: controller.config.vel_ramp_rate for the vel_ramp input mode (1)",
+    )
+    p.add_argument(
+        "--velocity-unit",
+        choices=("inc/s", "rpm"),
+        default="inc/s",
+        help="cia402: the unit of target velocity 0x60FF (inc/s)",
+    )
+    p.add_argument(
+        "--increments-per-rev",
+        type=_node_count,
+        default=4096,
+        metavar="N",
+        help="cia402: encoder increments per motor turn, for rpm (4096)",
     )
     p.add_argument("--fault-after-ticks", type=int, metavar="K", help="inject a fault")
     p.add_argument(

@@ -18,7 +18,16 @@ from pathlib import Path
 import yaml
 
 from hopper_fw.axes import AXES
-from hopper_fw.canbus.config import ODRIVE_INPUT_MODES, PROTOCOLS, AxisBus, BusConfig, OdriveConfig
+from hopper_fw.canbus.config import (
+    CIA402_MODES,
+    ODRIVE_INPUT_MODES,
+    PROTOCOLS,
+    VELOCITY_UNITS,
+    AxisBus,
+    BusConfig,
+    Cia402Config,
+    OdriveConfig,
+)
 from hopper_fw.checks import c_name, comment_text
 from hopper_fw.compiler.config import INT_TYPES, AxisFormat, FirmwareConfig, check_ticks
 from hopper_fw.errors import InputError, ProfileError
@@ -315,6 +324,7 @@ def _bus(r: _Reader, node) -> BusConfig:
             "interface",
             "channel",
             "odrive",
+            "cia402",
         ),
     )
     kw: dict[str, object] = {}
@@ -328,6 +338,15 @@ def _bus(r: _Reader, node) -> BusConfig:
         if "vel_ramp_rate" in od:
             args["vel_ramp_rate"] = r.number(od["vel_ramp_rate"], "bus.odrive.vel_ramp_rate")
         kw["odrive"] = r.make(OdriveConfig, args, od, b["odrive"], "bus.odrive")
+    if "cia402" in b and not r.is_null(b["cia402"]):
+        co = r.mapping(b["cia402"], "bus.cia402", (), ("mode", "tpdo_every", "heartbeat_ms"))
+        args = {}
+        if "mode" in co:
+            args["mode"] = r.choice(co["mode"], "bus.cia402.mode", tuple(CIA402_MODES))
+        for key in ("tpdo_every", "heartbeat_ms"):
+            if key in co:
+                args[key] = r.integer(co[key], f"bus.cia402.{key}")
+        kw["cia402"] = r.make(Cia402Config, args, co, b["cia402"], "bus.cia402")
     if "protocol" in b:
         kw["protocol"] = r.choice(b["protocol"], "bus.protocol", PROTOCOLS)
     if "bitrate" in b:
@@ -344,10 +363,20 @@ def _bus(r: _Reader, node) -> BusConfig:
         extra = {"psi": "gear_ratio", "l": "lead"}
         for name, sub in ax.items():
             path = f"bus.axes.{name}"
-            spec = r.mapping(sub, path, ("node",), (extra[name],))
+            spec = r.mapping(
+                sub, path, ("node",), (extra[name], "increments_per_rev", "velocity_unit")
+            )
             args = {"node": r.integer(spec["node"], f"{path}.node")}
             if extra[name] in spec:
                 args[extra[name]] = r.number(spec[extra[name]], f"{path}.{extra[name]}")
+            if "increments_per_rev" in spec:
+                args["increments_per_rev"] = r.integer(
+                    spec["increments_per_rev"], f"{path}.increments_per_rev"
+                )
+            if "velocity_unit" in spec:
+                args["velocity_unit"] = r.choice(
+                    spec["velocity_unit"], f"{path}.velocity_unit", VELOCITY_UNITS
+                )
             kw[name] = r.make(AxisBus, args, spec, sub, path)
     return r.make(BusConfig, kw, b, node, "bus")
 

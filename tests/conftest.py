@@ -67,6 +67,28 @@ def odrive_dbc_path() -> str:
     return os.path.join(spec.submodule_search_locations[0], "dbc", "odrive-cansimple-0.6.10.dbc")
 
 
+CIA301_SERVICES = {0x000: "NMT", 0x080: "SYNC"}
+CIA301_NODE_SERVICES = {
+    0x080: "EMCY",
+    0x180: "TPDO1",
+    0x280: "TPDO2",
+    0x200: "RPDO1",
+    0x580: "SDO_TX",
+    0x600: "SDO_RX",
+    0x700: "HEARTBEAT",
+}
+"""CiA 301's predefined connection set: COB-ID = base + node (here, as the standard
+states it, independent of the project's code)."""
+
+
+def cia301_kind(cid: int, nodes=(1, 2)) -> str:
+    """The CiA 301 service of a COB-ID of ``nodes`` (anything else fails the test)."""
+    if cid in CIA301_SERVICES:
+        return CIA301_SERVICES[cid]
+    assert cid & 0x7F in nodes, hex(cid)
+    return CIA301_NODE_SERVICES[cid & 0x780]
+
+
 def _has_vcan() -> bool:
     return os.path.exists("/sys/class/net/vcan0")
 

@@ -38,9 +38,11 @@ def short_build(tmp_path_factory):
     return read_manifest(out)
 
 
-SETPOINT_IDS = {p.SETPOINT_BASE + n for n in (1, 2)} | {
-    p.odrive_id(n, p.ODRIVE_SET_INPUT_VEL) for n in (1, 2)
-}
+SETPOINT_IDS = (
+    {p.SETPOINT_BASE + n for n in (1, 2)}
+    | {p.odrive_id(n, p.ODRIVE_SET_INPUT_VEL) for n in (1, 2)}
+    | {0x200 + n for n in (1, 2)}  # cia402: RPDO1
+)
 
 
 class Rig:

@@ -20,7 +20,7 @@ from hopper_fw.canbus import protocol as p
 from hopper_fw.cli import main
 from hopper_fw.compiler.manifest import read_manifest
 
-from .conftest import PAPER_PROFILE, PROFILES, ROOT, odrive_dbc_path
+from .conftest import PAPER_PROFILE, PROFILES, ROOT, cia301_kind, odrive_dbc_path
 
 pytestmark = pytest.mark.vcan
 CLI = [sys.executable, "-m", "hopper_fw.cli"]
@@ -452,14 +452,18 @@ def test_odrive_end_to_end(build, tmp_path):
         assert beats and all(b["Axis_Error"] == 0 for b in beats)
 
 
-@pytest.mark.parametrize("how", ["fault", "killed", "SIGINT"])
-def test_odrive_faults_end_with_zero_then_idle_on_the_bus(build, tmp_path, how):
-    db = cantools.database.load_file(odrive_dbc_path())
+FIRST_SETPOINT = {"hopper": " 101#", "odrive": " 02D#", "cia402": " 201#"}
+
+
+def _fault_run(build, tmp_path, how, protocol, profile):
+    """Streams to two simulated drives of ``protocol`` and makes it fail ``how``: node 1
+    faults after 800 setpoints, node 2 is killed, or the streamer gets SIGINT, half a
+    second into the stream.  Checks the exit status; returns (bench, stderr, results)."""
     sim_args = {1: ["--fault-after-ticks", "800"]} if how == "fault" else None
-    bench = Bench(tmp_path, protocol="odrive", sim_args=sim_args)
-    s = _stream(build, profile=_odrive_profile(tmp_path))
+    bench = Bench(tmp_path, protocol=protocol, sim_args=sim_args)
+    s = _stream(build, profile=profile)
     if how != "fault":
-        bench.wait_streaming(setpoint=" 02D#")
+        bench.wait_streaming(setpoint=FIRST_SETPOINT[protocol])
         time.sleep(0.5)
         if how == "killed":
             bench.sims[2].kill()
@@ -468,6 +472,13 @@ def test_odrive_faults_end_with_zero_then_idle_on_the_bus(build, tmp_path, how):
     _, err = s.communicate(timeout=30)
     results = bench.finish()
     assert s.returncode == (130 if how == "SIGINT" else 5), err
+    return bench, err, results
+
+
+@pytest.mark.parametrize("how", ["fault", "killed", "SIGINT"])
+def test_odrive_faults_end_with_zero_then_idle_on_the_bus(build, tmp_path, how):
+    db = cantools.database.load_file(odrive_dbc_path())
+    bench, err, results = _fault_run(build, tmp_path, how, "odrive", _odrive_profile(tmp_path))
     words = {
         "fault": "driver fault on psi (node 1): axis error 0x2000 (MOTOR_OVER_TEMP)",
         "killed": "lost heartbeat of l",
@@ -487,6 +498,81 @@ def test_odrive_faults_end_with_zero_then_idle_on_the_bus(build, tmp_path, how):
             assert results[node]["state"] == "idle", results[node]
     if how == "fault":
         assert results[1]["axis_error"] == p.ODRIVE_ERROR["MOTOR_OVER_TEMP"]
+
+
+def _cia402_profile(tmp_path):
+    prof = tmp_path / "cia402.yaml"
+    prof.write_text(open(PAPER_PROFILE).read().replace("protocol: hopper", "protocol: cia402"))
+    return str(prof)
+
+
+def _cia301_kinds(frames):
+    """(CiA 301 service, COB-ID, data) of every recorded frame."""
+    return [(cia301_kind(cid), cid, data) for _t, cid, data in frames]
+
+
+def test_cia402_end_to_end(build, tmp_path):
+    # two simulated CiA 402 drives (canopen LocalNode, the shipped EDS) in CSV mode with
+    # SYNC, as separate processes, and candump as the recorder
+    from hopper_fw.canbus import cia402 as c
+    from hopper_fw.canbus.config import BusConfig
+
+    bench = Bench(tmp_path, protocol="cia402")
+    s = _stream(build, profile=_cia402_profile(tmp_path))
+    out, err = s.communicate(timeout=60)
+    assert s.returncode == 0, err
+    results = bench.finish()
+    man = read_manifest(build)
+    kinds = _cia301_kinds(bench.frames())
+    assert {"NMT", "SYNC", "RPDO1", "TPDO1", "TPDO2", "SDO_RX", "SDO_TX", "HEARTBEAT"} <= {
+        k for k, _c, _d in kinds
+    }
+    pending, syncs = [], 0
+    for kind, cid, _d in kinds:  # each tick's RPDOs go out before its SYNC
+        if kind == "RPDO1":
+            pending.append(cid)
+        elif kind == "SYNC":
+            assert sorted(pending) == [0x201, 0x202], (syncs, pending)
+            pending, syncs = [], syncs + 1
+    assert syncs == man.ticks + 2  # every tick, and the disable at the end
+    cfg = BusConfig(protocol="cia402")
+    for node, axis in ((1, "psi"), (2, "l")):
+        res = results[node]
+        assert res["accepted"] == man.ticks + 1 and res["rejected"] == 0, res
+        assert res["mode"] == 9 and res["state"] == "switched on"
+        rpdos = [d for k, cid, d in kinds if cid == 0x200 + node]
+        velocity = [int.from_bytes(d[2:6], "little", signed=True) for d in rpdos]
+        assert velocity[0] == 0 and velocity[man.ticks] == 0  # exactly zero on the wire
+        factor = c.units_per_si(axis, cfg.axis(axis))
+        m = man.axes[axis]
+        assert velocity[: man.ticks + 1] == c.drive_velocities(m.table, m.lsb, factor).tolist()
+        planned = man.document["axes"][axis]["displacement_planned"]
+        assert abs(res["position"] - planned * factor) <= 1.0, (res["position"], planned * factor)
+
+
+@pytest.mark.parametrize("how", ["fault", "killed", "SIGINT"])
+def test_cia402_faults_end_with_zero_then_quick_stop_on_the_bus(build, tmp_path, how):
+    from hopper_fw.canbus import cia402 as c
+
+    bench, err, results = _fault_run(build, tmp_path, how, "cia402", _cia402_profile(tmp_path))
+    words = {
+        "fault": "driver fault on psi (node 1): EMCY 0x5000",
+        "killed": "lost heartbeat of l",
+        "SIGINT": "SIGINT",
+    }[how]
+    assert words in err and err.count("\n") == 1, err
+    kinds = _cia301_kinds(bench.frames())
+    for node in (1, 2):
+        rpdos = [d for _k, cid, d in kinds if cid == 0x200 + node]
+        last = [(d[0] | d[1] << 8, int.from_bytes(d[2:6], "little", signed=True)) for d in rpdos]
+        assert last[-2:] == [(c.ENABLE_OPERATION, 0), (c.QUICK_STOP, 0)], last[-2:]
+    last_stop = max(i for i, (_k, cid, d) in enumerate(kinds) if cid == 0x202 and d[0] == 0x02)
+    assert "SYNC" in [k for k, _c, _d in kinds[last_stop:]]  # applied at a SYNC
+    if how == "fault":
+        assert results[1]["state"] == "fault" and results[1]["fault"] == "0x5000"
+        assert any(k == "EMCY" and d[:3] == b"\x00\x50\x01" for k, _c, d in kinds)
+    if how == "SIGINT":
+        assert {results[n]["state"] for n in (1, 2)} == {"switch on disabled"}
 
 
 def test_can_utils_are_real_peers(tmp_path):

@@ -7,22 +7,37 @@ from dataclasses import dataclass, field
 from hopper_fw.checks import real, whole
 from hopper_fw.errors import InputError
 
-PROTOCOLS = ("hopper", "odrive")
+PROTOCOLS = ("hopper", "odrive", "cia402")
+VELOCITY_UNITS = ("inc/s", "rpm")
+"""Units of a CiA 402 drive's target velocity 0x60FF: encoder increments per second (the
+profile's own unit without a factor group), or motor revolutions per minute (e.g. Maxon
+EPOS4's default)."""
+CIA402_MODES = {"csv": 9, "pv": 3}
+"""Modes of operation 0x6060: Cyclic Synchronous Velocity (9), Profile Velocity (3)."""
 ODRIVE_INPUT_MODES = ("passthrough", "vel_ramp")
 """Input modes of ODrive velocity control this project drives (CANSimple values 1, 2)."""
 
 
 @dataclass(frozen=True)
 class AxisBus:
-    """One motor driver: node id; odrive: gear_ratio (motor turns per joint turn, psi) or
-    lead (metres of extension per motor turn, l)."""
+    """One motor driver: node id; odrive and cia402: gear_ratio (motor turns per joint
+    turn, psi) or lead (metres of extension per motor turn, l); cia402: encoder
+    increments per motor revolution and the unit of target velocity."""
 
     node: int
     gear_ratio: float = 1.0
     lead: float = 1.0
+    increments_per_rev: int = 4096
+    velocity_unit: str = "inc/s"
 
     def __post_init__(self) -> None:
         whole("node", self.node, 0, 63)
+        whole("increments_per_rev", self.increments_per_rev, 1, 2**31 - 1)
+        if self.velocity_unit not in VELOCITY_UNITS:
+            raise InputError(
+                f"expected one of {', '.join(VELOCITY_UNITS)}, got {self.velocity_unit!r}",
+                "velocity_unit",
+            )
         # ranges in which every ODrive conversion (float32 rev/s) stays finite and exact
         real("gear_ratio", self.gear_ratio, 1e-6, 1e6)  # motor turns per joint turn
         real("lead", self.lead, 1e-9, 1e3)  # metres per motor turn
@@ -54,6 +69,24 @@ class OdriveConfig:
             raise InputError("only with input_mode: vel_ramp", "vel_ramp_rate")
 
 
+@dataclass(frozen=True)
+class Cia402Config:
+    """CiA 402 specifics (the profile's ``bus.cia402``): the mode of operation ("csv":
+    Cyclic Synchronous Velocity, "pv": Profile Velocity), every how many SYNCs the
+    drives send their TPDOs (statusword and position, velocity), and the producer
+    heartbeat time written to 0x1017 (ms)."""
+
+    mode: str = "csv"
+    tpdo_every: int = 10
+    heartbeat_ms: int = 100
+
+    def __post_init__(self) -> None:
+        if self.mode not in CIA402_MODES:
+            raise InputError(f"expected csv or pv, got {self.mode!r}", "mode")
+        whole("tpdo_every", self.tpdo_every, 1, 240)  # synchronous transmission types
+        whole("heartbeat_ms", self.heartbeat_ms, 1, 65535)
+
+
 HEARTBEAT_TIMEOUT_MAX = 10.0
 """Longest heartbeat timeout (s) a profile may set: beyond it a dead driver would go
 unnoticed for most of a maneuver."""
@@ -74,13 +107,22 @@ class BusConfig:
     interface: str | None = None
     channel: str | None = None
     odrive: OdriveConfig = field(default_factory=OdriveConfig)
+    cia402: Cia402Config = field(default_factory=Cia402Config)
 
     def __post_init__(self) -> None:
         if self.protocol not in PROTOCOLS:
-            raise InputError(f"expected hopper or odrive, got {self.protocol!r}", "protocol")
+            raise InputError(
+                f"expected one of {', '.join(PROTOCOLS)}, got {self.protocol!r}", "protocol"
+            )
         whole("bitrate", self.bitrate, 1000, 10**7)
         # a dead driver must be noticed: at most HEARTBEAT_TIMEOUT_MAX seconds
         real("heartbeat_timeout", self.heartbeat_timeout, 0.0, HEARTBEAT_TIMEOUT_MAX, open_low=True)
+        if self.protocol == "cia402" and self.cia402.heartbeat_ms / 1e3 >= self.heartbeat_timeout:
+            raise InputError(
+                f"the drives' heartbeat every {self.cia402.heartbeat_ms} ms must come"
+                f" within heartbeat_timeout {self.heartbeat_timeout} s",
+                "heartbeat_timeout",
+            )
         if self.psi.node == self.l.node:
             raise InputError(f"psi and l need different nodes, both are {self.psi.node}", "axes")
 

@@ -171,10 +171,56 @@ def _generate_odrive(config: BusConfig) -> tuple[str, str]:
     return "\n".join(msgs), head + "".join(comments) + "".join(floats)
 
 
+def _generate_cia402(config: BusConfig) -> tuple[str, str]:
+    """The CiA 402 frames the streamer uses, with joint units (the reference for the
+    objects themselves is the shipped EDS, ``hopper_fw/canbus/data/hopper-cia402.eds``)."""
+    from hopper_fw.canbus.cia402 import units_per_si  # no canopen import: pure arithmetic
+
+    msgs = [
+        "BO_ 0 NMT: 2 HOST\n"
+        + _sig("Command", 0, 8, False, 1, "", "Vector__XXX")
+        + _sig("Node", 8, 8, False, 1, "", "Vector__XXX"),
+        "BO_ 128 SYNC: 0 HOST\n",
+    ]
+    values = []
+    for axis in AXES:
+        ax = config.axis(axis)
+        n, ecu = ax.node, axis.upper()
+        per_unit = 1.0 / units_per_si(axis, ax)  # joint velocity per target-velocity unit
+        per_inc = p.joint_from_motor(axis, 1.0 / ax.increments_per_rev, ax.gear_ratio, ax.lead)
+        vel, pos = VELOCITY_UNIT[axis], POSITION_UNIT[axis]
+        msgs += [
+            f"BO_ {0x200 + n} RPDO1_{axis}: 6 HOST\n"
+            + _sig("Controlword", 0, 16, False, 1, "", ecu)
+            + _sig("Target_velocity", 16, 32, True, per_unit, vel, ecu),
+            f"BO_ {0x180 + n} TPDO1_{axis}: 6 {ecu}\n"
+            + _sig("Statusword", 0, 16, False, 1, "", "HOST")
+            + _sig("Position_actual_value", 16, 32, True, per_inc, pos, "HOST"),
+            f"BO_ {0x280 + n} TPDO2_{axis}: 4 {ecu}\n"
+            + _sig("Velocity_actual_value", 0, 32, True, per_unit, vel, "HOST"),
+            f"BO_ {0x700 + n} Heartbeat_{axis}: 1 {ecu}\n"
+            + _sig("NMT_state", 0, 8, False, 1, "", "HOST"),
+            f"BO_ {0x80 + n} EMCY_{axis}: 8 {ecu}\n"
+            + _sig("Error_code", 0, 16, False, 1, "", "HOST")
+            + _sig("Error_register", 16, 8, False, 1, "", "HOST"),
+        ]
+        states = '0 "boot_up" 4 "stopped" 5 "operational" 127 "pre_operational"'
+        values.append(f"VAL_ {0x700 + n} NMT_state {states} ;\n")
+    comment = (
+        'CM_ "CiA 402 (CiA 301 COB-IDs): the PDOs hopper-fw maps, SYNC, NMT, heartbeat and'
+        " EMCY, in joint units; the objects are those of hopper_fw/canbus/data/hopper-cia402"
+        '.eds";\n'
+    )
+    return "\n".join(msgs), comment + "".join(values)
+
+
 def generate_dbc(config: BusConfig, lsb: dict[str, float], rate_hz: int) -> str:
     """DBC text of the configured protocol; ``lsb``: table LSB per axis (SI units)."""
     if config.protocol == "hopper":
         body, tail = _generate_hopper(config, lsb, rate_hz)
+        nodes = "HOST PSI L"
+    elif config.protocol == "cia402":
+        body, tail = _generate_cia402(config)
         nodes = "HOST PSI L"
     else:
         body, tail = _generate_odrive(config)

@@ -14,6 +14,10 @@ from hopper_fw.canbus.config import BusConfig
 from hopper_fw.compiler.manifest import Manifest
 
 
+class LinkError(Exception):
+    """A drive refused its configuration (the streamer aborts with the safe stop)."""
+
+
 class DriverLink(ABC):
     """Frames of one protocol, and how to read the drivers' heartbeats."""
 
@@ -36,6 +40,20 @@ class DriverLink(ABC):
     def finish(self) -> list[can.Message]:
         """Frames after the last setpoint (none by default)."""
         return []
+
+    def tick_tail(self, tick: int) -> list[can.Message]:
+        """Frames sent after every axis' setpoint of ``tick`` (cia402: the SYNC)."""
+        return []
+
+    def safe_stop_frames(self, tick: int) -> list[can.Message]:
+        """The safe stop, for every axis (without Estop): each axis' abort frames."""
+        return [m for a in AXES for m in self.abort(a, tick)]
+
+    def configure(self, bus: can.BusABC) -> None:
+        """Configures the drives before arming, with the bus to itself (cia402: NMT, SDO,
+        PDO mapping and the drive state machine); raises LinkError when one refuses.
+        Nothing to do by default."""
+        return None
 
     def estop(self) -> list[can.Message]:
         return []
@@ -234,4 +252,8 @@ class OdriveLink(DriverLink):
 
 
 def make_link(config: BusConfig, manifest: Manifest) -> DriverLink:
+    if config.protocol == "cia402":
+        from hopper_fw.canbus.cia402 import Cia402Link  # the only user of canopen
+
+        return Cia402Link(config, manifest)
     return (HopperLink if config.protocol == "hopper" else OdriveLink)(config, manifest)

@@ -426,6 +426,10 @@ class OdriveDriver(SimulatedDriver):
 
 
 def make_driver(protocol: str, bus: can.BusABC, node: int, **kw) -> SimulatedDriver:
+    if protocol == "cia402":
+        from hopper_fw.canbus.cia402 import Cia402Driver  # the only user of canopen
+
+        return Cia402Driver(bus, node, **kw)
     return {"hopper": HopperDriver, "odrive": OdriveDriver}[protocol](bus, node, **kw)
 
 
@@ -434,6 +438,11 @@ def driver_filters(protocol: str, node: int) -> list[dict]:
     kernel drops the rest (on a bench CPU the other axis' setpoints would cost a wake-up each)."""
     if protocol == "odrive":
         return [{"can_id": node << 5, "can_mask": 0x7E0, "extended": False}]
+    if protocol == "cia402":  # NMT, SYNC, its RPDO1 and SDO requests
+        return [
+            {"can_id": cid, "can_mask": 0x7FF, "extended": False}
+            for cid in (0x000, 0x080, 0x200 + node, 0x600 + node)
+        ]
     return [
         {"can_id": p.SETPOINT_BASE + node, "can_mask": 0x7FF, "extended": False},
         {"can_id": p.COMMAND_BASE + node, "can_mask": 0x7FF, "extended": False},

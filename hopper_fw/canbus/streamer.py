@@ -24,7 +24,7 @@ import numpy as np
 
 from hopper_fw.axes import AXES
 from hopper_fw.canbus.config import BusConfig, StreamOptions
-from hopper_fw.canbus.links import DriverLink, make_link
+from hopper_fw.canbus.links import DriverLink, LinkError, make_link
 from hopper_fw.canbus.port import BusPort, open_port
 from hopper_fw.canbus.protocol import worst_case_load
 from hopper_fw.canbus.realtime import CpuLatencyRequest, DeadlineSleeper, tight_timer_slack
@@ -86,7 +86,8 @@ class _Watch:
         if hb is not None:
             axis, kind, detail = hb
             self.last[axis] = time.monotonic()
-            self.status[axis] = (kind, detail)
+            if self.status.get(axis, ("",))[0] != "fault":  # the first fault is the cause
+                self.status[axis] = (kind, detail)
             return
         pos = self.link.position(msg)
         if pos is not None:
@@ -330,7 +331,7 @@ class Streamer:
         Nothing here may raise: a bus that no longer takes frames or a log that can
         no longer be written ends the attempt for that frame (a failed log is dropped,
         so that it cannot keep the frames off the bus)."""
-        frames = [m for a in AXES for m in self.link.abort(a, self.next_tick & 0xFFFF)]
+        frames = self.link.safe_stop_frames(self.next_tick & 0xFFFF)
         if self.config.estop_on_abort:
             frames += self.link.estop()
         for m in frames:
@@ -457,6 +458,10 @@ class Streamer:
         """Filters the bus, waits for every driver's heartbeat, arms them and waits
         until each reports armed."""
         self.bus.set_filters(self.link.receive_filters())
+        try:
+            self.link.configure(self.bus)
+        except LinkError as exc:
+            raise _AbortError(str(exc)) from None
         self._wait_for(watch, "ready", "heartbeat")
         for m in self.link.arm():
             self._send(m, time.monotonic() + 0.01)
@@ -492,6 +497,8 @@ class Streamer:
             row = []
             for a in AXES:
                 msg = self.link.setpoint(a, k, tables[a][k], k == n)
+                row.append((msg, self._port.prepare(msg)))
+            for msg in self.link.tick_tail(k):
                 row.append((msg, self._port.prepare(msg)))
             frames.append(row)
         return frames

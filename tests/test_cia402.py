@@ -1,0 +1,209 @@
+"""CiA 402 drives through canopen: the streamer's link against the simulated drive on
+canopen's LocalNode, on python-can's virtual bus (the production path)."""
+
+import sys
+from dataclasses import replace
+
+import can
+import canopen
+import cantools
+import numpy as np
+import pytest
+
+from hopper_fw.canbus import BusConfig, Streamer, StreamOptions, preflight
+from hopper_fw.canbus import cia402 as c
+from hopper_fw.canbus.config import AxisBus, Cia402Config
+from hopper_fw.canbus.dbc import generate_dbc
+from hopper_fw.cli import main
+from hopper_fw.compiler.manifest import read_manifest
+from hopper_fw.errors import InputError, StreamError, StreamInterruptedError
+
+from .conftest import PROFILES, cia301_kind
+from .test_canbus import Rig
+
+CFG = BusConfig(protocol="cia402")
+
+
+@pytest.fixture(scope="module")
+def short_build(tmp_path_factory):
+    out = tmp_path_factory.mktemp("short")
+    assert main(["build", PROFILES + "/touchdown_prep.yaml", "-o", str(out)]) == 0
+    return read_manifest(out)
+
+
+def test_the_shipped_eds_has_every_object_the_protocol_uses():
+    od = canopen.import_od(c.eds_path(), 1)
+    for index in (0x1000, 0x1017, 0x1400, 0x1600, 0x1800, 0x1A00, 0x6040, 0x6041, 0x6060):
+        assert index in od, hex(index)
+    for index in (0x6061, 0x60FF, 0x606C, 0x6064):
+        assert index in od, hex(index)
+    assert od[0x1000].default == 0x00020192  # CiA 402 drive
+    assert od[0x60FF].data_type == canopen.objectdictionary.INTEGER32
+    assert od[0x1400][1].default == 0x201  # $NODEID+0x200
+
+
+def test_a_stream_configures_the_drives_and_ends_where_the_plan_goes(short_build):
+    rig = Rig(short_build, "cia402")
+    stats = Streamer(rig.bus, short_build, CFG, StreamOptions(late_abort=5.0)).run()
+    rig.close()
+    n = short_build.ticks
+    assert stats.ticks == n + 1
+    for node, axis in ((1, "psi"), (2, "l")):
+        res = rig.results[node]
+        assert res["accepted"] == n + 1 and res["rejected"] == 0, res
+        assert res["mode"] == 9 and res["state"] == "switched on"  # disabled at the end
+        m = short_build.axes[axis]
+        factor = c.units_per_si(axis, CFG.axis(axis))
+        sent = c.drive_velocities(m.table, m.lsb, factor)
+        assert res["position_units"] == int(sent.sum())  # every setpoint applied once
+        # the drive ends where the plan goes, to one increment
+        planned = short_build.document["axes"][axis]["displacement_planned"]
+        want = planned * factor / short_build.rate_hz * short_build.rate_hz
+        assert abs(res["position"] - want) <= 1.0, (res["position"], want)
+
+
+def test_every_frame_has_its_cia301_cob_id_and_each_rpdo_precedes_its_sync(short_build):
+    rig = Rig(short_build, "cia402")
+    Streamer(rig.bus, short_build, CFG, StreamOptions(late_abort=5.0)).run()
+    rig.close()
+    kinds = [cia301_kind(m.arbitration_id) for m in rig.frames]
+    assert {"NMT", "SYNC", "RPDO1", "TPDO1", "TPDO2", "SDO_RX", "SDO_TX", "HEARTBEAT"} <= set(kinds)
+    # between consecutive SYNCs: exactly one RPDO1 per drive, sent before the SYNC
+    rpdos_since = []
+    syncs = 0
+    for m, kind in zip(rig.frames, kinds, strict=True):
+        if kind == "RPDO1":
+            rpdos_since.append(m.arbitration_id)
+        elif kind == "SYNC":
+            assert sorted(rpdos_since) == [0x201, 0x202], (syncs, rpdos_since)
+            rpdos_since, syncs = [], syncs + 1
+    assert syncs == short_build.ticks + 1 + 1  # every tick, and the disable at the end
+    # NMT: pre-operational, then operational, for each node
+    nmt = [bytes(m.data) for m in rig.frames if m.arbitration_id == 0]
+    assert nmt == [b"\x80\x01", b"\x01\x01", b"\x80\x02", b"\x01\x02"]
+
+
+def test_rpdos_decode_by_the_dbc_to_the_table(short_build):
+    rig = Rig(short_build, "cia402")
+    Streamer(rig.bus, short_build, CFG, StreamOptions(late_abort=5.0)).run()
+    rig.close()
+    db = cantools.database.load_string(generate_dbc(CFG, {"psi": 1, "l": 1}, 1))
+    for node, axis in ((1, "psi"), (2, "l")):
+        rpdos = [m for m in rig.frames if m.arbitration_id == 0x200 + node]
+        decoded = [db.decode_message(m.arbitration_id, bytes(m.data)) for m in rpdos]
+        stream = decoded[: short_build.ticks + 1]
+        assert all(d["Controlword"] == c.ENABLE_OPERATION for d in stream)
+        m = short_build.axes[axis]
+        unit = 1.0 / c.units_per_si(axis, CFG.axis(axis))  # joint velocity of one unit
+        got = np.array([d["Target_velocity"] for d in stream])
+        assert np.all(np.abs(got - m.table * m.lsb) <= unit * (1 + 1e-9))  # within one unit
+        assert got[0] == 0 and got[-1] == 0
+        assert decoded[-1] == {"Controlword": c.DISABLE_OPERATION, "Target_velocity": 0}
+
+
+def test_drive_velocities_carry_the_rounding_and_keep_the_ends_zero():
+    table = np.array([0, 3, 7, 7, -2, 5, 0])
+    v = c.drive_velocities(table, 1.0, 0.4)
+    assert v[0] == 0 and v[-1] == 0
+    exact = np.cumsum(table[:-1] * 0.4)
+    assert np.all(np.abs(np.cumsum(v[:-1]) - exact) <= 0.5 + 1e-12)  # carried, not lost
+    with pytest.raises(OverflowError, match="INTEGER32"):
+        c.drive_velocities(np.array([0, 1, 0]), 1.0, 3e9)
+
+
+@pytest.mark.parametrize("how", ["emcy", "lost heartbeat", "interrupt"])
+def test_faults_end_with_zero_then_quick_stop(short_build, how):
+    rig = Rig(short_build, "cia402", fault_after=200 if how == "emcy" else None)
+    streamer = Streamer(rig.bus, short_build, CFG, StreamOptions(late_abort=5.0))
+    if how == "lost heartbeat":
+        rig.when_setpoints(300, lambda: rig.kill(2))
+    elif how == "interrupt":
+        rig.when_setpoints(300, lambda: streamer.request_stop("SIGINT", interrupted=True))
+    expected, words = {
+        "emcy": (StreamError, r"driver fault on psi \(node 1\): EMCY 0x5000"),
+        "lost heartbeat": (StreamError, "lost heartbeat of l"),
+        "interrupt": (StreamInterruptedError, "SIGINT"),
+    }[how]
+    with pytest.raises(expected, match=words):
+        streamer.run()
+    rig.close()
+    for node in (1, 2):
+        rpdos = [m for m in rig.frames if m.arbitration_id == 0x200 + node]
+        last_two = [
+            (m.data[0] | m.data[1] << 8, int.from_bytes(m.data[2:6], "little", signed=True))
+            for m in rpdos[-2:]
+        ]
+        assert last_two == [(c.ENABLE_OPERATION, 0), (c.QUICK_STOP, 0)], last_two
+    assert rig.frames[-1].arbitration_id == 0x080 or any(
+        m.arbitration_id == 0x080 for m in rig.frames[-6:]
+    )
+    if how == "emcy":
+        assert rig.results[1]["state"] == "fault" and rig.results[1]["fault"] == "0x5000"
+        emcy = [m for m in rig.frames if m.arbitration_id == 0x081]
+        assert emcy and bytes(emcy[0].data[:3]) == b"\x00\x50\x01"
+    if how == "interrupt":
+        assert {rig.results[n]["state"] for n in (1, 2)} == {"switch on disabled"}
+
+
+def test_the_drive_refuses_a_setpoint_outside_operation_enabled():
+    import threading
+
+    ch = "cia-refuse"
+    host = can.Bus(interface="virtual", channel=ch)
+    drv_bus = can.Bus(interface="virtual", channel=ch)
+    drv = c.Cia402Driver(drv_bus, 5, rate_hz=1000)
+    stop = threading.Event()
+    out = {}
+    t = threading.Thread(target=lambda: out.update(drv.run(stop=stop, timeout=10)))
+    t.start()
+    net = canopen.Network(host)
+    net.connect()
+    node = net.add_node(canopen.RemoteNode(5, c.eds_path()))
+    node.nmt.state = "OPERATIONAL"
+    node.sdo[0x6060].raw = 9
+    assert node.sdo[0x6061].raw == 9 and c.state_of(node.sdo[0x6041].raw) == "switch on disabled"
+    # the factory mapping: RPDO1 carries only the controlword; map target velocity too
+    node.rpdo.read()
+    node.rpdo[1].clear()
+    node.rpdo[1].add_variable(0x6040)
+    node.rpdo[1].add_variable(0x60FF)
+    node.rpdo[1].enabled = True
+    node.rpdo.save()
+    node.rpdo[1]["Controlword"].raw = c.SHUTDOWN
+    node.rpdo[1]["Target velocity"].raw = 500
+    node.rpdo[1].transmit()
+    net.sync.transmit()
+    assert node.sdo[0x6041].raw is not None  # a round trip: the SYNC was handled
+    assert drv.rejections and "target velocity 500 while ready to switch on" in drv.rejections[0]
+    assert drv.position_units == 0
+    net.disconnect()
+    stop.set()
+    t.join(timeout=10)
+    drv_bus.shutdown()
+
+
+def test_without_canopen_the_protocol_names_the_extra(short_build, monkeypatch):
+    monkeypatch.setitem(sys.modules, "canopen", None)
+    with pytest.raises(InputError, match=r"pip install 'hopper-fw\[cia402\]'"):
+        Streamer(None, short_build, CFG, StreamOptions())
+
+
+def test_preflight_counts_sync_rpdos_and_tpdos(golden_build, short_build):
+    paper = read_manifest(golden_build)  # 1 kHz
+    fps = (2 + 1) * 1000 + 2 * 2 * 1000 / 10 + 2 * 1000 / 100
+    assert preflight(paper, CFG, StreamOptions()) == pytest.approx(fps * 135 / 1e6)  # 46 %
+    with pytest.raises(Exception, match="bus load 92%"):  # 2 kHz: SYNC and PDOs add up
+        preflight(short_build, CFG, StreamOptions())
+
+
+def test_cia402_options_are_checked():
+    with pytest.raises(InputError, match="csv or pv"):
+        Cia402Config(mode="cst")
+    with pytest.raises(InputError, match="tpdo_every"):
+        Cia402Config(tpdo_every=0)
+    with pytest.raises(InputError, match="within heartbeat_timeout"):
+        BusConfig(protocol="cia402", heartbeat_timeout=0.05)
+    with pytest.raises(InputError, match="inc/s, rpm"):
+        AxisBus(1, velocity_unit="deg/s")
+    rpm = replace(CFG, psi=AxisBus(1, gear_ratio=10.0, velocity_unit="rpm"))
+    assert c.units_per_si("psi", rpm.psi) == pytest.approx(60 * 10 / (2 * np.pi))

@@ -1,14 +1,16 @@
 #!/usr/bin/env python3
 """Streaming benchmark on real SocketCAN: every figure from this one run.
 
-    .venv/bin/python tools/bench_stream.py [--quick] [--repeat N]
+    .venv/bin/python tools/bench_stream.py [--quick] [--repeat N] [--protocol P|all]
 
 Runs itself inside tools/vcan-run when this machine has no vcan0.  For the
 paper profile (5 s, both axes) at 1, 2 and 5 kHz: the streamer (`hopper-fw
 stream`, absolute deadlines) against two simulated drivers, with `candump`
 recording the psi setpoints with the kernel's receive time; and, in the
 same run, a plain `time.sleep(period)` loop sending the same frames.
-Reports frames lost, total duration error and period error p50/p99/max;
+Reports frames lost, total duration error and period error p50/p99/max
+of node 1's setpoint frames (hopper 0x101, odrive Set_Input_Vel 0x02D, cia402
+RPDO1 0x201, each tick's RPDOs then its SYNC), per protocol;
 with --repeat N, N streamer runs per rate and the spread of their p99 (on a
 shared machine one run's tail says as much about the neighbours as about
 the streamer).
@@ -34,11 +36,18 @@ BUS = ["-i", "socketcan", "-c", "vcan0"]
 CANDUMP = ["candump", "-L", "-r", str(4 << 20)]  # a 4 MiB socket buffer: it must not drop
 
 
-def _compile(rate: int, out: Path) -> Path:
-    prof = out / f"paper_{rate}.yaml"
+SETPOINT_ID = {"hopper": 0x101, "odrive": 0x02D, "cia402": 0x201}
+"""The frame whose kernel receive times are measured: node 1's setpoint."""
+
+
+def _compile(rate: int, out: Path, protocol: str = "hopper") -> Path:
+    prof = out / f"paper_{rate}_{protocol}.yaml"
     text = (ROOT / "profiles/paper_example.yaml").read_text()
-    prof.write_text(text.replace("rate_hz: 1000", f"rate_hz: {rate}"))
+    text = text.replace("rate_hz: 1000", f"rate_hz: {rate}")
+    prof.write_text(text.replace("protocol: hopper", f"protocol: {protocol}"))
     build = out / f"build_{rate}"
+    if build.exists():  # one build per rate: the protocol is the profile's bus section
+        return prof, build
     subprocess.run(
         CLI
         + [
@@ -56,14 +65,14 @@ def _compile(rate: int, out: Path) -> Path:
     return prof, build
 
 
-def _candump(log: Path):
-    return subprocess.Popen(CANDUMP + ["vcan0,101:7FF"], stdout=open(log, "w"))
+def _candump(log: Path, cid: int = 0x101):
+    return subprocess.Popen(CANDUMP + [f"vcan0,{cid:03X}:7FF"], stdout=open(log, "w"))
 
 
-def _stamps(log: Path) -> np.ndarray:
+def _stamps(log: Path, cid: int = 0x101) -> np.ndarray:
     out = []
     for line in log.read_text().splitlines():
-        if " 101#" in line:
+        if f" {cid:03X}#" in line:
             out.append(float(line.split()[0].strip("()")))
     return np.array(out)
 
@@ -80,14 +89,17 @@ def _figures(stamps: np.ndarray, ticks: int, rate: int) -> dict:
     }
 
 
-def run_streamer(rate: int, tmp: Path) -> dict:
-    prof, build = _compile(rate, tmp)
-    log = tmp / f"stream_{rate}.log"
+def run_streamer(rate: int, tmp: Path, protocol: str = "hopper") -> dict:
+    prof, build = _compile(rate, tmp, protocol)
+    log = tmp / f"stream_{rate}_{protocol}.log"
+    cid = SETPOINT_ID[protocol]
     sims = [
         subprocess.Popen(
             CLI
             + [
                 "sim-driver",
+                "--protocol",
+                protocol,
                 "--node",
                 str(n),
                 *BUS,
@@ -100,11 +112,12 @@ def run_streamer(rate: int, tmp: Path) -> dict:
                 "1",
             ],
             stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
         )
         for n in (1, 2)
     ]
     time.sleep(1.0)
-    dump = _candump(log)
+    dump = _candump(log, cid)
     time.sleep(0.3)
     res = subprocess.run(
         CLI
@@ -128,7 +141,8 @@ def run_streamer(rate: int, tmp: Path) -> dict:
     dump.send_signal(signal.SIGINT)
     dump.wait()
     ticks = int(5.0 * rate)
-    fig = _figures(_stamps(log), ticks, rate)
+    # the stream's N + 1 setpoints (cia402 sends one more RPDO1 after them: the disable)
+    fig = _figures(_stamps(log, cid)[: ticks + 1], ticks, rate)
     fig["exit"] = res.returncode
     fig["note"] = "" if res.returncode == 0 else res.stderr.strip()
     fig["load"] = [ln for ln in res.stdout.splitlines() if "bus load" in ln]
@@ -168,62 +182,72 @@ def main() -> int:
         metavar="N",
         help="stream N times at each rate (the plain loop runs once)",
     )
+    ap.add_argument(
+        "--protocol",
+        choices=("hopper", "odrive", "cia402", "all"),
+        default="hopper",
+        help="the drives' protocol, or all three in turn (hopper)",
+    )
     args = ap.parse_args()
     if not os.path.exists("/sys/class/net/vcan0"):
         os.execv(
             str(ROOT / "tools/vcan-run"), [str(ROOT / "tools/vcan-run"), sys.executable, *sys.argv]
         )
     rates = [1000] if args.quick else [1000, 2000, 5000]
+    protocols = ["hopper", "odrive", "cia402"] if args.protocol == "all" else [args.protocol]
     print("hopper-fw streaming benchmark on vcan0 (candump kernel timestamps, one run)")
-    print(f"{'what':<34}{'lost':>6}{'duration err':>15}{'p50':>9}{'p99':>9}{'max':>9}")
+    print(f"{'what':<40}{'lost':>6}{'duration err':>15}{'p50':>9}{'p99':>9}{'max':>9}")
 
     def row(label, f):
         print(
-            f"{label:<34}{f['lost']:>6}{f['duration_error'] * 1e3:>12.3f} ms"
+            f"{label:<40}{f['lost']:>6}{f['duration_error'] * 1e3:>12.3f} ms"
             f"{f['p50'] * 1e6:>7.0f}us{f['p99'] * 1e6:>7.0f}us{f['max'] * 1e6:>7.0f}us"
         )
+
+    def met(r):
+        return r["lost"] == 0 and abs(r["duration_error"]) <= 1e-3 and r["p99"] <= 100e-6
 
     with tempfile.TemporaryDirectory(prefix="hopper-bench-") as d:
         tmp = Path(d)
         results = {}
         for rate in rates:
-            runs = []
-            for i in range(args.repeat):
-                runs.append(run_streamer(rate, tmp))
-                label = f"streamer, 2 axes at {rate} Hz" + (f" #{i + 1}" if args.repeat > 1 else "")
-                row(label, runs[-1])
-                if runs[-1]["exit"]:
-                    print(f"   streamer exit {runs[-1]['exit']}: {runs[-1]['note']}")
-            b = run_plain_sleep(rate, tmp)
+            for protocol in protocols:
+                runs = []
+                for i in range(args.repeat):
+                    runs.append(run_streamer(rate, tmp, protocol))
+                    label = f"{protocol}, 2 axes at {rate} Hz" + (
+                        f" #{i + 1}" if args.repeat > 1 else ""
+                    )
+                    row(label, runs[-1])
+                    if runs[-1]["exit"]:
+                        print(f"   streamer exit {runs[-1]['exit']}: {runs[-1]['note']}")
+                if args.repeat > 1:
+                    p99 = sorted(r["p99"] * 1e6 for r in runs)
+                    print(
+                        f"   {protocol} p99 over {len(runs)} runs: median {np.median(p99):.0f}"
+                        f" us, range {p99[0]:.0f}-{p99[-1]:.0f} us"
+                    )
+                results[rate, protocol] = runs
+            results[rate, "plain"] = b = run_plain_sleep(rate, tmp)
             row(f"plain time.sleep loop, {rate} Hz", b)
-            if args.repeat > 1:
-                p99 = sorted(r["p99"] * 1e6 for r in runs)
-                print(
-                    f"   streamer p99 over {len(runs)} runs: median {np.median(p99):.0f} us, "
-                    f"range {p99[0]:.0f}-{p99[-1]:.0f} us"
-                )
-            results[rate] = (runs, b)
-        runs, b = results[1000]
-
-        def met(r):
-            return r["lost"] == 0 and abs(r["duration_error"]) <= 1e-3 and r["p99"] <= 100e-6
-
-        hits = sum(met(r) for r in runs)
-        print(
-            f"targets at 1 kHz (0 lost, |duration error| <= 1 ms, p99 <= 100 us): met in "
-            f"{hits} of {len(runs)} run{'s' if len(runs) > 1 else ''}"
-        )
-        p99 = float(np.median([r["p99"] for r in runs]))
-        dur = float(np.median([abs(r["duration_error"]) for r in runs]))
-        print(
-            f"ratio plain-loop / streamer{' (median run)' if len(runs) > 1 else ''}: "
-            f"duration error {abs(b['duration_error']) / max(dur, 1e-9):.0f}x, "
-            f"p99 {b['p99'] / max(p99, 1e-9):.2f}x"
-        )
-        if 5000 in results:
+        b = results[1000, "plain"]
+        for protocol in protocols:
+            runs = results[1000, protocol]
+            hits = sum(met(r) for r in runs)
+            p99 = float(np.median([r["p99"] for r in runs]))
+            dur = float(np.median([abs(r["duration_error"]) for r in runs]))
             print(
-                "(5 kHz x 2 axes is 135 % of a 1 Mbit/s bus at worst-case stuffing: the "
-                "pre-flight refuses it by default; run here with --max-bus-load 200 on vcan)"
+                f"{protocol} at 1 kHz: targets (0 lost, |duration error| <= 1 ms, p99 <= 100 us)"
+                f" met in {hits} of {len(runs)}; plain-loop / streamer"
+                f"{' (median run)' if len(runs) > 1 else ''}: duration error"
+                f" {abs(b['duration_error']) / max(dur, 1e-9):.0f}x, p99"
+                f" {b['p99'] / max(p99, 1e-9):.2f}x"
+            )
+        if 5000 in rates:
+            print(
+                "(5 kHz x 2 axes is 135 % of a 1 Mbit/s bus at worst-case stuffing, more with"
+                " cia402's SYNC: the pre-flight refuses it by default; run here with"
+                " --max-bus-load 200 on vcan)"
             )
     return 0
 

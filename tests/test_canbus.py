@@ -68,7 +68,7 @@ class Rig:
                 rate_hz=manifest.rate_hz,
                 watchdog_timeout=kw.get("watchdog", 0.2),
                 fault_after_ticks=fault_after if node == 1 else None,
-                **({"vel_ramp_rate": kw["vel_ramp_rate"]} if "vel_ramp_rate" in kw else {}),
+                **kw.get("driver", {}),
             )
             t = threading.Thread(target=self._run, args=(node, drv, bus), daemon=True)
             self.threads[node] = (t, threading.Event())

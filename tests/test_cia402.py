@@ -207,3 +207,28 @@ def test_cia402_options_are_checked():
         AxisBus(1, velocity_unit="deg/s")
     rpm = replace(CFG, psi=AxisBus(1, gear_ratio=10.0, velocity_unit="rpm"))
     assert c.units_per_si("psi", rpm.psi) == pytest.approx(60 * 10 / (2 * np.pi))
+
+
+def test_profile_velocity_mode_and_rpm_units(short_build):
+    # pv instead of csv, and a drive whose target velocity is in rpm (e.g. EPOS4)
+    axes = {
+        "psi": AxisBus(1, gear_ratio=10.0, velocity_unit="rpm"),
+        "l": AxisBus(2, lead=0.01, velocity_unit="rpm"),
+    }
+    cfg = replace(CFG, cia402=Cia402Config(mode="pv"), **axes)
+    driver = {"velocity_unit": "rpm"}
+    rig = Rig(short_build, "cia402", driver=driver)
+    rig.results.clear()
+    Streamer(rig.bus, short_build, cfg, StreamOptions(late_abort=5.0)).run()
+    rig.close()
+    for node, axis in ((1, "psi"), (2, "l")):
+        res = rig.results[node]
+        assert res["mode"] == 3 and res["accepted"] == short_build.ticks + 1, res
+        m = short_build.axes[axis]
+        factor = c.units_per_si(axis, cfg.axis(axis))  # rpm per rad/s or per m/s
+        sent = c.drive_velocities(m.table, m.lsb, factor)
+        assert res["position_units"] == int(sent.sum())
+        planned = short_build.document["axes"][axis]["displacement_planned"]
+        motor_rev = planned * factor / 60.0  # rpm * s / 60 = turns
+        # the simulated drives count 4096 increments per turn (its default)
+        assert abs(res["position"] - motor_rev * 4096) <= 1.0 + 4096 / 60 / short_build.rate_hz

@@ -323,7 +323,7 @@ def test_a_vel_ramp_stream_ends_where_the_plan_goes(short_build):
 
     rate = 1e6
     cfg = replace(BusConfig(protocol="odrive"), odrive=OdriveConfig("vel_ramp", rate))
-    rig = Rig(short_build, "odrive", vel_ramp_rate=rate)
+    rig = Rig(short_build, "odrive", driver={"vel_ramp_rate": rate})
     Streamer(rig.bus, short_build, cfg, StreamOptions(late_abort=5.0)).run()
     rig.close()
     for node, axis in ((1, "psi"), (2, "l")):

@@ -446,6 +446,8 @@ def test_odrive_end_to_end(build, tmp_path):
         planned = man.document["axes"][axis]["displacement_planned"]
         want = p.motor_rev_per_s(axis, planned, gear, lead)
         assert results[node]["position_rev"] == pytest.approx(want, rel=1e-6)
+        # and, judged without the simulator: the DBC-decoded velocities, held one tick each
+        assert float(vel.sum()) / man.rate_hz == pytest.approx(want, rel=1e-6)
         assert results[node]["accepted"] == man.ticks + 1
         assert results[node]["ignored"] == 0 and results[node]["rejected"] == 0, results[node]
         beats = [v for n, v in mine if n == "Heartbeat"]

@@ -232,3 +232,30 @@ def test_profile_velocity_mode_and_rpm_units(short_build):
         motor_rev = planned * factor / 60.0  # rpm * s / 60 = turns
         # the simulated drives count 4096 increments per turn (its default)
         assert abs(res["position"] - motor_rev * 4096) <= 1.0 + 4096 / 60 / short_build.rate_hz
+
+
+def test_a_drive_that_does_not_answer_sdo_aborts_the_setup_safely(short_build):
+    # only node 1 is on the bus: node 2's SDO times out before anything moves
+    import threading
+
+    ch = "cia-one"
+    bus = can.Bus(interface="virtual", channel=ch)
+    rec = can.Bus(interface="virtual", channel=ch)
+    drv_bus = can.Bus(interface="virtual", channel=ch)
+    drv = c.Cia402Driver(drv_bus, 1, rate_hz=short_build.rate_hz)
+    stop = threading.Event()
+    t = threading.Thread(target=lambda: drv.run(stop=stop, timeout=20))
+    t.start()
+    with pytest.raises(StreamError, match=r"cia402 setup of l \(node 2\): SDO: "):
+        Streamer(bus, short_build, CFG, StreamOptions()).run()
+    stop.set()
+    t.join(timeout=10)
+    frames = []
+    while (m := rec.recv(0)) is not None:
+        frames.append(m)
+    for b in (bus, rec, drv_bus):
+        b.shutdown()
+    assert drv.accepted == 0 and drv.position_units == 0  # nothing moved
+    # the safe stop still went out: zero, then quick stop, to both
+    stops = [m for m in frames if m.arbitration_id in (0x201, 0x202) and m.data[0] == 0x02]
+    assert sorted(m.arbitration_id for m in stops) == [0x201, 0x202]

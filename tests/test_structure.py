@@ -6,6 +6,8 @@ import sys
 
 import pytest
 
+from .conftest import GOLDEN
+
 SOLVERS = {
     "hopper_fw.planner." + m
     for m in ("solve", "pso", "refine", "physics", "objective", "trajectory", "basis", "paper")
@@ -51,6 +53,23 @@ def test_the_streamer_loads_neither_the_planner_nor_scipy():
         "hopper_fw.compiler.config",
         "hopper_fw.compiler.manifest",
     }
+    assert "canopen" not in loaded  # only the cia402 protocol imports it
+    assert "hopper_fw.canbus.cia402" not in loaded
+
+
+def test_only_the_cia402_protocol_loads_canopen():
+    loaded = _loaded("hopper_fw.canbus.cia402")
+    assert "canopen" not in loaded  # importing the module is not enough...
+    code = (
+        "import sys, json\n"
+        "from hopper_fw.canbus import BusConfig\n"
+        "from hopper_fw.canbus.links import make_link\n"
+        "from hopper_fw.compiler.manifest import read_manifest\n"
+        f"make_link(BusConfig(protocol='cia402'), read_manifest({GOLDEN!r}))\n"
+        "print(json.dumps('canopen' in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert json.loads(out.stdout)  # ...a cia402 link is
 
 
 def test_the_readme_error_tree_lists_every_error_class_with_its_exit_status():

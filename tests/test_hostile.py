@@ -579,6 +579,60 @@ CASES = [
         2,
         "cannot open the CAN bus",
     ),
+    # -- the drive protocols' own settings (issue 11) ------------------------------------
+    Case(
+        "odrive-input-mode",
+        STREAM,
+        2,
+        "bus.odrive.input_mode",
+        profile_edit(
+            "  axes:\n    psi: {node: 1",
+            "  odrive: {input_mode: trap_traj}\n  axes:\n    psi: {node: 1",
+        ),
+    ),
+    Case(
+        "odrive-ramp-missing",
+        STREAM,
+        2,
+        "vel_ramp_rate",
+        profile_edit(
+            "  axes:\n    psi: {node: 1",
+            "  odrive: {input_mode: vel_ramp}\n  axes:\n    psi: {node: 1",
+        ),
+    ),
+    Case(
+        "cia402-mode",
+        STREAM,
+        2,
+        "bus.cia402.mode",
+        profile_edit(
+            "  axes:\n    psi: {node: 1", "  cia402: {mode: cst}\n  axes:\n    psi: {node: 1"
+        ),
+    ),
+    Case(
+        "cia402-velocity-unit",
+        STREAM,
+        2,
+        "velocity_unit",
+        profile_edit("gear_ratio: 10.0}", "gear_ratio: 10.0, velocity_unit: deg/s}"),
+    ),
+    Case(
+        "cia402-without-canopen",
+        STREAM,
+        2,
+        "pip install 'hopper-fw[cia402]'",
+        profile_edit("protocol: hopper", "protocol: cia402"),
+        during=lambda ws: __import__("unittest.mock").mock.patch.dict(
+            "sys.modules", {"canopen": None}
+        ),
+    ),
+    Case(
+        "sim-increments-zero",
+        "sim-driver --protocol cia402 --node 1 --increments-per-rev 0",
+        2,
+        "--increments-per-rev",
+    ),
+    Case("sim-protocol-unknown", "sim-driver --protocol canopen --node 1", 2, "--protocol"),
 ]
 
 

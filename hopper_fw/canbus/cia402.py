@@ -27,6 +27,7 @@ both ends exactly zero.
 
 from __future__ import annotations
 
+import logging
 import math
 import struct
 from importlib import resources
@@ -75,6 +76,9 @@ def require_canopen():
         raise InputError(
             "protocol cia402 needs the canopen library: pip install 'hopper-fw[cia402]'"
         ) from None
+    # the library never prints: canopen's warnings go to the application's logging, if
+    # it has any, not to stderr through logging's last-resort handler
+    logging.getLogger("canopen").addHandler(logging.NullHandler())
     return canopen
 
 
@@ -316,6 +320,7 @@ class Cia402Driver(SimulatedDriver):
         self.velocity = 0
         self.position_units = 0  # sum of applied target velocities (unit * ticks)
         self.pending_rpdo: bytes | None = None
+        self._pdo: dict | None = None
         self.syncs = 0
         self.emcy_code = 0
         self.was_running = False
@@ -346,6 +351,8 @@ class Cia402Driver(SimulatedDriver):
         return None
 
     def _on_write(self, index: int, subindex: int, od, data: bytes) -> None:
+        if 0x1400 <= index <= 0x1BFF:
+            self._pdo = None  # the PDO configuration changed: read it again
         if index == 0x6040:
             self._controlword(struct.unpack("<H", data)[0])
         elif index == 0x60FF:
@@ -401,12 +408,26 @@ class Cia402Driver(SimulatedDriver):
         self.network.notify(cid, data, now)  # SDO server, NMT slave
         if self.local.nmt.state != "OPERATIONAL":
             return
-        if cid == self._cob(0x1400):
+        pdo = self._pdo_config()
+        if cid == pdo["rpdo"][0]:
             self.pending_rpdo = data
-            if self._store(0x1400, 2) > 240:  # asynchronous: at once
+            if pdo["rpdo"][1] > 240:  # asynchronous: at once
                 self._apply_rpdo()
         elif cid == SYNC:
             self._sync(now)
+
+    def _pdo_config(self) -> dict:
+        """The PDO configuration in the object dictionary, read again after any write to
+        it: rpdo (COB-ID, transmission type, mapping), tpdos [(COB-ID, type, mapping)]."""
+        if self._pdo is None:
+            self._pdo = {
+                "rpdo": (self._cob(0x1400), self._store(0x1400, 2), self._mapping(0x1600)),
+                "tpdos": [
+                    (self._cob(comm), self._store(comm, 2), self._mapping(mapping))
+                    for comm, mapping in ((0x1800, 0x1A00), (0x1801, 0x1A01))
+                ],
+            }
+        return self._pdo
 
     def _store(self, index: int, subindex: int) -> int:
         obj = self.local.object_dictionary[index][subindex]
@@ -424,7 +445,7 @@ class Cia402Driver(SimulatedDriver):
     def _apply_rpdo(self) -> None:
         data, self.pending_rpdo = self.pending_rpdo, None
         offset = 0
-        for index, subindex, bits in self._mapping(0x1600):
+        for index, subindex, bits in self._pdo_config()["rpdo"][2]:
             size = bits // 8
             if offset + size > len(data):
                 self.reject(f"RPDO of {len(data)} bytes, its mapping needs {offset + size}")
@@ -434,7 +455,7 @@ class Cia402Driver(SimulatedDriver):
 
     def _sync(self, now: float) -> None:
         self.syncs += 1
-        if self.pending_rpdo is not None and self._store(0x1400, 2) <= 240:
+        if self.pending_rpdo is not None and self._pdo_config()["rpdo"][1] <= 240:
             self._apply_rpdo()
         if self.state == "quick stop active":
             self.state = "switch on disabled"  # stopped: velocity 0 at once
@@ -452,15 +473,10 @@ class Cia402Driver(SimulatedDriver):
         self._send_tpdos()
 
     def _send_tpdos(self) -> None:
-        for comm, mapping in ((0x1800, 0x1A00), (0x1801, 0x1A01)):
-            cob = self._cob(comm)
-            every = self._store(comm, 2)
+        for cob, every, mapping in self._pdo_config()["tpdos"]:
             if cob is None or not 1 <= every <= 240 or self.syncs % every:
                 continue
-            data = b"".join(
-                self.local.get_data(index, subindex)
-                for index, subindex, _ in self._mapping(mapping)
-            )
+            data = b"".join(self.local.get_data(index, sub) for index, sub, _ in mapping)
             self._send(can.Message(arbitration_id=cob, is_extended_id=False, data=data))
 
     def _fault(self, code: int, why: str) -> None:

@@ -52,6 +52,7 @@ def test_a_stream_configures_the_drives_and_ends_where_the_plan_goes(short_build
         res = rig.results[node]
         assert res["accepted"] == n + 1 and res["rejected"] == 0, res
         assert res["mode"] == 9 and res["state"] == "switched on"  # disabled at the end
+        assert res["cycle_s"] == pytest.approx(1.0 / short_build.rate_hz)  # 0x60C2
         m = short_build.axes[axis]
         factor = c.units_per_si(axis, CFG.axis(axis))
         sent = c.drive_velocities(m.table, m.lsb, factor)
@@ -259,3 +260,12 @@ def test_a_drive_that_does_not_answer_sdo_aborts_the_setup_safely(short_build):
     # the safe stop still went out: zero, then quick stop, to both
     stops = [m for m in frames if m.arbitration_id in (0x201, 0x202) and m.data[0] == 0x02]
     assert sorted(m.arbitration_id for m in stops) == [0x201, 0x202]
+
+
+def test_the_interpolation_period_is_written_exactly_or_refused():
+    assert c.interpolation_period(1000) == (1, -3)
+    assert c.interpolation_period(2000) == (5, -4)
+    assert c.interpolation_period(4000) == (25, -5)
+    assert c.interpolation_period(250) == (4, -3)
+    with pytest.raises(c.LinkError, match="cannot be written exactly"):
+        c.interpolation_period(3000)

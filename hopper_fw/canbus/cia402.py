@@ -91,6 +91,21 @@ def state_of(statusword: int) -> str:
     return f"unknown (0x{statusword:04x})"
 
 
+def interpolation_period(rate_hz: int) -> tuple[int, int]:
+    """(value, index) of 0x60C2 for one tick, 1 / rate_hz = value * 10^index s exactly,
+    with value <= 255; LinkError when no such pair exists (e.g. 3 kHz)."""
+    for index in range(0, -10, -1):
+        value = 10 ** (-index) / rate_hz  # in units of 10^index s
+        if value == int(value) and 1 <= value <= 255:
+            return int(value), index
+        if value > 255:
+            break
+    raise LinkError(
+        f"a tick of 1/{rate_hz} s cannot be written exactly as 0x60C2 (value <= 255 times"
+        f" a power of ten): choose a rate such as 1000, 2000 or 4000 Hz"
+    )
+
+
 def units_per_si(axis: str, ax: AxisBus) -> float:
     """Target-velocity units per joint unit (rad/s for psi, m/s for l)."""
     rev_per_s = p.motor_rev_per_s(axis, 1.0, ax.gear_ratio, ax.lead)
@@ -188,6 +203,13 @@ class Cia402Link(DriverLink):
     def frames_per_tick(self) -> int:
         return len(AXES) + 1  # the RPDOs and the SYNC
 
+    def preflight_problem(self) -> str | None:
+        try:
+            interpolation_period(self.manifest.rate_hz)
+        except LinkError as exc:
+            return str(exc)
+        return None
+
     def background_frames_per_second(self) -> float:
         tpdos = 2 * len(AXES) * self.manifest.rate_hz / self.co.tpdo_every
         return tpdos + len(AXES) * 1000.0 / self.co.heartbeat_ms
@@ -221,6 +243,13 @@ class Cia402Link(DriverLink):
         node.sdo.RESPONSE_TIMEOUT = 0.5
         node.nmt.state = "PRE-OPERATIONAL"
         node.sdo[0x1017].raw = self.co.heartbeat_ms
+        # the SYNC cycle the drive's cyclic modes interpolate over: 0x1006 (us) and the
+        # interpolation time period 0x60C2 (value * 10^index s), where the drive has them
+        rate = self.manifest.rate_hz
+        value, index = interpolation_period(rate)
+        self._write_if_present(node, 0x1006, None, 10**6 // rate)  # exact: 0x60C2 is
+        self._write_if_present(node, 0x60C2, 1, value)
+        self._write_if_present(node, 0x60C2, 2, index)
         mode = CIA402_MODES[self.co.mode]
         node.sdo[0x6060].raw = mode
         shown = node.sdo[0x6061].raw
@@ -239,6 +268,17 @@ class Cia402Link(DriverLink):
             (ENABLE_OPERATION, "operation enabled"),
         ):
             self._step(node, command, state)
+
+    def _write_if_present(self, node, index: int, subindex: int | None, value: int) -> None:
+        """Writes an object the drive may lack (it answers 'object does not exist')."""
+        try:
+            target = node.sdo[index] if subindex is None else node.sdo[index][subindex]
+            target.raw = value
+        except KeyError:
+            return  # not in the object dictionary hopper-fw was given
+        except self._canopen.SdoAbortedError as exc:
+            if exc.code not in (0x06020000, 0x06090011):  # object / sub-index does not exist
+                raise
 
     @staticmethod
     def _step(node, controlword: int, expect: str | None) -> None:
@@ -330,6 +370,12 @@ class Cia402Driver(SimulatedDriver):
     # --- the object dictionary ------------------------------------------------------
     def _statusword(self) -> int:
         return STATES[self.state] | (0x0010 if self.state != "switch on disabled" else 0)
+
+    def _cycle(self) -> float:
+        """The interpolation time period 0x60C2 (s) the master configured."""
+        value = self._store(0x60C2, 1)
+        index = self._store(0x60C2, 2)
+        return value * 10.0**index
 
     def _mode(self) -> int:
         return struct.unpack("<b", self.local.data_store.get(0x6060, {}).get(0, b"\0"))[0]
@@ -515,6 +561,7 @@ class Cia402Driver(SimulatedDriver):
             "position_units": self.position_units,
             "position": self.position_increments(),
             "velocity_unit": self.unit,
+            "cycle_s": self._cycle(),
             "last_setpoint": self.velocity,
             "rejections": self.rejections,
         }

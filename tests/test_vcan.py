@@ -542,6 +542,7 @@ def test_cia402_end_to_end(build, tmp_path):
         res = results[node]
         assert res["accepted"] == man.ticks + 1 and res["rejected"] == 0, res
         assert res["mode"] == 9 and res["state"] == "switched on"
+        assert res["cycle_s"] == pytest.approx(1e-3)  # 0x60C2, written by the streamer
         rpdos = [d for k, cid, d in kinds if cid == 0x200 + node]
         velocity = [int.from_bytes(d[2:6], "little", signed=True) for d in rpdos]
         assert velocity[0] == 0 and velocity[man.ticks] == 0  # exactly zero on the wire

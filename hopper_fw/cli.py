@@ -39,12 +39,25 @@ class _Progress:
             sys.stderr.flush()
 
 
+def _one_maneuver(profile, path: str):
+    """``profile``, unless it describes a maneuver library: this version plans, compiles
+    and builds one maneuver, and must not quietly take the library's base for it."""
+    if profile.library is not None:
+        raise InputError(
+            f"{path}: a library profile ({profile.library.count} maneuvers); this version"
+            f" plans and builds single maneuvers only (remove the library section to build"
+            f" its base maneuver)"
+        )
+    return profile
+
+
 def _cmd_plan(args) -> int:
     from hopper_fw.fileio import check_output, write_atomic
     from hopper_fw.planner import plan_profile
     from hopper_fw.profile import load_profile
 
-    profile = load_profile(args.profile).with_overrides(seed=args.seed, method=args.method)
+    profile = _one_maneuver(load_profile(args.profile), args.profile)
+    profile = profile.with_overrides(seed=args.seed, method=args.method)
     out = args.output or f"{profile.name}.plan.json"
     check_output(out, (args.profile,))  # before planning, not after
     progress = _Progress()
@@ -124,7 +137,7 @@ def _load_plan_and_profile(plan_path: str, profile_path: str):
     from hopper_fw.profile import load_profile
 
     plan = read_plan(plan_path)
-    profile = load_profile(profile_path)
+    profile = _one_maneuver(load_profile(profile_path), profile_path)
     if plan.name != profile.name:
         raise InputError(f"{plan_path}: plan is for profile {plan.name!r}, not {profile.name!r}")
     diff = plan_mismatch(plan, profile)
@@ -197,7 +210,7 @@ def _cmd_build(args) -> int:
     from hopper_fw.planner.planfile import loads_plan
     from hopper_fw.profile import load_profile
 
-    profile = load_profile(args.profile).with_overrides(seed=args.seed)
+    profile = _one_maneuver(load_profile(args.profile), args.profile).with_overrides(seed=args.seed)
     progress = _Progress()
     try:
         result, plan_text = plan_profile(profile, progress)

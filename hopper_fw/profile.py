@@ -29,9 +29,16 @@ from hopper_fw.canbus.config import (
     OdriveConfig,
 )
 from hopper_fw.checks import c_name, comment_text
-from hopper_fw.compiler.config import INT_TYPES, AxisFormat, FirmwareConfig, check_ticks
+from hopper_fw.compiler.config import (
+    INT_TYPES,
+    AxisFormat,
+    FirmwareConfig,
+    check_ticks,
+    tick_count,
+)
 from hopper_fw.errors import InputError, ProfileError
 from hopper_fw.fileio import read_input
+from hopper_fw.library import ANGLE_KEYS, GAPS, GRID_KEYS, STORAGES, GridAxis, LibrarySpec
 from hopper_fw.model import STATE_NAMES, Limits, Maneuver, Robot, State
 from hopper_fw.planner.config import (
     BASES,
@@ -66,6 +73,8 @@ class Profile:
     description: str = ""
     firmware: FirmwareConfig = FirmwareConfig()
     bus: BusConfig = BusConfig()
+    library: LibrarySpec | None = None
+    """The maneuver library's grid, for a library profile."""
 
     def with_overrides(self, seed: int | None = None, method: str | None = None) -> Profile:
         cfg = self.planner
@@ -255,7 +264,7 @@ def parse_profile(text: str, source: str = "<profile>") -> Profile:
         root,
         "",
         ("name", "robot", "maneuver"),
-        ("description", "limits", "planner", "firmware", "bus"),
+        ("description", "limits", "planner", "firmware", "bus", "library"),
     )
     name = r.checked(c_name, top["name"], "name", r.scalar(top["name"], "name"))
     description = ""
@@ -304,8 +313,47 @@ def parse_profile(text: str, source: str = "<profile>") -> Profile:
         node = next((v for k, v in rate if getattr(k, "value", None) == "rate_hz"), None)
         r.fail(node or mv["duration"], "firmware.rate_hz", exc.detail)
     bus = _bus(r, top.get("bus"))
+    library = _library(r, top.get("library"), maneuver, firmware)
     digest = hashlib.sha256(text.encode()).hexdigest()
-    return Profile(name, maneuver, planner, source, digest, description, firmware, bus)
+    return Profile(name, maneuver, planner, source, digest, description, firmware, bus, library)
+
+
+def _library(r: _Reader, node, maneuver: Maneuver, firmware: FirmwareConfig):
+    """The ``library`` section (None without one): the grid, checked at its corners."""
+    if node is None or r.is_null(node):
+        return None
+    lib = r.mapping(node, "library", ("grid",), ("gaps", "storage"))
+    grid = r.mapping(lib["grid"], "library.grid", (), GRID_KEYS)
+    if not grid:
+        r.fail(lib["grid"], "library.grid", "expected one or more of " + ", ".join(GRID_KEYS))
+    axes = []
+    for key, sub in grid.items():
+        path = f"library.grid.{key}"
+        spec = r.mapping(sub, path, ("from", "to", "steps"))
+        units = ANGLE_UNITS if key in ANGLE_KEYS else None
+        args = {
+            "key": key,
+            "start": r.number(spec["from"], f"{path}.from", units=units),
+            "stop": r.number(spec["to"], f"{path}.to", units=units),
+            "steps": r.integer(spec["steps"], f"{path}.steps"),
+        }
+        nodes = {"start": spec["from"], "stop": spec["to"], "steps": spec["steps"]}
+        axes.append(r.make(GridAxis, args, nodes, sub, path))
+    kw = {"axes": tuple(axes)}
+    if "gaps" in lib:
+        kw["gaps"] = r.choice(lib["gaps"], "library.gaps", GAPS)
+    if "storage" in lib:
+        kw["storage"] = r.choice(lib["storage"], "library.storage", STORAGES)
+    spec = r.make(LibrarySpec, kw, lib, node, "library")
+    try:  # every grid point is a maneuver that can be compiled: said now, not after planning
+        spec.check(maneuver)
+        for axis in spec.axes:
+            if axis.key == "duration":
+                for value in axis.values():  # each must compile: a whole number of ticks
+                    tick_count(float(value), firmware.rate_hz)
+    except InputError as exc:
+        r.fail(lib["grid"], "library.grid", exc.detail)
+    return spec
 
 
 def _bus(r: _Reader, node) -> BusConfig:

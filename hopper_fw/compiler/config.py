@@ -63,6 +63,23 @@ class FirmwareConfig:
         return {"psi": self.psi, "l": self.l}[name]
 
 
+def tick_count(duration: float, rate_hz: int) -> int:
+    """N = T * rate_hz, which must be a whole number >= 2 (to 1e-9, exactly in rationals),
+    at most :data:`MAX_TICKS`; InputError (key ``rate_hz``) otherwise."""
+    from fractions import Fraction
+
+    n = Fraction(duration) * rate_hz
+    nearest = round(n)
+    if abs(n - nearest) > Fraction(1, 10**9) * max(1, nearest) or nearest < 2:
+        raise InputError(
+            f"T * rate_hz = {duration!r} * {rate_hz} = {float(n):.9g} is not a whole number"
+            f" of ticks >= 2",
+            "rate_hz",
+        )
+    check_ticks(duration, rate_hz)
+    return int(nearest)
+
+
 def check_ticks(duration: float, rate_hz: int) -> None:
     """Refuses T * rate_hz above :data:`MAX_TICKS` (key ``rate_hz``), before planning."""
     if duration * rate_hz > MAX_TICKS + 0.5:

@@ -26,8 +26,8 @@ from math import comb
 
 import numpy as np
 
-from hopper_fw.compiler.config import AUTO_HEADROOM, MAX_TICKS, AxisFormat
-from hopper_fw.errors import CompileError
+from hopper_fw.compiler.config import AUTO_HEADROOM, AxisFormat, tick_count
+from hopper_fw.errors import CompileError, InputError
 
 S_SHIFT = 31  # s = 2 tau - 1 in Q31
 W_SHIFT = 30  # tau (1 - tau) in Q30
@@ -62,21 +62,11 @@ def mul_q31(a: int, b: int) -> int:
 
 
 def ticks_of(duration: float, rate_hz: int) -> int:
-    """N = T * rate_hz, which must be a whole number (>= 2)."""
-    n = Fraction(duration) * rate_hz
-    nearest = round(n)
-    if abs(n - nearest) > Fraction(1, 10**9) * max(1, nearest) or nearest < 2:
-        raise CompileError(
-            f"firmware.rate_hz: T * rate_hz = {duration!r} * {rate_hz} = "
-            f"{float(n):.9g} is not a whole number of ticks >= 2"
-        )
-    if nearest > MAX_TICKS:
-        raise CompileError(
-            f"firmware.rate_hz: T * rate_hz = {duration!r} * {rate_hz} = {nearest} ticks, more"
-            f" than the {MAX_TICKS} a build may have (tables of {MAX_TICKS + 1} entries per"
-            f" axis): lower rate_hz or shorten the maneuver"
-        )
-    return int(nearest)
+    """N = T * rate_hz, which must be a whole number (>= 2); see :func:`tick_count`."""
+    try:
+        return tick_count(duration, rate_hz)
+    except InputError as exc:
+        raise CompileError(f"firmware.rate_hz: {exc.detail}") from None
 
 
 def p_coefficients(poly_tau, smooth: bool) -> list[Fraction]:

@@ -1,0 +1,136 @@
+"""A maneuver library: the profile's maneuver as a base, and a grid over some of its
+values (the profile's ``library`` section); every grid point is a maneuver.
+
+Grid points are numbered row-major in the order the axes are given: the first axis
+varies slowest, so with axes A (n_A steps) and B (n_B steps), point (i, j) has index
+``i * n_B + j``.  Each axis runs from ``start`` to ``stop`` inclusive in ``steps``
+equal steps (both ends exact).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from hopper_fw.checks import whole
+from hopper_fw.errors import InputError
+from hopper_fw.model import Maneuver
+
+GRID_KEYS = ("goal.psi", "goal.l", "goal.theta", "start.psi", "start.l", "start.theta", "duration")
+"""What a library may vary: start and goal states (rad, m) and the duration (s)."""
+ANGLE_KEYS = ("goal.psi", "goal.theta", "start.psi", "start.theta")
+MAX_POINTS = 100_000
+"""Largest number of maneuvers in one library."""
+GAPS = ("refuse", "allow")
+STORAGES = ("coefficients", "tables")
+
+
+@dataclass(frozen=True)
+class GridAxis:
+    """One varied value: ``key`` (one of :data:`GRID_KEYS`) from ``start`` to ``stop``
+    (SI units), ``steps`` values including both ends."""
+
+    key: str
+    start: float
+    stop: float
+    steps: int
+
+    def __post_init__(self) -> None:
+        if self.key not in GRID_KEYS:
+            raise InputError(f"expected one of {', '.join(GRID_KEYS)}, got {self.key!r}", "key")
+        whole("steps", self.steps, 2, MAX_POINTS)
+        for name in ("start", "stop"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise InputError(f"expected a number, got {value!r}", name)
+            if not math.isfinite(value):
+                raise InputError(f"must be finite, got {value!r}", name)
+        if not self.start < self.stop:
+            raise InputError(f"start must be below stop, got {self.start!r}, {self.stop!r}", "stop")
+
+    def values(self) -> np.ndarray:
+        """The axis' values, shape (steps,), first and last exactly start and stop."""
+        v = np.linspace(self.start, self.stop, self.steps)
+        v[0], v[-1] = self.start, self.stop
+        return v
+
+
+@dataclass(frozen=True)
+class LibrarySpec:
+    """The grid (one or more axes, each key once), whether unreachable points are
+    allowed (``gaps``: "refuse" fails the build, "allow" lists them), and how the
+    maneuvers are stored (``storage``: "coefficients", or "tables" for small ones)."""
+
+    axes: tuple[GridAxis, ...]
+    gaps: str = "refuse"
+    storage: str = "coefficients"
+
+    def __post_init__(self) -> None:
+        if not self.axes:
+            raise InputError("needs at least one axis", "grid")
+        keys = [a.key for a in self.axes]
+        if len(set(keys)) != len(keys):
+            raise InputError(f"each key once, got {', '.join(keys)}", "grid")
+        if self.count > MAX_POINTS:
+            raise InputError(
+                f"{' x '.join(str(a.steps) for a in self.axes)} = {self.count} maneuvers,"
+                f" more than the {MAX_POINTS} a library may have",
+                "grid",
+            )
+        if self.gaps not in GAPS:
+            raise InputError(f"expected refuse or allow, got {self.gaps!r}", "gaps")
+        if self.storage not in STORAGES:
+            raise InputError(f"expected coefficients or tables, got {self.storage!r}", "storage")
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return tuple(a.steps for a in self.axes)
+
+    @property
+    def count(self) -> int:
+        return math.prod(self.shape)
+
+    def index(self, position: tuple[int, ...]) -> int:
+        """The index of the grid point at ``position`` (one step number per axis)."""
+        return int(np.ravel_multi_index(position, self.shape))
+
+    def point(self, index: int) -> dict[str, float]:
+        """The values of grid point ``index``: key -> value (SI)."""
+        if not 0 <= index < self.count:
+            raise IndexError(f"grid point {index} of {self.count}")
+        position = np.unravel_index(index, self.shape)
+        return {a.key: float(a.values()[i]) for a, i in zip(self.axes, position, strict=True)}
+
+    def maneuver(self, base: Maneuver, index: int) -> Maneuver:
+        """Grid point ``index`` as a maneuver: ``base`` with the point's values."""
+        return apply_point(base, self.point(index), index)
+
+    def maneuvers(self, base: Maneuver) -> list[Maneuver]:
+        """Every grid point's maneuver, in index order."""
+        return [self.maneuver(base, k) for k in range(self.count)]
+
+    def check(self, base: Maneuver) -> None:
+        """Raises InputError (naming the point) unless every grid point is a valid
+        maneuver; the constraints are per value, so the corners of the grid decide."""
+        for corner in itertools.product(*[(0, a.steps - 1) for a in self.axes]):
+            self.maneuver(base, self.index(corner))
+
+
+def apply_point(base: Maneuver, values: dict[str, float], index: int = 0) -> Maneuver:
+    """``base`` with ``values`` (key -> value, :data:`GRID_KEYS`)."""
+    states = {"start": base.start, "goal": base.goal}
+    duration = base.duration
+    try:
+        for key, value in values.items():
+            if key == "duration":
+                duration = value
+            else:
+                which, name = key.split(".")
+                states[which] = replace(states[which], **{name: value})
+        return replace(base, duration=duration, start=states["start"], goal=states["goal"])
+    except InputError as exc:
+        where = ", ".join(f"{k} = {v:.6g}" for k, v in values.items())
+        raise InputError(f"grid point {index} ({where}): {exc}", "grid") from None

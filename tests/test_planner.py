@@ -335,3 +335,18 @@ def test_limited_sweep_cases_no_worse_than_the_reference(index, seed):
     ref = _reference().reference_solve(man, par.degree, par.smooth_ends, starts=4, seed=index)
     assert ref.success
     assert res.energy <= ref.energy * (1 + 1e-6), kind
+
+
+def test_plan_many_with_gaps_lists_the_unreachable_and_plans_the_rest():
+    # a library lists its unreachable points: the one that cannot be planned is its
+    # PlanningError in place, the others are planned as ever
+    robot, limits = Robot(16.66, 10.0, 0.5), Limits(psi_rate=0.05)
+    near = Maneuver(robot, 5.0, State(), State(-0.1, 0.05, 0.02), limits)
+    far = Maneuver(robot, 5.0, State(), State(-math.pi / 4, 0.25, math.pi / 12), limits)
+    cfg = PlannerConfig(pso=PSOOptions(iterations=100), refine=RefineOptions(starts=3))
+    got = plan_many([near, far, near], cfg, gaps=True)
+    assert isinstance(got[1], PlanningError) and str(got[1]).startswith("maneuver 1: ")
+    for res in (got[0], got[2]):
+        assert res.terminal_error <= 1e-9 and res.trajectory.peak_rates()[0] <= 0.05
+    with pytest.raises(PlanningError, match="^maneuver 1: "):
+        plan_many([near, far], cfg)

@@ -458,22 +458,25 @@ def plan_many(
     maneuvers: Sequence[Maneuver],
     config: PlannerConfig | None = None,
     progress: Progress | None = None,
+    gaps: bool = False,
 ) -> list[PlanResult]:
     """Plans K maneuvers with one vectorised swarm of shape (K, particles, D).
 
     The refined method then refines each maneuver from its own swarm.  A
-    maneuver that cannot be planned raises :class:`PlanningError` naming its index.
+    maneuver that cannot be planned raises :class:`PlanningError` naming its index;
+    with ``gaps``, its :class:`PlanningError` takes its place in the list instead
+    (a maneuver library lists its unreachable points), and the others are planned.
     """
     maneuvers = list(maneuvers)
     if not maneuvers:
         return []
     with _one_blas_thread():
-        return _plan_many(maneuvers, config or PlannerConfig(), progress)
+        return _plan_many(maneuvers, config or PlannerConfig(), progress, gaps)
 
 
 def _plan_many(
-    maneuvers: list[Maneuver], config: PlannerConfig, progress: Progress | None
-) -> list[PlanResult]:
+    maneuvers: list[Maneuver], config: PlannerConfig, progress: Progress | None, gaps: bool
+) -> list[PlanResult | PlanningError]:
     swarm, state, rng = _swarm(maneuvers, config, progress)
     results = []
     for k, maneuver in enumerate(maneuvers):
@@ -490,7 +493,10 @@ def _plan_many(
         try:
             results.append(_after_swarm(maneuver, config, one, sub, swarm.x[k], rng))
         except PlanningError as exc:
-            raise PlanningError(f"maneuver {k}: {exc}") from None
+            failed = PlanningError(f"maneuver {k}: {exc}")
+            if not gaps:
+                raise failed from None
+            results.append(failed)
         if progress:
             progress((k + 1) / len(maneuvers), "refine")
     return results

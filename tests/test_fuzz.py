@@ -93,13 +93,18 @@ def _run(argv, capsys):
 
 
 PROFILE = yaml.safe_load(open(PAPER_PROFILE))
+# every protocol's settings are there to be mutated too
+PROFILE["bus"]["odrive"] = {"input_mode": "vel_ramp", "vel_ramp_rate": 50.0}
+PROFILE["bus"]["cia402"] = {"mode": "csv", "tpdo_every": 10, "heartbeat_ms": 100}
+PROFILE["bus"]["axes"]["psi"].update(increments_per_rev=4096, velocity_unit="inc/s")
 PROFILE_LEAVES = [p for p, _ in _leaves(PROFILE)]
 
 
 @FUZZ
-@given(st.sampled_from(PROFILE_LEAVES), HOSTILE)
-def test_a_mutated_profile_gets_a_status_and_one_line(tmp_path, capsys, path, value):
+@given(st.sampled_from(PROFILE_LEAVES), HOSTILE, st.sampled_from(["hopper", "odrive", "cia402"]))
+def test_a_mutated_profile_gets_a_status_and_one_line(tmp_path, capsys, path, value, protocol):
     doc = json.loads(json.dumps(PROFILE))
+    doc["bus"]["protocol"] = protocol
     _set(doc, path, value)
     prof = tmp_path / "p.yaml"
     prof.write_text(yaml.safe_dump(doc, allow_unicode=True))

@@ -2,6 +2,7 @@
 canopen's LocalNode, on python-can's virtual bus (the production path)."""
 
 import sys
+import time
 from dataclasses import replace
 
 import can
@@ -249,6 +250,11 @@ def test_a_drive_that_does_not_answer_sdo_aborts_the_setup_safely(short_build):
     t.start()
     with pytest.raises(StreamError, match=r"cia402 setup of l \(node 2\): SDO: "):
         Streamer(bus, short_build, CFG, StreamOptions()).run()
+    # node 1 had been enabled: the safe stop's zero and quick stop reach it (progress,
+    # not time: until it has left Operation enabled)
+    end = time.monotonic() + 10
+    while drv.state == "operation enabled" and time.monotonic() < end:
+        time.sleep(0.001)
     stop.set()
     t.join(timeout=10)
     frames = []
@@ -256,7 +262,8 @@ def test_a_drive_that_does_not_answer_sdo_aborts_the_setup_safely(short_build):
         frames.append(m)
     for b in (bus, rec, drv_bus):
         b.shutdown()
-    assert drv.accepted == 0 and drv.position_units == 0  # nothing moved
+    assert drv.position_units == 0  # nothing moved: at most the safe stop's zero applied
+    assert drv.state == "switch on disabled" and drv.accepted <= 1
     # the safe stop still went out: zero, then quick stop, to both
     stops = [m for m in frames if m.arbitration_id in (0x201, 0x202) and m.data[0] == 0x02]
     assert sorted(m.arbitration_id for m in stops) == [0x201, 0x202]

@@ -321,7 +321,7 @@ def _seconds_or_off(text: str) -> float | str | None:
     return _positive(text)
 
 
-def _node_count(text: str) -> int:
+def _whole_at_least_one(text: str) -> int:
     """A whole number in [1, 2^31 - 1] (argparse type)."""
     try:
         value = int(text)
@@ -689,7 +689,7 @@ def _parser_sim_driver(sub) -> None:
     )
     p.add_argument(
         "--increments-per-rev",
-        type=_node_count,
+        type=_whole_at_least_one,
         default=4096,
         metavar="N",
         help="cia402: encoder increments per motor turn, for rpm (4096)",

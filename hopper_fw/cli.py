@@ -39,27 +39,21 @@ class _Progress:
             sys.stderr.flush()
 
 
-def _one_maneuver(profile, path: str):
-    """``profile``, unless it describes a maneuver library: this version plans, compiles
-    and builds one maneuver, and must not quietly take the library's base for it."""
-    if profile.library is not None:
-        raise InputError(
-            f"{path}: a library profile ({profile.library.count} maneuvers); this version"
-            f" plans and builds single maneuvers only (remove the library section to build"
-            f" its base maneuver)"
-        )
-    return profile
-
-
 def _cmd_plan(args) -> int:
     from hopper_fw.fileio import check_output, write_atomic
     from hopper_fw.planner import plan_profile
     from hopper_fw.profile import load_profile
 
-    profile = _one_maneuver(load_profile(args.profile), args.profile)
-    profile = profile.with_overrides(seed=args.seed, method=args.method)
+    profile = load_profile(args.profile).with_overrides(seed=args.seed, method=args.method)
     out = args.output or f"{profile.name}.plan.json"
     check_output(out, (args.profile,))  # before planning, not after
+    if profile.library is not None:
+        start = time.perf_counter()
+        results, stats, text, _ = _plan_library(profile)
+        write_atomic(out, text, (args.profile,))
+        _print_library_plan(profile, results, stats)
+        print(f"  written to {out} in {time.perf_counter() - start:.1f} s")
+        return 0
     progress = _Progress()
     start = time.perf_counter()
     try:
@@ -137,7 +131,9 @@ def _load_plan_and_profile(plan_path: str, profile_path: str):
     from hopper_fw.profile import load_profile
 
     plan = read_plan(plan_path)
-    profile = _one_maneuver(load_profile(profile_path), profile_path)
+    profile = load_profile(profile_path)
+    if profile.library is not None:
+        raise InputError(f"{plan_path}: a single plan, but {profile_path} is a library profile")
     if plan.name != profile.name:
         raise InputError(f"{plan_path}: plan is for profile {plan.name!r}, not {profile.name!r}")
     diff = plan_mismatch(plan, profile)
@@ -149,7 +145,10 @@ def _load_plan_and_profile(plan_path: str, profile_path: str):
 def _cmd_compile(args) -> int:
     from hopper_fw.compiler import compile_plan
     from hopper_fw.fileio import staged_build
+    from hopper_fw.planner.libraryfile import is_library_file
 
+    if is_library_file(args.plan):
+        return _compile_library(args)
     plan, profile = _load_plan_and_profile(args.plan, args.profile)
     build = compile_plan(
         plan, profile.firmware, profile.name, profile.sha256, args.header_only, profile.description
@@ -181,18 +180,45 @@ def _record_verification(report, directory) -> None:
     print(f"verification recorded in {directory}/{man.path.name}")
 
 
+def _accept_staged(report, output: str) -> None:
+    """Prints the staged build's verification; records it, or refuses the build (exit 4:
+    the staging directory is dropped and ``output`` left as it was)."""
+    from hopper_fw.errors import VerifyError
+
+    report.build = output
+    _print_report(report)
+    if not report.ok:
+        raise VerifyError(
+            f"{len(report.failed)} check(s) failed: {', '.join(report.failed)};"
+            f" {output} left as it was"
+        )
+    _record_verification(report, output)
+
+
 def _cmd_verify(args) -> int:
     import contextlib
 
-    from hopper_fw.compiler import read_manifest, verify_build
+    from hopper_fw.compiler.manifest import LibraryManifest, read_build
+    from hopper_fw.compiler.verify import verify_build
     from hopper_fw.errors import VerifyError
     from hopper_fw.fileio import build_lock
     from hopper_fw.planner.planfile import read_plan
 
-    plan = read_plan(args.plan) if args.plan else None
-    read_manifest(args.build)  # a missing build is refused before anything is locked
+    man = read_build(args.build)  # a missing build is refused before anything is locked
+    if isinstance(man, LibraryManifest):
+        from hopper_fw.compiler.libverify import find_library_plan
+
+        lib = find_library_plan(man, args.plan)
+        plan = None
+    else:
+        plan = read_plan(args.plan) if args.plan else None
     with build_lock(args.build) if args.record else contextlib.nullcontext():
-        report = verify_build(args.build, plan, args.theta_tol)
+        if isinstance(man, LibraryManifest):
+            from hopper_fw.compiler.libverify import verify_library
+
+            report = verify_library(read_build(args.build), lib, args.theta_tol)
+        else:
+            report = verify_build(args.build, plan, args.theta_tol)
         _print_report(report)
         if not report.ok:
             raise VerifyError(f"{len(report.failed)} check(s) failed: {', '.join(report.failed)}")
@@ -204,13 +230,17 @@ def _cmd_verify(args) -> int:
 
 def _cmd_build(args) -> int:
     from hopper_fw.compiler import compile_plan, verify_build
-    from hopper_fw.errors import VerifyError
     from hopper_fw.fileio import staged_build
     from hopper_fw.planner import plan_profile
     from hopper_fw.planner.planfile import loads_plan
     from hopper_fw.profile import load_profile
 
-    profile = _one_maneuver(load_profile(args.profile), args.profile).with_overrides(seed=args.seed)
+    profile = load_profile(args.profile)
+    if profile.library is not None:
+        if args.header_only:
+            raise InputError(f"{args.profile}: --header-only: a library is one .h and one .c")
+        return _build_library(profile, args)
+    profile = profile.with_overrides(seed=args.seed)
     progress = _Progress()
     try:
         result, plan_text = plan_profile(profile, progress)
@@ -228,18 +258,132 @@ def _cmd_build(args) -> int:
             f"{result.terminal_error:.2g}), plan {args.output}/{profile.name}.plan.json"
         )
         _print_compile_summary(build, args.output)
-        report = verify_build(stage, plan)
-        report.build = args.output
-        _print_report(report)
-        if not report.ok:
-            raise VerifyError(
-                f"{len(report.failed)} check(s) failed: {', '.join(report.failed)};"
-                f" {args.output} left as it was"
-            )
-        _record_verification(report, args.output)
+        _accept_staged(verify_build(stage, plan), args.output)
     h = f"{args.output}/{profile.name}.h"
     c = "" if args.header_only else f" and {args.output}/{profile.name}.c"
     print(f"firmware sources: {h}{c}; manifest {args.output}/{profile.name}.json")
+    return 0
+
+
+def _cmd_library(args) -> int:
+    from hopper_fw.profile import load_profile
+
+    profile = load_profile(args.profile)
+    if profile.library is None:
+        raise InputError(f"{args.profile}: no library section (one maneuver: use hopper-fw build)")
+    return _build_library(profile, args)
+
+
+def _plan_library(profile):
+    """Plans a library profile: (results, stats, library plan text, LibraryPlan).  The
+    unreachable points go to stderr as a table; unless the profile allows gaps, they
+    fail the command (exit 3) before anything is written."""
+    from hopper_fw.errors import PlanningError
+    from hopper_fw.planner import plan_library_profile
+    from hopper_fw.planner.libraryfile import gap_table, loads_library
+
+    spec = profile.library
+    progress = _Progress()
+    try:
+        results, stats, text = plan_library_profile(profile, progress)
+    finally:
+        progress.close()
+    lib = (
+        loads_library(text, f"{profile.name}.plan.json")
+        if not stats.gaps or (spec.gaps == "allow")
+        else None
+    )
+    if stats.gaps:
+        from hopper_fw.planner.libraryfile import Gap
+
+        gaps = [
+            Gap(k, spec.point(k), str(r).split(": ", 1)[-1])
+            for k, r in enumerate(results)
+            if isinstance(r, PlanningError)
+        ]
+        print(
+            f"{profile.name}: {len(gaps)} of {spec.count} grid points cannot be reached:\n"
+            + gap_table(gaps),
+            file=sys.stderr,
+        )
+        if lib is None:
+            raise PlanningError(
+                f"{len(gaps)} of {spec.count} grid points unreachable (listed above); nothing"
+                f" written (library.gaps: allow builds the library without them)"
+            )
+    return results, stats, text, lib
+
+
+def _print_library_plan(profile, results, stats) -> None:
+    from hopper_fw.errors import PlanningError
+
+    spec = profile.library
+    done = [r for r in results if not isinstance(r, PlanningError)]
+    worst = max((r.terminal_error for r in done), default=float("nan"))
+    print(
+        f"{profile.name}: {len(done)} of {spec.count} maneuvers planned"
+        f" ({stats.seeds} swarm seeds, {stats.continued} continued from neighbours,"
+        f" {stats.fallbacks} planned alone, {stats.gaps} gaps); worst terminal error"
+        f" {worst:.2g}"
+    )
+
+
+def _print_library_build(build) -> None:
+    for name, a in build.axes.items():
+        print(
+            f"  {name:<4} {a.type:<6} lsb {a.lsb:g}: {a.coefficients.shape[1]} x {a.coef_type}"
+            f" Q{a.frac_bits} per maneuver, max |vel_at - u| {a.max_error_lsb:.3f} LSB"
+        )
+
+
+def _compile_library(args) -> int:
+    from hopper_fw.compiler.library import compile_library
+    from hopper_fw.consistency import library_mismatch
+    from hopper_fw.fileio import staged_build
+    from hopper_fw.planner.libraryfile import read_library
+    from hopper_fw.profile import load_profile
+
+    if args.header_only:
+        raise InputError("--header-only: a library is one .h and one .c")
+    lib = read_library(args.plan)
+    profile = load_profile(args.profile)
+    if profile.library is None:
+        raise InputError(f"{args.plan}: a library plan, but {args.profile} has no library section")
+    if lib.name != profile.name:
+        raise InputError(f"{args.plan}: plan is for profile {lib.name!r}, not {profile.name!r}")
+    diff = library_mismatch(lib.document, profile)
+    if diff:
+        raise InputError(f"{args.plan}: not planned from {args.profile} as it is now ({diff})")
+    build = compile_library(lib, profile.firmware, profile.name, profile.sha256)
+    with staged_build(args.output, profile.name) as stage:
+        _write_build(stage, args.output, build.files, (args.plan, args.profile))
+    names = ", ".join(sorted(build.files))
+    print(f"{build.name}: {len(build.files)} files written to {args.output}/ ({names})")
+    _print_library_build(build)
+    return 0
+
+
+def _build_library(profile, args) -> int:
+    """Plans, compiles and verifies a library profile into ``args.output``: nothing is
+    written unless every step passes (gaps only where the profile allows them)."""
+    from hopper_fw.compiler.library import compile_library
+    from hopper_fw.compiler.libverify import verify_library
+    from hopper_fw.compiler.manifest import read_build
+    from hopper_fw.fileio import staged_build
+
+    profile = profile.with_overrides(seed=args.seed)
+    results, stats, text, lib = _plan_library(profile)
+    build = compile_library(lib, profile.firmware, profile.name, profile.sha256)
+    files = {f"{profile.name}.plan.json": text, **build.files}
+    with staged_build(args.output, profile.name) as stage:
+        _write_build(stage, args.output, files, (args.profile,))
+        _print_library_plan(profile, results, stats)
+        _print_library_build(build)
+        _accept_staged(verify_library(read_build(stage), lib), args.output)
+    print(
+        f"firmware sources: {args.output}/{profile.name}.h and {args.output}/{profile.name}.c;"
+        f" manifest {args.output}/{profile.name}.json"
+    )
     return 0
 
 
@@ -254,7 +398,7 @@ def _bus_config(args, manifest=None):
     config = BusConfig()
     if getattr(args, "profile", None):
         profile = load_profile(args.profile)
-        if manifest is not None:
+        if manifest is not None and not getattr(args, "profile_checked", False):
             _check_build_matches(manifest, profile, args.profile)
         config = profile.bus
     if getattr(args, "bitrate", None) is not None:  # -b 0 is refused, not ignored
@@ -376,9 +520,9 @@ def _cmd_stream(args) -> int:
     import signal
 
     from hopper_fw.canbus import Streamer, StreamOptions, preflight
-    from hopper_fw.compiler.manifest import read_manifest
+    from hopper_fw.compiler.manifest import read_build
 
-    manifest = read_manifest(args.build)
+    manifest = _stream_subject(read_build(args.build), args)
     config = _bus_config(args, manifest)
     options = StreamOptions(
         late_abort=args.late_abort / 1e3,
@@ -437,6 +581,64 @@ def _cmd_stream(args) -> int:
     if args.log:
         print(f"  log             {args.log}")
     return 0
+
+
+def _stream_subject(build, args):
+    """The manifest to stream: a single build's, or a library build's entry (--maneuver or
+    --goal), checked against --profile as the library it came from."""
+    from hopper_fw.compiler.manifest import LibraryManifest
+
+    if not isinstance(build, LibraryManifest):
+        if args.maneuver is not None or args.goal is not None:
+            raise InputError(f"{args.build}: --maneuver/--goal: not a library build")
+        return build
+    if args.maneuver is None and args.goal is None:
+        raise InputError(
+            f"{args.build}: a library of {build.count} maneuvers: name one with --maneuver"
+            f" INDEX or --goal KEY=VALUE,..."
+        )
+    if getattr(args, "profile", None):
+        from hopper_fw.profile import load_profile
+
+        _check_build_matches(build, load_profile(args.profile), args.profile)
+        args.profile_checked = True
+    index = args.maneuver if args.maneuver is not None else build.nearest(args.goal)
+    entry = build.entry(index)
+    if args.goal is not None:
+        print(f"{build.name}: --goal is nearest to maneuver {index}")
+    return entry
+
+
+def _maneuver_index(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text!r}")
+    return value
+
+
+def _goal_values(text: str) -> dict[str, float]:
+    out = {}
+    for part in text.split(","):
+        key, sep, value = part.partition("=")
+        key, value = key.strip(), value.strip()
+        if not sep or not key:
+            raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {part!r}")
+        scale = 1.0
+        if value.endswith("deg"):
+            value, scale = value[:-3].strip(), math.pi / 180.0
+        try:
+            number = float(value) * scale
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{key}: expected a number, got {value!r}") from None
+        if not math.isfinite(number) or abs(number) > 1e6:
+            raise argparse.ArgumentTypeError(f"{key}: expected a finite number, got {value!r}")
+        if key in out:
+            raise argparse.ArgumentTypeError(f"{key} given twice")
+        out[key] = number
+    return out
 
 
 def _protocol_options(args) -> dict:
@@ -499,13 +701,13 @@ def _cmd_sim_driver(args) -> int:
 def _cmd_dbc(args) -> int:
     from hopper_fw.axes import AXES
     from hopper_fw.canbus.dbc import generate_dbc
-    from hopper_fw.compiler.manifest import read_manifest
+    from hopper_fw.compiler.manifest import read_build
     from hopper_fw.fileio import write_atomic
     from hopper_fw.profile import load_profile
 
     profile = load_profile(args.profile)
     if args.build:
-        man = read_manifest(args.build)
+        man = read_build(args.build)  # a single build's or a library's: the same LSBs
         _check_build_matches(man, profile, args.profile)
         lsb = {a: man.axes[a].lsb for a in AXES}
         rate = man.rate_hz
@@ -536,6 +738,7 @@ def build_parser() -> argparse.ArgumentParser:
     _parser_compile(sub)
     _parser_verify(sub)
     _parser_build(sub)
+    _parser_library(sub)
     _parser_stream(sub)
     _parser_sim_driver(sub)
     _parser_dbc(sub)
@@ -602,6 +805,16 @@ def _parser_build(sub) -> None:
     p.set_defaults(func=_cmd_build)
 
 
+def _parser_library(sub) -> None:
+    p = sub.add_parser(
+        "library", help="plan, compile and verify a maneuver library (a profile with a grid)"
+    )
+    p.add_argument("profile", help="library profile YAML file (with a library section)")
+    p.add_argument("-o", "--output", required=True, metavar="OUTDIR", help="output directory")
+    p.add_argument("--seed", type=int, help="override planner.pso.seed")
+    p.set_defaults(func=_cmd_library)
+
+
 def _parser_stream(sub) -> None:
     import can.cli
 
@@ -617,6 +830,20 @@ def _parser_stream(sub) -> None:
         help="the log's format, whatever FILE's suffix (default candump: can-utils' -L)",
     )
     p.add_argument("--dry-run", action="store_true", help="write the log without a bus")
+    pick = p.add_mutually_exclusive_group()
+    pick.add_argument(
+        "--maneuver",
+        type=_maneuver_index,
+        metavar="INDEX",
+        help="a library build: the maneuver to play (its grid index)",
+    )
+    pick.add_argument(
+        "--goal",
+        type=_goal_values,
+        metavar="KEY=VALUE,...",
+        help="a library build: play the grid point nearest these values, e.g."
+        " goal.psi=-40deg,goal.theta=0.2 (rad, m or s; 'deg' allowed on angles)",
+    )
     p.add_argument("--estop", action="store_true", help="send Estop (odrive) after an abort")
     p.add_argument(
         "--late-abort",

@@ -69,6 +69,16 @@ def manifest_mismatch(manifest, profile) -> str | None:
         },
     }
     fw = profile.firmware
+    if "grid" in doc:  # a library build: its grid too
+        theirs["grid"] = {
+            str(i): {
+                "key": g.get("key"),
+                "start": g.get("from"),
+                "stop": g.get("to"),
+                "steps": g.get("steps"),
+            }
+            for i, g in enumerate(doc["grid"])
+        }
     mine = {
         "name": profile.name,
         **_maneuver_fields(profile),
@@ -82,5 +92,40 @@ def manifest_mismatch(manifest, profile) -> str | None:
                 for a in AXES
             },
         },
+    }
+    if "grid" in doc:
+        if profile.library is None:
+            return "library: the build is a maneuver library, the profile has no library section"
+        mine["grid"] = {str(i): g for i, g in enumerate(_grid_fields(profile.library))}
+    return _first_difference(mine, theirs)
+
+
+def _grid_fields(spec) -> list[dict]:
+    return [{"key": a.key, "start": a.start, "stop": a.stop, "steps": a.steps} for a in spec.axes]
+
+
+def library_mismatch(doc: dict, profile) -> str | None:
+    """The first field in which a library plan's document was not made from ``profile``:
+    name, base maneuver, smoothness, the grid and the gap policy."""
+    mine = {
+        "name": profile.name,
+        **_maneuver_fields(profile),
+        "smooth_ends": profile.planner.parametrization.smooth_ends,
+        "grid": {str(i): g for i, g in enumerate(_grid_fields(profile.library))},
+        "gaps_allowed": profile.library.gaps == "allow",
+        "storage": profile.library.storage,
+    }
+    base = doc.get("base") or {}
+    theirs = {
+        "name": doc.get("name"),
+        "robot": doc.get("model"),
+        "duration": base.get("duration"),
+        "start": base.get("start"),
+        "goal": base.get("goal"),
+        "limits": doc.get("limits"),
+        "smooth_ends": doc.get("smooth_ends"),
+        "grid": {str(i): g for i, g in enumerate((doc.get("grid") or {}).get("axes") or [])},
+        "gaps_allowed": doc.get("gaps_allowed"),
+        "storage": doc.get("storage"),
     }
     return _first_difference(mine, theirs)

@@ -13,6 +13,11 @@ settings.load_profile("ci" if os.environ.get("CI") else "dev")
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PROFILES = os.path.join(ROOT, "profiles")
 PAPER_PROFILE = os.path.join(PROFILES, "paper_example.yaml")
+LIBRARY_PROFILE = os.path.join(PROFILES, "library_example.yaml")
+SINGLE_PROFILES = sorted(
+    f for f in os.listdir(PROFILES) if "\nlibrary:" not in open(os.path.join(PROFILES, f)).read()
+)
+"""The shipped profiles of one maneuver (the others are maneuver libraries)."""
 GOLDEN = os.path.join(ROOT, "tests", "golden")
 GOLDEN_PLAN = os.path.join(GOLDEN, "paper_example.plan.json")
 

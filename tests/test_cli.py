@@ -10,7 +10,7 @@ from hopper_fw.cli import main
 from hopper_fw.planner.paper import PAPER_GOAL, published_result
 from hopper_fw.planner.planfile import read_plan
 
-from .conftest import PROFILES, ROOT
+from .conftest import PROFILES, ROOT, SINGLE_PROFILES
 
 PAPER = os.path.join(PROFILES, "paper_example.yaml")
 GOOD = open(PAPER).read()
@@ -164,7 +164,7 @@ def test_plot(tmp_path, capsys):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-@pytest.mark.parametrize("profile", sorted(os.listdir(PROFILES)))
+@pytest.mark.parametrize("profile", SINGLE_PROFILES)
 def test_every_shipped_profile_plans(tmp_path, profile):
     out = tmp_path / "plan.json"
     assert main(["plan", os.path.join(PROFILES, profile), "-o", str(out)]) == 0

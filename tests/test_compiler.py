@@ -27,7 +27,7 @@ from hopper_fw.errors import CompileError
 from hopper_fw.planner.planfile import read_plan
 from hopper_fw.planner.poly import exact_zero_ends, horner
 
-from .conftest import GOLDEN, GOLDEN_PLAN, PAPER_PROFILE, PROFILES
+from .conftest import GOLDEN, GOLDEN_PLAN, PAPER_PROFILE, PROFILES, SINGLE_PROFILES
 
 GXX_FLAGS = ["-std=c++11", "-Wall", "-Wextra", "-Werror", "-pedantic"]
 
@@ -503,7 +503,7 @@ def test_build_command_plans_compiles_and_verifies(tmp_path, capsys):
     assert record["checks"][0] == "sources match the manifest's hashes"
 
 
-@pytest.mark.parametrize("profile", sorted(os.listdir(PROFILES)))
+@pytest.mark.parametrize("profile", SINGLE_PROFILES)
 def test_every_shipped_profile_builds(tmp_path, capsys, profile):
     out = tmp_path / "b"
     assert main(["build", os.path.join(PROFILES, profile), "-o", str(out)]) == 0

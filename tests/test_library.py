@@ -86,8 +86,7 @@ def test_grid_objects_check_their_own_fields():
     assert np.array_equal(axis.values(), [4.0, 4.25, 4.5, 4.75, 5.0])
 
 
-@pytest.mark.parametrize("command", ["plan", "build", "compile"])
-def test_single_maneuver_commands_refuse_a_library_profile(tmp_path, capsys, command):
+def test_compile_refuses_a_single_plan_with_a_library_profile(tmp_path, capsys):
     from hopper_fw.cli import main
 
     from .conftest import GOLDEN_PLAN
@@ -95,12 +94,7 @@ def test_single_maneuver_commands_refuse_a_library_profile(tmp_path, capsys, com
     prof = tmp_path / "lib.yaml"
     prof.write_text(open(PAPER_PROFILE).read() + LIBRARY)
     out = tmp_path / "out"
-    argv = {
-        "plan": ["plan", str(prof), "-o", str(out)],
-        "build": ["build", str(prof), "-o", str(out)],
-        "compile": ["compile", GOLDEN_PLAN, "--profile", str(prof), "-o", str(out)],
-    }[command]
-    assert main(argv) == 2
+    assert main(["compile", GOLDEN_PLAN, "--profile", str(prof), "-o", str(out)]) == 2
     err = capsys.readouterr().err
-    assert "a library profile (12 maneuvers)" in err and err.count("\n") == 1
-    assert not out.exists()
+    assert "a single plan, but" in err and "is a library profile" in err
+    assert err.count("\n") == 1 and not out.exists()

@@ -633,3 +633,36 @@ def test_socketcan_port_reads_one_frame_per_call_and_gives_the_socket_back():
     finally:
         rx.shutdown()
         tx.shutdown()
+
+
+SMALL_LIBRARY = os.path.join(ROOT, "tests", "data", "small_library.yaml")
+
+
+def test_stream_plays_one_library_maneuver(tmp_path):
+    """stream --maneuver on real SocketCAN: every setpoint candump recorded, decoded by
+    cantools through the DBC, is the library entry's, tick for tick, zero at both ends."""
+    from hopper_fw.compiler.manifest import read_build
+
+    lib = tmp_path / "lib"
+    assert main(["library", SMALL_LIBRARY, "-o", str(lib)]) == 0
+    dbc = tmp_path / "hopper.dbc"
+    assert main(["dbc", "--profile", SMALL_LIBRARY, "--build", str(lib), "-o", str(dbc)]) == 0
+    db = cantools.database.load_file(str(dbc))
+    man = read_build(lib)
+    index = 4
+    expected = man.setpoints(index)
+    bench = Bench(tmp_path, rate=man.rate_hz)
+    s = _stream(lib, "--maneuver", str(index), profile=SMALL_LIBRARY)
+    out, err = s.communicate(timeout=60)
+    assert s.returncode == 0, err
+    assert f"small_lib[{index}]: streamed {man.ticks[0] + 1} ticks" in out
+    results = bench.finish()
+    frames = bench.frames()
+    for node, axis in ((1, "psi"), (2, "l")):
+        msg = db.get_message_by_name(f"setpoint_{axis}")
+        decoded = [db.decode_message(cid, data) for _t, cid, data in frames if cid == msg.frame_id]
+        values = [round(d["velocity"] / man.axes[axis].lsb) for d in decoded]
+        assert values == expected[axis].tolist()
+        assert values[0] == 0 and values[-1] == 0
+        assert results[node]["state"] == "done", results[node]
+        assert results[node]["position"] == int(expected[axis].sum())

@@ -136,7 +136,7 @@ TABLE = """\
 }};
 """
 
-HELPERS = """\
+ARITH_RSHIFT = """\
 /* x / 2^s rounded half away from zero, for any sign of x (no implementation-defined
  * shift of negative numbers). */
 {storage}int64_t {prefix}_rshift_round_(int64_t x, unsigned s)
@@ -146,6 +146,9 @@ HELPERS = """\
     return (x < 0) ? -(int64_t)m : (int64_t)m;
 }}
 
+"""
+
+ARITH_MUL = """\
 /* a * b / 2^31 rounded half away from zero; exact for |a| < 2^62, |b| <= 2^31
  * (two partial products, each below 2^62). */
 {storage}int64_t {prefix}_mul_q31_(int64_t a, int64_t b)
@@ -156,6 +159,13 @@ HELPERS = """\
     return ((a < 0) != (b < 0)) ? -(int64_t)m : (int64_t)m;
 }}
 
+"""
+
+ARITH = ARITH_RSHIFT + ARITH_MUL
+
+HELPERS = (
+    ARITH
+    + """\
 /* s = 2 tick / N - 1 in Q31, without division: ((2 tick - N) * round(2^62 / N)) >> 31. */
 {storage}int64_t {prefix}_s_q31_(uint32_t tick)
 {{
@@ -171,6 +181,7 @@ HELPERS = """\
 {smooth}    return w30;
 }}
 """
+)
 
 SMOOTH = "    w30 = {prefix}_rshift_round_(w30 * w30, {w_shift}u);\n"
 

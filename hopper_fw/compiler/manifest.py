@@ -21,6 +21,8 @@ from hopper_fw.errors import InputError, ManifestError
 from hopper_fw.fileio import content_checksum, read_input
 
 FORMAT = "hopper-build/1"
+LIBRARY_FORMAT = "hopper-library-build/1"
+COEF_DTYPES = {"int32": "<i4", "int64": "<i8"}
 
 
 def table_crc32(tables: list[tuple[np.ndarray, str]]) -> int:
@@ -32,9 +34,31 @@ def table_crc32(tables: list[tuple[np.ndarray, str]]) -> int:
     return crc & 0xFFFFFFFF
 
 
-def dumps_manifest(doc: dict) -> str:
+def full_rows(rows: np.ndarray, planned: np.ndarray) -> np.ndarray:
+    """Per-maneuver rows (planned ones only) as the library's (COUNT, ...) array, a gap's
+    row all zeros (the C arrays' layout)."""
+    out = np.zeros((len(planned),) + rows.shape[1:], dtype=np.int64)
+    out[np.asarray(planned, dtype=bool)] = rows
+    return out
+
+
+def library_crc32(axes: dict, planned: np.ndarray) -> int:
+    """CRC-32 (zlib) of a library's stored arrays, psi then l, (COUNT, ...) little-endian:
+    the coefficients in their type, or (storage tables) the tables in the axis type."""
+    crc = 0
+    for name in AXES:
+        a = axes[name]
+        if a.tables is not None:
+            data = full_rows(a.tables, planned).astype({"int16": "<i2", "int32": "<i4"}[a.type])
+        else:
+            data = full_rows(a.coefficients, planned).astype(COEF_DTYPES[a.coef_type])
+        crc = zlib.crc32(data.tobytes(), crc)
+    return crc & 0xFFFFFFFF
+
+
+def dumps_manifest(doc: dict, fmt: str = FORMAT) -> str:
     doc = dict(doc)
-    doc["format"] = FORMAT
+    doc["format"] = fmt
     doc["checksum"] = content_checksum(doc)
     return json.dumps(doc, indent=1, allow_nan=False) + "\n"
 
@@ -140,22 +164,13 @@ def loads_manifest(
 
 
 def read_manifest(build_dir: str | Path) -> Manifest:
-    """The manifest of a build directory (the one ``*.json`` with format hopper-build/1)."""
-    d = Path(build_dir)
-    if not d.is_dir():
-        raise ManifestError(f"{d}: not a build directory")
-    found = []
-    for p in sorted(d.glob("*.json")):
-        try:  # a regular file of bounded size (a FIFO named *.json must not hang us)
-            text = read_input(p, "manifest").decode("utf-8")
-        except (InputError, UnicodeDecodeError):
-            continue
-        if f'"format": "{FORMAT}"' in text:
-            found.append((p, text))
-    if len(found) != 1:
-        raise ManifestError(f"{d}: expected one {FORMAT} manifest, found {len(found)}")
-    path, text = found[0]
-    return loads_manifest(text, str(path), d, path)
+    """The manifest of a single build's directory (see :func:`read_build`)."""
+    man = read_build(build_dir)
+    if isinstance(man, LibraryManifest):
+        raise ManifestError(
+            f"{build_dir}: a maneuver library ({man.count} maneuvers), not a single build"
+        )
+    return man
 
 
 def verification_subject(doc: dict) -> str:
@@ -169,7 +184,7 @@ def with_verification(manifest: Manifest, record: dict) -> str:
     record, bound to the manifest's content."""
     doc = dict(manifest.document)
     doc["verification"] = {**record, "subject": verification_subject(doc)}
-    return dumps_manifest(doc)
+    return dumps_manifest(doc, doc["format"])
 
 
 NEVER_VERIFIED = "the build was never verified"
@@ -201,3 +216,287 @@ def source_mismatches(manifest: Manifest) -> list[str]:
         if "sha256:" + hashlib.sha256(data).hexdigest() != digest:
             bad.append(name)
     return bad
+
+
+# --- maneuver libraries ------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class LibraryAxisBuild:
+    """One control axis of a library build: setpoint type and LSB, and the stored form:
+    ``coefficients`` (planned maneuvers, K) int64 in Q ``frac_bits`` of type
+    ``coef_type``, or ``tables`` (planned maneuvers, N + 1) for storage tables."""
+
+    name: str
+    type: str
+    lsb: float
+    unit: str
+    coef_type: str
+    frac_bits: int
+    cap: int | None
+    coefficients: np.ndarray
+    tables: np.ndarray | None
+
+
+@dataclass(frozen=True)
+class LibraryManifest:
+    """A loaded, validated library build manifest (``hopper-library-build/1``)."""
+
+    name: str
+    rate_hz: int
+    count: int
+    ticks: tuple[int, ...]
+    s_mul: tuple[int, ...]
+    w_mul: tuple[int, ...]
+    duration_stride: int
+    smooth_ends: bool
+    storage: str
+    planned: tuple[int, ...]
+    """Indices of the planned maneuvers, ascending (the others are gaps)."""
+    axes: dict[str, LibraryAxisBuild]
+    crc32: int
+    document: dict
+    directory: Path
+    path: Path | None = None
+    header_only: bool = False
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.rate_hz
+
+    def duration_step(self, index: int) -> int:
+        return (index // self.duration_stride) % len(self.ticks)
+
+    def setpoints(self, index: int) -> dict[str, np.ndarray]:
+        """Maneuver ``index``'s setpoints per axis, (N + 1,) int64 LSB, as the generated
+        ``vel_at`` gives them (the bit-exact mirror of its evaluator)."""
+        from hopper_fw.compiler.form import eval_form
+
+        row = self._row(index)
+        d = self.duration_step(index)
+        out = {}
+        for name, a in self.axes.items():
+            if a.tables is not None:
+                out[name] = a.tables[row].copy()
+            else:
+                out[name] = eval_form(
+                    a.coefficients[row : row + 1],
+                    a.frac_bits,
+                    self.ticks[d],
+                    self.s_mul[d],
+                    self.w_mul[d],
+                    self.smooth_ends,
+                    a.cap,
+                )[0]
+        return out
+
+    def _row(self, index: int) -> int:
+        if not 0 <= index < self.count:
+            raise InputError(f"maneuver {index}: the library has maneuvers 0..{self.count - 1}")
+        row = int(np.searchsorted(self.planned, index))
+        if row >= len(self.planned) or self.planned[row] != index:
+            reasons = {g["index"]: g["reason"] for g in self.document.get("unreachable", [])}
+            raise InputError(
+                f"maneuver {index} is a gap of the library (not planned: "
+                f"{reasons.get(index, 'unreachable')})"
+            )
+        return row
+
+    def entry(self, index: int) -> Manifest:
+        """Maneuver ``index`` as a single build's manifest for the streamer: its setpoints
+        as tables; the document (verification record, source hashes) is the library's."""
+        values = self.setpoints(index)
+        axes = {
+            a: AxisBuild(a, self.axes[a].type, self.axes[a].lsb, self.axes[a].unit, values[a])
+            for a in AXES
+        }
+        crc = table_crc32([(values[a], self.axes[a].type) for a in AXES])
+        return Manifest(
+            name=f"{self.name}[{index}]",
+            rate_hz=self.rate_hz,
+            ticks=self.ticks[self.duration_step(index)],
+            crc32=crc,
+            axes=axes,
+            header_only=False,
+            plan_checksum=str(self.document["library_plan"]["checksum"]),
+            document=self.document,
+            directory=self.directory,
+            path=self.path,
+        )
+
+    def nearest(self, goal: dict[str, float]) -> int:
+        """The index the generated ``index_of`` gives for ``goal`` (key -> SI value, one
+        per grid axis)."""
+        from fractions import Fraction
+
+        index = 0
+        for g in self.document["grid"]:
+            if g["key"] not in goal:
+                raise InputError(f"--goal: needs {g['key']} (the library varies it)")
+            x = round(Fraction(goal[g["key"]]) * 1_000_000)
+            lo, hi, n = g["from_u"], g["to_u"], g["steps"]
+            i = (
+                0
+                if x <= lo
+                else n - 1
+                if x >= hi
+                else (((x - lo) * (n - 1) * 2 + (hi - lo)) // (2 * (hi - lo)))
+            )
+            index += i * g["stride"]
+        extra = set(goal) - {g["key"] for g in self.document["grid"]}
+        if extra:
+            raise InputError(f"--goal: {', '.join(sorted(extra))} is not varied by the library")
+        return index
+
+
+COEF_RANGE = {"int32": (-(2**31), 2**31 - 1), "int64": (-(2**63), 2**63 - 1)}
+
+
+def _whole_list(value, path: str, low: int, high: int, length: int | None = None) -> list[int]:
+    if not isinstance(value, list) or (length is not None and len(value) != length):
+        raise ManifestError(f"{path}: expected a list of {length or 'some'} whole numbers")
+    if not all(type(v) is int and low <= v <= high for v in value):
+        raise ManifestError(f"{path}: expected whole numbers in [{low}, {high}]")
+    return value
+
+
+def loads_library_manifest(text: str, source: str, directory: Path, path: Path | None):
+    """Parses and validates a library manifest (format, checksum, then each field)."""
+    try:
+        doc = json.loads(text)
+    except (RecursionError, json.JSONDecodeError) as exc:
+        raise ManifestError(f"{source}: not valid JSON ({type(exc).__name__})") from None
+    if not isinstance(doc, dict) or doc.get("format") != LIBRARY_FORMAT:
+        raise ManifestError(f"{source}: format is not {LIBRARY_FORMAT!r}")
+    if doc.get("checksum") != content_checksum(doc):
+        raise ManifestError(f"{source}: checksum does not match: the manifest was edited")
+    try:
+        return _library_manifest(doc, source, directory, path)
+    except InputError as exc:
+        raise ManifestError(f"{source}: {exc}") from None
+    except (KeyError, TypeError, ValueError, OverflowError, AttributeError) as exc:
+        raise ManifestError(f"{source}: missing or malformed field ({exc})") from None
+
+
+def _library_manifest(doc: dict, source: str, directory: Path, path: Path | None):
+    from fractions import Fraction
+
+    count = whole("count", doc["count"], 1, 100_000)
+    ticks = tuple(_whole_list(doc["ticks"], "ticks", 2, MAX_TICKS))
+    if not ticks:
+        raise ManifestError(f"{source}: ticks: empty")
+    s_mul = tuple(_whole_list(doc["s_mul"], "s_mul", 1, 2**62, len(ticks)))
+    w_mul = tuple(_whole_list(doc["w_mul"], "w_mul", 1, 2**64, len(ticks)))
+    for n, s, w in zip(ticks, s_mul, w_mul, strict=True):
+        if s != round(Fraction(2**62, n)) or w != round(Fraction(2**64, n * n)):
+            raise ManifestError(f"{source}: s_mul/w_mul do not belong to N = {n}")
+    stride = whole("duration_stride", doc["duration_stride"], 1, count)
+    smooth = doc["smooth_ends"]
+    storage = doc["storage"]
+    if not isinstance(smooth, bool) or storage not in ("coefficients", "tables"):
+        raise ManifestError(f"{source}: smooth_ends or storage malformed")
+    entries = doc["maneuvers"]
+    if not isinstance(entries, list) or not entries:
+        raise ManifestError(f"{source}: maneuvers: expected a list of planned maneuvers")
+    planned = [whole("maneuvers[].index", e["index"], 0, count - 1) for e in entries]
+    if planned != sorted(set(planned)):
+        raise ManifestError(f"{source}: maneuvers: indices must ascend, each once")
+    if storage == "tables" and len(ticks) != 1:
+        raise ManifestError(f"{source}: tables need one duration")
+    axes = {}
+    for name in AXES:
+        a = doc["axes"][name]
+        if a["type"] not in INT_TYPES or isinstance(a["lsb"], bool):
+            raise ManifestError(f"{source}: axes.{name}: bad type")
+        if not LSB_RANGE[0] <= a["lsb"] <= LSB_RANGE[1]:
+            raise ManifestError(f"{source}: axes.{name}: bad lsb")
+        coef_type = a["coefficient_type"]
+        if coef_type not in COEF_RANGE:
+            raise ManifestError(f"{source}: axes.{name}.coefficient_type: int32 or int64")
+        frac = whole(f"axes.{name}.frac_bits", a["frac_bits"], 8, 40)
+        k = whole(f"axes.{name}.coefficients_per_maneuver", a["coefficients_per_maneuver"], 1, 16)
+        lo, hi = COEF_RANGE[coef_type]
+        coefs = np.array(
+            [
+                _whole_list(
+                    e["coefficients"][name], f"maneuvers[{i}].coefficients.{name}", lo, hi, k
+                )
+                for i, e in enumerate(entries)
+            ],
+            dtype=np.int64,
+        )
+        tables = None
+        if storage == "tables":
+            low, high, _ = INT_TYPES[a["type"]]
+            tables = np.array(
+                [
+                    _whole_list(
+                        e["tables"][name], f"maneuvers[{i}].tables.{name}", low, high, ticks[0] + 1
+                    )
+                    for i, e in enumerate(entries)
+                ],
+                dtype=np.int64,
+            )
+            if np.any(tables[:, 0] != 0) or np.any(tables[:, -1] != 0):
+                raise ManifestError(f"{source}: axes.{name}: a table's ends are not zero")
+        cap = a["cap_lsb"]
+        if cap is not None:
+            cap = whole(f"axes.{name}.cap_lsb", cap, 1, 2**31 - 1)
+        axes[name] = LibraryAxisBuild(
+            name, a["type"], float(a["lsb"]), str(a["unit"]), coef_type, frac, cap, coefs, tables
+        )
+    record = doc.get("verification")
+    if record is not None and not (
+        isinstance(record, dict) and isinstance(record.get("subject"), str)
+    ):
+        raise ManifestError(f"{source}: verification: expected null or a record")
+    for g in doc["grid"]:
+        for key in ("from_u", "to_u"):
+            whole(f"grid.{key}", g[key], -(2**31) + 1, 2**31 - 1)
+        whole("grid.steps", g["steps"], 2, count)
+        whole("grid.stride", g["stride"], 1, count)
+        if not g["from_u"] < g["to_u"]:
+            raise ManifestError(f"{source}: grid.{g['key']}: from_u must be below to_u")
+    return LibraryManifest(
+        name=c_name("name", doc["name"]),
+        rate_hz=whole("rate_hz", doc["rate_hz"], 1, 10**6),
+        count=count,
+        ticks=ticks,
+        s_mul=s_mul,
+        w_mul=w_mul,
+        duration_stride=stride,
+        smooth_ends=smooth,
+        storage=storage,
+        planned=tuple(planned),
+        axes=axes,
+        crc32=whole("crc32", doc["crc32"], 0, 2**32 - 1),
+        document=doc,
+        directory=directory,
+        path=path,
+    )
+
+
+def read_build(build_dir: str | Path) -> Manifest | LibraryManifest:
+    """The manifest of a build directory: a single build's or a library's (the one
+    ``*.json`` whose format is hopper-build/1 or hopper-library-build/1)."""
+    d = Path(build_dir)
+    if not d.is_dir():
+        raise ManifestError(f"{d}: not a build directory")
+    found = []
+    for p in sorted(d.glob("*.json")):
+        try:
+            text = read_input(p, "manifest", MAX_LIBRARY_MANIFEST).decode("utf-8")
+        except (InputError, UnicodeDecodeError):
+            continue
+        if f'"format": "{FORMAT}"' in text or f'"format": "{LIBRARY_FORMAT}"' in text:
+            found.append((p, text))
+    if len(found) != 1:
+        raise ManifestError(f"{d}: expected one build manifest, found {len(found)}")
+    path, text = found[0]
+    if f'"format": "{LIBRARY_FORMAT}"' in text:
+        return loads_library_manifest(text, str(path), d, path)
+    return loads_manifest(text, str(path), d, path)
+
+
+MAX_LIBRARY_MANIFEST = 1 << 28
+"""Largest manifest read (bytes): a 100,000-maneuver library's is about 70 MB."""

@@ -104,6 +104,7 @@ class VerifyReport:
             "theta_tolerance": self.theta_tolerance,
             "theta_error": self.figures.get("theta_error"),
             "flash": self.figures.get("flash"),
+            "target": self.figures.get("target"),
         }
 
 
@@ -117,13 +118,7 @@ def _harness_source(man: Manifest) -> str:
 
 def run_harness(man: Manifest, compiler: str = "gcc") -> tuple[str | None, str]:
     """Compiles and runs the harness; (its output, or None, and the compiler's message)."""
-    if shutil.which(compiler) is None:
-        raise InputError(f"verify needs {compiler} on PATH (Debian: apt-get install gcc)")
-    for name in [f"{man.name}.h"] + ([] if man.header_only else [f"{man.name}.c"]):
-        try:  # an unreadable source is bad input (exit 2), not a failed check
-            (man.directory / name).read_bytes()
-        except OSError as exc:
-            raise InputError(f"{man.directory / name}: cannot read: {exc.strerror}") from None
+    require_sources(man, compiler)
     with tempfile.TemporaryDirectory(prefix="hopper-verify-") as tmp:
         _check_compiler(compiler, Path(tmp))
         src = Path(tmp) / "harness.c"
@@ -140,6 +135,18 @@ def run_harness(man: Manifest, compiler: str = "gcc") -> tuple[str | None, str]:
         if out.returncode != 0:
             return None, f"harness exited {out.returncode}"
         return out.stdout, " ".join(GCC_FLAGS)
+
+
+def require_sources(man, compiler: str) -> None:
+    """The compiler on PATH and the build's sources readable, or InputError (exit 2): an
+    unreadable source is bad input, not a failed check."""
+    if shutil.which(compiler) is None:
+        raise InputError(f"verify needs {compiler} on PATH (Debian: apt-get install gcc)")
+    for name in [f"{man.name}.h"] + ([] if man.header_only else [f"{man.name}.c"]):
+        try:
+            (man.directory / name).read_bytes()
+        except OSError as exc:
+            raise InputError(f"{man.directory / name}: cannot read: {exc.strerror}") from None
 
 
 def _check_compiler(compiler: str, tmp: Path) -> None:
@@ -280,7 +287,33 @@ def verify_build(
     }
     _cortex_m4(man, report)
     _check_dynamics(report, man, start, goal, played, dt, theta_tolerance)
+    if not man.header_only:
+        _on_target(man, report)
     return report
+
+
+def _on_target(man: Manifest, report: VerifyReport) -> None:
+    """The coefficient form and the tables on mps2-an386, against the manifest's."""
+    from hopper_fw.compiler.quantize import CoefficientForm, eval_ticks
+    from hopper_fw.compiler.target import check_on_target, expected_line
+
+    expected = {}
+    n = man.ticks
+    for i, a in enumerate(AXES):
+        cf = man.document["axes"][a]["coefficient_form"]
+        form = CoefficientForm(
+            cf["frac_bits"],
+            tuple(cf["coefficients"]),
+            man.document["smooth_ends"],
+            n,
+            cf["s_mul"],
+            cf["w_mul"],
+        )
+        for j, values in ((i, eval_ticks(form)), (i + 2, man.axes[a].table)):
+            v = np.zeros(n + 2, dtype=np.int64)
+            v[: n + 1] = values
+            expected[(0, j)] = expected_line(v, n)
+    check_on_target(report, man.name, man.directory, False, expected)
 
 
 def _check_axis(

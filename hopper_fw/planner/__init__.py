@@ -50,3 +50,26 @@ def plan_profile(profile, progress=None):
 
     result = plan(profile.maneuver, profile.planner, progress)
     return result, dumps_plan(result, profile.name, profile.sha256)
+
+
+def plan_library_profile(profile, progress=None):
+    """Plans a library profile's grid in one batch; returns (results, stats, library plan
+    text), ``results[k]`` grid point k's PlanResult or PlanningError."""
+    from hopper_fw.planner.batch import plan_grid
+    from hopper_fw.planner.libraryfile import dumps_library, library_document
+
+    spec = profile.library
+    results, stats = plan_grid(
+        spec.maneuvers(profile.maneuver), spec.shape, profile.planner, progress=progress
+    )
+    doc = library_document(
+        profile.name,
+        profile.description,
+        profile.maneuver,
+        spec,
+        profile.planner,
+        results,
+        stats,
+        profile.sha256,
+    )
+    return results, stats, dumps_library(doc)

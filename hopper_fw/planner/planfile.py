@@ -73,7 +73,6 @@ def _history_summary(history: np.ndarray) -> dict:
 
 def plan_document(result: PlanResult, name: str, profile_sha256: str = "") -> dict:
     """The plan file's content as a JSON-ready dict (no timestamps: same input, same bytes)."""
-    import scipy  # its version, for the provenance
 
     m = result.maneuver
     cfg = result.config
@@ -116,16 +115,23 @@ def plan_document(result: PlanResult, name: str, profile_sha256: str = "") -> di
             "evaluations": result.nfev,
             "refine_iterations": result.refinement.nit if result.refinement else 0,
         },
-        "provenance": {
-            "hopper_fw": __version__,
-            "numpy": np.__version__,
-            "scipy": scipy.__version__,
-            "python": platform.python_version(),
-            "profile_sha256": profile_sha256,
-        },
+        "provenance": provenance(profile_sha256),
     }
     doc["checksum"] = content_checksum(doc)
     return doc
+
+
+def provenance(profile_sha256: str) -> dict:
+    """What made a plan: hopper-fw, numpy, scipy and Python versions, and the profile."""
+    import scipy
+
+    return {
+        "hopper_fw": __version__,
+        "numpy": np.__version__,
+        "scipy": scipy.__version__,
+        "python": platform.python_version(),
+        "profile_sha256": profile_sha256,
+    }
 
 
 def dumps_plan(result: PlanResult, name: str, profile_sha256: str = "") -> str:
@@ -190,21 +196,25 @@ def _poly(doc: dict, axis: str, smooth: bool) -> tuple[float, ...]:
 
 def loads_plan(text: str, source: str = "<plan>") -> PlanFile:
     """Parses and validates plan text; raises :class:`PlanFileError` (exit 2) when damaged."""
+    return parse_and_validate(text, source, "a plan file", _validate)
+
+
+def parse_and_validate(text: str, source: str, what: str, validate):
+    """``validate(json of text)``, every failure a PlanFileError naming ``source`` (the
+    plan file's and the library plan's readers)."""
     try:
         doc = json.loads(text, parse_constant=lambda s: float("nan"))
     except RecursionError:
-        raise PlanFileError(f"{source}: nested too deeply to be a plan file") from None
+        raise PlanFileError(f"{source}: nested too deeply to be {what}") from None
     except json.JSONDecodeError as exc:
         raise PlanFileError(
             f"{source}:{exc.lineno}:{exc.colno}: not valid JSON: {exc.msg}"
         ) from None
     try:
-        return _validate(doc)
-    except PlanFileError as exc:
+        return validate(doc)
+    except (PlanFileError, InputError) as exc:
         raise PlanFileError(f"{source}: {exc}") from None
-    except InputError as exc:
-        raise PlanFileError(f"{source}: {exc}") from None
-    except (TypeError, ValueError, OverflowError, KeyError) as exc:
+    except (TypeError, ValueError, OverflowError, KeyError, AttributeError) as exc:
         raise PlanFileError(f"{source}: malformed field ({type(exc).__name__}: {exc})") from None
 
 

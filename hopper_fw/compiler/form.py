@@ -1,0 +1,77 @@
+"""The integer coefficient form evaluated for many maneuvers at once (numpy, bit-exact).
+
+The same arithmetic as :func:`hopper_fw.compiler.quantize.eval_tick` and the
+generated C (64-bit integers, rounding half away from zero), on arrays: every
+intermediate value stays below 2^63, so int64/uint64 numpy arithmetic is exact.
+The build manifest's reader uses it to give the streamer a library entry's
+setpoints, and the library compiler to check every entry before writing.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hopper_fw.compiler.quantize import HORNER_LIMIT, S_SHIFT, W_MUL_SHIFT, W_SHIFT
+
+_LOW31 = np.uint64(0x7FFFFFFF)
+
+
+def _split(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(|x| as uint64, x < 0) of an int64 array."""
+    return np.abs(x).astype(np.uint64), x < 0
+
+
+def _signed(m: np.ndarray, negative: np.ndarray) -> np.ndarray:
+    v = m.astype(np.int64)
+    return np.where(negative, -v, v)
+
+
+def rshift_round(x: np.ndarray, s: int) -> np.ndarray:
+    """x / 2^s rounded half away from zero, elementwise (int64)."""
+    m, neg = _split(np.asarray(x, dtype=np.int64))
+    m = (m + np.uint64(1 << (s - 1))) >> np.uint64(s)
+    return _signed(m, neg)
+
+
+def mul_q31(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a * b / 2^31 rounded half away from zero, elementwise (|a| < 2^62, |b| <= 2^31)."""
+    ma, na = _split(np.asarray(a, dtype=np.int64))
+    mb, nb = _split(np.asarray(b, dtype=np.int64))
+    m = (ma >> np.uint64(31)) * mb + (((ma & _LOW31) * mb + np.uint64(1 << 30)) >> np.uint64(31))
+    return _signed(m, na != nb)
+
+
+def s_and_w(ticks: int, s_mul: int, w_mul: int, smooth: bool) -> tuple[np.ndarray, np.ndarray]:
+    """s (Q31) and w (Q30) at every tick 0..N, as the C helpers compute them, (N + 1,)."""
+    k = np.arange(ticks + 1, dtype=np.int64)
+    s = rshift_round((2 * k - ticks) * np.int64(s_mul), S_SHIFT)
+    prod = (k * (ticks - k)).astype(np.uint64) * np.uint64(w_mul)
+    w = rshift_round(prod.astype(np.int64), W_MUL_SHIFT)
+    if smooth:
+        w = rshift_round(w * w, W_SHIFT)
+    return s, w
+
+
+def eval_form(
+    coefficients: np.ndarray,
+    frac_bits: int,
+    ticks: int,
+    s_mul: int,
+    w_mul: int,
+    smooth: bool,
+    cap: int | None = None,
+) -> np.ndarray:
+    """Setpoints (LSB) of M maneuvers sharing N: ``coefficients`` (M, K) int64, Q frac_bits,
+    ascending in s; returns (M, N + 1) int64.  With ``cap`` (an axis' rate limit in LSB,
+    rounded down) a value rounded past it is the cap: rounding never crosses the limit.
+    Raises OverflowError when a Horner accumulator leaves the range the C evaluator is
+    exact in."""
+    c = np.asarray(coefficients, dtype=np.int64)
+    s, w = s_and_w(ticks, s_mul, w_mul, smooth)
+    acc = np.repeat(c[:, -1:], ticks + 1, axis=1)
+    for j in range(c.shape[1] - 2, -1, -1):
+        if c.size and np.max(np.abs(acc)) >= 2 * HORNER_LIMIT:
+            raise OverflowError("coefficient form: Horner accumulator out of range")
+        acc = mul_q31(acc, s[None, :]) + c[:, j : j + 1]
+    out = rshift_round(mul_q31(acc, w[None, :]), frac_bits - 1)
+    return out if cap is None else np.clip(out, -cap, cap)

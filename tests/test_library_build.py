@@ -1,0 +1,345 @@
+"""Maneuver libraries end to end: batched planning, the C module, verify (host and QEMU),
+the firmware example, gaps, storage as tables, and a duration axis."""
+
+import json
+import os
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+from hopper_fw.cli import main
+from hopper_fw.compiler.manifest import LibraryManifest, read_build
+from hopper_fw.planner.libraryfile import read_library
+
+from .conftest import LIBRARY_PROFILE, ROOT
+
+SMALL = os.path.join(ROOT, "tests", "data", "small_library.yaml")
+GOLDEN_LIB = os.path.join(ROOT, "tests", "golden_lib")
+
+
+def require_qemu():
+    """QEMU runs are required where tools/test installed it (HOPPER_REQUIRE_QEMU=1, CI)."""
+    if shutil.which("qemu-system-arm") and shutil.which("arm-none-eabi-gcc"):
+        return
+    if os.environ.get("HOPPER_REQUIRE_QEMU") == "1":
+        pytest.fail("HOPPER_REQUIRE_QEMU=1 but qemu-system-arm or arm-none-eabi-gcc is missing")
+    pytest.skip("qemu-system-arm not installed (tools/test installs it as root)")
+
+
+def _variant(tmp_path, replace: dict, name: str = "lib.yaml") -> str:
+    text = open(SMALL).read()
+    for old, new in replace.items():
+        assert old in text, old
+        text = text.replace(old, new)
+    path = tmp_path / name
+    path.write_text(text)
+    return str(path)
+
+
+@pytest.fixture(scope="module")
+def example_build(tmp_path_factory):
+    """profiles/library_example.yaml built once: 1000 maneuvers, verified and recorded."""
+    out = tmp_path_factory.mktemp("example") / "lib"
+    assert main(["library", LIBRARY_PROFILE, "-o", str(out)]) == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def small_build(tmp_path_factory):
+    out = tmp_path_factory.mktemp("small") / "lib"
+    assert main(["library", SMALL, "-o", str(out)]) == 0
+    return out
+
+
+def test_the_example_library_builds_verifies_and_fits_the_flash_target(example_build):
+    man = read_build(example_build)
+    assert isinstance(man, LibraryManifest) and man.count == 1000
+    assert len(man.planned) == 1000 and man.document["unreachable"] == []
+    record = man.document["verification"]
+    assert record is not None and record["compiler"]
+    flash = record["flash"]
+    assert flash["per_maneuver"] <= 128 and flash["total"] <= 160 * 1024
+    assert flash["psi_data"] + flash["l_data"] == 1000 * flash["per_maneuver"]
+    for name in (
+        "within 1 LSB of the plan at every tick",
+        "ends exactly zero (tick 0 and N)",
+        "theta(T), zero-order-hold re-simulation",
+        "index_of: every grid point finds itself",
+    ):
+        assert name in record["checks"]
+    lib = read_library(example_build / "hop_library.plan.json")
+    assert max(abs(e.maneuver.goal.theta) for e in lib.planned) > 0.4  # the grid is covered
+    if shutil.which("qemu-system-arm") or os.environ.get("HOPPER_REQUIRE_QEMU") == "1":
+        assert "runs on an emulated Cortex-M4 (mps2-an386)" in record["checks"]
+        assert 50 < record["target"]["instructions_per_vel_at"] < 2000
+
+
+def test_the_blend_bound_is_measured_and_stated(example_build):
+    man = read_build(example_build)
+    blend = man.document["blend"]
+    assert blend["available"] and blend["cells"] == 39 * 24 and blend["samples"] == 5 * 936
+    assert 0 < blend["max_theta_error"] < 1e-3  # rad, between grid points 0.77 x 0.83 deg apart
+    header = (example_build / "hop_library.h").read_text()
+    assert f"{blend['max_theta_error']:.3e} rad" in header
+    record = man.document["verification"]
+    assert "blend: C equals the mirror, ends exactly zero" in record["checks"]
+
+
+def test_every_entry_ends_exactly_zero_and_matches_its_plan(example_build):
+    """Independent of verify: the manifest's entries, through the bit-exact mirror, against
+    the plan's polynomials in float."""
+    man = read_build(example_build)
+    lib = read_library(example_build / "hop_library.plan.json")
+    n = man.ticks[0]
+    tau = np.arange(n + 1) / n
+    for k in (0, 1, 24, 25, 512, 999):
+        values = man.setpoints(k)
+        e = lib.entries[k]
+        for axis in ("psi", "l"):
+            v = values[axis]
+            assert v[0] == 0 and v[n] == 0
+            u = np.polynomial.polynomial.polyval(tau, e.poly(axis)) / man.axes[axis].lsb
+            assert np.max(np.abs(v - u)) < 1.0
+
+
+def test_the_firmware_example_plays_an_entry_tick_for_tick(example_build, tmp_path):
+    require_qemu()
+    man = read_build(example_build)
+    goal = {"goal.psi": -0.61, "goal.theta": 0.3}
+    elf = tmp_path / "fw.elf"
+    subprocess.run(
+        [
+            os.path.join(ROOT, "tools", "firmware", "build"),
+            str(example_build),
+            str(elf),
+            f"-DGOAL_PSI_URAD={round(goal['goal.psi'] * 1e6)}",
+            f"-DGOAL_THETA_URAD={round(goal['goal.theta'] * 1e6)}",
+        ],
+        check=True,
+    )
+    out = tmp_path / "fw.out"
+    subprocess.run(
+        [
+            "qemu-system-arm",
+            "-M",
+            "mps2-an386",
+            "-nographic",
+            "-monitor",
+            "none",
+            "-serial",
+            "none",
+            "-chardev",
+            f"file,id=s,path={out}",
+            "-semihosting-config",
+            "enable=on,target=native,chardev=s",
+            "-icount",
+            "shift=0,sleep=off",
+            "-kernel",
+            str(elf),
+        ],  # fmt: skip
+        check=True,
+        timeout=300,
+    )
+    lines = out.read_text().splitlines()
+    assert lines[-1] == "END"
+    head = lines[0].split()
+    index, writes = int(head[1]), int(head[3])
+    assert index == man.nearest(goal)
+    expected = man.setpoints(index)
+    n = man.ticks[0]
+    assert writes == n + 1
+    played = np.array([[int(v) for v in line.split()[1:]] for line in lines[1:-1]])
+    assert np.array_equal(played[:, 0], np.arange(n + 1))
+    assert np.array_equal(played[:, 1], expected["psi"])
+    assert np.array_equal(played[:, 2], expected["l"])
+    assert played[0, 1:].tolist() == [0, 0] and played[-1, 1:].tolist() == [0, 0]
+
+
+def test_batched_optima_equal_the_unbatched_ones(small_build):
+    from hopper_fw.planner import plan_many
+    from hopper_fw.profile import load_profile
+
+    prof = load_profile(SMALL)
+    lib = read_library(small_build / "small_lib.plan.json")
+    alone = plan_many(prof.library.maneuvers(prof.maneuver), prof.planner)
+    for e, r in zip(lib.entries, alone, strict=True):
+        assert abs(e.energy - r.energy) <= 1e-9 * r.energy
+        assert lib.document["maneuvers"][e.index]["terminal_error"] <= 1e-9
+
+
+def test_small_library_sources_are_golden_and_reproducible(tmp_path):
+    """The committed library plan compiles to the golden sources, twice the same bytes."""
+    plan = os.path.join(GOLDEN_LIB, "small_lib.plan.json")
+    texts = []
+    for run in ("a", "b"):
+        out = tmp_path / run
+        assert main(["compile", plan, "--profile", SMALL, "-o", str(out)]) == 0
+        texts.append({n: (out / n).read_text() for n in ("small_lib.h", "small_lib.c")})
+    assert texts[0] == texts[1]
+    for name, text in texts[0].items():
+        assert text == open(os.path.join(GOLDEN_LIB, name)).read(), f"{name} differs from golden"
+
+
+@pytest.mark.parametrize(
+    "compiler",
+    [
+        ["gcc", "-std=c99", "-pedantic"],
+        ["g++", "-x", "c++", "-std=c++11"],
+        ["arm-none-eabi-gcc", "-mcpu=cortex-m4", "-mthumb", "-std=c99", "-Os"],
+    ],
+)
+def test_library_sources_compile_warning_free(small_build, tmp_path, compiler):
+    if shutil.which(compiler[0]) is None:
+        pytest.skip(f"{compiler[0]} not installed")
+    flags = ["-Wall", "-Wextra", "-Werror", "-Wconversion", "-Wsign-conversion"]
+    res = subprocess.run(
+        [
+            *compiler,
+            *flags,
+            "-I",
+            str(small_build),
+            "-c",
+            str(small_build / "small_lib.c"),
+            "-o",
+            str(tmp_path / "o.o"),
+        ],  # fmt: skip
+        capture_output=True,
+        text=True,
+    )
+    assert res.returncode == 0, res.stderr
+
+
+def test_unreachable_points_fail_the_build_with_a_table_unless_allowed(tmp_path, capsys):
+    # a rate limit the far corner cannot keep within 1 s
+    limited = {"limits: {psi_rate: null,": "limits: {psi_rate: 40 deg/s,"}
+    refuse = _variant(tmp_path, limited, "refuse.yaml")
+    out = tmp_path / "out"
+    assert main(["library", refuse, "-o", str(out)]) == 3
+    err = capsys.readouterr().err
+    assert "grid points cannot be reached:" in err and "goal.psi = " in err
+    assert err.strip().splitlines()[-1].startswith("hopper-fw library: error:")
+    assert "nothing written" in err and not out.exists()
+    allow = _variant(
+        tmp_path, {**limited, "goal.theta: {from: 1 deg, to: 3 deg, steps: 2}\n":
+                   "goal.theta: {from: 1 deg, to: 3 deg, steps: 2}\n  gaps: allow\n"},
+        "allow.yaml",
+    )  # fmt: skip
+    assert main(["library", allow, "-o", str(out)]) == 0
+    man = read_build(out)
+    gaps = man.document["unreachable"]
+    assert gaps and len(man.planned) + len(gaps) == man.count
+    assert all("unreachable" in g["reason"] or "limit" in g["reason"] for g in gaps)
+    capsys.readouterr()
+    with pytest.raises(Exception, match="is a gap of the library"):
+        man.setpoints(gaps[0]["index"])
+    assert (
+        main(
+            [
+                "stream",
+                str(out),
+                "--maneuver",
+                str(gaps[0]["index"]),
+                "--dry-run",
+                "--log",
+                str(tmp_path / "x.log"),
+            ]
+        )
+        == 2  # fmt: skip
+    )
+    assert "is a gap of the library" in capsys.readouterr().err
+
+
+def test_storage_tables_and_a_duration_axis(tmp_path):
+    tables = _variant(
+        tmp_path, {"goal.theta: {from: 1 deg, to: 3 deg, steps: 2}\n":
+                   "goal.theta: {from: 1 deg, to: 3 deg, steps: 2}\n  storage: tables\n"},
+        "tables.yaml",
+    )  # fmt: skip
+    out = tmp_path / "tables"
+    assert main(["library", tables, "-o", str(out)]) == 0
+    man = read_build(out)
+    assert man.storage == "tables"
+    for k in man.planned:  # each table's sum is its planned displacement, as a single build's
+        entry = man.document["maneuvers"][man.planned.index(k)]
+        lsb_dt = man.axes["psi"].lsb / man.rate_hz
+        assert abs(entry["displacement_error"]["psi"]) <= 0.5 * lsb_dt * (1 + 1e-9)
+    durations = _variant(
+        tmp_path, {"goal.psi:   {from: -40 deg, to: -20 deg, steps: 3}":
+                   "duration:   {from: 0.8, to: 1.2, steps: 3}"},
+        "durations.yaml",
+    )  # fmt: skip
+    out = tmp_path / "durations"
+    assert main(["library", durations, "-o", str(out)]) == 0
+    man = read_build(out)
+    assert man.ticks == (400, 500, 600)
+    assert [len(man.setpoints(k)["psi"]) for k in range(man.count)] == [
+        401,
+        401,
+        501,
+        501,
+        601,
+        601,
+    ]
+
+
+def test_stream_picks_an_entry_by_index_or_goal(small_build, tmp_path, capsys):
+    log = tmp_path / "s.log"
+    argv = ["stream", str(small_build), "--dry-run", "--log", str(log), "--profile", SMALL]
+    assert main(argv + ["--goal", "goal.psi=-31deg,goal.theta=2.9deg"]) == 0
+    assert "nearest to maneuver 3" in capsys.readouterr().out  # psi step 1, theta step 1
+    assert main(argv[:-2]) == 2
+    assert "name one with --maneuver" in capsys.readouterr().err
+    assert main(argv + ["--maneuver", "6"]) == 2
+    assert "maneuvers 0..5" in capsys.readouterr().err
+    assert main(argv + ["--goal", "goal.l=0.1"]) == 2
+    assert "needs goal.psi" in capsys.readouterr().err
+
+
+def test_an_edited_library_plan_or_manifest_is_refused(small_build, tmp_path, capsys):
+    plan = json.loads((small_build / "small_lib.plan.json").read_text())
+    plan["maneuvers"][2]["controls"]["psi"]["poly_tau"][0] = 1e-9
+    edited = tmp_path / "edited.plan.json"
+    edited.write_text(json.dumps(plan))
+    assert main(["compile", str(edited), "--profile", SMALL, "-o", str(tmp_path / "o")]) == 2
+    assert "checksum does not match" in capsys.readouterr().err
+    man = json.loads((small_build / "small_lib.json").read_text())
+    man["maneuvers"][0]["coefficients"]["psi"][0] += 1
+    copy = tmp_path / "copy"
+    shutil.copytree(small_build, copy)
+    (copy / "small_lib.json").write_text(json.dumps(man))
+    assert main(["verify", str(copy)]) == 2
+    assert "checksum does not match" in capsys.readouterr().err
+
+
+def test_single_builds_run_on_the_target_too_and_a_wrong_value_fails(golden_build, tmp_path):
+    require_qemu()
+    from hopper_fw.compiler.quantize import CoefficientForm, eval_ticks
+    from hopper_fw.compiler.target import check_on_target, expected_line
+    from hopper_fw.compiler.verify import VerifyReport, verify_build
+
+    report = verify_build(golden_build)
+    assert report.ok, report.failed
+    check = [c for c in report.checks if c.name.startswith("runs on an emulated Cortex-M4")]
+    assert check and "4 of 4" in check[0].detail
+    assert report.record()["target"]["instructions_per_vel_at"] > 0
+    man = read_build(golden_build)
+    n = man.ticks
+    expected = {}
+    for j, a in enumerate(("psi", "l")):
+        cf = man.document["axes"][a]["coefficient_form"]
+        form = CoefficientForm(
+            cf["frac_bits"], tuple(cf["coefficients"]), False, n, cf["s_mul"], cf["w_mul"]
+        )
+        for k, values in ((j, eval_ticks(form)), (j + 2, man.axes[a].table)):
+            v = np.zeros(n + 2, dtype=np.int64)
+            v[: n + 1] = values
+            expected[(0, k)] = expected_line(v, n)
+    v = np.zeros(n + 2, dtype=np.int64)
+    v[: n + 1] = man.axes["psi"].table
+    v[n // 2] += 1  # one LSB at one tick
+    expected[(0, 2)] = expected_line(v, n)
+    wrong = VerifyReport("x")
+    check_on_target(wrong, man.name, man.directory, False, expected)
+    assert not wrong.ok and "axis 2" in wrong.checks[0].detail

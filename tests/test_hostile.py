@@ -633,6 +633,20 @@ CASES = [
         "--increments-per-rev",
     ),
     Case("sim-protocol-unknown", "sim-driver --protocol canopen --node 1", 2, "--protocol"),
+    # maneuver libraries (issue 12): options and sections in the wrong place
+    Case("maneuver-on-single-build", STREAM + " --maneuver 0", 2, "not a library build"),
+    Case("goal-on-single-build", STREAM + " --goal goal.psi=-0.7", 2, "not a library build"),
+    Case("goal-no-value", STREAM + " --goal goal.psi", 2, "--goal"),
+    Case("goal-not-a-number", STREAM + " --goal goal.psi=abc", 2, "expected a number"),
+    Case("maneuver-negative", STREAM + " --maneuver -1", 2, "--maneuver"),
+    Case("library-without-section", "library {ws}/p.yaml -o {ws}/out", 2, "no library section"),
+    Case(
+        "library-empty-grid",
+        "library {ws}/p.yaml -o {ws}/out",
+        2,
+        "library.grid",
+        profile_edit("bus:", "library:\n  grid: {}\nbus:"),
+    ),
 ]
 
 

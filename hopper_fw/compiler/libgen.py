@@ -220,7 +220,7 @@ static int32_t {prefix}_{axis}_at_(uint32_t index, uint32_t tick, int64_t s, int
 SW = """\
 /* s = 2 tick / N - 1 in Q31 and w = {w_text} in Q30 (exactly 0 at tick 0 and N) for
  * duration step d, tick <= N, without division. */
-static void {prefix}_sw_(uint32_t d, uint32_t tick, int64_t *s, int64_t *w)
+static inline void {prefix}_sw_(uint32_t d, uint32_t tick, int64_t *s, int64_t *w)
 {{
     uint32_t n = {prefix}_ticks_[d];
     *s = {prefix}_rshift_round_(

@@ -137,7 +137,7 @@ static int32_t small_lib_l_at_(uint32_t index, uint32_t tick, int64_t s, int64_t
 
 /* s = 2 tick / N - 1 in Q31 and w = tau (1 - tau) in Q30 (exactly 0 at tick 0 and N) for
  * duration step d, tick <= N, without division. */
-static void small_lib_sw_(uint32_t d, uint32_t tick, int64_t *s, int64_t *w)
+static inline void small_lib_sw_(uint32_t d, uint32_t tick, int64_t *s, int64_t *w)
 {
     uint32_t n = small_lib_ticks_[d];
     *s = small_lib_rshift_round_(

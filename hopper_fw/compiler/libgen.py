@@ -58,9 +58,7 @@ extern "C" {{
 
 {crc}
 
-/* Setpoint of maneuver `index`, axis `axis` ({PREFIX}_AXIS_PSI or {PREFIX}_AXIS_L), tick
- * 0..N, in LSB of that axis ({storage_text}).  Exactly 0 at tick 0 and tick N; 0 after tick
- * N, for a gap, and for an index or axis out of range. */
+{vel_at_comment}
 int32_t {prefix}_vel_at(uint32_t index, uint32_t axis, uint32_t tick);
 
 /* N (ticks) of maneuver `index`; 0 for an index out of range. */
@@ -136,8 +134,9 @@ static const uint8_t {prefix}_planned_[{bytes}] {PREFIX}_TABLE_ATTRIBUTE = {{
 """
 
 COEF_ARRAY = """\
-/* {axis}: {meaning} ({unit}).  u = w(tau) p(tau), p in Q{frac} LSB with {count} coefficients
- * per maneuver, ascending powers of s = 2 tau - 1, {ctype}; max |u - u_plan| = {err} LSB. */
+/* {axis}: {meaning} ({unit}).
+ * u = w(tau) p(tau), p in Q{frac} LSB with {count} coefficients per maneuver, ascending powers
+ * of s = 2 tau - 1, {ctype}; max |u - u_plan| = {err} LSB. */
 static const {ctype} {prefix}_{axis}_p_[{PREFIX}_COUNT][{count}] {PREFIX}_TABLE_ATTRIBUTE = {{
 {rows}
 }};
@@ -384,10 +383,11 @@ int32_t {prefix}_blend_vel_at(const {prefix}_blend_t *b, uint32_t axis, uint32_t
 }}
 """
 
-INDEX_LINE = (
-    "    index += {prefix}_grid_step_(goal_u[{number}], {M}_FROM_U, {M}_TO_U, {M}_STEPS)"
-    " * {M}_STRIDE;"
-)
+INDEX_LINE = """\
+    index += {M}_STRIDE * {prefix}_grid_step_(goal_u[{number}],
+        {M}_FROM_U,
+        {M}_TO_U,
+        {M}_STEPS);"""
 
 
 def _macro_key(key: str) -> str:
@@ -638,7 +638,13 @@ def generate_library(name: str, lib, axes: dict, planned, meta: dict) -> dict[st
             f"0x{meta['crc']:08x}u",
             "CRC-32 (zlib) of the psi then l arrays, little-endian bytes",
         ),
-        storage_text=storage_text,
+        vel_at_comment="/*\n"
+        + _comment_lines(
+            f"Setpoint of maneuver `index`, axis `axis` ({P}_AXIS_PSI or {P}_AXIS_L), tick"
+            f" 0..N, in LSB of that axis ({storage_text}).  Exactly 0 at tick 0 and tick N;"
+            " 0 after tick N, for a gap, and for an index or axis out of range."
+        )
+        + " */",
         blend_decl=_generate_blend_decl(p, P, meta) if blend else "",
     )
     source = SOURCE.format(

@@ -36,8 +36,9 @@ static const uint8_t small_lib_planned_[1] SMALL_LIB_TABLE_ATTRIBUTE = {
     63u
 };
 
-/* psi: leg angle velocity u1 = dpsi/dt (rad/s).  u = w(tau) p(tau), p in Q13 LSB with 4 coefficients
- * per maneuver, ascending powers of s = 2 tau - 1, int32_t; max |u - u_plan| = 0.500 LSB. */
+/* psi: leg angle velocity u1 = dpsi/dt (rad/s).
+ * u = w(tau) p(tau), p in Q13 LSB with 4 coefficients per maneuver, ascending powers
+ * of s = 2 tau - 1, int32_t; max |u - u_plan| = 0.500 LSB. */
 static const int32_t small_lib_psi_p_[SMALL_LIB_COUNT][4] SMALL_LIB_TABLE_ATTRIBUTE = {
     {-975679920, 52297036, 1419269625, 1122280520}, /* 0 */
     {-625693542, 18447931, -330662266, 531122932}, /* 1 */
@@ -47,8 +48,9 @@ static const int32_t small_lib_psi_p_[SMALL_LIB_COUNT][4] SMALL_LIB_TABLE_ATTRIB
     {-217011677, 2583010, -644506603, 39711089}, /* 5 */
 };
 
-/* l: leg extension velocity u2 = dl/dt (m/s).  u = w(tau) p(tau), p in Q12 LSB with 4 coefficients
- * per maneuver, ascending powers of s = 2 tau - 1, int32_t; max |u - u_plan| = 0.500 LSB. */
+/* l: leg extension velocity u2 = dl/dt (m/s).
+ * u = w(tau) p(tau), p in Q12 LSB with 4 coefficients per maneuver, ascending powers
+ * of s = 2 tau - 1, int32_t; max |u - u_plan| = 0.500 LSB. */
 static const int32_t small_lib_l_p_[SMALL_LIB_COUNT][4] SMALL_LIB_TABLE_ATTRIBUTE = {
     {69210888, 508643749, -83490339, 1664065213}, /* 0 */
     {41390727, 190227898, 55610470, 1416345786}, /* 1 */
@@ -185,8 +187,14 @@ int32_t small_lib_vel_at(uint32_t index, uint32_t axis, uint32_t tick)
 uint32_t small_lib_index_of(const int32_t goal_u[SMALL_LIB_GRID_AXES])
 {
     uint32_t index = 0u;
-    index += small_lib_grid_step_(goal_u[0], SMALL_LIB_GRID_GOAL_PSI_FROM_U, SMALL_LIB_GRID_GOAL_PSI_TO_U, SMALL_LIB_GRID_GOAL_PSI_STEPS) * SMALL_LIB_GRID_GOAL_PSI_STRIDE;
-    index += small_lib_grid_step_(goal_u[1], SMALL_LIB_GRID_GOAL_THETA_FROM_U, SMALL_LIB_GRID_GOAL_THETA_TO_U, SMALL_LIB_GRID_GOAL_THETA_STEPS) * SMALL_LIB_GRID_GOAL_THETA_STRIDE;
+    index += SMALL_LIB_GRID_GOAL_PSI_STRIDE * small_lib_grid_step_(goal_u[0],
+        SMALL_LIB_GRID_GOAL_PSI_FROM_U,
+        SMALL_LIB_GRID_GOAL_PSI_TO_U,
+        SMALL_LIB_GRID_GOAL_PSI_STEPS);
+    index += SMALL_LIB_GRID_GOAL_THETA_STRIDE * small_lib_grid_step_(goal_u[1],
+        SMALL_LIB_GRID_GOAL_THETA_FROM_U,
+        SMALL_LIB_GRID_GOAL_THETA_TO_U,
+        SMALL_LIB_GRID_GOAL_THETA_STEPS);
     return index;
 }
 

@@ -64,9 +64,10 @@ extern "C" {
 /* CRC-32 (zlib) of the psi then l arrays, little-endian bytes */
 #define SMALL_LIB_CRC32                          0xd4ab2e92u
 
-/* Setpoint of maneuver `index`, axis `axis` (SMALL_LIB_AXIS_PSI or SMALL_LIB_AXIS_L), tick
- * 0..N, in LSB of that axis (from the integer coefficient form: 64-bit integers only, no division).  Exactly 0 at tick 0 and tick N; 0 after tick
- * N, for a gap, and for an index or axis out of range. */
+/*
+ * Setpoint of maneuver `index`, axis `axis` (SMALL_LIB_AXIS_PSI or SMALL_LIB_AXIS_L), tick 0..N, in
+ * LSB of that axis (from the integer coefficient form: 64-bit integers only, no division).  Exactly
+ * 0 at tick 0 and tick N; 0 after tick N, for a gap, and for an index or axis out of range. */
 int32_t small_lib_vel_at(uint32_t index, uint32_t axis, uint32_t tick);
 
 /* N (ticks) of maneuver `index`; 0 for an index out of range. */

@@ -1,6 +1,7 @@
 """Maneuver libraries end to end: batched planning, the C module, verify (host and QEMU),
 the firmware example, gaps, storage as tables, and a duration axis."""
 
+import itertools
 import json
 import os
 import shutil
@@ -8,6 +9,8 @@ import subprocess
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from hopper_fw.cli import main
 from hopper_fw.compiler.manifest import LibraryManifest, read_build
@@ -343,3 +346,75 @@ def test_single_builds_run_on_the_target_too_and_a_wrong_value_fails(golden_buil
     wrong = VerifyReport("x")
     check_on_target(wrong, man.name, man.directory, False, expected)
     assert not wrong.ok and "axis 2" in wrong.checks[0].detail
+
+
+@settings(max_examples=60, derandomize=True, deadline=None)
+@given(
+    ticks=st.integers(2, 3000),
+    smooth=st.booleans(),
+    frac=st.integers(8, 40),
+    seed=st.integers(0, 2**32 - 1),
+)
+def test_the_numpy_mirror_equals_the_scalar_mirror_bit_for_bit(ticks, smooth, frac, seed):
+    """compiler/form.py (arrays) against quantize.eval_tick (Python integers), on random
+    coefficients up to the Horner range: the same integers at every tick."""
+    from fractions import Fraction
+
+    from hopper_fw.compiler.form import eval_form
+    from hopper_fw.compiler.quantize import CoefficientForm, eval_ticks, round_half_away
+
+    rng = np.random.default_rng(seed)
+    k = int(rng.integers(2, 9))
+    coefs = rng.integers(-(2**52), 2**52, size=(3, k)) >> rng.integers(0, 40)
+    s_mul = round_half_away(Fraction(2**62, ticks))
+    w_mul = round_half_away(Fraction(2**64, ticks * ticks))
+    got = eval_form(coefs, frac, ticks, s_mul, w_mul, smooth)
+    for row, values in zip(coefs, got, strict=True):
+        form = CoefficientForm(frac, tuple(int(c) for c in row), smooth, ticks, s_mul, w_mul)
+        assert np.array_equal(eval_ticks(form), values)
+
+
+def test_index_of_in_c_equals_the_python_nearest_at_any_goal(small_build, tmp_path):
+    """Midpoints, values off the grid and random goals: the C index_of and the manifest's
+    nearest() (what stream --goal uses) pick the same maneuver."""
+    from hopper_fw.compiler.library import nearest_index
+
+    man = read_build(small_build)
+    grid = man.document["grid"]
+    rng = np.random.default_rng(7)
+    goals = []
+    for g in grid:
+        lo, hi, n = g["from_u"], g["to_u"], g["steps"]
+        mids = [lo + (2 * i + 1) * (hi - lo) // (2 * (n - 1)) for i in range(n - 1)]
+        goals.append(
+            [lo - 10**6, lo, hi, hi + 10**6, *mids, *rng.integers(lo - 1000, hi + 1000, 12)]
+        )
+    points = list(itertools.product(*goals))  # every combination of the values per axis
+    rows = ",\n".join("{" + ", ".join(f"INT32_C({int(v)})" for v in p) + "}" for p in points)
+    src = tmp_path / "t.c"
+    src.write_text(
+        '#include <stdio.h>\n#include "small_lib.h"\n'
+        f"static const int32_t goals[{len(points)}][SMALL_LIB_GRID_AXES] = {{{rows}}};\n"
+        "int main(void) { unsigned i; for (i = 0; i < sizeof goals / sizeof goals[0]; i++)"
+        ' printf("%lu\\n", (unsigned long)small_lib_index_of(goals[i])); return 0; }\n'
+    )
+    exe = tmp_path / "t"
+    subprocess.run(
+        [
+            "gcc",
+            "-std=c99",
+            "-I",
+            str(small_build),
+            str(src),
+            str(small_build / "small_lib.c"),
+            "-o",
+            str(exe),
+        ],  # fmt: skip
+        check=True,
+    )
+    got = [int(v) for v in subprocess.run([str(exe)], capture_output=True, text=True,
+                                          check=True).stdout.split()]  # fmt: skip
+    want = [nearest_index(grid, [int(v) for v in p]) for p in points]
+    assert got == want
+    si = [{g["key"]: v / 1e6 for g, v in zip(grid, p, strict=True)} for p in points]
+    assert [man.nearest(goal) for goal in si] == want

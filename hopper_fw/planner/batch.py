@@ -129,7 +129,7 @@ def _plan_grid(maneuvers, shape, config, options, progress):
                 if _solved(results[int(np.ravel_multi_index(q, shape))])
             ][: options.guard_starts]
             refiner = Refiner(par.zero_end, maneuvers[k], config.refine)
-            result, n = _continue(maneuvers[k], config, refiner, starts, k)
+            result, n = _continue(maneuvers[k], config, refiner, starts)
             solves += n
             if result is None:
                 result = _plan_many([maneuvers[k]], config, None, True)[0]
@@ -167,7 +167,7 @@ def _reason(r) -> str:
 
 
 def _continue(
-    maneuver: Maneuver, config: PlannerConfig, refiner: Refiner, starts: list, k: int
+    maneuver: Maneuver, config: PlannerConfig, refiner: Refiner, starts: list
 ) -> tuple[PlanResult | None, int]:
     """The best accepted local optimum from the warm ``starts`` as a finished plan (None
     when none is accepted or finishing refuses it), and the local solves spent."""

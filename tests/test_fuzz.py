@@ -237,3 +237,29 @@ def test_a_mutated_re_signed_manifest_gets_a_status_and_one_line(
         ],
         capsys,
     )
+
+
+LIBRARY = yaml.safe_load(open(Path(__file__).parent / "data" / "small_library.yaml"))
+LIBRARY["planner"]["pso"].update(particles=6, iterations=40)  # the swarm is not under test
+LIBRARY_PLAN = Path(__file__).parent / "golden_lib" / "small_lib.plan.json"
+LIBRARY_LEAVES = [p for p, _ in _leaves(LIBRARY)]
+
+
+@FUZZ
+@given(st.sampled_from(LIBRARY_LEAVES), HOSTILE)
+def test_a_mutated_library_profile_gets_a_status_and_one_line(capsys, path, value):
+    """Issue 12's library section among the leaves: plan (a batch of up to 6 maneuvers),
+    and compile of the committed library plan against the mutated profile."""
+    doc = json.loads(json.dumps(LIBRARY))
+    _set(doc, path, value)
+    with tempfile.TemporaryDirectory() as tmp:  # a fresh directory per example
+        prof = Path(tmp) / "lib.yaml"
+        prof.write_text(yaml.safe_dump(doc, allow_unicode=True))
+        out = Path(tmp) / "b"
+        status = _run(
+            ["compile", str(LIBRARY_PLAN), "--profile", str(prof), "-o", str(out)], capsys
+        )
+        assert status != 0 or (out / "small_lib.json").exists()
+        plan = Path(tmp) / "lib.plan.json"
+        status = _run(["plan", str(prof), "-o", str(plan)], capsys)
+        assert (status == 0) == plan.exists()

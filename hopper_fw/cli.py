@@ -302,13 +302,13 @@ def _plan_library(profile):
             if isinstance(r, PlanningError)
         ]
         print(
-            f"{profile.name}: {len(gaps)} of {spec.count} grid points cannot be reached:\n"
+            f"{profile.name}: {len(gaps)} of {spec.count} grid points could not be planned:\n"
             + gap_table(gaps),
             file=sys.stderr,
         )
         if lib is None:
             raise PlanningError(
-                f"{len(gaps)} of {spec.count} grid points unreachable (listed above); nothing"
+                f"{len(gaps)} of {spec.count} grid points not planned (listed above); nothing"
                 f" written (library.gaps: allow builds the library without them)"
             )
     return results, stats, text, lib

@@ -87,8 +87,12 @@ def _run(argv, capsys):
     out = capsys.readouterr()
     assert status in STATUSES, (status, out.err)
     assert "Traceback" not in out.err
+    lines = out.err.splitlines()
+    if status == 3 and len(lines) > 1:  # a library's points not planned: their table first
+        assert "grid points could not be planned:" in lines[0], out.err
+        lines = lines[-1:]
     if status != 0:
-        assert out.err.count("\n") == 1, out.err
+        assert len(lines) == 1 and out.err.endswith("\n"), out.err
     return status
 
 

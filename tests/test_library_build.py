@@ -221,7 +221,7 @@ def test_unreachable_points_fail_the_build_with_a_table_unless_allowed(tmp_path,
     out = tmp_path / "out"
     assert main(["library", refuse, "-o", str(out)]) == 3
     err = capsys.readouterr().err
-    assert "grid points cannot be reached:" in err and "goal.psi = " in err
+    assert "grid points could not be planned:" in err and "goal.psi = " in err
     assert err.strip().splitlines()[-1].startswith("hopper-fw library: error:")
     assert "nothing written" in err and not out.exists()
     allow = _variant(

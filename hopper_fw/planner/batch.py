@@ -8,9 +8,10 @@
    over grid neighbours; each is solved by one exact local solve warm-started
    from its solved neighbours' optima (up to :data:`GUARD_STARTS` of them, the
    lowest energy kept: a guard against following a worse local optimum).
-3. **Fallback.**  A point whose warm starts do not give an accepted plan is
-   planned on its own, swarm and multi-start (:func:`plan_many` on that point);
-   one that still fails is a gap, with the planner's reason.
+3. **Fallback.**  A point whose warm starts do not give an accepted plan, or a
+   seed the batched swarm did not plan, is planned on its own, swarm and
+   multi-start, exactly as ``plan`` plans it; one that still fails is a gap, with
+   the planner's reason.
 
 Every plan is finished and checked on its own, as a single plan is (goal within
 :data:`~hopper_fw.planner.solve.GOAL_TOLERANCE`, ends exactly zero, limits exact).
@@ -109,9 +110,12 @@ def _plan_grid(maneuvers, shape, config, options, progress):
             progress(fraction * len(seeds) / count, f"seeds: {stage}")
 
     seeded = _plan_many([maneuvers[k] for k in seed_index], config, seed_progress, True)
-    for k, r in zip(seed_index, seeded, strict=True):
-        results[k] = r
     solves = fallbacks = continued = 0
+    for k, r in zip(seed_index, seeded, strict=True):
+        if not _solved(r):  # once more alone, as `plan` would: the batch never does worse
+            r = _plan_many([maneuvers[k]], config, None, True)[0]
+            fallbacks += 1
+        results[k] = r
     done = len(seeds)
     queue = deque(p for p, k in zip(seeds, seed_index, strict=True) if _solved(results[k]))
     visited = set(seeds)

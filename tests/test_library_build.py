@@ -22,13 +22,19 @@ SMALL = os.path.join(ROOT, "tests", "data", "small_library.yaml")
 GOLDEN_LIB = os.path.join(ROOT, "tests", "golden_lib")
 
 
-def require_qemu():
-    """QEMU runs are required where tools/test installed it (HOPPER_REQUIRE_QEMU=1, CI)."""
-    if shutil.which("qemu-system-arm") and shutil.which("arm-none-eabi-gcc"):
+def require(*tools: str) -> None:
+    """Skips without ``tools``, except in CI (HOPPER_REQUIRE_QEMU=1, set by .ci/run, where
+    tools/test has installed them): there a missing tool fails the test."""
+    missing = [t for t in tools if shutil.which(t) is None]
+    if not missing:
         return
     if os.environ.get("HOPPER_REQUIRE_QEMU") == "1":
-        pytest.fail("HOPPER_REQUIRE_QEMU=1 but qemu-system-arm or arm-none-eabi-gcc is missing")
-    pytest.skip("qemu-system-arm not installed (tools/test installs it as root)")
+        pytest.fail(f"HOPPER_REQUIRE_QEMU=1 but {', '.join(missing)} is missing")
+    pytest.skip(f"{', '.join(missing)} not installed (tools/test installs it as root)")
+
+
+def require_qemu():
+    require("qemu-system-arm", "arm-none-eabi-gcc")
 
 
 def _variant(tmp_path, replace: dict, name: str = "lib.yaml") -> str:
@@ -194,8 +200,7 @@ def test_small_library_sources_are_golden_and_reproducible(tmp_path):
     ],
 )
 def test_library_sources_compile_warning_free(small_build, tmp_path, compiler):
-    if shutil.which(compiler[0]) is None:
-        pytest.skip(f"{compiler[0]} not installed")
+    require(compiler[0])
     flags = ["-Wall", "-Wextra", "-Werror", "-Wconversion", "-Wsign-conversion"]
     res = subprocess.run(
         [

@@ -18,13 +18,14 @@ import numpy as np
 
 from hopper_fw.axes import AXES
 from hopper_fw.compiler.form import eval_form
-from hopper_fw.compiler.manifest import LibraryManifest, library_crc32, source_mismatches
+from hopper_fw.compiler.manifest import LibraryManifest, library_crc32
 from hopper_fw.compiler.toolchain import cortex_m4_sizes
 from hopper_fw.compiler.verify import (
     GCC_FLAGS,
     THETA_TOLERANCE,
     VerifyReport,
     _check_compiler,
+    check_sources,
     compiler_identity,
     require_sources,
     zoh_final_state,
@@ -207,12 +208,7 @@ def verify_library(
 ) -> VerifyReport:
     """Runs every check on every maneuver of a library build."""
     report = VerifyReport(str(man.directory), manifest=man, theta_tolerance=theta_tolerance)
-    edited = source_mismatches(man)
-    report.add(
-        "sources match the manifest's hashes",
-        not edited,
-        "all files as the build wrote them" if not edited else "changed: " + ", ".join(edited),
-    )
+    check_sources(report, man)
     report.add(
         "library plan matches build",
         lib.checksum == man.document["library_plan"]["checksum"],
@@ -241,7 +237,8 @@ def verify_library(
     body = out[4 : 4 + count * per].reshape(count, per)
     index_of = out[4 + count * per : 4 + count * per + count]
     tail = out[4 + count * per + count : 4 + count * per + count + 4]
-    _check_maneuvers(report, man, lib, body, n_max, theta_tolerance)
+    mirror = {k: man.setpoints(k) for k in man.planned}  # once, for both checks
+    _check_maneuvers(report, man, lib, body, n_max, theta_tolerance, mirror)
     expect = np.array([k for k in range(count)])
     wrong = np.flatnonzero(index_of != expect)
     report.add(
@@ -258,18 +255,18 @@ def verify_library(
     if man.document["blend"]["available"]:
         _check_blend(report, man, out[4 + count * per + count + 4 :])
     _cortex_m4(man, report)
-    _on_target(man, report)
+    _on_target(man, report, mirror)
     return report
 
 
-def _on_target(man: LibraryManifest, report: VerifyReport) -> None:
+def _on_target(man: LibraryManifest, report: VerifyReport, mirror: dict) -> None:
     """Every maneuver's setpoints on mps2-an386 against the manifest's form (mirror)."""
     from hopper_fw.compiler.target import check_on_target, expected_line
 
     expected = {}
     for k in range(man.count):
         n = man.ticks[man.duration_step(k)]
-        values = man.setpoints(k) if k in set(man.planned) else None
+        values = mirror.get(k)
         for i, a in enumerate(AXES):
             v = np.zeros(n + 2, dtype=np.int64)
             if values is not None:
@@ -337,7 +334,7 @@ def _planned_mask(man: LibraryManifest) -> np.ndarray:
     return mask
 
 
-def _check_maneuvers(report, man, lib, body, n_max, theta_tolerance) -> None:
+def _check_maneuvers(report, man, lib, body, n_max, theta_tolerance, mirror) -> None:
     """Per maneuver: planned flag, N, ends, 0 after N, the manifest's form bit for bit,
     within 1 LSB of the plan, displacement, rate limit, theta(T) and l_range (ZOH)."""
     from hopper_fw.compiler.library import _samples
@@ -371,7 +368,7 @@ def _check_maneuvers(report, man, lib, body, n_max, theta_tolerance) -> None:
                 bad["gap"].append(k)
             continue
         entry = lib.entries[k]
-        mine = man.setpoints(k)
+        mine = mirror[k]
         played = {}
         for a in AXES:
             v = values[a][k]

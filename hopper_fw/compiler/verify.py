@@ -233,6 +233,18 @@ def _cortex_m4(man: Manifest, report: VerifyReport) -> None:
     )
 
 
+def check_sources(report: VerifyReport, man) -> None:
+    """The build's files as its manifest's hashes record them (single build or library)."""
+    edited = source_mismatches(man)
+    report.add(
+        "sources match the manifest's hashes",
+        not edited,
+        "all files as the build wrote them"
+        if not edited
+        else "changed since the build: " + ", ".join(edited),
+    )
+
+
 def verify_build(
     build_dir: str | Path, plan: PlanFile | None = None, theta_tolerance: float = THETA_TOLERANCE
 ) -> VerifyReport:
@@ -242,14 +254,7 @@ def verify_build(
     for fn in [f"{man.name}.h"] + ([] if man.header_only else [f"{man.name}.c"]):
         if not (man.directory / fn).is_file():
             raise InputError(f"{build_dir}: {fn} is missing")
-    edited = source_mismatches(man)
-    report.add(
-        "sources match the manifest's hashes",
-        not edited,
-        "all files as the build wrote them"
-        if not edited
-        else "changed since the build: " + ", ".join(edited),
-    )
+    check_sources(report, man)
     if plan is not None:
         report.add(
             "plan matches build",

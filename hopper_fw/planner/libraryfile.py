@@ -16,11 +16,19 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from hopper_fw.axes import AXES, VELOCITY_UNIT
-from hopper_fw.errors import InputError, PlanFileError
-from hopper_fw.fileio import content_checksum, read_input
+from hopper_fw.errors import PlanFileError
+from hopper_fw.fileio import content_checksum
 from hopper_fw.library import GridAxis, LibrarySpec
 from hopper_fw.model import Limits, Maneuver, Robot
-from hopper_fw.planner.planfile import _get, _number, _poly, _state, parse_and_validate, provenance
+from hopper_fw.planner.planfile import (
+    _get,
+    _number,
+    _poly,
+    _state,
+    parse_and_validate,
+    provenance,
+    read_text,
+)
 
 if TYPE_CHECKING:
     from hopper_fw.planner.batch import BatchStats
@@ -265,13 +273,7 @@ def _entry(e: dict, k: int, spec: LibrarySpec, base: Maneuver, smooth: bool) -> 
 
 def read_library(path: str | Path) -> LibraryPlan:
     """Reads and validates a library plan file."""
-    try:
-        text = read_input(path, "library plan", MAX_LIBRARY_PLAN).decode("utf-8")
-    except InputError as exc:
-        raise PlanFileError(str(exc)) from None
-    except UnicodeDecodeError:
-        raise PlanFileError(f"{path}: cannot read library plan: not UTF-8 text") from None
-    return loads_library(text, str(path))
+    return loads_library(read_text(path, "library plan", MAX_LIBRARY_PLAN), str(path))
 
 
 def is_library_file(path: str | Path) -> bool:

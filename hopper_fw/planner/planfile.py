@@ -272,10 +272,15 @@ def _validate(doc) -> PlanFile:
 
 def read_plan(path: str | Path) -> PlanFile:
     """Reads and validates a plan file."""
+    return loads_plan(read_text(path, "plan", MAX_PLAN), str(path))
+
+
+def read_text(path: str | Path, what: str, limit: int) -> str:
+    """A plan's or library plan's text: a regular UTF-8 file of at most ``limit`` bytes,
+    or a PlanFileError (exit 2) naming it."""
     try:
-        text = read_input(path, "plan", MAX_PLAN).decode("utf-8")
+        return read_input(path, what, limit).decode("utf-8")
     except InputError as exc:
         raise PlanFileError(str(exc)) from None
     except UnicodeDecodeError:
-        raise PlanFileError(f"{path}: cannot read plan: not UTF-8 text") from None
-    return loads_plan(text, str(path))
+        raise PlanFileError(f"{path}: cannot read {what}: not UTF-8 text") from None

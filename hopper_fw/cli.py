@@ -109,31 +109,36 @@ def _write_build(stage, outdir: str, files: dict[str, str], inputs=()) -> None:
         write_atomic(stage / name, text, inputs)
 
 
-def _print_compile_summary(build, outdir: str) -> None:
+def _print_compile_summary(compiled, outdir: str) -> None:
+    files, build = compiled.files, compiled.build
+    print(f"{build.name}: {len(files)} files written to {outdir}/ ({', '.join(sorted(files))})")
+    if build.is_library:
+        _print_library_build(build)
+        return
     print(
-        f"{build.name}: {len(build.files)} files written to {outdir}/ "
-        f"({', '.join(sorted(build.files))})"
+        f"  ticks           N = {build.ticks[0]} at {build.rate_hz} Hz, CRC32 0x{build.crc32:08x}"
     )
-    print(f"  ticks           N = {build.ticks} at {build.rate_hz} Hz, CRC32 0x{build.crc32:08x}")
-    for a in build.axes:
-        dt = 1.0 / build.rate_hz
-        err = int(a.table.sum()) * a.lsb * dt - a.displacement
+    for a in build.axes.values():
+        dt = build.dt
+        err = int(a.tables[0].sum()) * a.lsb * dt - a.displacement[0]
         print(
-            f"  {a.name:<4} {a.fmt.type:<6} lsb {a.lsb:g}: max |entry - u| {a.max_error_lsb:.3f}"
-            f" LSB, sum error {err:+.2e} (limit {0.5 * a.lsb * dt:.1e}),"
-            f" coefficient form Q{a.form.frac_bits} within {a.form_diff_lsb} LSB"
+            f"  {a.name:<4} {a.fmt.type:<6} lsb {a.lsb:g}: max |entry - u|"
+            f" {a.table_error_lsb:.3f} LSB, sum error {err:+.2e} (limit {0.5 * a.lsb * dt:.1e}),"
+            f" coefficient form Q{a.frac_bits} within {a.form_diff_lsb} LSB"
         )
 
 
 def _load_plan_and_profile(plan_path: str, profile_path: str):
-    from hopper_fw.consistency import plan_mismatch
+    """The plan (either kind) and the profile it must have been planned from."""
+    from hopper_fw.consistency import kind_mismatch, plan_mismatch
     from hopper_fw.planner.planfile import read_plan
     from hopper_fw.profile import load_profile
 
     plan = read_plan(plan_path)
     profile = load_profile(profile_path)
-    if profile.library is not None:
-        raise InputError(f"{plan_path}: a single plan, but {profile_path} is a library profile")
+    why = kind_mismatch(plan, profile, profile_path)
+    if why:
+        raise InputError(f"{plan_path}: {why}")
     if plan.name != profile.name:
         raise InputError(f"{plan_path}: plan is for profile {plan.name!r}, not {profile.name!r}")
     diff = plan_mismatch(plan, profile)
@@ -143,19 +148,14 @@ def _load_plan_and_profile(plan_path: str, profile_path: str):
 
 
 def _cmd_compile(args) -> int:
-    from hopper_fw.compiler import compile_plan
+    from hopper_fw.compiler.build import compile_set
     from hopper_fw.fileio import staged_build
-    from hopper_fw.planner.libraryfile import is_library_file
 
-    if is_library_file(args.plan):
-        return _compile_library(args)
     plan, profile = _load_plan_and_profile(args.plan, args.profile)
-    build = compile_plan(
-        plan, profile.firmware, profile.name, profile.sha256, args.header_only, profile.description
-    )
+    out = compile_set(plan, profile.firmware, profile.sha256, args.header_only, profile.description)
     with staged_build(args.output, profile.name) as stage:
-        _write_build(stage, args.output, build.files, (args.plan, args.profile))
-    _print_compile_summary(build, args.output)
+        _write_build(stage, args.output, out.files, (args.plan, args.profile))
+    _print_compile_summary(out, args.output)
     return 0
 
 
@@ -229,7 +229,8 @@ def _cmd_verify(args) -> int:
 
 
 def _cmd_build(args) -> int:
-    from hopper_fw.compiler import compile_plan, verify_build
+    from hopper_fw.compiler import verify_build
+    from hopper_fw.compiler.build import compile_set
     from hopper_fw.fileio import staged_build
     from hopper_fw.planner import plan_profile
     from hopper_fw.planner.planfile import loads_plan
@@ -247,17 +248,15 @@ def _cmd_build(args) -> int:
     finally:
         progress.close()
     plan = loads_plan(plan_text, f"{profile.name}.plan.json")
-    build = compile_plan(
-        plan, profile.firmware, profile.name, profile.sha256, args.header_only, profile.description
-    )
-    files = {f"{profile.name}.plan.json": plan_text, **build.files}
+    out = compile_set(plan, profile.firmware, profile.sha256, args.header_only, profile.description)
+    files = {f"{profile.name}.plan.json": plan_text, **out.files}
     with staged_build(args.output, profile.name) as stage:  # in place only once verified
         _write_build(stage, args.output, files, (args.profile,))
         print(
             f"{profile.name}: planned (energy {result.energy:.10g}, terminal error "
             f"{result.terminal_error:.2g}), plan {args.output}/{profile.name}.plan.json"
         )
-        _print_compile_summary(build, args.output)
+        _print_compile_summary(out, args.output)
         _accept_staged(verify_build(stage, plan), args.output)
     h = f"{args.output}/{profile.name}.h"
     c = "" if args.header_only else f" and {args.output}/{profile.name}.c"
@@ -280,7 +279,8 @@ def _plan_library(profile):
     fail the command (exit 3) before anything is written."""
     from hopper_fw.errors import PlanningError
     from hopper_fw.planner import plan_library_profile
-    from hopper_fw.planner.libraryfile import gap_table, loads_library
+    from hopper_fw.planner.libraryfile import gap_table
+    from hopper_fw.planner.planfile import loads_plan
 
     spec = profile.library
     progress = _Progress()
@@ -289,12 +289,12 @@ def _plan_library(profile):
     finally:
         progress.close()
     lib = (
-        loads_library(text, f"{profile.name}.plan.json")
+        loads_plan(text, f"{profile.name}.plan.json")
         if not stats.gaps or (spec.gaps == "allow")
         else None
     )
     if stats.gaps:
-        from hopper_fw.planner.libraryfile import Gap
+        from hopper_fw.planner.planfile import Gap
 
         gaps = [
             Gap(k, spec.point(k), str(r).split(": ", 1)[-1])
@@ -331,54 +331,27 @@ def _print_library_plan(profile, results, stats) -> None:
 def _print_library_build(build) -> None:
     for name, a in build.axes.items():
         print(
-            f"  {name:<4} {a.type:<6} lsb {a.lsb:g}: {a.coefficients.shape[1]} x {a.coef_type}"
+            f"  {name:<4} {a.fmt.type:<6} lsb {a.lsb:g}: {a.coefficients.shape[1]} x {a.coef_type}"
             f" Q{a.frac_bits} per maneuver, max |vel_at - u| {a.max_error_lsb:.3f} LSB"
         )
-
-
-def _compile_library(args) -> int:
-    from hopper_fw.compiler.library import compile_library
-    from hopper_fw.consistency import library_mismatch
-    from hopper_fw.fileio import staged_build
-    from hopper_fw.planner.libraryfile import read_library
-    from hopper_fw.profile import load_profile
-
-    if args.header_only:
-        raise InputError("--header-only: a library is one .h and one .c")
-    lib = read_library(args.plan)
-    profile = load_profile(args.profile)
-    if profile.library is None:
-        raise InputError(f"{args.plan}: a library plan, but {args.profile} has no library section")
-    if lib.name != profile.name:
-        raise InputError(f"{args.plan}: plan is for profile {lib.name!r}, not {profile.name!r}")
-    diff = library_mismatch(lib.document, profile)
-    if diff:
-        raise InputError(f"{args.plan}: not planned from {args.profile} as it is now ({diff})")
-    build = compile_library(lib, profile.firmware, profile.name, profile.sha256)
-    with staged_build(args.output, profile.name) as stage:
-        _write_build(stage, args.output, build.files, (args.plan, args.profile))
-    names = ", ".join(sorted(build.files))
-    print(f"{build.name}: {len(build.files)} files written to {args.output}/ ({names})")
-    _print_library_build(build)
-    return 0
 
 
 def _build_library(profile, args) -> int:
     """Plans, compiles and verifies a library profile into ``args.output``: nothing is
     written unless every step passes (gaps only where the profile allows them)."""
-    from hopper_fw.compiler.library import compile_library
+    from hopper_fw.compiler.build import compile_set
     from hopper_fw.compiler.libverify import verify_library
     from hopper_fw.compiler.manifest import read_build
     from hopper_fw.fileio import staged_build
 
     profile = profile.with_overrides(seed=args.seed)
     results, stats, text, lib = _plan_library(profile)
-    build = compile_library(lib, profile.firmware, profile.name, profile.sha256)
-    files = {f"{profile.name}.plan.json": text, **build.files}
+    out = compile_set(lib, profile.firmware, profile.sha256, False, profile.description)
+    files = {f"{profile.name}.plan.json": text, **out.files}
     with staged_build(args.output, profile.name) as stage:
         _write_build(stage, args.output, files, (args.profile,))
         _print_library_plan(profile, results, stats)
-        _print_library_build(build)
+        _print_library_build(out.build)
         _accept_staged(verify_library(read_build(stage), lib), args.output)
     print(
         f"firmware sources: {args.output}/{profile.name}.h and {args.output}/{profile.name}.c;"

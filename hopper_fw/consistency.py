@@ -3,8 +3,9 @@
 The stages meet through their files, and a file outlives the profile it was made
 from: a profile edited since (other inertia, another goal, other LSBs) under the
 same name must not be combined with the old plan or build.  Each function returns
-the first field that differs, with both values, or None; the CLI refuses on it.
-Duck-typed on the plan file's and manifest's documents, so that no stage is imported.
+the first field that differs, with both values, or None; the caller refuses on it.
+Both sides are read through attributes (a plan set, a manifest, a profile), so that no
+stage's internals are imported.
 """
 
 from __future__ import annotations
@@ -12,8 +13,8 @@ from __future__ import annotations
 from hopper_fw.axes import AXES
 
 
-def _maneuver_fields(profile) -> dict[str, object]:
-    m = profile.maneuver
+def _maneuver_fields(m) -> dict[str, object]:
+    """A maneuver's fields as a file records them: robot, duration, start, goal, limits."""
     return {
         "robot": m.robot.as_dict(),
         "duration": m.duration,
@@ -23,12 +24,10 @@ def _maneuver_fields(profile) -> dict[str, object]:
     }
 
 
-def _document_fields(doc: dict) -> dict[str, object]:
-    """The same fields as recorded in a plan file's or manifest's document."""
+def _grid_fields(axes) -> dict[str, dict]:
     return {
-        "name": doc.get("name"),
-        "robot": doc.get("model"),
-        **{k: doc.get(k) for k in ("duration", "start", "goal", "limits")},
+        str(i): {"key": a.key, "start": a.start, "stop": a.stop, "steps": a.steps}
+        for i, a in enumerate(axes)
     }
 
 
@@ -45,15 +44,31 @@ def _first_difference(mine: dict, theirs: dict, where: str = "") -> str | None:
     return None
 
 
+def kind_mismatch(plan, profile, path: str) -> str | None:
+    """Why ``plan`` (one maneuver or a library) does not go with the profile at ``path``
+    (the other kind), or None."""
+    if plan.grid is not None and profile.library is None:
+        return f"a library plan, but {path} has no library section"
+    if plan.grid is None and profile.library is not None:
+        return f"a single plan, but {path} is a library profile"
+    return None
+
+
 def plan_mismatch(plan, profile) -> str | None:
-    """The first field in which ``plan`` (a PlanFile) was not made from ``profile``."""
-    doc = plan.document
-    theirs = {**_document_fields(doc), "smooth_ends": doc.get("smooth_ends")}
+    """The first field in which ``plan`` (a :class:`~hopper_fw.planner.planfile.PlanSet`)
+    was not made from ``profile``: name, base maneuver, smoothness and, for a library, the
+    grid, the gap policy and the storage."""
     mine = {
         "name": profile.name,
-        **_maneuver_fields(profile),
+        **_maneuver_fields(profile.maneuver),
         "smooth_ends": profile.planner.parametrization.smooth_ends,
     }
+    theirs = {"name": plan.name, **_maneuver_fields(plan.base), "smooth_ends": plan.smooth_ends}
+    if plan.grid is not None and profile.library is not None:
+        for side, spec in ((mine, profile.library), (theirs, plan.grid)):
+            side["grid"] = _grid_fields(spec.axes)
+            side["gaps_allowed"] = spec.gaps == "allow"
+            side["storage"] = spec.storage
     return _first_difference(mine, theirs)
 
 
@@ -62,7 +77,9 @@ def manifest_mismatch(manifest, profile) -> str | None:
     name, maneuver, rate and each axis' type and (unless ``lsb: auto``) LSB."""
     doc = manifest.document
     theirs = {
-        **_document_fields(doc),
+        "name": doc.get("name"),
+        "robot": doc.get("model"),
+        **{k: doc.get(k) for k in ("duration", "start", "goal", "limits")},
         "firmware": {
             "rate_hz": doc.get("rate_hz"),
             **{a: {"type": manifest.axes[a].type, "lsb": manifest.axes[a].lsb} for a in AXES},
@@ -81,7 +98,7 @@ def manifest_mismatch(manifest, profile) -> str | None:
         }
     mine = {
         "name": profile.name,
-        **_maneuver_fields(profile),
+        **_maneuver_fields(profile.maneuver),
         "firmware": {
             "rate_hz": fw.rate_hz,
             **{
@@ -96,36 +113,5 @@ def manifest_mismatch(manifest, profile) -> str | None:
     if "grid" in doc:
         if profile.library is None:
             return "library: the build is a maneuver library, the profile has no library section"
-        mine["grid"] = {str(i): g for i, g in enumerate(_grid_fields(profile.library))}
-    return _first_difference(mine, theirs)
-
-
-def _grid_fields(spec) -> list[dict]:
-    return [{"key": a.key, "start": a.start, "stop": a.stop, "steps": a.steps} for a in spec.axes]
-
-
-def library_mismatch(doc: dict, profile) -> str | None:
-    """The first field in which a library plan's document was not made from ``profile``:
-    name, base maneuver, smoothness, the grid and the gap policy."""
-    mine = {
-        "name": profile.name,
-        **_maneuver_fields(profile),
-        "smooth_ends": profile.planner.parametrization.smooth_ends,
-        "grid": {str(i): g for i, g in enumerate(_grid_fields(profile.library))},
-        "gaps_allowed": profile.library.gaps == "allow",
-        "storage": profile.library.storage,
-    }
-    base = doc.get("base") or {}
-    theirs = {
-        "name": doc.get("name"),
-        "robot": doc.get("model"),
-        "duration": base.get("duration"),
-        "start": base.get("start"),
-        "goal": base.get("goal"),
-        "limits": doc.get("limits"),
-        "smooth_ends": doc.get("smooth_ends"),
-        "grid": {str(i): g for i, g in enumerate((doc.get("grid") or {}).get("axes") or [])},
-        "gaps_allowed": doc.get("gaps_allowed"),
-        "storage": doc.get("storage"),
-    }
+        mine["grid"] = _grid_fields(profile.library.axes)
     return _first_difference(mine, theirs)

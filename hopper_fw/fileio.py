@@ -88,6 +88,30 @@ def write_atomic(path: str | Path, data: str | bytes, inputs=()) -> None:
         raise
 
 
+def nonfinite_key(node, path: str = "") -> str | None:
+    """The dotted path of the first number in a parsed JSON document that is not finite
+    (NaN, or a float or integer out of float range), None when there is none: such a
+    document has no canonical JSON, so no checksum."""
+    import math
+
+    if isinstance(node, dict):
+        items = node.items()
+    elif isinstance(node, list):
+        items = ((f"[{i}]", v) for i, v in enumerate(node))
+    else:
+        if isinstance(node, float) and not math.isfinite(node):
+            return path or "(the document)"
+        if isinstance(node, int) and not isinstance(node, bool) and abs(node) > 2**1023:
+            return path or "(the document)"
+        return None
+    for key, value in items:
+        sub = f"{path}{key}" if str(key).startswith("[") else f"{path}.{key}" if path else str(key)
+        found = nonfinite_key(value, sub)
+        if found:
+            return found
+    return None
+
+
 def content_checksum(doc: dict) -> str:
     """'sha256:<hex>' of the canonical JSON of ``doc`` without its own 'checksum' key."""
     import hashlib

@@ -11,12 +11,14 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from fractions import Fraction
 
 import numpy as np
 
 from hopper_fw.checks import whole
-from hopper_fw.errors import InputError
+from hopper_fw.errors import CompileError, InputError
 from hopper_fw.model import Maneuver
 
 GRID_KEYS = ("goal.psi", "goal.l", "goal.theta", "start.psi", "start.l", "start.theta", "duration")
@@ -26,6 +28,8 @@ MAX_POINTS = 100_000
 """Largest number of maneuvers in one library."""
 GAPS = ("refuse", "allow")
 STORAGES = ("coefficients", "tables")
+GRID_SCALE = 1_000_000
+"""Grid values in the C constants are integers in micro-units (urad, um, us)."""
 
 
 @dataclass(frozen=True)
@@ -134,3 +138,76 @@ def apply_point(base: Maneuver, values: dict[str, float], index: int = 0) -> Man
     except InputError as exc:
         where = ", ".join(f"{k} = {v:.6g}" for k, v in values.items())
         raise InputError(f"grid point {index} ({where}): {exc}", "grid") from None
+
+
+def to_micro(value: float) -> int:
+    """``value`` (SI) in integer micro-units, rounded half away from zero."""
+    x = Fraction(value) * GRID_SCALE
+    n = (abs(x.numerator) * 2 + x.denominator) // (2 * x.denominator)
+    return n if x >= 0 else -n
+
+
+@dataclass(frozen=True)
+class GridConstant:
+    """One grid axis as the generated C states it: ``key``, SI ``unit`` and its micro-unit,
+    ``steps``, ``stride`` (index step per grid step), the ends in SI and in micro-units
+    (int32, :func:`to_micro`)."""
+
+    key: str
+    unit: str
+    micro_unit: str
+    steps: int
+    stride: int
+    start: float
+    stop: float
+    start_u: int
+    stop_u: int
+
+
+def grid_constants(spec: LibrarySpec | None) -> tuple[GridConstant, ...]:
+    """The grid axes as C constants (none without a grid); CompileError for an end that
+    does not fit int32 micro-units."""
+    if spec is None:
+        return ()
+    out = []
+    for i, a in enumerate(spec.axes):
+        for end in (a.start, a.stop):
+            if abs(end) * GRID_SCALE > 2**31 - 1:
+                raise CompileError(
+                    f"library.grid.{a.key}: {end!r} does not fit the C constants"
+                    f" (int32 micro-units: |value| <= 2147.48)"
+                )
+        unit = "s" if a.key == "duration" else ("m" if a.key.endswith(".l") else "rad")
+        stride = math.prod(spec.shape[i + 1 :])
+        micro = {"s": "us", "m": "um", "rad": "urad"}[unit]
+        out.append(
+            GridConstant(
+                a.key,
+                unit,
+                micro,
+                a.steps,
+                stride,
+                a.start,
+                a.stop,
+                to_micro(a.start),
+                to_micro(a.stop),
+            )
+        )
+    return tuple(out)
+
+
+def nearest_index(grid: Sequence[GridConstant], goal_u: Sequence[int]) -> int:
+    """The index of the grid point nearest to ``goal_u`` (one integer per grid axis, in
+    micro-units), each value clamped to its axis, as the generated ``<prefix>_index_of``
+    computes it: per axis round((x - from) (steps - 1) / (to - from)), halves up."""
+    index = 0
+    for g, x in zip(grid, goal_u, strict=True):
+        lo, hi, n = g.start_u, g.stop_u, g.steps
+        if x <= lo:
+            i = 0
+        elif x >= hi:
+            i = n - 1
+        else:
+            i = ((x - lo) * (n - 1) * 2 + (hi - lo)) // (2 * (hi - lo))
+        index += i * g.stride
+    return index

@@ -118,7 +118,7 @@ def test_plan_command_writes_a_valid_plan(tmp_path):
     for word in ("energy", "terminal error", "peak |u|", "l range", "ms"):
         assert word in r.stdout
     assert r.stderr == ""  # no progress bar when stderr is not a terminal
-    plan = read_plan(out)
+    plan = read_plan(out).entry
     doc = json.loads(out.read_text())
     assert doc["format"] == "hopper-plan/1" and doc["name"] == "paper_example"
     assert doc["controls"]["psi"]["poly_tau"][0] == 0.0
@@ -168,11 +168,13 @@ def test_plot(tmp_path, capsys):
 def test_every_shipped_profile_plans(tmp_path, profile):
     out = tmp_path / "plan.json"
     assert main(["plan", os.path.join(PROFILES, profile), "-o", str(out)]) == 0
-    plan = read_plan(out)
+    plan = read_plan(out).entry
     sim = plan.trajectory.simulate()
-    assert np.max(np.abs(sim.y[:, -1] - plan.goal.as_array())) <= 1e-9
-    if plan.limits.psi_rate:
-        assert plan.document["result"]["peak_rate"]["psi"] <= plan.limits.psi_rate
+    assert np.max(np.abs(sim.y[:, -1] - plan.maneuver.goal.as_array())) <= 1e-9
+    doc = json.loads(out.read_text())
+    limits = plan.maneuver.limits
+    if limits.psi_rate:
+        assert doc["result"]["peak_rate"]["psi"] <= limits.psi_rate
 
 
 def test_published_coefficients_miss_the_goal():

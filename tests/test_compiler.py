@@ -4,6 +4,7 @@ import os
 import re
 import shutil
 import subprocess
+from dataclasses import replace
 from fractions import Fraction
 
 import numpy as np
@@ -12,13 +13,14 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from hopper_fw.cli import main
-from hopper_fw.compiler import AxisFormat, FirmwareConfig, compile_plan, verify_build
+from hopper_fw.compiler import AxisFormat, FirmwareConfig, compile_set, verify_build
+from hopper_fw.compiler.form import eval_form, mul_q31
 from hopper_fw.compiler.manifest import read_manifest
 from hopper_fw.compiler.quantize import (
-    eval_tick,
-    mul_q31,
+    SINGLE_COEF_TYPES,
+    Row,
     p_coefficients,
-    quantize_axis,
+    quantize,
     round_half_away,
 )
 from hopper_fw.compiler.toolchain import ARM_FLAGS, cortex_m4_sizes
@@ -84,6 +86,23 @@ def plans(draw):
     return coef, smooth, ticks / rate, rate, ticks
 
 
+def quantize_one(coef, smooth, duration, ticks, fmt, peak):
+    """One axis of one maneuver, as a single build quantises it: (table, u(k dt) / lsb,
+    coefficient form at every tick, the Quantized)."""
+    a = quantize(
+        "psi",
+        [Row(0, tuple(coef), duration, ticks)],
+        smooth,
+        fmt,
+        peak,
+        None,
+        tables=True,
+        coef_types=SINGLE_COEF_TYPES,
+        clamp_form=False,
+    )
+    return a.tables[0], a.table_exact[0], a.values[0], a
+
+
 def _peak(coef):
     t = np.linspace(0, 1, 4001)
     return float(np.max(np.abs(horner(coef, t))))
@@ -101,8 +120,8 @@ def test_quantisation_invariants(plan, headroom, ctype):
     # test_too_coarse_a_rate_cannot_match_the_sum_and_says_so): keep to that regime.
     lsb = max(peak * headroom / top, peak / (0.3 * ticks * ticks))
     try:
-        a = quantize_axis(
-            "psi", tuple(coef), smooth, duration, ticks, AxisFormat(ctype, lsb), peak, None
+        table, exact, form, _ = quantize_one(
+            coef, smooth, duration, ticks, AxisFormat(ctype, lsb), peak
         )
     except CompileError as exc:
         # allowed only where it is genuinely impossible: more one-LSB moves are needed to
@@ -119,30 +138,28 @@ def test_quantisation_invariants(plan, headroom, ctype):
         possible = int(np.count_nonzero((x - base) * np.sign(missing) > 0))
         assert abs(missing) > possible - 2  # (the last two: float noise at the margin)
         return
-    assert a.table[0] == 0 and a.table[-1] == 0
-    assert np.max(np.abs(a.table - a.exact)) < 1.0
+    assert table[0] == 0 and table[-1] == 0
+    assert np.max(np.abs(table - exact)) < 1.0
     integral = Fraction(duration) * sum(Fraction(float(c)) / (i + 1) for i, c in enumerate(coef))
-    played = Fraction(int(a.table[:-1].sum())) * Fraction(lsb) * Fraction(duration) / ticks
+    played = Fraction(int(table[:-1].sum())) * Fraction(lsb) * Fraction(duration) / ticks
     assert abs(played - integral) <= Fraction(lsb) * Fraction(duration) / ticks / 2
-    assert a.form_values[0] == 0 and a.form_values[-1] == 0
-    assert np.max(np.abs(a.form_values - a.table)) <= 1
+    assert form[0] == 0 and form[-1] == 0
+    assert np.max(np.abs(form - table)) <= 1
     # the exact samples agree with the plan's own polynomial
     k = np.arange(ticks + 1)
-    assert np.allclose(a.exact * lsb, horner(coef, k / ticks), atol=1e-9 * max(1, peak))
+    assert np.allclose(exact * lsb, horner(coef, k / ticks), atol=1e-9 * max(1, peak))
 
 
 def test_too_coarse_a_rate_cannot_match_the_sum_and_says_so():
     coef = (0.0, -1.0, 1.0)  # u = -tau (1 - tau): 20 ticks lose ~1/(6 N^2) of the integral
     with pytest.raises(CompileError, match="cannot match the planned displacement"):
-        quantize_axis(
-            "psi", coef, False, 0.2, 20, AxisFormat("int16", 0.25 * 2 / 32767), 0.25, None
-        )
+        quantize_one(coef, False, 0.2, 20, AxisFormat("int16", 0.25 * 2 / 32767), 0.25)
 
 
 @given(st.integers(-(2**61), 2**61), st.integers(-(2**31), 2**31))
 def test_mul_q31_is_exact_rounding(a, b):
     want = round_half_away(Fraction(a * b, 2**31))
-    assert mul_q31(a, b) == want
+    assert int(mul_q31(np.int64(a), np.int64(b))) == want
 
 
 def test_p_coefficients_reconstruct_the_control():
@@ -163,28 +180,16 @@ def test_c_evaluator_is_bit_identical_to_the_mirror(tmp_path):
         degree = 9 if smooth else 7
         coef = tuple(exact_zero_ends(rng.uniform(-2, 2, degree + 1), smooth))
         ticks = int(rng.integers(1000, 2000))
-        a = quantize_axis(
-            "psi",
-            coef,
-            smooth,
-            ticks / 1000,
-            ticks,
-            AxisFormat("int32", 1e-5),
-            _peak(np.array(coef)),
-            None,
+        _, _, form, a = quantize_one(
+            coef, smooth, ticks / 1000, ticks, AxisFormat("int32", 1e-5), _peak(np.array(coef))
         )
-        assert [eval_tick(a.form, k) for k in (0, ticks)] == [0, 0]
-        fake = plan.__class__(
-            **{
-                **plan.__dict__,
-                "psi_poly": coef,
-                "l_poly": coef,
-                "smooth_ends": smooth,
-                "duration": ticks / 1000,
-            }
-        )
-        build = compile_plan(
-            fake, FirmwareConfig(1000, AxisFormat("int32", 1e-5), AxisFormat("int32", 1e-5)), "rnd"
+        again = eval_form(a.coefficients, a.frac_bits, ticks, *_muls(ticks), smooth)[0]
+        assert np.array_equal(again, form) and [form[0], form[ticks]] == [0, 0]
+        m = replace(plan.base, duration=ticks / 1000)
+        entry = replace(plan.entry, maneuver=m, psi_poly=coef, l_poly=coef)
+        fake = replace(plan, name="rnd", base=m, smooth_ends=smooth, entries=(entry,))
+        build = compile_set(
+            fake, FirmwareConfig(1000, AxisFormat("int32", 1e-5), AxisFormat("int32", 1e-5))
         )
         d = tmp_path / f"t{trial}"
         d.mkdir()
@@ -193,8 +198,14 @@ def test_c_evaluator_is_bit_identical_to_the_mirror(tmp_path):
         out, msg = run_harness(read_manifest(d))
         assert out is not None, msg
         got = parse_harness(out)["axes"]["psi"]
-        assert np.array_equal(got["form"], build.axes[0].form_values)
-        assert np.array_equal(got["table"], build.axes[0].table)
+        assert np.array_equal(got["form"], build.build.axes["psi"].values[0])
+        assert np.array_equal(got["table"], build.build.axes["psi"].tables[0])
+
+
+def _muls(ticks):
+    from hopper_fw.compiler.quantize import s_mul, w_mul
+
+    return s_mul(ticks), w_mul(ticks)
 
 
 def _compile(cmd, cwd):
@@ -392,7 +403,7 @@ int main(void) {
     assert v[:4] == ["0", "0", "0", "0"]
     s1, s2, lsb1_c, lsb2_c, rate = int(v[4]), int(v[5]), float(v[6]), float(v[7]), int(v[8])
     dt = 1.0 / rate
-    plan = read_plan(plan_path)
+    plan = read_plan(plan_path).base
     # the _LSB macros are floats (no double promotion on a Cortex-M4F); the exact LSB is
     # the manifest's, and the macro is its nearest float
     man = read_manifest(out)
@@ -525,8 +536,10 @@ def test_every_shipped_profile_builds(tmp_path, capsys, profile):
 def test_text_that_would_break_the_c_is_refused(kw, words):
     plan = read_plan(GOLDEN_PLAN)
     fw = FirmwareConfig(1000, AxisFormat("int16", 1e-4), AxisFormat("int16", 1e-5))
+    if "name" in kw:
+        plan = replace(plan, name=kw.pop("name"))
     with pytest.raises(CompileError, match=re.escape(words)):
-        compile_plan(plan, fw, **kw)
+        compile_set(plan, fw, **kw)
 
 
 def test_a_broken_compiler_is_the_environment_exit_2(paper_build, tmp_path, capsys, monkeypatch):
@@ -563,5 +576,5 @@ def test_goal_equal_to_start_builds_all_zero_tables(tmp_path, capsys, smooth):
     man = read_manifest(out)
     for axis in man.axes.values():
         assert not axis.table.any() and axis.table.shape == (1001,)
-    plan = read_plan(out / "stay_put.plan.json")
+    plan = read_plan(out / "stay_put.plan.json").entry
     assert not any(plan.psi_poly) and not any(plan.l_poly) and plan.energy == 0.0

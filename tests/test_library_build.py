@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 
 from hopper_fw.cli import main
 from hopper_fw.compiler.manifest import LibraryManifest, read_build
-from hopper_fw.planner.libraryfile import read_library
+from hopper_fw.planner.planfile import read_plan
 
 from .conftest import LIBRARY_PROFILE, ROOT
 
@@ -78,7 +78,7 @@ def test_the_example_library_builds_verifies_and_fits_the_flash_target(example_b
         "index_of: every grid point finds itself",
     ):
         assert name in record["checks"]
-    lib = read_library(example_build / "hop_library.plan.json")
+    lib = read_plan(example_build / "hop_library.plan.json")
     assert max(abs(e.maneuver.goal.theta) for e in lib.planned) > 0.4  # the grid is covered
     if shutil.which("qemu-system-arm") or os.environ.get("HOPPER_REQUIRE_QEMU") == "1":
         assert "runs on an emulated Cortex-M4 (mps2-an386)" in record["checks"]
@@ -100,7 +100,7 @@ def test_every_entry_ends_exactly_zero_and_matches_its_plan(example_build):
     """Independent of verify: the manifest's entries, through the bit-exact mirror, against
     the plan's polynomials in float."""
     man = read_build(example_build)
-    lib = read_library(example_build / "hop_library.plan.json")
+    lib = read_plan(example_build / "hop_library.plan.json")
     n = man.ticks[0]
     tau = np.arange(n + 1) / n
     for k in (0, 1, 24, 25, 512, 999):
@@ -171,11 +171,11 @@ def test_batched_optima_equal_the_unbatched_ones(small_build):
     from hopper_fw.profile import load_profile
 
     prof = load_profile(SMALL)
-    lib = read_library(small_build / "small_lib.plan.json")
+    lib = read_plan(small_build / "small_lib.plan.json")
     alone = plan_many(prof.library.maneuvers(prof.maneuver), prof.planner)
     for e, r in zip(lib.entries, alone, strict=True):
         assert abs(e.energy - r.energy) <= 1e-9 * r.energy
-        assert lib.document["maneuvers"][e.index]["terminal_error"] <= 1e-9
+        assert e.terminal_error <= 1e-9
 
 
 def test_small_library_sources_are_golden_and_reproducible(tmp_path):
@@ -323,7 +323,7 @@ def test_an_edited_library_plan_or_manifest_is_refused(small_build, tmp_path, ca
 
 def test_single_builds_run_on_the_target_too_and_a_wrong_value_fails(golden_build, tmp_path):
     require_qemu()
-    from hopper_fw.compiler.quantize import CoefficientForm, eval_ticks
+    from hopper_fw.compiler.form import eval_form
     from hopper_fw.compiler.target import check_on_target, expected_line
     from hopper_fw.compiler.verify import VerifyReport, verify_build
 
@@ -337,10 +337,10 @@ def test_single_builds_run_on_the_target_too_and_a_wrong_value_fails(golden_buil
     expected = {}
     for j, a in enumerate(("psi", "l")):
         cf = man.document["axes"][a]["coefficient_form"]
-        form = CoefficientForm(
-            cf["frac_bits"], tuple(cf["coefficients"]), False, n, cf["s_mul"], cf["w_mul"]
-        )
-        for k, values in ((j, eval_ticks(form)), (j + 2, man.axes[a].table)):
+        form = eval_form(
+            [cf["coefficients"]], cf["frac_bits"], n, cf["s_mul"], cf["w_mul"], False
+        )[0]
+        for k, values in ((j, form), (j + 2, man.axes[a].table)):
             v = np.zeros(n + 2, dtype=np.int64)
             v[: n + 1] = values
             expected[(0, k)] = expected_line(v, n)
@@ -360,13 +360,32 @@ def test_single_builds_run_on_the_target_too_and_a_wrong_value_fails(golden_buil
     frac=st.integers(8, 40),
     seed=st.integers(0, 2**32 - 1),
 )
-def test_the_numpy_mirror_equals_the_scalar_mirror_bit_for_bit(ticks, smooth, frac, seed):
-    """compiler/form.py (arrays) against quantize.eval_tick (Python integers), on random
-    coefficients up to the Horner range: the same integers at every tick."""
+def test_the_numpy_mirror_equals_python_integers_bit_for_bit(ticks, smooth, frac, seed):
+    """compiler/form.py (numpy arrays) against the same arithmetic on Python integers
+    (unbounded, written here independently from the C templates), on random coefficients up
+    to the Horner range: the same integers at every tick."""
     from fractions import Fraction
 
     from hopper_fw.compiler.form import eval_form
-    from hopper_fw.compiler.quantize import CoefficientForm, eval_ticks, round_half_away
+    from hopper_fw.compiler.quantize import round_half_away
+
+    def shift(x, s):  # x / 2^s, halves away from zero
+        m = (abs(x) + (1 << (s - 1))) >> s
+        return -m if x < 0 else m
+
+    def mul(a, b):  # a * b / 2^31 as two partial products, as the C does
+        m = (abs(a) >> 31) * abs(b) + (((abs(a) & 0x7FFFFFFF) * abs(b) + (1 << 30)) >> 31)
+        return -m if (a < 0) != (b < 0) else m
+
+    def at(row, tick):
+        s = shift((2 * tick - ticks) * s_mul, 31)
+        w = shift(tick * (ticks - tick) * w_mul, 34)
+        if smooth:
+            w = shift(w * w, 30)
+        acc = row[-1]
+        for c in reversed(row[:-1]):
+            acc = mul(acc, s) + c
+        return shift(mul(acc, w), frac - 1)
 
     rng = np.random.default_rng(seed)
     k = int(rng.integers(2, 9))
@@ -375,17 +394,19 @@ def test_the_numpy_mirror_equals_the_scalar_mirror_bit_for_bit(ticks, smooth, fr
     w_mul = round_half_away(Fraction(2**64, ticks * ticks))
     got = eval_form(coefs, frac, ticks, s_mul, w_mul, smooth)
     for row, values in zip(coefs, got, strict=True):
-        form = CoefficientForm(frac, tuple(int(c) for c in row), smooth, ticks, s_mul, w_mul)
-        assert np.array_equal(eval_ticks(form), values)
+        row = [int(c) for c in row]
+        assert values.tolist() == [at(row, t) for t in range(ticks + 1)]
 
 
 def test_index_of_in_c_equals_the_python_nearest_at_any_goal(small_build, tmp_path):
     """Midpoints, values off the grid and random goals: the C index_of and the manifest's
     nearest() (what stream --goal uses) pick the same maneuver."""
-    from hopper_fw.compiler.library import nearest_index
+    from hopper_fw.library import grid_constants, nearest_index
+    from hopper_fw.profile import load_profile
 
     man = read_build(small_build)
     grid = man.document["grid"]
+    constants = grid_constants(load_profile(SMALL).library)
     rng = np.random.default_rng(7)
     goals = []
     for g in grid:
@@ -419,7 +440,7 @@ def test_index_of_in_c_equals_the_python_nearest_at_any_goal(small_build, tmp_pa
     )
     got = [int(v) for v in subprocess.run([str(exe)], capture_output=True, text=True,
                                           check=True).stdout.split()]  # fmt: skip
-    want = [nearest_index(grid, [int(v) for v in p]) for p in points]
+    want = [nearest_index(constants, [int(v) for v in p]) for p in points]
     assert got == want
     si = [{g["key"]: v / 1e6 for g, v in zip(grid, p, strict=True)} for p in points]
     assert [man.nearest(goal) for goal in si] == want

@@ -15,10 +15,11 @@ def text(paper_plan):
 
 def test_round_trip_is_exact(text, paper_plan):
     plan = loads_plan(text)
-    assert plan.psi_poly == paper_plan.trajectory.psi_poly
-    assert plan.l_poly == paper_plan.trajectory.l_poly
-    assert plan.energy == paper_plan.energy
-    assert plan.document["provenance"]["profile_sha256"] == "abc"
+    entry = plan.entry
+    assert entry.psi_poly == paper_plan.trajectory.psi_poly
+    assert entry.l_poly == paper_plan.trajectory.l_poly
+    assert entry.energy == paper_plan.energy
+    assert plan.provenance["profile_sha256"] == "abc"
     assert "time" not in text.lower().replace("timestamp", "")
 
 

@@ -33,12 +33,12 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from hopper_fw.compiler.library import compile_library  # noqa: E402
+from hopper_fw.compiler.build import compile_set  # noqa: E402
 from hopper_fw.compiler.libverify import verify_library  # noqa: E402
 from hopper_fw.compiler.manifest import read_build  # noqa: E402
 from hopper_fw.library import GridAxis  # noqa: E402
 from hopper_fw.planner import plan_library_profile, plan_many  # noqa: E402
-from hopper_fw.planner.libraryfile import loads_library  # noqa: E402
+from hopper_fw.planner.planfile import loads_plan  # noqa: E402
 from hopper_fw.profile import load_profile  # noqa: E402
 
 SHAPES = {100: (10, 10), 1000: (40, 25), 10000: (100, 100)}
@@ -60,9 +60,9 @@ def run(size: int, baseline: int) -> dict:
     t0 = time.perf_counter()
     results, stats, text = plan_library_profile(prof)
     t_plan = time.perf_counter() - t0
-    lib = loads_library(text)
+    lib = loads_plan(text)
     t0 = time.perf_counter()
-    build = compile_library(lib, prof.firmware, prof.name, prof.sha256)
+    build = compile_set(lib, prof.firmware, prof.sha256)
     t_compile = time.perf_counter() - t0
     with tempfile.TemporaryDirectory(prefix="bench-library-") as tmp:
         for name, body in {**build.files, f"{prof.name}.plan.json": text}.items():

@@ -7,8 +7,8 @@ should not pay for the planner's scipy on a small bench computer.
 from hopper_fw._lazy import lazy_getattr
 
 __all__ = [
-    "CompiledPlan",
-    "compile_plan",
+    "Compiled",
+    "compile_set",
     "AxisFormat",
     "FirmwareConfig",
     "Manifest",
@@ -18,8 +18,8 @@ __all__ = [
 ]
 
 _WHERE = {
-    "CompiledPlan": "build",
-    "compile_plan": "build",
+    "Compiled": "build",
+    "compile_set": "build",
     "AxisFormat": "config",
     "FirmwareConfig": "config",
     "Manifest": "manifest",

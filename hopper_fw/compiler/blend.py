@@ -47,7 +47,7 @@ def theta_final(
 def blend_error(lib) -> dict:
     """max |theta(T) - blended goal theta| (rad) of the blend over the library's cells, and
     where; None entries when the library cannot blend (duration varied, or gaps)."""
-    spec = lib.spec
+    spec = lib.grid
     if any(a.key == "duration" for a in spec.axes):
         return {"max_theta_error": None, "cells": 0, "samples": 0, "worst_at": None}
     shape = spec.shape

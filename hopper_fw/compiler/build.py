@@ -1,129 +1,171 @@
-"""Plan file -> fixed-point tables, C sources and manifest (strings only; the CLI writes)."""
+"""Plan -> fixed-point setpoints, C sources and manifest (strings only; the caller writes).
+
+One path for one maneuver and for a library of many: a single plan is the set of one.
+"""
 
 from __future__ import annotations
 
-import hashlib
+import math
 from dataclasses import dataclass
 
-from hopper_fw import __version__
-from hopper_fw.axes import AXES, VELOCITY_UNIT
+import numpy as np
+
+from hopper_fw.axes import AXES
 from hopper_fw.checks import c_name, comment_text
 from hopper_fw.compiler.cgen import generate
 from hopper_fw.compiler.config import FirmwareConfig
-from hopper_fw.compiler.manifest import dumps_manifest, table_crc32
-from hopper_fw.compiler.quantize import AxisTable, quantize_axis, ticks_of
+from hopper_fw.compiler.manifest import dumps_build, stored_crc32
+from hopper_fw.compiler.quantize import (
+    LIBRARY_COEF_TYPES,
+    SINGLE_COEF_TYPES,
+    Quantized,
+    Row,
+    quantize,
+    s_mul,
+    ticks_of,
+    w_mul,
+)
+from hopper_fw.compiler.view import Build
 from hopper_fw.errors import CompileError, InputError
-from hopper_fw.planner.planfile import PlanFile
+from hopper_fw.library import grid_constants
+from hopper_fw.planner.planfile import PlanSet
+
+MAX_TABLE_BYTES = 1 << 20
+"""Largest library stored as tables (bytes of tables); larger ones use coefficients."""
 
 
 @dataclass(frozen=True)
-class CompiledPlan:
-    """A compiled plan: ``files`` maps file name to content; ``axes`` the quantised axes."""
+class Compiled:
+    """A compiled plan: the typed ``build`` and ``files`` (file name -> content)."""
 
-    name: str
+    build: Build
     files: dict[str, str]
-    axes: list[AxisTable]
-    crc32: int
-    ticks: int
-    rate_hz: int
+
+    @property
+    def name(self) -> str:
+        return self.build.name
 
 
-def compile_plan(
-    plan: PlanFile,
+def compile_set(
+    plan: PlanSet,
     firmware: FirmwareConfig,
-    name: str | None = None,
     profile_sha256: str = "",
     header_only: bool = False,
-    description: str = "",
-) -> CompiledPlan:
-    """Quantises ``plan`` and generates ``NAME.h`` (+ ``NAME.c``) and ``NAME.json``.
+    description: str | None = None,
+) -> Compiled:
+    """Quantises every maneuver of ``plan`` and generates ``NAME.h`` (+ ``NAME.c``) and the
+    manifest ``NAME.json``; ``description`` (default: the plan's) heads the sources.
 
-    Raises :class:`~hopper_fw.errors.CompileError` (bad input, exit 2) before
-    producing anything when a value does not fit or T * rate is not whole, or when
-    the name or description could not stand in C as they are.
+    Raises :class:`~hopper_fw.errors.CompileError` (bad input, exit 2) before producing
+    anything when a value does not fit or misses a check, T * rate is not whole, or the
+    name or description could not stand in C as they are.
     """
     try:
-        name = c_name("name", name or plan.name)
-        description = comment_text("description", description) if description else ""
+        name = c_name("name", plan.name)
+        given = plan.description if description is None else description
+        description = comment_text("description", given) if given else ""
     except InputError as exc:
         raise CompileError(str(exc)) from None
-    ticks = ticks_of(plan.duration, firmware.rate_hz)
-    peaks = plan.trajectory.peak_rates()
+    if header_only and plan.is_library:
+        raise CompileError("--header-only: a library is one .h and one .c")
+    build = _quantized_build(plan, firmware, name, description, profile_sha256, header_only)
+    files = generate(build)
+    files[f"{name}.json"] = dumps_build(build, files)
+    return Compiled(build, files)
+
+
+def _duration_steps(plan: PlanSet) -> tuple[list[float], int]:
+    """(durations, stride) of the grid's duration axis (one duration: stride 1)."""
+    if plan.grid is not None:
+        for i, a in enumerate(plan.grid.axes):
+            if a.key == "duration":
+                return [float(v) for v in a.values()], math.prod(plan.grid.shape[i + 1 :])
+    return [plan.base.duration], 1
+
+
+def _storage(plan: PlanSet, ticks: tuple[int, ...]) -> str:
+    if not plan.is_library:
+        return "tables and coefficients"
+    storage = plan.grid.storage
+    if storage == "tables":
+        if len(ticks) > 1:
+            raise CompileError("library.storage: tables need one duration; use coefficients")
+        size = plan.count * 2 * (ticks[0] + 1) * 4
+        if size > MAX_TABLE_BYTES:
+            raise CompileError(
+                f"library.storage: tables would take {size} B (more than {MAX_TABLE_BYTES});"
+                f" use coefficients"
+            )
+    return storage
+
+
+def _quantized_build(
+    plan: PlanSet,
+    firmware: FirmwareConfig,
+    name: str,
+    description: str,
+    profile_sha256: str,
+    header_only: bool,
+) -> Build:
+    durations, stride = _duration_steps(plan)
+    ticks = tuple(ticks_of(t, firmware.rate_hz) for t in durations)
+    entries = plan.planned
+    if not entries:
+        raise CompileError("the library has no planned maneuver")
+    storage = _storage(plan, ticks)
+    steps = len(ticks)
+    rows = [
+        (e, ticks[(e.index // stride) % steps]) for e in entries
+    ]  # each maneuver's N: its duration step's
     limits = {"psi": plan.limits.psi_rate, "l": plan.limits.l_rate}
-    axes = [
-        quantize_axis(
-            axis,
-            plan.poly(axis),
-            plan.smooth_ends,
-            plan.duration,
-            ticks,
-            firmware.axis(axis),
-            peak,
-            limits[axis],
+    peaks = np.array([e.trajectory.peak_rates() for e in entries])  # (M, 2)
+    axes = {
+        axis: _quantize_axis(
+            plan, axis, rows, firmware, float(peaks[:, i].max()), limits[axis], storage
         )
-        for axis, peak in zip(AXES, peaks, strict=True)
-    ]
-    crc = table_crc32([(a.table, a.fmt.type) for a in axes])
-    meta = {
-        "rate": firmware.rate_hz,
-        "duration": plan.duration,
-        "poly": {"psi": plan.psi_poly, "l": plan.l_poly},
-        "description": description or f"{plan.duration:g} s, {ticks} ticks",
-        "name": name,
-        "profile_sha": profile_sha256 or "n/a",
-        "plan_sha": plan.checksum,
+        for i, axis in enumerate(AXES)
     }
-    files = generate(name, axes, crc, meta, header_only)
-    dt = 1.0 / firmware.rate_hz
-    doc = {
-        "name": name,
-        "generator": f"hopper-fw {__version__}",
-        "plan": {"checksum": plan.checksum, "method": plan.method, "energy": plan.energy},
-        "profile_sha256": profile_sha256,
-        "rate_hz": firmware.rate_hz,
-        "ticks": ticks,
-        "duration": plan.duration,
-        "smooth_ends": plan.smooth_ends,
-        "model": plan.robot.as_dict(),
-        "start": plan.start.as_dict(),
-        "goal": plan.goal.as_dict(),
-        "limits": plan.limits.as_dict(),
-        "header_only": header_only,
-        "crc32": crc,
-        "crc32_hex": f"0x{crc:08x}",
-        "axes": {a.name: _axis_doc(a, dt) for a in axes},
-        "files": {
-            fn: "sha256:" + hashlib.sha256(text.encode()).hexdigest() for fn, text in files.items()
-        },
-        "verification": None,  # hopper-fw verify records its checks here
-    }
-    files[f"{name}.json"] = dumps_manifest(doc)
-    return CompiledPlan(name, files, axes, crc, ticks, firmware.rate_hz)
+    planned = np.array([e is not None for e in plan.entries])
+    build = Build(
+        name=name,
+        description=description,
+        plan=plan,
+        rate_hz=firmware.rate_hz,
+        durations=tuple(durations),
+        ticks=ticks,
+        s_mul=tuple(s_mul(n) for n in ticks),
+        w_mul=tuple(w_mul(n) for n in ticks),
+        duration_stride=stride,
+        storage=storage,
+        header_only=header_only,
+        axes=axes,
+        planned=planned,
+        grid=grid_constants(plan.grid),
+        crc32=0,
+        blend={"max_theta_error": None},
+        profile_sha256=profile_sha256,
+    )
+    from dataclasses import replace
+
+    blend = {"max_theta_error": None}
+    if storage == "coefficients":
+        from hopper_fw.compiler.blend import blend_error
+
+        blend = blend_error(plan)
+    return replace(build, crc32=stored_crc32(build), blend=blend)
 
 
-def _axis_doc(a: AxisTable, dt: float) -> dict:
-    table = a.table
-    return {
-        "type": a.fmt.type,
-        "lsb": a.lsb,
-        "lsb_auto": a.fmt.lsb is None,
-        "unit": VELOCITY_UNIT[a.name],
-        "length": len(table),
-        "min": int(table.min()),
-        "max": int(table.max()),
-        "peak": float(abs(table).max() * a.lsb),
-        "sum": int(table.sum()),
-        "displacement_planned": a.displacement,
-        "displacement_table": float(int(table.sum()) * a.lsb * dt),
-        "displacement_error": float(int(table.sum()) * a.lsb * dt - a.displacement),
-        "max_quantisation_error_lsb": a.max_error_lsb,
-        "moved_entries": a.moved,
-        "coefficient_form": {
-            "frac_bits": a.form.frac_bits,
-            "coefficients": list(a.form.coefficients),
-            "s_mul": a.form.s_mul,
-            "w_mul": a.form.w_mul,
-            "max_diff_lsb": a.form_diff_lsb,
-        },
-        "table": [int(v) for v in table],
-    }
+def _quantize_axis(plan, axis, rows, firmware, peak, rate_limit, storage) -> Quantized:
+    single = not plan.is_library
+    return quantize(
+        axis,
+        [Row(e.index, e.poly(axis), e.maneuver.duration, n) for e, n in rows],
+        plan.smooth_ends,
+        firmware.axis(axis),
+        peak,
+        rate_limit,
+        tables=storage != "coefficients",
+        coef_types=SINGLE_COEF_TYPES if single else LIBRARY_COEF_TYPES,
+        clamp_form=not single,
+        where=(lambda r: "") if single else (lambda r: f": maneuver {r.index}"),
+    )

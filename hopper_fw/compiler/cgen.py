@@ -1,22 +1,34 @@
-"""C99 sources of the setpoint tables and the integer evaluator (after cantools' generator).
+"""C99 sources of a build (after cantools' generator): one template module for one
+maneuver and for a library of many.
 
-Module-level templates and one small ``_generate_*() -> str`` helper per
-section; :func:`generate` returns the file contents and never writes.  No
-timestamp anywhere: identical input gives byte-identical output.
+Module-level templates and one small ``_generate_*() -> str`` helper per section, over the
+typed view of the build (:class:`hopper_fw.compiler.view.Build`); :func:`generate` returns
+the file contents and never writes.  A single build keeps its own layout (per axis a
+table and ``vel_at(tick)``), a library has its own (``vel_at(index, axis, tick)``, an
+index, the blend); the banner, the header's frame, the source guard, the arithmetic and
+the number formatting are shared.  No timestamp anywhere: identical input gives
+byte-identical output.
 """
 
 from __future__ import annotations
 
 from decimal import Decimal
+from typing import TYPE_CHECKING
 
 from hopper_fw import __version__
-from hopper_fw.axes import VELOCITY_UNIT
-from hopper_fw.compiler.quantize import S_SHIFT, W_MUL_SHIFT, W_SHIFT, AxisTable
+from hopper_fw.axes import AXES, VELOCITY_UNIT
+from hopper_fw.compiler.form import S_SHIFT, W_MUL_SHIFT, W_SHIFT
+
+if TYPE_CHECKING:
+    from hopper_fw.compiler.quantize import Quantized
+    from hopper_fw.compiler.view import Build
 
 MEANING = {"psi": "leg angle velocity u1 = dpsi/dt", "l": "leg extension velocity u2 = dl/dt"}
 
 FORMAT_VERSION = 2
-"""Version of the generated sources' layout; a .c checks it against its header."""
+"""Version of a single build's source layout; a .c checks it against its header."""
+LIBRARY_FORMAT_VERSION = 1
+"""Version of a library's source layout; the .c checks it against its header."""
 WIDTH = 100
 """Longest line of a generated comment (banner, table notes)."""
 MACRO = 40
@@ -25,11 +37,11 @@ MACRO = 40
 BANNER = """\
 /*
 {lines}
- * DO NOT EDIT: regenerate with `hopper-fw compile` (or `hopper-fw build`).
+ * DO NOT EDIT: regenerate with `hopper-fw {command}` (or `hopper-fw build`).
  */
 """
 
-HEADER = """\
+FRAME = """\
 {banner}#ifndef {guard}
 #define {guard}
 
@@ -39,28 +51,69 @@ HEADER = """\
 extern "C" {{
 #endif
 
-{format}
-{rate}
-{ticks}
-
-{lsb_note}
-
-/* Placement of the tables and coefficients: define {PREFIX}_TABLE_ATTRIBUTE before
- * including this header, e.g. as __attribute__((section(".flash_tables"))) (CMSIS-DSP's
- * ARM_DSP_TABLE_ATTRIBUTE idea); empty by default. */
-#ifndef {PREFIX}_TABLE_ATTRIBUTE
-#define {PREFIX}_TABLE_ATTRIBUTE
-#endif
-{unused}
-{axes}
-{crc}
-{inline}
+{body}
 #ifdef __cplusplus
 }}
 #endif
 
 #endif /* {guard} */
 """
+
+SINGLE_HEADER = """\
+{format}
+{rate}
+{ticks}
+
+{lsb_note}
+
+{placement}
+{unused}
+{axes}
+{crc}
+{inline}"""
+
+LIBRARY_HEADER = """\
+{constants}
+
+{lsb_note}
+{lsbs}
+
+{grid}
+
+{placement}
+
+{crc}
+
+{vel_at_comment}
+int32_t {prefix}_vel_at(uint32_t index, uint32_t axis, uint32_t tick);
+
+/* N (ticks) of maneuver `index`; 0 for an index out of range. */
+uint32_t {prefix}_ticks(uint32_t index);
+
+/* 1 when maneuver `index` was planned, 0 for a gap or an index out of range. */
+uint32_t {prefix}_planned(uint32_t index);
+
+/* The index of the grid point nearest to `goal_u` (one value per grid axis, in grid order,
+ * in micro-units), each value clamped to its axis' range.  Integer arithmetic only: one
+ * 64-bit division per grid axis.  A value within 1 micro-unit of a midpoint between two
+ * steps may round to either (the grid's ends are integers in micro-units). */
+uint32_t {prefix}_index_of(const int32_t goal_u[{PREFIX}_GRID_AXES]);
+{blend_decl}"""
+
+PLACEMENT = """\
+{comment}
+#ifndef {PREFIX}_TABLE_ATTRIBUTE
+#define {PREFIX}_TABLE_ATTRIBUTE
+#endif"""
+
+SINGLE_PLACEMENT = """\
+/* Placement of the tables and coefficients: define {PREFIX}_TABLE_ATTRIBUTE before
+ * including this header, e.g. as __attribute__((section(".flash_tables"))) (CMSIS-DSP's
+ * ARM_DSP_TABLE_ATTRIBUTE idea); empty by default. */"""
+
+LIBRARY_PLACEMENT = """\
+/* Placement of the coefficient arrays: define {PREFIX}_TABLE_ATTRIBUTE before including
+ * this header, e.g. as __attribute__((section(".flash_tables"))); empty by default. */"""
 
 LSB_NOTE = """\
 /* The _LSB macros are float constants (single precision, suffix f): they do not
@@ -222,6 +275,303 @@ static const int64_t {prefix}_{axis}_p_[{count}]{unused} {PREFIX}_TABLE_ATTRIBUT
 """
 
 
+GRID_NOTE = """\
+/* The grid, row-major: grid axis 0 varies slowest, and
+ *   index = step_0 * STRIDE_0 + step_1 * STRIDE_1 + ...,  step_a in 0 .. STEPS_a - 1,
+ * step_a = 0 at FROM and STEPS_a - 1 at TO, in equal steps.  _FROM_U and _TO_U are the ends
+ * in micro-units (urad, um or us, rounded to integers); _FROM and _TO are floats (SI). */"""
+
+GRID_AXIS = """\
+/* grid axis {number}: {key} ({unit}), {steps} steps from {start} to {stop} */
+{lines}"""
+
+LIBRARY_BODY = """\
+{checks}{durations}
+{planned}
+{arrays}
+{arith}
+{locate}
+{axis_eval}
+{sw}
+{api}{blend}"""
+
+DURATIONS = """\
+/* Per duration step: N, round(2^62 / N) and round(2^64 / N^2) (s and w without division). */
+static const uint32_t {prefix}_ticks_[{count}] = {{
+{ticks}
+}};
+static const int64_t {prefix}_s_mul_[{count}] = {{
+{s_mul}
+}};
+static const uint64_t {prefix}_w_mul_[{count}] = {{
+{w_mul}
+}};
+"""
+
+PLANNED = """\
+/* Bit k % 8 of byte k / 8: maneuver k was planned (a gap's arrays are all zero). */
+static const uint8_t {prefix}_planned_[{bytes}] {PREFIX}_TABLE_ATTRIBUTE = {{
+{rows}
+}};
+"""
+
+COEF_ARRAY = """\
+/* {axis}: {meaning} ({unit}).
+ * u = w(tau) p(tau), p in Q{frac} LSB with {count} coefficients per maneuver, ascending powers
+ * of s = 2 tau - 1, {ctype}; max |u - u_plan| = {err} LSB. */
+static const {ctype} {prefix}_{axis}_p_[{PREFIX}_COUNT][{count}] {PREFIX}_TABLE_ATTRIBUTE = {{
+{rows}
+}};
+"""
+
+TABLE_ARRAY = """\
+/* {axis}: {meaning} ({unit}).  Entry k is the setpoint of tick k, in LSB: u(k dt) rounded,
+ * then moved by one LSB where needed so that each maneuver's sum is its planned displacement
+ * (as a single build's table); max |u - u_plan| = {err} LSB. */
+static const {ctype} {prefix}_{axis}_vel_[{PREFIX}_COUNT][{PREFIX}_TICKS + 1u]
+    {PREFIX}_TABLE_ATTRIBUTE = {{
+{rows}
+}};
+"""
+
+LOCATE = """\
+/* The duration step of maneuver `index` (its grid coordinate along duration). */
+static uint32_t {prefix}_dstep_(uint32_t index)
+{{
+{dstep}
+}}
+
+static uint32_t {prefix}_grid_step_(int32_t x, int32_t lo, int32_t hi, uint32_t steps)
+{{
+    int64_t span;
+    if (x <= lo) {{
+        return 0u;
+    }}
+    if (x >= hi) {{
+        return steps - 1u;
+    }}
+    span = (int64_t)hi - (int64_t)lo;
+    return (uint32_t)((((int64_t)x - (int64_t)lo) * (int64_t)(steps - 1u) * 2 + span) /
+                      (2 * span));
+}}
+"""
+
+AXIS_COEF = """\
+/* {axis} from coefficients p (Q{frac}) at s (Q31) and w (Q30): Horner on 64-bit integers. */
+static int32_t {prefix}_{axis}_eval_(const {ctype} *p, int64_t s, int64_t w)
+{{
+    int64_t acc = (int64_t)p[{last}];
+    unsigned i;
+    for (i = {last}u; i-- > 0u;) {{
+        acc = {prefix}_mul_q31_(acc, s) + (int64_t)p[i];
+    }}
+    /* acc (Q{frac}) * w (Q30) / 2^31 is Q{frac1}; round to LSB */
+{result}}}
+
+static int32_t {prefix}_{axis}_at_(uint32_t index, uint32_t tick, int64_t s, int64_t w)
+{{
+    (void)tick;
+    return {prefix}_{axis}_eval_({prefix}_{axis}_p_[index], s, w);
+}}
+"""
+
+RESULT = "    return (int32_t){prefix}_rshift_round_({prefix}_mul_q31_(acc, w), {frac1}u);\n"
+
+RESULT_CAP = """\
+    acc = {prefix}_rshift_round_({prefix}_mul_q31_(acc, w), {frac1}u);
+    /* rounding never crosses the rate limit: a value rounded past it is the limit */
+    if (acc > {cap}) {{
+        acc = {cap};
+    }} else if (acc < -{cap}) {{
+        acc = -{cap};
+    }}
+    return (int32_t)acc;
+"""
+
+AXIS_TABLE = """\
+/* {axis} of maneuver `index` at `tick` (<= N), from its table. */
+static int32_t {prefix}_{axis}_at_(uint32_t index, uint32_t tick, int64_t s, int64_t w)
+{{
+    (void)s;
+    (void)w;
+    return (int32_t){prefix}_{axis}_vel_[index][tick];
+}}
+"""
+
+SW = """\
+/* s = 2 tick / N - 1 in Q31 and w = {w_text} in Q30 (exactly 0 at tick 0 and N) for
+ * duration step d, tick <= N, without division. */
+static inline void {prefix}_sw_(uint32_t d, uint32_t tick, int64_t *s, int64_t *w)
+{{
+    uint32_t n = {prefix}_ticks_[d];
+    *s = {prefix}_rshift_round_(
+        ((int64_t)2 * (int64_t)tick - (int64_t)n) * {prefix}_s_mul_[d], {s_shift}u);
+    *w = {prefix}_rshift_round_(
+        (int64_t)((uint64_t)tick * (uint64_t)(n - tick) * {prefix}_w_mul_[d]), {w_mul_shift}u);
+{smooth}}}
+"""
+
+API = """\
+uint32_t {prefix}_planned(uint32_t index)
+{{
+    if (index >= {PREFIX}_COUNT) {{
+        return 0u;
+    }}
+    return ((uint32_t){prefix}_planned_[index / 8u] >> (index % 8u)) & 1u;
+}}
+
+uint32_t {prefix}_ticks(uint32_t index)
+{{
+    return (index >= {PREFIX}_COUNT) ? 0u : {prefix}_ticks_[{prefix}_dstep_(index)];
+}}
+
+int32_t {prefix}_vel_at(uint32_t index, uint32_t axis, uint32_t tick)
+{{
+    uint32_t d;
+    int64_t s;
+    int64_t w;
+    if ({prefix}_planned(index) == 0u) {{
+        return 0;
+    }}
+    d = {prefix}_dstep_(index);
+    if (tick > {prefix}_ticks_[d]) {{
+        return 0;
+    }}
+    {prefix}_sw_(d, tick, &s, &w);
+    switch (axis) {{
+    case {PREFIX}_AXIS_PSI:
+        return {prefix}_psi_at_(index, tick, s, w);
+    case {PREFIX}_AXIS_L:
+        return {prefix}_l_at_(index, tick, s, w);
+    default:
+        return 0;
+    }}
+}}
+
+uint32_t {prefix}_index_of(const int32_t goal_u[{PREFIX}_GRID_AXES])
+{{
+    uint32_t index = 0u;
+{index_lines}
+    return index;
+}}
+"""
+
+BLEND_DECL = """
+/* Blending the maneuvers around a goal between grid points.  Every maneuver is
+ * u = w(tau) p(tau) with the same w, so the blend of the p coefficients of the 2^GRID_AXES
+ * corners of the goal's grid cell (multilinear weights, Q16) is exactly 0 at tick 0 and N,
+ * and psi(T), l(T) are the blend of the corners' goals.  theta(T) is not linear in the
+ * controls: measured over all {cells} cells (centre and edge midpoints, {samples} points),
+{bound}
+ * {prefix}_blend() fills `out` once (at liftoff) and returns 0, or -1 (out plays 0) when a
+ * corner of the cell is a gap; {prefix}_blend_vel_at() then gives its setpoints (LSB). */
+typedef struct {{
+    uint32_t ok;
+    int32_t psi[{PREFIX}_PSI_COEFFICIENTS];
+    int32_t l[{PREFIX}_L_COEFFICIENTS];
+}} {prefix}_blend_t;
+int32_t {prefix}_blend(const int32_t goal_u[{PREFIX}_GRID_AXES], {prefix}_blend_t *out);
+int32_t {prefix}_blend_vel_at(const {prefix}_blend_t *b, uint32_t axis, uint32_t tick);
+"""
+
+BLEND = """\
+static const int32_t {prefix}_grid_lo_[{PREFIX}_GRID_AXES] = {{{lo}}};
+static const int32_t {prefix}_grid_hi_[{PREFIX}_GRID_AXES] = {{{hi}}};
+static const uint32_t {prefix}_grid_steps_[{PREFIX}_GRID_AXES] = {{{steps}}};
+static const uint32_t {prefix}_grid_stride_[{PREFIX}_GRID_AXES] = {{{stride}}};
+
+int32_t {prefix}_blend(const int32_t goal_u[{PREFIX}_GRID_AXES], {prefix}_blend_t *out)
+{{
+    uint32_t base = 0u;
+    uint64_t frac[{PREFIX}_GRID_AXES];
+    int64_t psi[{PREFIX}_PSI_COEFFICIENTS];
+    int64_t l[{PREFIX}_L_COEFFICIENTS];
+    uint32_t a;
+    uint32_t c;
+    unsigned i;
+    out->ok = 0u;
+    for (i = 0u; i < {PREFIX}_PSI_COEFFICIENTS; i++) {{
+        psi[i] = 0;
+        out->psi[i] = 0;
+    }}
+    for (i = 0u; i < {PREFIX}_L_COEFFICIENTS; i++) {{
+        l[i] = 0;
+        out->l[i] = 0;
+    }}
+    for (a = 0u; a < {PREFIX}_GRID_AXES; a++) {{
+        /* step and fraction (Q16) of the goal along grid axis a, clamped to the axis */
+        int64_t lo = {prefix}_grid_lo_[a];
+        int64_t hi = {prefix}_grid_hi_[a];
+        int64_t x = goal_u[a] < lo ? lo : (goal_u[a] > hi ? hi : goal_u[a]);
+        int64_t num = (x - lo) * (int64_t)({prefix}_grid_steps_[a] - 1u);
+        uint64_t step = (uint64_t)(num / (hi - lo));
+        frac[a] = ((uint64_t)(num % (hi - lo)) << 16) / (uint64_t)(hi - lo);
+        if (step >= {prefix}_grid_steps_[a] - 1u) {{
+            step = {prefix}_grid_steps_[a] - 2u;
+            frac[a] = 65536u;
+        }}
+        base += (uint32_t)step * {prefix}_grid_stride_[a];
+    }}
+    for (c = 0u; c < (1u << {PREFIX}_GRID_AXES); c++) {{
+        uint32_t index = base;
+        uint64_t w = 65536u;
+        for (a = 0u; a < {PREFIX}_GRID_AXES; a++) {{
+            if ((c >> a) & 1u) {{
+                index += {prefix}_grid_stride_[a];
+                w = (w * frac[a] + 32768u) >> 16;
+            }} else {{
+                w = (w * (65536u - frac[a]) + 32768u) >> 16;
+            }}
+        }}
+        if (w == 0u) {{
+            continue;
+        }}
+        if ({prefix}_planned(index) == 0u) {{
+            return -1;
+        }}
+        for (i = 0u; i < {PREFIX}_PSI_COEFFICIENTS; i++) {{
+            psi[i] += (int64_t)w * (int64_t){prefix}_psi_p_[index][i];
+        }}
+        for (i = 0u; i < {PREFIX}_L_COEFFICIENTS; i++) {{
+            l[i] += (int64_t)w * (int64_t){prefix}_l_p_[index][i];
+        }}
+    }}
+    for (i = 0u; i < {PREFIX}_PSI_COEFFICIENTS; i++) {{
+        out->psi[i] = (int32_t){prefix}_rshift_round_(psi[i], 16u);
+    }}
+    for (i = 0u; i < {PREFIX}_L_COEFFICIENTS; i++) {{
+        out->l[i] = (int32_t){prefix}_rshift_round_(l[i], 16u);
+    }}
+    out->ok = 1u;
+    return 0;
+}}
+
+int32_t {prefix}_blend_vel_at(const {prefix}_blend_t *b, uint32_t axis, uint32_t tick)
+{{
+    int64_t s;
+    int64_t w;
+    if (b->ok == 0u || tick > {prefix}_ticks_[0]) {{
+        return 0;
+    }}
+    {prefix}_sw_(0u, tick, &s, &w);
+    switch (axis) {{
+    case {PREFIX}_AXIS_PSI:
+        return {prefix}_psi_eval_(b->psi, s, w);
+    case {PREFIX}_AXIS_L:
+        return {prefix}_l_eval_(b->l, s, w);
+    default:
+        return 0;
+    }}
+}}
+"""
+
+INDEX_LINE = """\
+    index += {M}_STRIDE * {prefix}_grid_step_(goal_u[{number}],
+        {M}_FROM_U,
+        {M}_TO_U,
+        {M}_STEPS);"""
+
+
 def c_float(value: float) -> str:
     """Shortest round-trip decimal in C exponent form, e.g. 1.0e-4."""
     d = Decimal(repr(float(value))).normalize()
@@ -285,173 +635,426 @@ def _rows(values, ctype: str, per_line: int = 12, wrap=lambda s: s) -> str:
     return ",\n".join("    " + line for line in lines)
 
 
-class _Names:
-    def __init__(self, name: str) -> None:
-        self.prefix = name
-        self.PREFIX = name.upper()
-        self.guard = f"{self.PREFIX}_H"
-
-    def of(self, axis: str) -> dict[str, str]:
-        """The template fields that name ``axis``: prefix, PREFIX, axis, AXIS, meaning."""
-        return {
-            "prefix": self.prefix,
-            "PREFIX": self.PREFIX,
-            "axis": axis,
-            "AXIS": axis.upper(),
-            "meaning": MEANING[axis],
-        }
+def _names(b: Build, axis: str | None = None) -> dict[str, str]:
+    """The template fields that name the build (prefix, PREFIX) and ``axis`` (axis, AXIS,
+    meaning, unit)."""
+    out = {"prefix": b.name, "PREFIX": b.name.upper()}
+    if axis is not None:
+        out.update(axis=axis, AXIS=axis.upper(), meaning=MEANING[axis], unit=VELOCITY_UNIT[axis])
+    return out
 
 
-def _ctype(axis: AxisTable) -> str:
-    return f"{axis.fmt.type}_t"
+def _ctype(a: Quantized) -> str:
+    return f"{a.fmt.type}_t"
 
 
-def _generate_banner(file: str, meta: dict) -> str:
+def _generate_banner(b: Build, file: str) -> str:
+    plan = b.plan
+    if b.is_library:
+        what = (
+            f"a library of {b.count} flight-phase maneuvers of a one-legged hopping robot,"
+            f" velocity setpoints of its two leg motors"
+        )
+        default, source, command = f"{b.count} maneuvers", "library plan", "library"
+    else:
+        what = (
+            "velocity setpoints of the two leg motors for the flight phase of a one-legged"
+            " hopping robot"
+        )
+        default = f"{plan.base.duration:g} s, {b.ticks[0]} ticks"
+        source, command = "plan", "compile"
     lines = [
-        _comment_lines(
-            f"{file}: velocity setpoints of the two leg motors for the flight phase"
-            f" of a one-legged hopping robot ({meta['description']})."
-        ),
+        _comment_lines(f"{file}: {what} ({b.description or default})."),
         " *",
         _comment_lines(
-            f'Generated by hopper-fw {__version__} from profile "{meta["name"]}"'
-            f" (sha256 {meta['profile_sha']}) and plan {meta['plan_sha']}."
+            f'Generated by hopper-fw {__version__} from profile "{b.name}"'
+            f" (sha256 {b.profile_sha256 or 'n/a'}) and {source} {plan.checksum}."
         ),
     ]
-    return BANNER.format(lines="\n".join(lines))
+    return BANNER.format(lines="\n".join(lines), command=command)
 
 
-def _generate_axis_decl(n: _Names, axis: AxisTable, header_only: bool) -> str:
-    template = AXIS_DECL_STATIC if header_only else AXIS_DECL
-    macro = f"{n.PREFIX}_{axis.name.upper()}_VEL"
-    unit = VELOCITY_UNIT[axis.name]
-    return template.format(
-        **n.of(axis.name),
-        unit=unit,
-        ctype=_ctype(axis),
-        length=_define(f"{macro}_LEN", f"{len(axis.table)}u"),
-        lsb=_define(
-            f"{macro}_LSB", c_float32(axis.lsb), f"{unit} per LSB (exactly {c_float(axis.lsb)})"
-        ),
+def _generate_placement(b: Build) -> str:
+    comment = LIBRARY_PLACEMENT if b.is_library else SINGLE_PLACEMENT
+    return PLACEMENT.format(comment=comment.format(PREFIX=b.name.upper()), PREFIX=b.name.upper())
+
+
+def _generate_source_guard(b: Build) -> str:
+    version = LIBRARY_FORMAT_VERSION if b.is_library else FORMAT_VERSION
+    return SOURCE_GUARD.format(PREFIX=b.name.upper(), name=b.name, version=version, crc=b.crc32)
+
+
+def _generate_lsb(b: Build, axis: str) -> str:
+    a = b.axes[axis]
+    unit = VELOCITY_UNIT[axis]
+    return _define(
+        f"{b.name.upper()}_{axis.upper()}_VEL_LSB",
+        c_float32(a.lsb),
+        f"{unit} per LSB (exactly {c_float(a.lsb)})",
     )
 
 
-def _generate_checks(n: _Names, axes) -> str:
-    lines = "\n".join(CHECK_LINE.format(**n.of(a.name)) for a in axes)
-    return CHECKS.format(prefix=n.prefix, lines=lines)
+def generate(b: Build) -> dict[str, str]:
+    """{file name: text} of the C sources: ``NAME.h`` and ``NAME.c`` (a single build's
+    header-only form: ``NAME.h`` alone)."""
+    layout = _generate_library if b.is_library else _generate_single
+    body, source = layout(b)
+    header = FRAME.format(
+        banner=_generate_banner(b, f"{b.name}.h"), guard=f"{b.name.upper()}_H", body=body
+    )
+    files = {f"{b.name}.h": header}
+    if source is not None:
+        files[f"{b.name}.c"] = SOURCE.format(
+            banner=_generate_banner(b, f"{b.name}.c"),
+            name=b.name,
+            guard=_generate_source_guard(b),
+            body=source,
+        )
+    return files
 
 
-def _generate_table(n: _Names, axis: AxisTable, meta: dict, header_only: bool) -> str:
-    unit = VELOCITY_UNIT[axis.name]
-    moved = axis.moved
-    dt_disp = axis.target_sum * axis.lsb / meta["rate"]
+# --- a single build -------------------------------------------------------------------
+
+
+def _generate_single(b: Build) -> tuple[str, str | None]:
+    """(header body, source body or None for header-only) of a single build."""
+    P = b.name.upper()
+    ho = b.header_only
+    decls = "\n".join(_generate_axis_decl(b, a) for a in AXES)
+    code = _generate_single_code(b)
+    body = SINGLE_HEADER.format(
+        format=_define(f"{P}_FORMAT_VERSION", f"{FORMAT_VERSION}u", "layout of these sources"),
+        rate=_define(f"{P}_RATE_HZ", f"{b.rate_hz}u"),
+        ticks=_define(f"{P}_TICKS", f"{b.ticks[0]}u", "N = T * rate; tables hold N + 1 setpoints"),
+        lsb_note=LSB_NOTE,
+        placement=_generate_placement(b),
+        unused=UNUSED.format(PREFIX=P) if ho else "",
+        axes=decls,
+        crc=_define(
+            f"{P}_CRC32",
+            f"0x{b.crc32:08x}u",
+            "CRC-32 (zlib) of psi then l tables, little-endian bytes",
+        ),
+        inline=("\n" + code) if ho else "",
+    )
+    return body, None if ho else code
+
+
+def _generate_axis_decl(b: Build, axis: str) -> str:
+    a = b.axes[axis]
+    template = AXIS_DECL_STATIC if b.header_only else AXIS_DECL
+    return template.format(
+        **_names(b, axis),
+        ctype=_ctype(a),
+        length=_define(f"{b.name.upper()}_{axis.upper()}_VEL_LEN", f"{b.ticks[0] + 1}u"),
+        lsb=_generate_lsb(b, axis),
+    )
+
+
+def _generate_checks(b: Build) -> str:
+    lines = "\n".join(CHECK_LINE.format(**_names(b, a)) for a in AXES)
+    return CHECKS.format(prefix=b.name, lines=lines)
+
+
+def _generate_table(b: Build, axis: str) -> str:
+    a = b.axes[axis]
+    ho = b.header_only
+    unit = VELOCITY_UNIT[axis]
+    entry = b.plan.entry
+    target = int(a.target[0])
     return TABLE.format(
-        **n.of(axis.name),
-        unit=unit,
+        **_names(b, axis),
         unit_int=unit.split("/")[0],
-        lsb=c_float(axis.lsb),
-        length=len(axis.table),
-        rate=meta["rate"],
-        duration=meta["duration"],
+        lsb=c_float(a.lsb),
+        length=b.ticks[0] + 1,
+        rate=b.rate_hz,
+        duration=entry.maneuver.duration,
         poly=_comment_lines(
-            "c = {" + ", ".join(repr(float(c)) for c in meta["poly"][axis.name]) + "}",
+            "c = {" + ", ".join(repr(float(c)) for c in entry.poly(axis)) + "}",
             " *   ",
             " *       ",
         ),
-        moved=moved,
-        target=axis.target_sum,
-        displacement=f"{dt_disp:.9g}",
-        planned=f"{axis.displacement:.9g}",
-        ctype=_ctype(axis),
-        storage="static " if header_only else "",
-        unused=f" {n.PREFIX}_UNUSED_" if header_only else "",
-        rows=_rows(axis.table, _ctype(axis)),
+        moved=int(a.moved[0]),
+        target=target,
+        displacement=f"{target * a.lsb / b.rate_hz:.9g}",
+        planned=f"{float(a.displacement[0]):.9g}",
+        ctype=_ctype(a),
+        storage="static " if ho else "",
+        unused=f" {b.name.upper()}_UNUSED_" if ho else "",
+        rows=_rows(a.tables[0], _ctype(a)),
     )
 
 
-def _generate_helpers(n: _Names, axes, header_only: bool) -> str:
-    form = axes[0].form
-    smooth = form.smooth
+def _generate_helpers(b: Build) -> str:
+    smooth = b.smooth
     return HELPERS.format(
-        prefix=n.prefix,
-        PREFIX=n.PREFIX,
-        storage="static inline " if header_only else "static ",
-        s_mul=form.s_mul,
+        prefix=b.name,
+        PREFIX=b.name.upper(),
+        storage="static inline " if b.header_only else "static ",
+        s_mul=b.s_mul[0],
         s_shift=S_SHIFT,
-        w_mul=form.w_mul,
+        w_mul=b.w_mul[0],
         w_mul_shift=W_MUL_SHIFT,
         w_text="tau^2 (1 - tau)^2" if smooth else "tau (1 - tau)",
-        smooth=SMOOTH.format(prefix=n.prefix, w_shift=W_SHIFT) if smooth else "",
+        smooth=SMOOTH.format(prefix=b.name, w_shift=W_SHIFT) if smooth else "",
     )
 
 
-def _generate_evaluator(n: _Names, axis: AxisTable, header_only: bool) -> str:
-    form = axis.form
+def _generate_evaluator(b: Build, axis: str) -> str:
+    a = b.axes[axis]
+    ho = b.header_only
+    coefs = a.coefficients[0]
     return EVALUATOR.format(
-        **n.of(axis.name),
-        frac=form.frac_bits,
-        count=len(form.coefficients),
-        last=len(form.coefficients) - 1,
-        coefs=_rows(form.coefficients, "int64_t", per_line=3, wrap=lambda s: f"INT64_C({s})"),
-        storage="static inline " if header_only else "",
-        unused=f" {n.PREFIX}_UNUSED_" if header_only else "",
+        **_names(b, axis),
+        frac=a.frac_bits,
+        count=len(coefs),
+        last=len(coefs) - 1,
+        coefs=_rows(coefs, "int64_t", per_line=3, wrap=lambda s: f"INT64_C({s})"),
+        storage="static inline " if ho else "",
+        unused=f" {b.name.upper()}_UNUSED_" if ho else "",
     )
 
 
-def _generate_body(n: _Names, axes, meta: dict, header_only: bool) -> str:
-    parts = [_generate_checks(n, axes)]
-    parts += [_generate_table(n, a, meta, header_only) for a in axes]
-    parts.append(_generate_helpers(n, axes, header_only))
+def _generate_single_code(b: Build) -> str:
+    """The tables and the evaluator: the .c's body (or the header's, header-only)."""
+    parts = [_generate_checks(b)]
+    parts += [_generate_table(b, a) for a in AXES]
+    parts.append(_generate_helpers(b))
     parts.append(
         EVAL_HELPER.format(
-            prefix=n.prefix, PREFIX=n.PREFIX, storage="static inline " if header_only else "static "
+            prefix=b.name,
+            PREFIX=b.name.upper(),
+            storage="static inline " if b.header_only else "static ",
         )
     )
-    parts += [_generate_evaluator(n, a, header_only) for a in axes]
+    parts += [_generate_evaluator(b, a) for a in AXES]
     return "\n".join(parts)
 
 
-def generate(
-    name: str, axes: list[AxisTable], crc: int, meta: dict, header_only: bool = False
-) -> dict[str, str]:
-    """{file name: text} of the C sources: ``NAME.h`` and ``NAME.c`` (header only: ``NAME.h``).
+# --- a library ----------------------------------------------------------------------
 
-    ``meta``: rate, duration, poly (axis -> poly_tau), and the banner's
-    description, name, profile_sha, plan_sha.
-    """
-    n = _Names(name)
-    decls = "\n".join(_generate_axis_decl(n, a, header_only) for a in axes)
-    body = _generate_body(n, axes, meta, header_only) if header_only else ""
-    header = HEADER.format(
-        banner=_generate_banner(f"{name}.h", meta),
-        guard=n.guard,
-        PREFIX=n.PREFIX,
-        format=_define(
-            f"{n.PREFIX}_FORMAT_VERSION", f"{FORMAT_VERSION}u", "layout of these sources"
-        ),
-        rate=_define(f"{n.PREFIX}_RATE_HZ", f"{meta['rate']}u"),
-        ticks=_define(
-            f"{n.PREFIX}_TICKS",
-            f"{len(axes[0].table) - 1}u",
-            "N = T * rate; tables hold N + 1 setpoints",
-        ),
-        lsb_note=LSB_NOTE,
-        axes=decls,
-        crc=_define(
-            f"{n.PREFIX}_CRC32",
-            f"0x{crc:08x}u",
-            "CRC-32 (zlib) of psi then l tables, little-endian bytes",
-        ),
-        unused=UNUSED.format(PREFIX=n.PREFIX) if header_only else "",
-        inline=("\n" + body) if header_only else "",
+
+def _macro_key(key: str) -> str:
+    return key.replace(".", "_").upper()
+
+
+def _generate_library(b: Build) -> tuple[str, str]:
+    """(header body, source body) of a library."""
+    p, P = b.name, b.name.upper()
+    storage_text = (
+        "read from its table"
+        if b.storage == "tables"
+        else "from the integer coefficient form: 64-bit integers only, no division"
     )
-    files = {f"{name}.h": header}
-    if not header_only:
-        guard = SOURCE_GUARD.format(PREFIX=n.PREFIX, name=name, version=FORMAT_VERSION, crc=crc)
-        files[f"{name}.c"] = SOURCE.format(
-            banner=_generate_banner(f"{name}.c", meta),
-            name=name,
-            guard=guard,
-            body=_generate_body(n, axes, meta, False),
+    body = LIBRARY_HEADER.format(
+        prefix=p,
+        PREFIX=P,
+        constants=_generate_constants(b),
+        lsb_note=LSB_NOTE,
+        lsbs="\n".join(_generate_lsb(b, a) for a in AXES),
+        grid=_generate_grid(b),
+        placement=_generate_placement(b),
+        crc=_define(
+            f"{P}_CRC32",
+            f"0x{b.crc32:08x}u",
+            "CRC-32 (zlib) of the psi then l arrays, little-endian bytes",
+        ),
+        vel_at_comment="/*\n"
+        + _comment_lines(
+            f"Setpoint of maneuver `index`, axis `axis` ({P}_AXIS_PSI or {P}_AXIS_L), tick"
+            f" 0..N, in LSB of that axis ({storage_text}).  Exactly 0 at tick 0 and tick N;"
+            " 0 after tick N, for a gap, and for an index or axis out of range."
         )
-    return files
+        + " */",
+        blend_decl=_generate_blend_decl(b) if b.can_blend else "",
+    )
+    source = LIBRARY_BODY.format(
+        checks=CHECKS.format(prefix=p, lines=""),
+        durations=_generate_durations(b),
+        planned=_generate_planned(b),
+        arrays="\n".join(_generate_array(b, a) for a in AXES),
+        arith=(ARITH_RSHIFT if b.storage == "tables" else ARITH).format(
+            prefix=p, storage="static "
+        ),
+        locate=_generate_locate(b),
+        axis_eval="\n".join(_generate_axis_eval(b, a) for a in AXES),
+        sw=_generate_sw(b),
+        api=_generate_api(b),
+        blend=_generate_blend(b) if b.can_blend else "",
+    )
+    return body, source
+
+
+def _generate_constants(b: Build) -> str:
+    P = b.name.upper()
+    ticks = b.ticks
+    lines = [
+        _define(f"{P}_FORMAT_VERSION", f"{LIBRARY_FORMAT_VERSION}u", "layout of these sources"),
+        _define(f"{P}_COUNT", f"{b.count}u", "maneuvers (grid points), index 0..COUNT-1"),
+        _define(f"{P}_PLANNED", f"{int(b.planned.sum())}u", "of them planned; the rest are gaps"),
+        _define(f"{P}_RATE_HZ", f"{b.rate_hz}u", "setpoint ticks per second"),
+    ]
+    if len(ticks) == 1:
+        lines.append(_define(f"{P}_TICKS", f"{ticks[0]}u", "N = T * rate of every maneuver"))
+    lines.append(_define(f"{P}_TICKS_MAX", f"{max(ticks)}u", "largest N of the library"))
+    lines += [
+        _define(f"{P}_AXIS_PSI", "0u", MEANING["psi"]),
+        _define(f"{P}_AXIS_L", "1u", MEANING["l"]),
+    ]
+    if b.storage == "coefficients":
+        for a in AXES:
+            k = b.axes[a].coefficients.shape[1]
+            lines.append(_define(f"{P}_{a.upper()}_COEFFICIENTS", f"{k}u", "per maneuver"))
+    return "\n".join(lines)
+
+
+def _generate_grid(b: Build) -> str:
+    P = b.name.upper()
+    parts = [GRID_NOTE, _define(f"{P}_GRID_AXES", f"{len(b.grid)}u", "values varied")]
+    for number, g in enumerate(b.grid):
+        m = f"{P}_GRID_{_macro_key(g.key)}"
+        lines = [
+            _define(m, f"{number}u", "its position in goal_u"),
+            _define(f"{m}_STEPS", f"{g.steps}u"),
+            _define(f"{m}_STRIDE", f"{g.stride}u"),
+            _define(f"{m}_FROM_U", f"INT32_C({g.start_u})", g.micro_unit),
+            _define(f"{m}_TO_U", f"INT32_C({g.stop_u})", g.micro_unit),
+            _define(f"{m}_FROM", c_float32(g.start), g.unit),
+            _define(f"{m}_TO", c_float32(g.stop), g.unit),
+        ]
+        parts.append(
+            GRID_AXIS.format(
+                number=number,
+                key=g.key,
+                unit=g.unit,
+                steps=g.steps,
+                start=repr(g.start),
+                stop=repr(g.stop),
+                lines="\n".join(lines),
+            )
+        )
+    return "\n".join(parts)
+
+
+def _generate_durations(b: Build) -> str:
+    return DURATIONS.format(
+        prefix=b.name,
+        count=len(b.ticks),
+        ticks=_rows(list(b.ticks), "int32_t", wrap=lambda s: f"{s}u"),
+        s_mul=_rows(b.s_mul, "int64_t", per_line=3, wrap=lambda s: f"INT64_C({s})"),
+        w_mul=_rows(b.w_mul, "int64_t", per_line=3, wrap=lambda s: f"UINT64_C({s})"),
+    )
+
+
+def _generate_planned(b: Build) -> str:
+    planned, count = b.planned, b.count
+    data = [
+        sum(1 << k for k in range(8) if 8 * i + k < count and planned[8 * i + k])
+        for i in range((count + 7) // 8)
+    ]
+    return PLANNED.format(
+        **_names(b), bytes=len(data), rows=_rows(data, "int32_t", wrap=lambda s: f"{s}u")
+    )
+
+
+def _entry_rows(values, ctype: str, per_line: int) -> str:
+    wrap = (lambda s: f"INT64_C({s})") if ctype == "int64_t" else (lambda s: s)
+    blocks = []
+    for k, row in enumerate(values):
+        body = _rows(row, ctype, per_line=per_line, wrap=wrap).strip()
+        blocks.append(
+            f"    {{{body}}}, /* {k} */" if "\n" not in body else f"    {{\n{body}\n    }},"
+        )
+    return "\n".join(blocks)
+
+
+def _generate_array(b: Build, axis: str) -> str:
+    from hopper_fw.compiler.manifest import full_rows
+
+    a = b.axes[axis]
+    err = f"{a.max_error_lsb:.3f}"
+    if b.storage == "tables":
+        return TABLE_ARRAY.format(
+            **_names(b, axis),
+            ctype=_ctype(a),
+            err=err,
+            rows=_entry_rows(full_rows(a.tables, b.planned), _ctype(a), 16),
+        )
+    ctype = f"{a.coef_type}_t"
+    return COEF_ARRAY.format(
+        **_names(b, axis),
+        frac=a.frac_bits,
+        count=a.coefficients.shape[1],
+        ctype=ctype,
+        err=err,
+        rows=_entry_rows(full_rows(a.coefficients, b.planned), ctype, 16),
+    )
+
+
+def _generate_locate(b: Build) -> str:
+    if len(b.ticks) == 1:
+        dstep = "    (void)index;\n    return 0u;"
+    else:
+        dstep = f"    return (index / {b.duration_stride}u) % {len(b.ticks)}u;"
+    return LOCATE.format(prefix=b.name, dstep=dstep)
+
+
+def _generate_axis_eval(b: Build, axis: str) -> str:
+    a = b.axes[axis]
+    if b.storage == "tables":
+        return AXIS_TABLE.format(prefix=b.name, axis=axis)
+    k = a.coefficients.shape[1]
+    fields = {"prefix": b.name, "frac1": a.frac_bits - 1, "cap": a.cap}
+    return AXIS_COEF.format(
+        prefix=b.name,
+        axis=axis,
+        ctype=f"{a.coef_type}_t",
+        last=k - 1,
+        frac=a.frac_bits,
+        frac1=a.frac_bits - 1,
+        result=(RESULT if a.cap is None else RESULT_CAP).format(**fields),
+    )
+
+
+def _generate_sw(b: Build) -> str:
+    p = b.name
+    return SW.format(
+        prefix=p,
+        s_shift=S_SHIFT,
+        w_mul_shift=W_MUL_SHIFT,
+        w_text="tau^2 (1 - tau)^2" if b.smooth else "tau (1 - tau)",
+        smooth=f"    *w = {p}_rshift_round_(*w * *w, {W_SHIFT}u);\n" if b.smooth else "",
+    )
+
+
+def _generate_api(b: Build) -> str:
+    P = b.name.upper()
+    index_lines = "\n".join(
+        INDEX_LINE.format(prefix=b.name, number=i, M=f"{P}_GRID_{_macro_key(g.key)}")
+        for i, g in enumerate(b.grid)
+    )
+    return API.format(**_names(b), index_lines=index_lines)
+
+
+def _generate_blend_decl(b: Build) -> str:
+    blend = b.blend
+    if blend["max_theta_error"] is None:
+        bound = " * no cell has four planned corners: no bound was measured."
+    else:
+        bound = (
+            f" * max |theta(T) - blended goal theta| = {blend['max_theta_error']:.3e} rad"
+            f" (worst in cell {blend['worst_at']['cell']})."
+        )
+    return BLEND_DECL.format(
+        **_names(b), cells=blend["cells"], samples=blend["samples"], bound=bound
+    )
+
+
+def _generate_blend(b: Build) -> str:
+    return "\n" + BLEND.format(
+        **_names(b),
+        lo=", ".join(f"INT32_C({g.start_u})" for g in b.grid),
+        hi=", ".join(f"INT32_C({g.stop_u})" for g in b.grid),
+        steps=", ".join(f"{g.steps}u" for g in b.grid),
+        stride=", ".join(f"{g.stride}u" for g in b.grid),
+    )

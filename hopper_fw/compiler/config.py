@@ -8,7 +8,9 @@ from hopper_fw.checks import whole
 from hopper_fw.errors import InputError
 
 INT_TYPES = {"int16": (-(2**15), 2**15 - 1, 2), "int32": (-(2**31), 2**31 - 1, 4)}
-"""C type -> (min, max, bytes)."""
+"""C type of a setpoint -> (min, max, bytes)."""
+COEF_RANGE = {"int32": (-(2**31), 2**31 - 1), "int64": (-(2**63), 2**63 - 1)}
+"""C type of the coefficient form's coefficients -> (min, max)."""
 
 MAX_TICKS = 1_000_000
 """Most ticks a build may have: 2 MB of int16 table per axis, more than a flight

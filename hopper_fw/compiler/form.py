@@ -1,17 +1,28 @@
-"""The integer coefficient form evaluated for many maneuvers at once (numpy, bit-exact).
+"""The bit-exact mirror of the generated C evaluator: the integer coefficient form of
+many maneuvers at once, on numpy arrays.
 
-The same arithmetic as :func:`hopper_fw.compiler.quantize.eval_tick` and the
-generated C (64-bit integers, rounding half away from zero), on arrays: every
-intermediate value stays below 2^63, so int64/uint64 numpy arithmetic is exact.
-The build manifest's reader uses it to give the streamer a library entry's
-setpoints, and the library compiler to check every entry before writing.
+The arithmetic of the generated C (64-bit integers, rounding half away from zero): every
+intermediate value stays below 2^63, so int64/uint64 numpy arithmetic is exact.  The
+quantiser checks every maneuver with it before anything is written, the manifest's
+reader gives the streamer a library entry's setpoints with it, and verify compares the
+C compiler's output with it.  The only mirror: scalars are arrays of shape ().
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from hopper_fw.compiler.quantize import HORNER_LIMIT, S_SHIFT, W_MUL_SHIFT, W_SHIFT
+S_SHIFT = 31
+"""s = 2 tau - 1 in Q31."""
+W_SHIFT = 30
+"""w = tau (1 - tau) in Q30."""
+W_MUL_SHIFT = 34
+"""w = tick (N - tick) * W_MUL >> 34."""
+HORNER_LIMIT = 2**60
+"""Bound of |accumulator|: mul_q31 is exact below 2^62."""
+MIN_FRAC_BITS = 8
+"""The coefficient form keeps at least 2^-8 LSB of resolution."""
+MAX_FRAC_BITS = 40
 
 _LOW31 = np.uint64(0x7FFFFFFF)
 

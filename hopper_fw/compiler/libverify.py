@@ -32,7 +32,7 @@ from hopper_fw.compiler.verify import (
 )
 from hopper_fw.errors import InputError
 from hopper_fw.model import Robot
-from hopper_fw.planner.libraryfile import LibraryPlan, read_library
+from hopper_fw.planner.planfile import PlanSet, read_plan
 
 DISPLACEMENT_TOLERANCE = 1e-5
 """Largest |psi(T) - goal| (rad) and |l(T) - goal| (m) of a coefficient-form maneuver as
@@ -142,7 +142,7 @@ def blend_points(man: LibraryManifest) -> list[list[int]]:
 
 
 def _harness_source(man: LibraryManifest) -> str:
-    from hopper_fw.compiler.libgen import _macro_key
+    from hopper_fw.compiler.cgen import _macro_key
 
     P = man.name.upper()
     points = "".join(
@@ -192,7 +192,7 @@ def run_library_harness(man: LibraryManifest, compiler: str = "gcc"):
         return np.frombuffer(out.stdout, dtype="<i4").astype(np.int64), " ".join(GCC_FLAGS)
 
 
-def find_library_plan(man: LibraryManifest, plan_path: str | None) -> LibraryPlan:
+def find_library_plan(man: LibraryManifest, plan_path: str | None) -> PlanSet:
     """The library plan to check against: ``plan_path``, or the build's ``NAME.plan.json``."""
     path = Path(plan_path) if plan_path else man.directory / f"{man.name}.plan.json"
     if not plan_path and not path.is_file():
@@ -200,11 +200,11 @@ def find_library_plan(man: LibraryManifest, plan_path: str | None) -> LibraryPla
             f"{man.directory}: verifying a library needs its library plan (--plan FILE, or"
             f" {path.name} in the build directory)"
         )
-    return read_library(path)
+    return read_plan(path)
 
 
 def verify_library(
-    man: LibraryManifest, lib: LibraryPlan, theta_tolerance: float = THETA_TOLERANCE
+    man: LibraryManifest, lib: PlanSet, theta_tolerance: float = THETA_TOLERANCE
 ) -> VerifyReport:
     """Runs every check on every maneuver of a library build."""
     report = VerifyReport(str(man.directory), manifest=man, theta_tolerance=theta_tolerance)
@@ -337,8 +337,7 @@ def _planned_mask(man: LibraryManifest) -> np.ndarray:
 def _check_maneuvers(report, man, lib, body, n_max, theta_tolerance, mirror) -> None:
     """Per maneuver: planned flag, N, ends, 0 after N, the manifest's form bit for bit,
     within 1 LSB of the plan, displacement, rate limit, theta(T) and l_range (ZOH)."""
-    from hopper_fw.compiler.library import _samples
-    from hopper_fw.compiler.quantize import p_coefficients
+    from hopper_fw.compiler.quantize import p_coefficients, samples
 
     mask = _planned_mask(man)
     planned_c, ticks_c = body[:, 0], body[:, 1]
@@ -382,7 +381,7 @@ def _check_maneuvers(report, man, lib, body, n_max, theta_tolerance, mirror) -> 
             if man.storage == "tables" and not np.array_equal(v[: n + 1], mine[a]):
                 bad["form"].append(k)
             d = [c / _frac(lsb) for c in p_coefficients(entry.poly(a), man.smooth_ends)]
-            exact = _samples([d], man.smooth_ends, n)[0]
+            exact = samples(np.array([[float(v) for v in d]]), man.smooth_ends, n)[0]
             err = float(np.max(np.abs(v[: n + 1] - exact)))
             worst["plan"] = max(worst["plan"], err)
             if err > 1.0:

@@ -7,30 +7,36 @@ CRC, the quantisation figures and the hashes of the generated sources.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from hopper_fw.axes import AXES
+from hopper_fw import __version__
+from hopper_fw.axes import AXES, VELOCITY_UNIT
 from hopper_fw.checks import c_name, whole
-from hopper_fw.compiler.config import INT_TYPES, LSB_RANGE, MAX_TICKS
+from hopper_fw.compiler.config import COEF_RANGE, INT_TYPES, LSB_RANGE, MAX_TICKS
 from hopper_fw.errors import InputError, ManifestError
 from hopper_fw.fileio import content_checksum, read_input
+
+if TYPE_CHECKING:
+    from hopper_fw.compiler.view import Build
 
 FORMAT = "hopper-build/1"
 LIBRARY_FORMAT = "hopper-library-build/1"
 COEF_DTYPES = {"int32": "<i4", "int64": "<i8"}
+TABLE_DTYPES = {"int16": "<i2", "int32": "<i4"}
 
 
 def table_crc32(tables: list[tuple[np.ndarray, str]]) -> int:
     """CRC-32 (zlib) of the tables in order, each as little-endian bytes of its type."""
     crc = 0
     for values, ctype in tables:
-        dtype = {"int16": "<i2", "int32": "<i4"}[ctype]
-        crc = zlib.crc32(np.asarray(values, dtype=dtype).tobytes(), crc)
+        crc = zlib.crc32(np.asarray(values, dtype=TABLE_DTYPES[ctype]).tobytes(), crc)
     return crc & 0xFFFFFFFF
 
 
@@ -42,14 +48,29 @@ def full_rows(rows: np.ndarray, planned: np.ndarray) -> np.ndarray:
     return out
 
 
+def stored_crc32(build: Build) -> int:
+    """CRC-32 (zlib) of what the build's C stores, psi then l, as little-endian bytes in
+    their C type, (COUNT, ...) rows with a gap's zero: the tables where it stores them (a
+    single build: its two tables), else the coefficients."""
+    crc = 0
+    for name in AXES:
+        a = build.axes[name]
+        if a.tables is not None:
+            rows = a.tables[:, : build.ticks[0] + 1]
+            data = full_rows(rows, build.planned).astype(TABLE_DTYPES[a.fmt.type])
+        else:
+            data = full_rows(a.coefficients, build.planned).astype(COEF_DTYPES[a.coef_type])
+        crc = zlib.crc32(data.tobytes(), crc)
+    return crc & 0xFFFFFFFF
+
+
 def library_crc32(axes: dict, planned: np.ndarray) -> int:
-    """CRC-32 (zlib) of a library's stored arrays, psi then l, (COUNT, ...) little-endian:
-    the coefficients in their type, or (storage tables) the tables in the axis type."""
+    """CRC-32 (zlib) of a library manifest's stored arrays, as :func:`stored_crc32`."""
     crc = 0
     for name in AXES:
         a = axes[name]
         if a.tables is not None:
-            data = full_rows(a.tables, planned).astype({"int16": "<i2", "int32": "<i4"}[a.type])
+            data = full_rows(a.tables, planned).astype(TABLE_DTYPES[a.type])
         else:
             data = full_rows(a.coefficients, planned).astype(COEF_DTYPES[a.coef_type])
         crc = zlib.crc32(data.tobytes(), crc)
@@ -61,6 +82,170 @@ def dumps_manifest(doc: dict, fmt: str = FORMAT) -> str:
     doc["format"] = fmt
     doc["checksum"] = content_checksum(doc)
     return json.dumps(doc, indent=1, allow_nan=False) + "\n"
+
+
+def dumps_build(build: Build, sources: dict[str, str]) -> str:
+    """The manifest's text for ``build``, whose C ``sources`` (file name -> text) it
+    records by hash (no timestamps: same input, same bytes)."""
+    hashes = {
+        fn: "sha256:" + hashlib.sha256(text.encode()).hexdigest() for fn, text in sources.items()
+    }
+    if build.is_library:
+        return dumps_manifest(_library_document(build, hashes), LIBRARY_FORMAT)
+    return dumps_manifest(_single_document(build, hashes), FORMAT)
+
+
+def _single_document(build: Build, hashes: dict) -> dict:
+    plan, entry = build.plan, build.plan.entry
+    m = entry.maneuver
+    return {
+        "name": build.name,
+        "generator": f"hopper-fw {__version__}",
+        "plan": {"checksum": plan.checksum, "method": plan.method, "energy": entry.energy},
+        "profile_sha256": build.profile_sha256,
+        "rate_hz": build.rate_hz,
+        "ticks": build.ticks[0],
+        "duration": m.duration,
+        "smooth_ends": plan.smooth_ends,
+        "model": m.robot.as_dict(),
+        "start": m.start.as_dict(),
+        "goal": m.goal.as_dict(),
+        "limits": m.limits.as_dict(),
+        "header_only": build.header_only,
+        "crc32": build.crc32,
+        "crc32_hex": f"0x{build.crc32:08x}",
+        "axes": {a: _single_axis(build, build.axes[a]) for a in AXES},
+        "files": hashes,
+        "verification": None,  # hopper-fw verify records its checks here
+    }
+
+
+def _single_axis(build: Build, a) -> dict:
+    table, dt = a.tables[0], build.dt
+    played = int(table.sum())
+    return {
+        "type": a.fmt.type,
+        "lsb": a.lsb,
+        "lsb_auto": a.fmt.lsb is None,
+        "unit": VELOCITY_UNIT[a.name],
+        "length": len(table),
+        "min": int(table.min()),
+        "max": int(table.max()),
+        "peak": float(abs(table).max() * a.lsb),
+        "sum": played,
+        "displacement_planned": float(a.displacement[0]),
+        "displacement_table": float(played * a.lsb * dt),
+        "displacement_error": float(played * a.lsb * dt - a.displacement[0]),
+        "max_quantisation_error_lsb": a.table_error_lsb,
+        "moved_entries": int(a.moved[0]),
+        "coefficient_form": {
+            "frac_bits": a.frac_bits,
+            "coefficients": [int(v) for v in a.coefficients[0]],
+            "s_mul": build.s_mul[0],
+            "w_mul": build.w_mul[0],
+            "max_diff_lsb": a.form_diff_lsb,
+        },
+        "table": [int(v) for v in table],
+    }
+
+
+def _displacement_errors(build: Build, a) -> np.ndarray:
+    """Per maneuver: the played sum * lsb * dt minus the planned displacement (SI)."""
+    played = a.tables if a.tables is not None else a.values
+    return np.array(
+        [
+            int(played[i, :n].sum()) * a.lsb * build.dt - a.displacement[i]
+            for i, n in enumerate(a.ticks.tolist())
+        ]
+    )
+
+
+def _library_document(build: Build, hashes: dict) -> dict:
+    plan = build.plan
+    errors = {a: _displacement_errors(build, build.axes[a]) for a in AXES}
+    return {
+        "name": build.name,
+        "generator": f"hopper-fw {__version__}",
+        "library_plan": {"checksum": plan.checksum, "name": plan.name},
+        "profile_sha256": build.profile_sha256,
+        "rate_hz": build.rate_hz,
+        "durations": list(build.durations),
+        "ticks": list(build.ticks),
+        "s_mul": list(build.s_mul),
+        "w_mul": list(build.w_mul),
+        "duration_stride": build.duration_stride,
+        "smooth_ends": plan.smooth_ends,
+        "storage": build.storage,
+        "model": plan.robot.as_dict(),
+        "limits": plan.limits.as_dict(),
+        "duration": plan.base.duration,  # the base maneuver; each entry has its own below
+        "start": plan.base.start.as_dict(),
+        "goal": plan.base.goal.as_dict(),
+        "grid": [_grid_doc(g) for g in build.grid],
+        "count": build.count,
+        "planned": int(build.planned.sum()),
+        "unreachable": [
+            {"index": g.index, "point": g.point, "reason": g.reason} for g in plan.gaps
+        ],
+        "crc32": build.crc32,
+        "crc32_hex": f"0x{build.crc32:08x}",
+        "blend": {"available": build.can_blend, **build.blend},
+        "axes": {a: _library_axis(build.axes[a], errors[a]) for a in AXES},
+        "maneuvers": [_maneuver_doc(build, i, e, errors) for i, e in enumerate(plan.planned)],
+        "dt": build.dt,
+        "files": hashes,
+        "verification": None,
+    }
+
+
+def _grid_doc(g) -> dict:
+    return {
+        "key": g.key,
+        "unit": g.unit,
+        "micro_unit": g.micro_unit,
+        "steps": g.steps,
+        "stride": g.stride,
+        "from": g.start,
+        "to": g.stop,
+        "from_u": g.start_u,
+        "to_u": g.stop_u,
+    }
+
+
+def _library_axis(a, errors: np.ndarray) -> dict:
+    return {
+        "type": a.fmt.type,
+        "lsb": a.lsb,
+        "lsb_auto": a.fmt.lsb is None,
+        "unit": VELOCITY_UNIT[a.name],
+        "coefficient_type": a.coef_type,
+        "frac_bits": a.frac_bits,
+        "cap_lsb": a.cap,
+        "coefficients_per_maneuver": int(a.coefficients.shape[1]),
+        "max_error_lsb": a.max_error_lsb,
+        "max_displacement_error": float(np.max(np.abs(errors))),
+        "peak": float(np.max(np.abs(a.values)) * a.lsb),
+    }
+
+
+def _maneuver_doc(build: Build, i: int, e, errors: dict) -> dict:
+    axes = build.axes
+    m = e.maneuver
+    doc = {
+        "index": e.index,
+        "duration": m.duration,
+        "start": m.start.as_dict(),
+        "goal": m.goal.as_dict(),
+        "coefficients": {a: [int(v) for v in axes[a].coefficients[i]] for a in AXES},
+    }
+    if build.storage == "tables":
+        doc["tables"] = {a: [int(v) for v in axes[a].tables[i]] for a in AXES}
+    doc["displacement_error"] = {a: float(errors[a][i]) for a in AXES}
+    doc["played_sum"] = {
+        a: int((axes[a].tables if axes[a].tables is not None else axes[a].values)[i].sum())
+        for a in AXES
+    }
+    return doc
 
 
 @dataclass(frozen=True)
@@ -327,29 +512,29 @@ class LibraryManifest:
     def nearest(self, goal: dict[str, float]) -> int:
         """The index the generated ``index_of`` gives for ``goal`` (key -> SI value, one
         per grid axis)."""
-        from fractions import Fraction
+        from hopper_fw.library import GridConstant, nearest_index, to_micro
 
-        index = 0
-        for g in self.document["grid"]:
-            if g["key"] not in goal:
-                raise InputError(f"--goal: needs {g['key']} (the library varies it)")
-            x = round(Fraction(goal[g["key"]]) * 1_000_000)
-            lo, hi, n = g["from_u"], g["to_u"], g["steps"]
-            i = (
-                0
-                if x <= lo
-                else n - 1
-                if x >= hi
-                else (((x - lo) * (n - 1) * 2 + (hi - lo)) // (2 * (hi - lo)))
+        grid = [
+            GridConstant(
+                g["key"],
+                g["unit"],
+                g["micro_unit"],
+                g["steps"],
+                g["stride"],
+                g["from"],
+                g["to"],
+                g["from_u"],
+                g["to_u"],
             )
-            index += i * g["stride"]
-        extra = set(goal) - {g["key"] for g in self.document["grid"]}
+            for g in self.document["grid"]
+        ]
+        missing = [g.key for g in grid if g.key not in goal]
+        if missing:
+            raise InputError(f"--goal: needs {missing[0]} (the library varies it)")
+        extra = set(goal) - {g.key for g in grid}
         if extra:
             raise InputError(f"--goal: {', '.join(sorted(extra))} is not varied by the library")
-        return index
-
-
-COEF_RANGE = {"int32": (-(2**31), 2**31 - 1), "int64": (-(2**63), 2**63 - 1)}
+        return nearest_index(grid, [to_micro(goal[g.key]) for g in grid])
 
 
 def _whole_list(value, path: str, low: int, high: int, length: int | None = None) -> list[int]:

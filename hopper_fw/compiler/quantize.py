@@ -1,40 +1,56 @@
-"""Quantisation of a plan's controls into fixed-point tables and an integer evaluator.
+"""The one quantiser: the controls of a set of maneuvers as fixed-point setpoints.
 
-Tables: entry k is the setpoint for tick k (zero-order hold over
-[k dt, (k + 1) dt)), in LSBs.  Entries 0 and N are exactly 0 (u is exactly
-zero there); the others are u(k dt) / lsb rounded half away from zero, then
-the entries with the largest rounding remainders are moved by one LSB so
-that the playback sum equals the planned displacement within half an LSB * dt.
-Every entry stays strictly within 1 LSB of u(k dt).
+For each axis of a set of M maneuvers (a single build is the set of one) it chooses once,
+for the whole set, the LSB (given, or ``lsb: auto``: the finest that fits the set's fastest
+maneuver), the coefficient type and Q format of the integer coefficient form, and the rate
+cap; then, per maneuver:
 
-Coefficient form: u(tau) = w(tau) p(tau) with w = tau (1 - tau) (squared with
-smooth ends).  p is expanded in s = 2 tau - 1 (far better conditioned than
-tau) with exact rational arithmetic, then scaled to LSBs in Q``frac_bits``.
-The evaluator uses 64-bit integers only (products of up to 62 x 31 bits are
-split into two exact 64-bit partial products), no division and no floating point;
-w is computed from ``tick * (N - tick)``, so the result is exactly 0 at tick
-0 and tick N whatever p is.  :func:`eval_ticks` is a bit-exact mirror of the
-generated C, used to check the form before any file is written.
+* **Coefficient form**: u(tau) = w(tau) p(tau), w = tau (1 - tau) (squared with smooth
+  ends), p expanded in s = 2 tau - 1 (far better conditioned than tau) with exact rational
+  arithmetic and scaled to LSBs in Q ``frac_bits``.  The evaluator uses 64-bit integers
+  only (products of up to 62 x 31 bits split into two exact partial products), no
+  division, no floating point; w comes from ``tick * (N - tick)``, so the result is
+  exactly 0 at tick 0 and tick N whatever p is.  Its values are computed with the
+  bit-exact mirror of the generated C (:mod:`hopper_fw.compiler.form`).
+* **Table** (where the build stores one): entry k is the setpoint of tick k (zero-order
+  hold over [k dt, (k + 1) dt)); entries 0 and N are exactly 0, the others u(k dt) / lsb
+  rounded half away from zero, then the entries with the largest remainders moved by one
+  LSB so that the playback sum equals the planned displacement within half an LSB * dt;
+  every entry strictly within 1 LSB of u(k dt).
+
+Where a rate limit is set, rounding never crosses it.  Every value is checked before
+anything is returned: a value that does not fit is a :class:`CompileError` naming the
+axis, the maneuver and the tick.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from fractions import Fraction
 from math import comb
 
 import numpy as np
 
-from hopper_fw.compiler.config import AUTO_HEADROOM, AxisFormat, tick_count
+from hopper_fw.axes import VELOCITY_UNIT
+from hopper_fw.compiler.config import AUTO_HEADROOM, COEF_RANGE, AxisFormat, tick_count
+from hopper_fw.compiler.form import (
+    HORNER_LIMIT,
+    MAX_FRAC_BITS,
+    MIN_FRAC_BITS,
+    W_MUL_SHIFT,
+    W_SHIFT,
+    eval_form,
+)
 from hopper_fw.errors import CompileError, InputError
 
-S_SHIFT = 31  # s = 2 tau - 1 in Q31
-W_SHIFT = 30  # tau (1 - tau) in Q30
-W_MUL_SHIFT = 34  # w = tick (N - tick) * W_MUL >> 34
-HORNER_LIMIT = 2**60  # |accumulator| bound: mul_q31 is exact below 2^62
-MIN_FRAC_BITS = 8  # the coefficient form keeps at least 2^-8 LSB of resolution
-MAX_FRAC_BITS = 40
+SINGLE_COEF_TYPES = ("int64",)
+"""A single build's coefficients: int64 at the most fraction bits (8 of them: flash is
+no concern)."""
+LIBRARY_COEF_TYPES = ("int32", "int64")
+"""A library's coefficients: int32 where they fit with at least MIN_FRAC_BITS fraction
+bits (an error of at most K 2^-11 LSB in u: |s| <= 1, w <= 1/4), else int64."""
 
 
 def round_half_away(x):
@@ -46,27 +62,28 @@ def round_half_away(x):
     return (np.sign(a) * np.floor(np.abs(a) + 0.5)).astype(np.int64)
 
 
-def rshift_round(x: int, s: int) -> int:
-    """x / 2^s rounded half away from zero, as the generated C helper does."""
-    m = abs(x)
-    m = (m + (1 << (s - 1))) >> s
-    return -m if x < 0 else m
-
-
-def mul_q31(a: int, b: int) -> int:
-    """a * b / 2^31 rounded half away from zero, computed as the generated C does
-    (exact for |a| < 2^62, |b| <= 2^31, with 64-bit unsigned partial products)."""
-    ma, mb = abs(a), abs(b)
-    m = (ma >> 31) * mb + (((ma & 0x7FFFFFFF) * mb + (1 << 30)) >> 31)
-    return -m if (a < 0) != (b < 0) else m
-
-
 def ticks_of(duration: float, rate_hz: int) -> int:
     """N = T * rate_hz, which must be a whole number (>= 2); see :func:`tick_count`."""
     try:
         return tick_count(duration, rate_hz)
     except InputError as exc:
         raise CompileError(f"firmware.rate_hz: {exc.detail}") from None
+
+
+def s_mul(ticks: int) -> int:
+    """round(2^62 / N): s = 2 tick / N - 1 in Q31 without division."""
+    return round_half_away(Fraction(2**62, ticks))
+
+
+def w_mul(ticks: int) -> int:
+    """round(2^64 / N^2): w = tick (N - tick) / N^2 in Q30 without division."""
+    return round_half_away(Fraction(2 ** (W_SHIFT + W_MUL_SHIFT), ticks * ticks))
+
+
+def rate_cap(limit: float | None, lsb: float) -> int | None:
+    """The rate limit in LSB, rounded down (a hair of float slack kept): no setpoint may
+    pass it; None without a limit."""
+    return None if limit is None else math.floor(limit / lsb * (1 + 1e-12))
 
 
 def p_coefficients(poly_tau, smooth: bool) -> list[Fraction]:
@@ -92,92 +109,11 @@ def p_coefficients(poly_tau, smooth: bool) -> list[Fraction]:
     return d
 
 
-@dataclass(frozen=True)
-class CoefficientForm:
-    """The integer evaluator's constants for one axis."""
-
-    frac_bits: int
-    coefficients: tuple[int, ...]  # Q frac_bits, LSB, ascending powers of s
-    smooth: bool
-    ticks: int
-    s_mul: int  # round(2^62 / N)
-    w_mul: int  # round(2^(30 + 34) / N^2)
-
-
-def horner_bound(poly_tau, smooth: bool) -> float:
-    """max_j sum_{i >= j} |d_i| of p in SI units: bounds every Horner partial sum."""
-    d = p_coefficients(poly_tau, smooth)
-    return float(max(sum(abs(v) for v in d[j:]) for j in range(len(d)))) if d else 0.0
-
-
-def coefficient_form(poly_tau, lsb: float, smooth: bool, ticks: int, axis: str) -> CoefficientForm:
-    d = [v / Fraction(lsb) for v in p_coefficients(poly_tau, smooth)]
-    tail = [sum(abs(v) for v in d[j:]) for j in range(len(d))]
-    bound = float(max(tail)) if d else 0.0
-    frac = (
-        MAX_FRAC_BITS
-        if bound == 0.0
-        else min(MAX_FRAC_BITS, int(math.floor(math.log2(HORNER_LIMIT / 2 / bound))))
+def horner_bound(rows: Sequence[Sequence[Fraction]]) -> float:
+    """max over rows and j of sum_{i >= j} |d_i|: bounds every Horner partial sum."""
+    return max(
+        (float(sum(abs(v) for v in row[j:])) for row in rows for j in range(len(row))), default=0.0
     )
-    if frac < MIN_FRAC_BITS:
-        raise CompileError(
-            f"firmware.axes.{axis}: the coefficient form needs more than 64 bits "
-            f"(p reaches {bound:.3g} LSB); use a coarser lsb"
-        )
-    coefs = tuple(round_half_away(v * 2**frac) for v in d)
-    return CoefficientForm(
-        frac_bits=frac,
-        coefficients=coefs,
-        smooth=smooth,
-        ticks=ticks,
-        s_mul=round_half_away(Fraction(2**62, ticks)),
-        w_mul=round_half_away(Fraction(2 ** (W_SHIFT + W_MUL_SHIFT), ticks * ticks)),
-    )
-
-
-def eval_tick(form: CoefficientForm, tick: int) -> int:
-    """Bit-exact mirror of the generated ``<prefix>_<axis>_vel_at(tick)``."""
-    n = form.ticks
-    s = rshift_round((2 * tick - n) * form.s_mul, S_SHIFT)
-    w = rshift_round(tick * (n - tick) * form.w_mul, W_MUL_SHIFT)
-    if form.smooth:
-        w = rshift_round(w * w, W_SHIFT)
-    acc = form.coefficients[-1]
-    for c in reversed(form.coefficients[:-1]):
-        if abs(acc) >= 2 * HORNER_LIMIT:
-            raise CompileError("coefficient form: Horner accumulator out of range")
-        acc = mul_q31(acc, s) + c
-    # acc (Q frac) * w (Q30) / 2^31 is Q(frac - 1)
-    return rshift_round(mul_q31(acc, w), form.frac_bits - 1)
-
-
-def eval_ticks(form: CoefficientForm) -> np.ndarray:
-    """The evaluator at every tick 0..N, shape (N + 1,)."""
-    return np.array([eval_tick(form, k) for k in range(form.ticks + 1)], dtype=np.int64)
-
-
-@dataclass(frozen=True)
-class AxisTable:
-    """One quantised axis: table (N + 1,), its LSB, its coefficient form and their errors."""
-
-    name: str
-    fmt: AxisFormat
-    lsb: float
-    table: np.ndarray  # int64 values, shape (N + 1,)
-    exact: np.ndarray  # u(k dt) / lsb, float, shape (N + 1,)
-    target_sum: int
-    displacement: float  # integral of u dt (SI)
-    form: CoefficientForm
-    form_values: np.ndarray  # evaluator at every tick, shape (N + 1,)
-    moved: int = 0  # entries moved by one LSB to match the sum
-
-    @property
-    def max_error_lsb(self) -> float:
-        return float(np.max(np.abs(self.table - self.exact)))
-
-    @property
-    def form_diff_lsb(self) -> int:
-        return int(np.max(np.abs(self.form_values - self.table)))
 
 
 def auto_lsb(peak: float, bound: float, fmt: AxisFormat) -> float:
@@ -192,71 +128,231 @@ def auto_lsb(peak: float, bound: float, fmt: AxisFormat) -> float:
     return math.ceil(raw / 10.0**exp) * 10.0**exp  # 3 significant digits, rounded up
 
 
-def _samples(poly_tau, smooth: bool, ticks: int, lsb: float) -> np.ndarray:
-    """u(k / N) / lsb for k = 0..N, from the well-conditioned s-form of p."""
-    d = np.array([float(v) for v in p_coefficients(poly_tau, smooth)])
-    k = np.arange(ticks + 1, dtype=float)
-    tau = k / ticks
+def coefficient_format(d_lsb, axis: str, types: tuple[str, ...]) -> tuple[int, str]:
+    """(frac_bits, coefficient type) for p's coefficients in LSB (rows of Fractions): the
+    first of ``types`` that holds them with at least MIN_FRAC_BITS fraction bits, at the
+    most fraction bits (up to MAX_FRAC_BITS) that keep every Horner sum below the limit."""
+    tail = horner_bound(d_lsb)
+    frac64 = MAX_FRAC_BITS if tail == 0 else math.floor(math.log2(HORNER_LIMIT / 2 / tail))
+    frac64 = min(MAX_FRAC_BITS, frac64)
+    if frac64 < MIN_FRAC_BITS:
+        raise CompileError(
+            f"firmware.axes.{axis}: the coefficient form needs more than 64 bits "
+            f"(p reaches {tail:.3g} LSB); use a coarser lsb"
+        )
+    for ctype in types:
+        if ctype == "int64":
+            return frac64, ctype
+        big = max((float(abs(v)) for row in d_lsb for v in row), default=0.0)
+        frac = MAX_FRAC_BITS if big == 0 else math.floor(math.log2(COEF_RANGE[ctype][1] / big))
+        if min(frac, frac64) >= MIN_FRAC_BITS:
+            return min(frac, frac64), ctype
+    return frac64, "int64"
+
+
+def samples(d: np.ndarray, smooth: bool, ticks: int, scale: float = 1.0) -> np.ndarray:
+    """w(k / N) p(k / N) / scale at k = 0..N for rows of p's s-coefficients ``d`` (M, K),
+    float; (M, N + 1), both ends exactly 0."""
+    tau = np.arange(ticks + 1, dtype=float) / ticks
     s = 2.0 * tau - 1.0
-    p = np.zeros_like(s)
-    for c in d[::-1]:
-        p = p * s + c
+    p = np.zeros((len(d), ticks + 1))
+    for j in range(d.shape[1] - 1, -1, -1):
+        p = p * s[None, :] + d[:, j : j + 1]
     w = tau * (1.0 - tau)
     if smooth:
         w = w * w
-    out = w * p / lsb
-    out[0] = out[-1] = 0.0
+    out = w[None, :] * p / scale
+    out[:, 0] = out[:, -1] = 0.0
     return out
 
 
-def quantize_axis(
+@dataclass(frozen=True)
+class Row:
+    """One maneuver of a set: its index (grid point), controls (poly_tau, SI), duration (s),
+    ticks N and planned displacement (integral of u dt, exact)."""
+
+    index: int
+    poly: tuple[float, ...]
+    duration: float
+    ticks: int
+
+    @property
+    def integral(self) -> Fraction:
+        return Fraction(self.duration) * sum(Fraction(c) / (i + 1) for i, c in enumerate(self.poly))
+
+
+@dataclass(frozen=True)
+class Quantized:
+    """One axis of a set of M maneuvers, quantised.
+
+    ``lsb`` (SI per count), ``frac_bits`` and ``coef_type`` of the coefficient form,
+    ``cap``: the rate limit in LSB (None without one); per maneuver: ``coefficients``
+    (M, K) int64 (Q frac_bits LSB, ascending powers of s), ``values`` (M, N_max + 1) int64:
+    the form at every tick (0 past each maneuver's N), ``exact`` (M, N_max + 1): u(k dt) /
+    lsb, ``target`` (M,): the played sum that matches the planned displacement
+    ``displacement`` (M,, SI), and where a table is stored, ``tables`` (M, N_max + 1) and
+    ``moved`` (M,): entries moved by one LSB to match the sum.
+    """
+
+    name: str
+    fmt: AxisFormat
+    lsb: float
+    frac_bits: int
+    coef_type: str
+    cap: int | None
+    ticks: np.ndarray
+    coefficients: np.ndarray
+    values: np.ndarray
+    exact: np.ndarray
+    target: np.ndarray
+    displacement: np.ndarray
+    tables: np.ndarray | None = None
+    moved: np.ndarray | None = None
+    table_exact: np.ndarray | None = None
+
+    @property
+    def max_error_lsb(self) -> float:
+        """max |form - u(k dt) / lsb| over the set (LSB)."""
+        return float(np.max(np.abs(self.values - self.exact)))
+
+    @property
+    def table_error_lsb(self) -> float:
+        """max |table - u(k dt) / lsb| over the set (LSB)."""
+        return float(np.max(np.abs(self.tables - self.table_exact)))
+
+    @property
+    def form_diff_lsb(self) -> int:
+        """max |form - table| over the set (LSB)."""
+        return int(np.max(np.abs(self.values - self.tables)))
+
+
+def quantize(
     name: str,
-    poly_tau,
+    rows: Sequence[Row],
     smooth: bool,
-    duration: float,
-    ticks: int,
     fmt: AxisFormat,
     peak: float,
     rate_limit: float | None,
-) -> AxisTable:
-    """Table and coefficient form for one axis; raises :class:`CompileError` on overflow."""
-    lsb = fmt.lsb if fmt.lsb is not None else auto_lsb(peak, horner_bound(poly_tau, smooth), fmt)
-    x = _samples(poly_tau, smooth, ticks, lsb)
-    lo, hi = fmt.range
-    table = round_half_away(x)
-    # never round across a rate limit: round toward zero instead (still within 1 LSB)
-    if rate_limit is not None:
-        cap = math.floor(rate_limit / lsb * (1 + 1e-12))
-        over = np.abs(table) > cap
-        table[over] = np.trunc(x[over]).astype(np.int64)
-    integral = Fraction(duration) * sum(Fraction(c) / (i + 1) for i, c in enumerate(poly_tau))
-    dt = Fraction(duration) / ticks
-    target = round_half_away(integral / (Fraction(lsb) * dt))
-    before = table.copy()
-    table = _match_sum(table, x, int(target), rate_limit, lsb, name)
-    moved = int(np.count_nonzero(table != before))
-    bad = np.flatnonzero((table < lo) | (table > hi))
-    if len(bad):
-        k = int(bad[0])
-        raise CompileError(
-            f"firmware.axes.{name}: tick {k} needs {int(table[k])} LSB "
-            f"({x[k] * lsb:.6g} {'rad/s' if name == 'psi' else 'm/s'} at lsb {lsb:g}), outside "
-            f"{fmt.type} range [{lo}, {hi}]; use a coarser lsb or int32"
-        )
-    form = coefficient_form(poly_tau, lsb, smooth, ticks, name)
-    values = eval_ticks(form)
-    table_i = table.astype(np.int64)
-    diff = int(np.max(np.abs(values - table_i)))
-    if diff > 1 or values[0] != 0 or values[-1] != 0:
-        raise CompileError(
-            f"firmware.axes.{name}: the coefficient form is {diff} LSB off the table (limit 1)"
-        )
-    return AxisTable(name, fmt, lsb, table_i, x, int(target), float(integral), form, values, moved)
+    *,
+    tables: bool,
+    coef_types: tuple[str, ...],
+    clamp_form: bool = True,
+    where: Callable[[Row], str] = lambda row: "",
+) -> Quantized:
+    """Quantises one axis of ``rows`` (one format for all), tables too when asked; ``peak``:
+    the set's largest |u| (SI); ``where(row)`` names a maneuver in messages.  Raises
+    :class:`CompileError` when a value does not fit or misses a check."""
+    d_si = [p_coefficients(r.poly, smooth) for r in rows]
+    lsb = fmt.lsb if fmt.lsb is not None else auto_lsb(peak, horner_bound(d_si), fmt)
+    d = [[v / Fraction(lsb) for v in row] for row in d_si]
+    frac, coef_type = coefficient_format(d, name, coef_types)
+    cap = rate_cap(rate_limit, lsb)
+    coefs = np.array([[round_half_away(v * 2**frac) for v in row] for row in d], np.int64)
+    ticks = np.array([r.ticks for r in rows])
+    n_max = int(ticks.max())
+    values = np.zeros((len(rows), n_max + 1), dtype=np.int64)
+    exact = np.zeros((len(rows), n_max + 1))
+    dt = [Fraction(r.duration) / r.ticks for r in rows]
+    target = np.array(
+        [round_half_away(r.integral / (Fraction(lsb) * t)) for r, t in zip(rows, dt, strict=True)]
+    )
+    for n in sorted(set(ticks.tolist())):
+        at = np.flatnonzero(ticks == n)
+        try:
+            values[at, : n + 1] = eval_form(
+                coefs[at], frac, n, s_mul(n), w_mul(n), smooth, cap if clamp_form else None
+            )
+        except OverflowError as exc:
+            raise CompileError(f"firmware.axes.{name}: {exc}") from None
+        exact[at, : n + 1] = samples(np.array([[float(v) for v in d[i]] for i in at]), smooth, n)
+    out = Quantized(
+        name,
+        fmt,
+        lsb,
+        frac,
+        coef_type,
+        cap,
+        ticks,
+        coefs,
+        values,
+        exact,
+        target,
+        np.array([float(r.integral) for r in rows]),
+    )
+    if tables:
+        out = _with_tables(out, rows, d_si, smooth, where)
+    _check(out, rows, rate_limit, where, clamp_form)
+    return out
 
 
-def _match_sum(
-    table: np.ndarray, x: np.ndarray, target: int, rate_limit, lsb: float, name: str
-) -> np.ndarray:
+def _with_tables(q: Quantized, rows, d_si, smooth: bool, where) -> Quantized:
+    from dataclasses import replace
+
+    tables = np.zeros_like(q.values)
+    table_exact = np.zeros_like(q.exact)
+    moved = np.zeros(len(rows), dtype=np.int64)
+    for i, r in enumerate(rows):
+        n = r.ticks
+        x = samples(np.array([[float(v) for v in d_si[i]]]), smooth, n, q.lsb)[0]
+        table = round_half_away(x)
+        if q.cap is not None:  # never round across a rate limit: toward zero instead
+            over = np.abs(table) > q.cap
+            table[over] = np.trunc(x[over]).astype(np.int64)
+        before = table.copy()
+        at = f"firmware.axes.{q.name}{where(r)}"
+        table = _match_sum(table, x, int(q.target[i]), q.cap, at)
+        moved[i] = int(np.count_nonzero(table != before))
+        lo, hi = q.fmt.range
+        bad = np.flatnonzero((table < lo) | (table > hi))
+        if len(bad):
+            k = int(bad[0])
+            raise CompileError(
+                f"{at}: tick {k} needs {int(table[k])} LSB "
+                f"({x[k] * q.lsb:.6g} {VELOCITY_UNIT[q.name]} at lsb {q.lsb:g}), outside "
+                f"{q.fmt.type} range [{lo}, {hi}]; use a coarser lsb or int32"
+            )
+        tables[i, : n + 1] = table
+        table_exact[i, : n + 1] = x
+    return replace(q, tables=tables, moved=moved, table_exact=table_exact)
+
+
+def _check(q: Quantized, rows, rate_limit, where, clamped: bool) -> None:
+    """Every maneuver's coefficient form: exactly 0 at both ends, within 1 LSB of the plan
+    (and of the table), within the axis type and the rate limit."""
+    lo, hi = q.fmt.range
+    for i, r in enumerate(rows):
+        n = r.ticks
+        v = q.values[i, : n + 1]
+        at = f"firmware.axes.{q.name}{where(r)}"
+        if v[0] != 0 or v[n] != 0:  # cannot happen (w is exactly 0 there): stated
+            raise CompileError(f"{at}: the form is not exactly zero at its ends")
+        if q.tables is not None:
+            diff = int(np.max(np.abs(v - q.tables[i, : n + 1])))
+            if diff > 1:
+                raise CompileError(
+                    f"{at}: the coefficient form is {diff} LSB off the table (limit 1)"
+                )
+        err = v - q.exact[i, : n + 1]
+        worst = int(np.argmax(np.abs(err)))
+        if abs(err[worst]) > 1.0:
+            raise CompileError(
+                f"{at}: tick {worst} is {err[worst]:+.3f} LSB off the plan (limit 1)"
+            )
+        if v.min() < lo or v.max() > hi:
+            k = int(np.argmax((v < lo) | (v > hi)))
+            raise CompileError(
+                f"{at}: tick {k} needs {int(v[k])} LSB at lsb {q.lsb:g}, outside {q.fmt.type}"
+                f" range [{lo}, {hi}]; use a coarser lsb or int32"
+            )
+        if clamped and rate_limit is not None and np.max(np.abs(v)) * q.lsb > rate_limit:
+            raise CompileError(
+                f"{at}: a setpoint of {np.max(np.abs(v)) * q.lsb:.6g}"
+                f" {VELOCITY_UNIT[q.name]} passes the rate limit {rate_limit:g} after"
+                f" rounding; use a finer lsb"
+            )
+
+
+def _match_sum(table: np.ndarray, x: np.ndarray, target: int, cap, where: str) -> np.ndarray:
     """Moves interior entries by one LSB, largest remainders first, until sum == target."""
     table = table.copy()
     missing = target - int(table.sum())
@@ -267,13 +363,12 @@ def _match_sum(
     step = 1 if missing > 0 else -1
     # a move keeps the entry within 1 LSB only where the remainder points that way
     ok = interior[(rem[interior] * step) > 0]
-    if rate_limit is not None:
-        cap = math.floor(rate_limit / lsb * (1 + 1e-12))
+    if cap is not None:
         ok = ok[np.abs(table[ok] + step) <= cap]
     order = ok[np.lexsort((ok, -(rem[ok] * step)))]
     if len(order) < abs(missing):
         raise CompileError(
-            f"firmware.axes.{name}: cannot match the planned displacement "
+            f"{where}: cannot match the planned displacement "
             f"within 1 LSB per entry ({abs(missing)} one-LSB moves needed, "
             f"{len(order)} possible): the held samples miss the integral by more"
             f" than the entries can absorb; raise rate_hz or use a coarser lsb"

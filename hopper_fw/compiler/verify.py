@@ -22,7 +22,7 @@ from hopper_fw.compiler.manifest import Manifest, read_manifest, source_mismatch
 from hopper_fw.compiler.toolchain import cortex_m4_sizes
 from hopper_fw.errors import InputError
 from hopper_fw.model import STATE_NAMES, Robot
-from hopper_fw.planner.planfile import PlanFile
+from hopper_fw.planner.planfile import PlanSet
 
 GCC_FLAGS = [
     "-std=c99",
@@ -246,7 +246,7 @@ def check_sources(report: VerifyReport, man) -> None:
 
 
 def verify_build(
-    build_dir: str | Path, plan: PlanFile | None = None, theta_tolerance: float = THETA_TOLERANCE
+    build_dir: str | Path, plan: PlanSet | None = None, theta_tolerance: float = THETA_TOLERANCE
 ) -> VerifyReport:
     """Runs every check on a build directory; bad input raises InputError (exit 2)."""
     man = read_manifest(build_dir)
@@ -281,7 +281,7 @@ def verify_build(
     doc = man.document
     start = np.array([doc["start"][k] for k in STATE_NAMES])
     goal = (
-        plan.goal.as_array()
+        plan.base.goal.as_array()
         if plan is not None
         else np.array([doc["goal"][k] for k in STATE_NAMES])
     )
@@ -299,22 +299,22 @@ def verify_build(
 
 def _on_target(man: Manifest, report: VerifyReport) -> None:
     """The coefficient form and the tables on mps2-an386, against the manifest's."""
-    from hopper_fw.compiler.quantize import CoefficientForm, eval_ticks
+    from hopper_fw.compiler.form import eval_form
     from hopper_fw.compiler.target import check_on_target, expected_line
 
     expected = {}
     n = man.ticks
     for i, a in enumerate(AXES):
         cf = man.document["axes"][a]["coefficient_form"]
-        form = CoefficientForm(
+        form = eval_form(
+            [cf["coefficients"]],
             cf["frac_bits"],
-            tuple(cf["coefficients"]),
-            man.document["smooth_ends"],
             n,
             cf["s_mul"],
             cf["w_mul"],
-        )
-        for j, values in ((i, eval_ticks(form)), (i + 2, man.axes[a].table)):
+            man.document["smooth_ends"],
+        )[0]
+        for j, values in ((i, form), (i + 2, man.axes[a].table)):
             v = np.zeros(n + 2, dtype=np.int64)
             v[: n + 1] = values
             expected[(0, j)] = expected_line(v, n)

@@ -21,8 +21,9 @@ import numpy as np
 from hopper_fw import __version__
 from hopper_fw.axes import AXES, VELOCITY_UNIT
 from hopper_fw.errors import InputError, PlanFileError
-from hopper_fw.fileio import content_checksum, read_input
-from hopper_fw.model import STATE_NAMES, Limits, Robot, State
+from hopper_fw.fileio import content_checksum, nonfinite_key, read_input
+from hopper_fw.library import GridAxis, LibrarySpec
+from hopper_fw.model import STATE_NAMES, Limits, Maneuver, Robot, State
 from hopper_fw.planner.poly import horner
 
 if TYPE_CHECKING:  # the reader (compiler, streamer) must not load the planner's solvers
@@ -30,39 +31,95 @@ if TYPE_CHECKING:  # the reader (compiler, streamer) must not load the planner's
     from hopper_fw.planner.trajectory import Trajectory
 
 FORMAT = "hopper-plan/1"
+"""One maneuver."""
+LIBRARY_FORMAT = "hopper-library-plan/1"
+"""A maneuver library: a grid of maneuvers."""
 MAX_COEFFICIENTS = 16
-MAX_PLAN = 1 << 20
-"""Largest plan file (bytes): a plan is a few kB."""
+MAX_LIBRARY_PLAN = 1 << 28
+"""Largest plan file (bytes): about 1.3 kB per maneuver, 100,000 maneuvers."""
 
 
 @dataclass(frozen=True)
-class PlanFile:
-    """A loaded, validated plan file."""
+class PlanEntry:
+    """One planned maneuver of a plan: its grid index (0 in a single plan), the maneuver,
+    the controls (ascending poly_tau coefficients, rad/s and m/s, both ends exactly 0),
+    the energy (integral of |u|^2 dt) and max |q(T) - qf| (rad or m)."""
 
-    name: str
-    robot: Robot
-    duration: float
-    start: State
-    goal: State
-    limits: Limits
+    index: int
+    maneuver: Maneuver
     psi_poly: tuple[float, ...]
     l_poly: tuple[float, ...]
-    smooth_ends: bool
-    method: str
     energy: float
-    final: State
     terminal_error: float
-    checksum: str
-    document: dict
+
+    def poly(self, axis: str) -> tuple[float, ...]:
+        return {"psi": self.psi_poly, "l": self.l_poly}[axis]
 
     @property
     def trajectory(self) -> Trajectory:
         from hopper_fw.planner.trajectory import Trajectory
 
-        return Trajectory(self.robot, self.duration, self.start, self.psi_poly, self.l_poly)
+        m = self.maneuver
+        return Trajectory(m.robot, m.duration, m.start, self.psi_poly, self.l_poly)
 
-    def poly(self, axis: str) -> tuple[float, ...]:
-        return {"psi": self.psi_poly, "l": self.l_poly}[axis]
+
+@dataclass(frozen=True)
+class Gap:
+    """A grid point that could not be planned: index, its values (key -> SI), why."""
+
+    index: int
+    point: dict
+    reason: str
+
+
+@dataclass(frozen=True)
+class PlanSet:
+    """A loaded, validated plan file: the maneuvers it holds, one (``hopper-plan/1``) or a
+    grid of them (``hopper-library-plan/1``).
+
+    ``entries[k]`` is grid point k's entry, or None for a gap (listed in ``gaps``); a single
+    plan has one entry and no ``grid``.  ``base`` is the maneuver the grid varies (a single
+    plan's own maneuver).
+    """
+
+    format: str
+    name: str
+    description: str
+    base: Maneuver
+    smooth_ends: bool
+    method: str
+    grid: LibrarySpec | None
+    entries: tuple[PlanEntry | None, ...]
+    gaps: tuple[Gap, ...]
+    checksum: str
+    provenance: dict
+
+    @property
+    def is_library(self) -> bool:
+        return self.grid is not None
+
+    @property
+    def count(self) -> int:
+        return len(self.entries)
+
+    @property
+    def robot(self) -> Robot:
+        return self.base.robot
+
+    @property
+    def limits(self) -> Limits:
+        return self.base.limits
+
+    @property
+    def planned(self) -> list[PlanEntry]:
+        return [e for e in self.entries if e is not None]
+
+    @property
+    def entry(self) -> PlanEntry:
+        """The maneuver of a single plan (ValueError for a library plan)."""
+        if self.is_library:
+            raise ValueError(f"{self.name}: a library plan of {self.count} maneuvers")
+        return self.entries[0]
 
 
 def _history_summary(history: np.ndarray) -> dict:
@@ -194,48 +251,51 @@ def _poly(doc: dict, axis: str, smooth: bool) -> tuple[float, ...]:
     return tuple(float(v) for v in c)
 
 
-def loads_plan(text: str, source: str = "<plan>") -> PlanFile:
-    """Parses and validates plan text; raises :class:`PlanFileError` (exit 2) when damaged."""
-    return parse_and_validate(text, source, "a plan file", _validate)
-
-
-def parse_and_validate(text: str, source: str, what: str, validate):
-    """``validate(json of text)``, every failure a PlanFileError naming ``source`` (the
-    plan file's and the library plan's readers)."""
+def loads_plan(text: str, source: str = "<plan>") -> PlanSet:
+    """Parses and validates a plan file's text, either format (the parsed ``format`` field
+    decides); raises :class:`PlanFileError` (exit 2) when it is damaged."""
     try:
         doc = json.loads(text, parse_constant=lambda s: float("nan"))
     except RecursionError:
-        raise PlanFileError(f"{source}: nested too deeply to be {what}") from None
+        raise PlanFileError(f"{source}: nested too deeply to be a plan file") from None
     except json.JSONDecodeError as exc:
         raise PlanFileError(
             f"{source}:{exc.lineno}:{exc.colno}: not valid JSON: {exc.msg}"
         ) from None
     try:
-        return validate(doc)
+        if not isinstance(doc, dict):
+            raise PlanFileError("expected a JSON object")
+        tag = doc.get("format")
+        if tag not in _READERS:
+            raise PlanFileError(f"format is {tag!r}, expected {FORMAT!r} or {LIBRARY_FORMAT!r}")
+        bad = nonfinite_key(doc)
+        if bad:
+            raise PlanFileError(f"{bad}: not finite")
+        if doc.get("checksum") != content_checksum(doc):
+            raise PlanFileError(
+                "checksum does not match the content: the file was edited or damaged"
+            )
+        return _READERS[tag](doc)
     except (PlanFileError, InputError) as exc:
         raise PlanFileError(f"{source}: {exc}") from None
     except (TypeError, ValueError, OverflowError, KeyError, AttributeError) as exc:
         raise PlanFileError(f"{source}: malformed field ({type(exc).__name__}: {exc})") from None
 
 
-def _validate(doc) -> PlanFile:
-    if not isinstance(doc, dict):
-        raise PlanFileError("expected a JSON object")
-    tag = doc.get("format")
-    if tag != FORMAT:
-        raise PlanFileError(f"format is {tag!r}, expected {FORMAT!r}")
+def _name(doc: dict) -> str:
     name = _get(doc, "name")
     if not isinstance(name, str) or not name:
         raise PlanFileError("name: expected a non-empty string")
-    robot = Robot(
+    return name
+
+
+def _robot(doc: dict) -> Robot:
+    return Robot(
         *(_number(doc, f"model.{k}") for k in ("body_inertia", "leg_mass", "upper_leg_length"))
     )
-    duration = _number(doc, "duration")
-    if duration <= 0.0:
-        raise PlanFileError(f"duration: must be > 0, got {duration}")
-    smooth = _get(doc, "smooth_ends")
-    if not isinstance(smooth, bool):
-        raise PlanFileError("smooth_ends: expected true or false")
+
+
+def _limits(doc: dict) -> Limits:
     lim = doc.get("limits") or {}
     if not isinstance(lim, dict):
         raise PlanFileError("limits: expected an object")
@@ -245,39 +305,120 @@ def _validate(doc) -> PlanFile:
         if not isinstance(span, list) or len(span) != 2:
             raise PlanFileError(f"limits.l_range: expected [low, high] or null, got {span!r}")
         span = tuple(_finite(v, f"limits.l_range[{i}]") for i, v in enumerate(span))
-    limits = Limits(*rates, span)
-    psi_poly, l_poly = _poly(doc, "psi", smooth), _poly(doc, "l", smooth)
-    start, goal = _state(doc, "start"), _state(doc, "goal")
-    checksum = doc.get("checksum")
-    if checksum != content_checksum(doc):
-        raise PlanFileError("checksum does not match the content: the file was edited or damaged")
-    return PlanFile(
-        name=name,
-        robot=robot,
-        duration=duration,
-        start=start,
-        goal=goal,
-        limits=limits,
-        psi_poly=psi_poly,
-        l_poly=l_poly,
-        smooth_ends=smooth,
-        method=str(_get(doc, "planner.method")),
-        energy=_number(doc, "result.energy"),
-        final=_state(doc, "result.final"),
-        terminal_error=_number(doc, "result.terminal_error"),
-        checksum=checksum,
-        document=doc,
+    return Limits(*rates, span)
+
+
+def _smooth(doc: dict) -> bool:
+    smooth = _get(doc, "smooth_ends")
+    if not isinstance(smooth, bool):
+        raise PlanFileError("smooth_ends: expected true or false")
+    return smooth
+
+
+def _single(doc: dict) -> PlanSet:
+    """A ``hopper-plan/1`` document: the set of one maneuver."""
+    name, robot = _name(doc), _robot(doc)
+    duration = _number(doc, "duration")
+    if duration <= 0.0:
+        raise PlanFileError(f"duration: must be > 0, got {duration}")
+    smooth, limits = _smooth(doc), _limits(doc)
+    polys = (_poly(doc, "psi", smooth), _poly(doc, "l", smooth))
+    maneuver = Maneuver(robot, duration, _state(doc, "start"), _state(doc, "goal"), limits)
+    entry = PlanEntry(
+        0,
+        maneuver,
+        *polys,
+        _number(doc, "result.energy"),
+        _number(doc, "result.terminal_error"),
+    )
+    _state(doc, "result.final")
+    return PlanSet(
+        FORMAT,
+        name,
+        "",
+        maneuver,
+        smooth,
+        str(_get(doc, "planner.method")),
+        None,
+        (entry,),
+        (),
+        str(doc.get("checksum")),
+        doc.get("provenance") or {},
     )
 
 
-def read_plan(path: str | Path) -> PlanFile:
-    """Reads and validates a plan file."""
-    return loads_plan(read_text(path, "plan", MAX_PLAN), str(path))
+def _library(doc: dict) -> PlanSet:
+    """A ``hopper-library-plan/1`` document: the grid's maneuvers and gaps."""
+    name, robot, limits = _name(doc), _robot(doc), _limits(doc)
+    base = Maneuver(
+        robot,
+        _number(doc, "base.duration"),
+        _state(doc, "base.start"),
+        _state(doc, "base.goal"),
+        limits,
+    )
+    axes = tuple(
+        GridAxis(str(a["key"]), a["start"], a["stop"], a["steps"]) for a in _get(doc, "grid.axes")
+    )
+    spec = LibrarySpec(
+        axes, "allow" if _get(doc, "gaps_allowed") is True else "refuse", str(doc["storage"])
+    )
+    smooth = _smooth(doc)
+    raw = _get(doc, "maneuvers")
+    if not isinstance(raw, list) or len(raw) != spec.count:
+        raise PlanFileError(f"maneuvers: expected {spec.count} entries (the grid's points)")
+    gaps = tuple(
+        Gap(int(g["index"]), dict(g["point"]), str(g["reason"])) for g in _get(doc, "unreachable")
+    )
+    gap_index = {g.index for g in gaps}
+    entries: list[PlanEntry | None] = []
+    for k, e in enumerate(raw):
+        if e is None and k not in gap_index:
+            raise PlanFileError(f"maneuvers[{k}]: empty but not listed as unreachable")
+        entries.append(None if e is None else _entry(e, k, spec, base, smooth))
+    if gaps and spec.gaps != "allow":
+        raise PlanFileError(f"{len(gaps)} unreachable points, and gaps are not allowed")
+    return PlanSet(
+        LIBRARY_FORMAT,
+        name,
+        str(doc.get("description", "")),
+        base,
+        smooth,
+        str(_get(doc, "planner.method")),
+        spec,
+        tuple(entries),
+        gaps,
+        str(doc.get("checksum")),
+        doc.get("provenance") or {},
+    )
+
+
+def _entry(e: dict, k: int, spec: LibrarySpec, base: Maneuver, smooth: bool) -> PlanEntry:
+    where = f"maneuvers[{k}]"
+    if not isinstance(e, dict) or e.get("index") != k:
+        raise PlanFileError(f"{where}: expected the entry of grid point {k}")
+    m = spec.maneuver(base, k)
+    given = (_number(e, "duration"), _state(e, "start"), _state(e, "goal"))
+    if given != (m.duration, m.start, m.goal):
+        raise PlanFileError(f"{where}: its maneuver is not grid point {k}'s")
+    try:
+        polys = [_poly(e, axis, smooth) for axis in AXES]
+    except PlanFileError as exc:
+        raise PlanFileError(f"{where}.{exc}") from None
+    return PlanEntry(k, m, *polys, _number(e, "energy"), _number(e, "terminal_error"))
+
+
+_READERS = {FORMAT: _single, LIBRARY_FORMAT: _library}
+
+
+def read_plan(path: str | Path) -> PlanSet:
+    """Reads and validates a plan file of either format."""
+    return loads_plan(read_text(path, "plan", MAX_LIBRARY_PLAN), str(path))
 
 
 def read_text(path: str | Path, what: str, limit: int) -> str:
-    """A plan's or library plan's text: a regular UTF-8 file of at most ``limit`` bytes,
-    or a PlanFileError (exit 2) naming it."""
+    """A plan's text: a regular UTF-8 file of at most ``limit`` bytes, or a PlanFileError
+    (exit 2) naming it."""
     try:
         return read_input(path, what, limit).decode("utf-8")
     except InputError as exc:

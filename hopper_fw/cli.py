@@ -642,15 +642,10 @@ def _goal_values(text: str) -> dict[str, float]:
 
 
 def _protocol_options(args) -> dict:
-    """The simulator options only one protocol has."""
-    if args.protocol == "odrive":
-        return {"vel_ramp_rate": args.vel_ramp_rate}
-    if args.protocol == "cia402":
-        return {
-            "velocity_unit": args.velocity_unit,
-            "increments_per_rev": args.increments_per_rev,
-        }
-    return {}
+    """The simulator options only this protocol has (the registry's sim_options)."""
+    from hopper_fw.canbus.registry import lookup
+
+    return {o.keyword: getattr(args, o.keyword) for o in lookup(args.protocol).sim_options}
 
 
 def _cmd_sim_driver(args) -> int:
@@ -881,8 +876,10 @@ def _parser_stream(sub) -> None:
 def _parser_sim_driver(sub) -> None:
     import can.cli
 
+    from hopper_fw.canbus.registry import PROTOCOLS
+
     p = sub.add_parser("sim-driver", help="simulate a motor driver on the bus")
-    p.add_argument("--protocol", choices=("hopper", "odrive", "cia402"), default="hopper")
+    p.add_argument("--protocol", choices=tuple(PROTOCOLS), default="hopper")
     p.add_argument("--node", type=_node_id, required=True)
     can.cli.add_bus_arguments(p)
     p.add_argument(
@@ -901,26 +898,7 @@ def _parser_sim_driver(sub) -> None:
         help="fault when nothing comes for S seconds while running (hopper: 0.1;"
         " odrive: off, as a new ODrive; any valid frame feeds it)",
     )
-    p.add_argument(
-        "--vel-ramp-rate",
-        type=_positive,
-        default=1.0,
-        metavar="REV/S^2",
-        help="odrive: controller.config.vel_ramp_rate for the vel_ramp input mode (1)",
-    )
-    p.add_argument(
-        "--velocity-unit",
-        choices=("inc/s", "rpm"),
-        default="inc/s",
-        help="cia402: the unit of target velocity 0x60FF (inc/s)",
-    )
-    p.add_argument(
-        "--increments-per-rev",
-        type=_whole_at_least_one,
-        default=4096,
-        metavar="N",
-        help="cia402: encoder increments per motor turn, for rpm (4096)",
-    )
+    _add_sim_options(p)
     p.add_argument("--fault-after-ticks", type=int, metavar="K", help="inject a fault")
     p.add_argument(
         "--once",
@@ -929,6 +907,19 @@ def _parser_sim_driver(sub) -> None:
     )
     p.add_argument("--timeout", type=_positive, metavar="S", help="exit after S seconds")
     p.set_defaults(func=_cmd_sim_driver)
+
+
+def _add_sim_options(p) -> None:
+    """The options that only one protocol's simulated driver takes, from the registry."""
+    from hopper_fw.canbus.registry import PROTOCOLS, resolve
+
+    types = {"positive": _positive, "whole": _whole_at_least_one}
+    for entry in PROTOCOLS.values():
+        for o in entry.sim_options:
+            kw = {"choices": resolve(o.choices)} if o.kind == "choice" else {"type": types[o.kind]}
+            if o.metavar is not None:
+                kw["metavar"] = o.metavar
+            p.add_argument(o.flag, dest=o.keyword, default=o.default, help=o.help, **kw)
 
 
 def _parser_dbc(sub) -> None:

@@ -8,6 +8,7 @@ rates also accept strings such as ``-45 deg``, ``pi/12``, ``30 deg/s``.
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import hashlib
 import math
@@ -18,16 +19,8 @@ from pathlib import Path
 import yaml
 
 from hopper_fw.axes import AXES
-from hopper_fw.canbus.config import (
-    CIA402_MODES,
-    ODRIVE_INPUT_MODES,
-    PROTOCOLS,
-    VELOCITY_UNITS,
-    AxisBus,
-    BusConfig,
-    Cia402Config,
-    OdriveConfig,
-)
+from hopper_fw.canbus.config import VELOCITY_UNITS, AxisBus, BusConfig
+from hopper_fw.canbus.registry import PROTOCOLS
 from hopper_fw.checks import c_name, comment_text
 from hopper_fw.compiler.config import (
     INT_TYPES,
@@ -356,9 +349,28 @@ def _library(r: _Reader, node, maneuver: Maneuver, firmware: FirmwareConfig):
     return spec
 
 
+def _protocol_settings(r: _Reader, node, path: str, cls):
+    """A protocol's own section, ``cls`` (a ProtocolSettings dataclass) read field by field."""
+    keys = dataclasses.fields(cls)
+    section = r.mapping(node, path, (), tuple(f.name for f in keys))
+    args = {}
+    for f in keys:
+        if f.name not in section:
+            continue
+        sub, where = section[f.name], f"{path}.{f.name}"
+        if "choices" in f.metadata:
+            args[f.name] = r.choice(sub, where, f.metadata["choices"])
+        elif f.type in ("int", int):  # the annotation, a string under postponed evaluation
+            args[f.name] = r.integer(sub, where)
+        else:
+            args[f.name] = r.number(sub, where)
+    return r.make(cls, args, section, node, path)
+
+
 def _bus(r: _Reader, node) -> BusConfig:
     if node is None or r.is_null(node):
         return BusConfig()
+    sections = {e.name: e.load("settings") for e in PROTOCOLS.values() if e.settings}
     b = r.mapping(
         node,
         "bus",
@@ -371,32 +383,15 @@ def _bus(r: _Reader, node) -> BusConfig:
             "estop_on_abort",
             "interface",
             "channel",
-            "odrive",
-            "cia402",
+            *sections,
         ),
     )
     kw: dict[str, object] = {}
-    if "odrive" in b and not r.is_null(b["odrive"]):
-        od = r.mapping(b["odrive"], "bus.odrive", (), ("input_mode", "vel_ramp_rate"))
-        args = {}
-        if "input_mode" in od:
-            args["input_mode"] = r.choice(
-                od["input_mode"], "bus.odrive.input_mode", ODRIVE_INPUT_MODES
-            )
-        if "vel_ramp_rate" in od:
-            args["vel_ramp_rate"] = r.number(od["vel_ramp_rate"], "bus.odrive.vel_ramp_rate")
-        kw["odrive"] = r.make(OdriveConfig, args, od, b["odrive"], "bus.odrive")
-    if "cia402" in b and not r.is_null(b["cia402"]):
-        co = r.mapping(b["cia402"], "bus.cia402", (), ("mode", "tpdo_every", "heartbeat_ms"))
-        args = {}
-        if "mode" in co:
-            args["mode"] = r.choice(co["mode"], "bus.cia402.mode", tuple(CIA402_MODES))
-        for key in ("tpdo_every", "heartbeat_ms"):
-            if key in co:
-                args[key] = r.integer(co[key], f"bus.cia402.{key}")
-        kw["cia402"] = r.make(Cia402Config, args, co, b["cia402"], "bus.cia402")
+    for name, cls in sections.items():
+        if name in b and not r.is_null(b[name]):
+            kw[name] = _protocol_settings(r, b[name], f"bus.{name}", cls)
     if "protocol" in b:
-        kw["protocol"] = r.choice(b["protocol"], "bus.protocol", PROTOCOLS)
+        kw["protocol"] = r.choice(b["protocol"], "bus.protocol", tuple(PROTOCOLS))
     if "bitrate" in b:
         kw["bitrate"] = r.integer(b["bitrate"], "bus.bitrate")
     if "heartbeat_timeout" in b:

@@ -581,3 +581,39 @@ def test_timing_options_reach_the_streamer(build, tmp_path, capsys, monkeypatch)
     )
     assert seen["options"].spin == pytest.approx(40e-6)
     assert seen["options"].cpu_latency_us is None
+
+
+def test_every_protocol_of_the_registry_has_its_parts(build):
+    import inspect
+
+    from hopper_fw.canbus.config import ProtocolSettings
+    from hopper_fw.canbus.links import DriverLink
+    from hopper_fw.canbus.registry import PROTOCOLS, lookup
+    from hopper_fw.canbus.simulator import SimulatedDriver
+    from hopper_fw.cli import build_parser
+
+    assert tuple(PROTOCOLS) == ("hopper", "odrive", "cia402")
+    lsb = {"psi": 1e-4, "l": 1e-5}
+    for name, entry in PROTOCOLS.items():
+        cfg = BusConfig(protocol=name)
+        assert entry.name == name and issubclass(entry.load("link"), DriverLink)
+        driver = entry.load("driver")
+        assert issubclass(driver, SimulatedDriver) and driver.protocol == name
+        assert entry.load("bus_load")(cfg, 1000) > 2000  # frames/s: a setpoint per axis
+        nodes, body, _tail = entry.load("dbc_writer")(cfg, lsb, build.rate_hz)
+        assert nodes.split() and body.startswith("BO_ ")
+        assert all(f["can_mask"] for f in entry.load("driver_filters")(1))
+        settings = cfg.settings()
+        assert (settings is None) == (entry.settings is None)
+        if settings is not None:
+            assert isinstance(settings, entry.load("settings"))
+            assert isinstance(settings, ProtocolSettings)
+        keywords = inspect.signature(driver.__init__).parameters
+        assert all(o.keyword in keywords for o in entry.sim_options)
+    with pytest.raises(InputError, match="expected one of hopper, odrive, cia402, got 'can'"):
+        lookup("can")
+    commands = next(a for a in build_parser()._actions if a.dest == "command").choices
+    options = {a.dest: a for a in commands["sim-driver"]._actions}
+    assert tuple(options["protocol"].choices) == tuple(PROTOCOLS)  # the CLI's, from the registry
+    for entry in PROTOCOLS.values():
+        assert all(options[o.keyword].default == o.default for o in entry.sim_options)

@@ -1,6 +1,7 @@
 """CiA 402 drives through canopen: the streamer's link against the simulated drive on
 canopen's LocalNode, on python-can's virtual bus (the production path)."""
 
+import struct
 import sys
 import time
 from dataclasses import replace
@@ -13,6 +14,8 @@ import pytest
 
 from hopper_fw.canbus import BusConfig, Streamer, StreamOptions, preflight
 from hopper_fw.canbus import cia402 as c
+from hopper_fw.canbus import cia402_link as link
+from hopper_fw.canbus.cia402_drive import Cia402Driver
 from hopper_fw.canbus.config import AxisBus, Cia402Config
 from hopper_fw.canbus.dbc import generate_dbc
 from hopper_fw.cli import main
@@ -153,7 +156,7 @@ def test_the_drive_refuses_a_setpoint_outside_operation_enabled():
     ch = "cia-refuse"
     host = can.Bus(interface="virtual", channel=ch)
     drv_bus = can.Bus(interface="virtual", channel=ch)
-    drv = c.Cia402Driver(drv_bus, 5, rate_hz=1000)
+    drv = Cia402Driver(drv_bus, 5, rate_hz=1000)
     stop = threading.Event()
     out = {}
     t = threading.Thread(target=lambda: out.update(drv.run(stop=stop, timeout=10)))
@@ -244,7 +247,7 @@ def test_a_drive_that_does_not_answer_sdo_aborts_the_setup_safely(short_build):
     bus = can.Bus(interface="virtual", channel=ch)
     rec = can.Bus(interface="virtual", channel=ch)
     drv_bus = can.Bus(interface="virtual", channel=ch)
-    drv = c.Cia402Driver(drv_bus, 1, rate_hz=short_build.rate_hz)
+    drv = Cia402Driver(drv_bus, 1, rate_hz=short_build.rate_hz)
     stop = threading.Event()
     t = threading.Thread(target=lambda: drv.run(stop=stop, timeout=20))
     t.start()
@@ -270,9 +273,45 @@ def test_a_drive_that_does_not_answer_sdo_aborts_the_setup_safely(short_build):
 
 
 def test_the_interpolation_period_is_written_exactly_or_refused():
-    assert c.interpolation_period(1000) == (1, -3)
-    assert c.interpolation_period(2000) == (5, -4)
-    assert c.interpolation_period(4000) == (25, -5)
-    assert c.interpolation_period(250) == (4, -3)
-    with pytest.raises(c.LinkError, match="cannot be written exactly"):
-        c.interpolation_period(3000)
+    assert link.interpolation_period(1000) == (1, -3)
+    assert link.interpolation_period(2000) == (5, -4)
+    assert link.interpolation_period(4000) == (25, -5)
+    assert link.interpolation_period(250) == (4, -3)
+    with pytest.raises(link.LinkError, match="cannot be written exactly"):
+        link.interpolation_period(3000)
+
+
+def test_the_402_tables_are_consistent():
+    for cw in range(0x10000):  # no controlword is two commands
+        assert sum(cw & mask == bits for mask, bits in c.CW_MASK.values()) <= 1, hex(cw)
+    for state, (_mask, bits) in c.SW_MASK.items():
+        assert c.state_of(bits) == state
+    commands = set(c.CW_MASK) | {"fault reset", c.STOPPED}
+    for (state, command), target in c.TRANSITIONS.items():
+        assert state in c.SW_MASK and target in c.SW_MASK and command in commands
+    assert c.command_of(c.FAULT_RESET, 0) == "fault reset"
+    assert c.command_of(c.FAULT_RESET, c.FAULT_RESET) is None  # a level is not an edge
+    assert c.command_of(c.SHUTDOWN | 0x100, 0) == "shutdown"  # bit 8 (halt) is not decoded
+
+
+def test_the_simulated_drive_follows_the_transition_table():
+    bus = can.Bus(interface="virtual", channel="cia-table")
+    drv = Cia402Driver(bus, 7, rate_hz=1000)
+    words = {"disable voltage": 0x00, "quick stop": c.QUICK_STOP, "shutdown": c.SHUTDOWN}
+    words |= {"switch on": c.SWITCH_ON, "enable operation": c.ENABLE_OPERATION}
+    words |= {"fault reset": c.FAULT_RESET}
+    unreachable = ("not ready to switch on", "fault reaction active")  # never entered
+    try:
+        for state in (s for s in c.SW_MASK if s not in unreachable):
+            for command, cw in words.items():
+                drv.state, drv.controlword, drv.velocity = state, 0, 0 if state == "fault" else 9
+                drv._on_write(0x6040, 0, None, struct.pack("<H", cw))
+                want = c.TRANSITIONS.get((state, command), state)
+                assert drv.state == want, (state, command, drv.state)
+                assert drv.velocity == (9 if want == "operation enabled" else 0)
+        drv.state, drv.controlword = "fault", c.FAULT_RESET
+        drv._on_write(0x6040, 0, None, struct.pack("<H", c.FAULT_RESET))
+        assert drv.state == "fault"  # bit 7 held: no edge, no reset
+    finally:
+        drv.local.nmt.stop_heartbeat()
+        bus.shutdown()

@@ -29,6 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
+from hopper_fw.canbus.registry import PROTOCOLS
+
 ROOT = Path(__file__).resolve().parents[1]
 
 CLI = [sys.executable, "-m", "hopper_fw.cli"]
@@ -184,9 +186,9 @@ def main() -> int:
     )
     ap.add_argument(
         "--protocol",
-        choices=("hopper", "odrive", "cia402", "all"),
+        choices=(*PROTOCOLS, "all"),
         default="hopper",
-        help="the drives' protocol, or all three in turn (hopper)",
+        help="the drives' protocol, or each in turn (hopper)",
     )
     args = ap.parse_args()
     if not os.path.exists("/sys/class/net/vcan0"):
@@ -194,7 +196,7 @@ def main() -> int:
             str(ROOT / "tools/vcan-run"), [str(ROOT / "tools/vcan-run"), sys.executable, *sys.argv]
         )
     rates = [1000] if args.quick else [1000, 2000, 5000]
-    protocols = ["hopper", "odrive", "cia402"] if args.protocol == "all" else [args.protocol]
+    protocols = list(PROTOCOLS) if args.protocol == "all" else [args.protocol]
     print("hopper-fw streaming benchmark on vcan0 (candump kernel timestamps, one run)")
     print(f"{'what':<40}{'lost':>6}{'duration err':>15}{'p50':>9}{'p99':>9}{'max':>9}")
 

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from hopper_fw.canbus.registry import lookup
 from hopper_fw.checks import real, whole
 from hopper_fw.errors import InputError
 
-PROTOCOLS = ("hopper", "odrive", "cia402")
 VELOCITY_UNITS = ("inc/s", "rpm")
 """Units of a CiA 402 drive's target velocity 0x60FF: encoder increments per second (the
 profile's own unit without a factor group), or motor revolutions per minute (e.g. Maxon
@@ -43,14 +43,24 @@ class AxisBus:
         real("lead", self.lead, 1e-9, 1e3)  # metres per motor turn
 
 
+class ProtocolSettings:
+    """A protocol's own settings (the profile's ``bus.<protocol>`` section).  The profile
+    reader reads each field by its type: a whole number (``int``), a number, or one of
+    the field's ``metadata["choices"]``."""
+
+    def check_bus(self, bus: BusConfig) -> None:
+        """Raises InputError when ``bus``, of this protocol, does not fit these settings."""
+        return None
+
+
 @dataclass(frozen=True)
-class OdriveConfig:
+class OdriveConfig(ProtocolSettings):
     """ODrive specifics (the profile's ``bus.odrive``): the input mode selected with
     velocity control ("passthrough", or "vel_ramp"), and for vel_ramp the ramp rate
     configured on the drive (``controller.config.vel_ramp_rate``, motor rev/s^2), which
     the pre-flight checks every step of the table against (CANSimple cannot set it)."""
 
-    input_mode: str = "passthrough"
+    input_mode: str = field(default="passthrough", metadata={"choices": ODRIVE_INPUT_MODES})
     vel_ramp_rate: float | None = None
 
     def __post_init__(self) -> None:
@@ -70,13 +80,13 @@ class OdriveConfig:
 
 
 @dataclass(frozen=True)
-class Cia402Config:
+class Cia402Config(ProtocolSettings):
     """CiA 402 specifics (the profile's ``bus.cia402``): the mode of operation ("csv":
     Cyclic Synchronous Velocity, "pv": Profile Velocity), every how many SYNCs the
     drives send their TPDOs (statusword and position, velocity), and the producer
     heartbeat time written to 0x1017 (ms)."""
 
-    mode: str = "csv"
+    mode: str = field(default="csv", metadata={"choices": tuple(CIA402_MODES)})
     tpdo_every: int = 10
     heartbeat_ms: int = 100
 
@@ -85,6 +95,16 @@ class Cia402Config:
             raise InputError(f"expected csv or pv, got {self.mode!r}", "mode")
         whole("tpdo_every", self.tpdo_every, 1, 240)  # synchronous transmission types
         whole("heartbeat_ms", self.heartbeat_ms, 1, 65535)
+
+    def check_bus(self, bus: BusConfig) -> None:
+        """The drives' heartbeat (``heartbeat_ms``) must come within the streamer's
+        ``heartbeat_timeout`` (s)."""
+        if self.heartbeat_ms / 1e3 >= bus.heartbeat_timeout:
+            raise InputError(
+                f"the drives' heartbeat every {self.heartbeat_ms} ms must come"
+                f" within heartbeat_timeout {bus.heartbeat_timeout} s",
+                "heartbeat_timeout",
+            )
 
 
 HEARTBEAT_TIMEOUT_MAX = 10.0
@@ -110,24 +130,22 @@ class BusConfig:
     cia402: Cia402Config = field(default_factory=Cia402Config)
 
     def __post_init__(self) -> None:
-        if self.protocol not in PROTOCOLS:
-            raise InputError(
-                f"expected one of {', '.join(PROTOCOLS)}, got {self.protocol!r}", "protocol"
-            )
+        lookup(self.protocol)  # InputError naming the protocols
         whole("bitrate", self.bitrate, 1000, 10**7)
         # a dead driver must be noticed: at most HEARTBEAT_TIMEOUT_MAX seconds
         real("heartbeat_timeout", self.heartbeat_timeout, 0.0, HEARTBEAT_TIMEOUT_MAX, open_low=True)
-        if self.protocol == "cia402" and self.cia402.heartbeat_ms / 1e3 >= self.heartbeat_timeout:
-            raise InputError(
-                f"the drives' heartbeat every {self.cia402.heartbeat_ms} ms must come"
-                f" within heartbeat_timeout {self.heartbeat_timeout} s",
-                "heartbeat_timeout",
-            )
+        settings = self.settings()
+        if settings is not None:
+            settings.check_bus(self)
         if self.psi.node == self.l.node:
             raise InputError(f"psi and l need different nodes, both are {self.psi.node}", "axes")
 
     def axis(self, name: str) -> AxisBus:
         return {"psi": self.psi, "l": self.l}[name]
+
+    def settings(self) -> ProtocolSettings | None:
+        """The protocol's own settings (the field named after it), None without any."""
+        return getattr(self, self.protocol) if lookup(self.protocol).settings else None
 
 
 @dataclass(frozen=True)

@@ -11,6 +11,7 @@ from hopper_fw import __version__
 from hopper_fw.axes import AXES, POSITION_UNIT, VELOCITY_UNIT
 from hopper_fw.canbus import protocol as p
 from hopper_fw.canbus.config import BusConfig
+from hopper_fw.canbus.registry import lookup
 
 HEADER = """\
 VERSION "hopper-fw {version}"
@@ -49,7 +50,8 @@ def _sig(name, start, length, signed, factor, unit, receiver):
     )
 
 
-def _generate_hopper(config: BusConfig, lsb: dict[str, float], rate_hz: int) -> tuple[str, str]:
+def hopper_dbc(config: BusConfig, lsb: dict[str, float], rate_hz: int) -> tuple[str, str, str]:
+    """The hopper protocol's nodes, messages and tail (comments, value tables)."""
     msgs, values = [], []
     for axis in AXES:
         node = config.axis(axis).node
@@ -103,7 +105,7 @@ def _generate_hopper(config: BusConfig, lsb: dict[str, float], rate_hz: int) -> 
         'CM_ "hopper protocol: CRC-8 SAE J1850 (poly 0x1D, init 0xFF, xor-out 0xFF) '
         'over the 11-bit ID as two little-endian bytes and data bytes 0..6";\n'
     )
-    return "\n".join(msgs), comments + "".join(values)
+    return "HOST PSI L", "\n".join(msgs), comments + "".join(values)
 
 
 ODRIVE_MESSAGES = (
@@ -139,7 +141,9 @@ ODRIVE_MESSAGES = (
 ODRIVE_FLOAT = ' SG_ {name} : {start}|32@1+ (1,0) [0|0] "{unit}" {receiver}\n'
 
 
-def _generate_odrive(config: BusConfig) -> tuple[str, str]:
+def odrive_dbc(config: BusConfig, lsb: dict[str, float], rate_hz: int) -> tuple[str, str, str]:
+    """ODrive's names and layouts for the two nodes (in motor units: ``lsb`` and
+    ``rate_hz`` unused), the joint conversion in a comment."""
     msgs, floats, comments = [], [], []
     for axis in AXES:
         ax = config.axis(axis)
@@ -168,61 +172,57 @@ def _generate_odrive(config: BusConfig) -> tuple[str, str]:
         "CM_ \"ODrive CANSimple, firmware 0.6.x: the frames hopper-fw uses, as in ODrive's"
         ' odrive-cansimple-0.6.10.dbc";\n'
     )
-    return "\n".join(msgs), head + "".join(comments) + "".join(floats)
+    nodes = "Master " + " ".join(f"ODrive_Axis{config.axis(a).node}" for a in AXES)
+    return nodes, "\n".join(msgs), head + "".join(comments) + "".join(floats)
 
 
-def _generate_cia402(config: BusConfig) -> tuple[str, str]:
-    """The CiA 402 frames the streamer uses, with joint units (the reference for the
-    objects themselves is the shipped EDS, ``hopper_fw/canbus/data/hopper-cia402.eds``)."""
-    from hopper_fw.canbus.cia402 import units_per_si  # no canopen import: pure arithmetic
+def cia402_dbc(config: BusConfig, lsb: dict[str, float], rate_hz: int) -> tuple[str, str, str]:
+    """The CiA 402 frames the streamer uses, with joint units (``lsb`` and ``rate_hz``
+    unused: the target velocity has the drive's unit; the reference for the objects
+    themselves is the shipped EDS, ``hopper_fw/canbus/data/hopper-cia402.eds``)."""
+    from hopper_fw.canbus import cia402 as c  # the 402 tables: loaded for this protocol only
 
     msgs = [
-        "BO_ 0 NMT: 2 HOST\n"
+        f"BO_ {c.NMT} NMT: 2 HOST\n"
         + _sig("Command", 0, 8, False, 1, "", "Vector__XXX")
         + _sig("Node", 8, 8, False, 1, "", "Vector__XXX"),
-        "BO_ 128 SYNC: 0 HOST\n",
+        f"BO_ {c.SYNC} SYNC: 0 HOST\n",
     ]
     values = []
     for axis in AXES:
         ax = config.axis(axis)
         n, ecu = ax.node, axis.upper()
-        per_unit = 1.0 / units_per_si(axis, ax)  # joint velocity per target-velocity unit
+        per_unit = 1.0 / c.units_per_si(axis, ax)  # joint velocity per target-velocity unit
         per_inc = p.joint_from_motor(axis, 1.0 / ax.increments_per_rev, ax.gear_ratio, ax.lead)
         vel, pos = VELOCITY_UNIT[axis], POSITION_UNIT[axis]
         msgs += [
-            f"BO_ {0x200 + n} RPDO1_{axis}: 6 HOST\n"
+            f"BO_ {c.RPDO1 + n} RPDO1_{axis}: 6 HOST\n"
             + _sig("Controlword", 0, 16, False, 1, "", ecu)
             + _sig("Target_velocity", 16, 32, True, per_unit, vel, ecu),
-            f"BO_ {0x180 + n} TPDO1_{axis}: 6 {ecu}\n"
+            f"BO_ {c.TPDO1 + n} TPDO1_{axis}: 6 {ecu}\n"
             + _sig("Statusword", 0, 16, False, 1, "", "HOST")
             + _sig("Position_actual_value", 16, 32, True, per_inc, pos, "HOST"),
-            f"BO_ {0x280 + n} TPDO2_{axis}: 4 {ecu}\n"
+            f"BO_ {c.TPDO2 + n} TPDO2_{axis}: 4 {ecu}\n"
             + _sig("Velocity_actual_value", 0, 32, True, per_unit, vel, "HOST"),
-            f"BO_ {0x700 + n} Heartbeat_{axis}: 1 {ecu}\n"
+            f"BO_ {c.HEARTBEAT + n} Heartbeat_{axis}: 1 {ecu}\n"
             + _sig("NMT_state", 0, 8, False, 1, "", "HOST"),
-            f"BO_ {0x80 + n} EMCY_{axis}: 8 {ecu}\n"
+            f"BO_ {c.EMCY + n} EMCY_{axis}: 8 {ecu}\n"
             + _sig("Error_code", 0, 16, False, 1, "", "HOST")
             + _sig("Error_register", 16, 8, False, 1, "", "HOST"),
         ]
         states = '0 "boot_up" 4 "stopped" 5 "operational" 127 "pre_operational"'
-        values.append(f"VAL_ {0x700 + n} NMT_state {states} ;\n")
+        values.append(f"VAL_ {c.HEARTBEAT + n} NMT_state {states} ;\n")
     comment = (
         'CM_ "CiA 402 (CiA 301 COB-IDs): the PDOs hopper-fw maps, SYNC, NMT, heartbeat and'
         " EMCY, in joint units; the objects are those of hopper_fw/canbus/data/hopper-cia402"
         '.eds";\n'
     )
-    return "\n".join(msgs), comment + "".join(values)
+    return "HOST PSI L", "\n".join(msgs), comment + "".join(values)
 
 
 def generate_dbc(config: BusConfig, lsb: dict[str, float], rate_hz: int) -> str:
-    """DBC text of the configured protocol; ``lsb``: table LSB per axis (SI units)."""
-    if config.protocol == "hopper":
-        body, tail = _generate_hopper(config, lsb, rate_hz)
-        nodes = "HOST PSI L"
-    elif config.protocol == "cia402":
-        body, tail = _generate_cia402(config)
-        nodes = "HOST PSI L"
-    else:
-        body, tail = _generate_odrive(config)
-        nodes = "Master " + " ".join(f"ODrive_Axis{config.axis(a).node}" for a in AXES)
+    """DBC text of the configured protocol (its writer named by the registry); ``lsb``:
+    table LSB per axis (SI units), ``rate_hz``: the tick rate (Hz)."""
+    writer = lookup(config.protocol).load("dbc_writer")
+    nodes, body, tail = writer(config, lsb, rate_hz)
     return HEADER.format(version=__version__, nodes=nodes) + body + "\n\n" + tail

@@ -11,6 +11,7 @@ import numpy as np
 from hopper_fw.axes import AXES
 from hopper_fw.canbus import protocol as p
 from hopper_fw.canbus.config import BusConfig
+from hopper_fw.canbus.registry import lookup
 from hopper_fw.compiler.manifest import Manifest
 
 
@@ -76,16 +77,16 @@ class DriverLink(ABC):
     def _watched_ids(self, node: int) -> list[int]:
         return []
 
-    def frames_per_tick(self) -> int:
-        return len(AXES)
+    @classmethod
+    def frames_per_second(cls, config: BusConfig, rate_hz: int) -> float:
+        """The bus-load model: frames/s while streaming at ``rate_hz``, worst case: one
+        setpoint per axis and tick, and the drivers' heartbeats (10 Hz) and position
+        reports (100 Hz)."""
+        return len(AXES) * rate_hz + len(AXES) * (10.0 + 100.0)
 
     def preflight_problem(self) -> str | None:
         """Why the drives as configured could not play the build as it is (None: they can)."""
         return None
-
-    def background_frames_per_second(self) -> float:
-        """Heartbeats (10 Hz each) and position reports the drivers add (worst case)."""
-        return len(AXES) * (10.0 + 100.0)
 
     def _axis_of_node(self, node: int) -> str | None:
         for a, n in self.nodes.items():
@@ -252,8 +253,5 @@ class OdriveLink(DriverLink):
 
 
 def make_link(config: BusConfig, manifest: Manifest) -> DriverLink:
-    if config.protocol == "cia402":
-        from hopper_fw.canbus.cia402 import Cia402Link  # the only user of canopen
-
-        return Cia402Link(config, manifest)
-    return (HopperLink if config.protocol == "hopper" else OdriveLink)(config, manifest)
+    """The streamer's link for ``config.protocol``, its class named by the registry."""
+    return lookup(config.protocol).load("link")(config, manifest)

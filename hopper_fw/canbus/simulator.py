@@ -26,6 +26,7 @@ import can
 
 from hopper_fw.canbus import protocol as p
 from hopper_fw.canbus.port import open_port
+from hopper_fw.canbus.registry import lookup
 
 MAX_REJECTIONS_KEPT = 20
 
@@ -130,6 +131,11 @@ class SimulatedDriver(ABC):
         if len(self.rejections) < MAX_REJECTIONS_KEPT:
             self.rejections.append(why)
 
+    @classmethod
+    @abstractmethod
+    def receive_filters(cls, node: int) -> list[dict]:
+        """python-can filters for the frames a driver at ``node`` reads."""
+
     @abstractmethod
     def handle(self, msg: can.Message, now: float) -> None: ...
 
@@ -161,6 +167,13 @@ class HopperDriver(SimulatedDriver):
         self.first_tick: int | None = None
         self._hb_alive = 0
         self._pos_alive = 0
+
+    @classmethod
+    def receive_filters(cls, node: int) -> list[dict]:
+        return [
+            {"can_id": p.SETPOINT_BASE + node, "can_mask": 0x7FF, "extended": False},
+            {"can_id": p.COMMAND_BASE + node, "can_mask": 0x7FF, "extended": False},
+        ]
 
     def send_heartbeat(self) -> None:
         self._send(
@@ -308,6 +321,10 @@ class OdriveDriver(SimulatedDriver):
         self.was_running = False
         self.last_frame_at: float | None = None
 
+    @classmethod
+    def receive_filters(cls, node: int) -> list[dict]:
+        return [{"can_id": node << 5, "can_mask": 0x7E0, "extended": False}]  # its commands
+
     def send_heartbeat(self) -> None:
         self._send(
             p.odrive_heartbeat(self.node, self.axis_error, self.axis_state, trajectory_done=True)
@@ -426,24 +443,11 @@ class OdriveDriver(SimulatedDriver):
 
 
 def make_driver(protocol: str, bus: can.BusABC, node: int, **kw) -> SimulatedDriver:
-    if protocol == "cia402":
-        from hopper_fw.canbus.cia402 import Cia402Driver  # the only user of canopen
-
-        return Cia402Driver(bus, node, **kw)
-    return {"hopper": HopperDriver, "odrive": OdriveDriver}[protocol](bus, node, **kw)
+    """A simulated driver of ``protocol`` at ``node``, its class named by the registry."""
+    return lookup(protocol).load("driver")(bus, node, **kw)
 
 
 def driver_filters(protocol: str, node: int) -> list[dict]:
     """python-can receive filters for the frames a driver at ``node`` listens to, so the
     kernel drops the rest (on a bench CPU the other axis' setpoints would cost a wake-up each)."""
-    if protocol == "odrive":
-        return [{"can_id": node << 5, "can_mask": 0x7E0, "extended": False}]
-    if protocol == "cia402":  # NMT, SYNC, its RPDO1 and SDO requests
-        return [
-            {"can_id": cid, "can_mask": 0x7FF, "extended": False}
-            for cid in (0x000, 0x080, 0x200 + node, 0x600 + node)
-        ]
-    return [
-        {"can_id": p.SETPOINT_BASE + node, "can_mask": 0x7FF, "extended": False},
-        {"can_id": p.COMMAND_BASE + node, "can_mask": 0x7FF, "extended": False},
-    ]
+    return lookup(protocol).load("driver_filters")(node)

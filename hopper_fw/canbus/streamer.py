@@ -28,6 +28,7 @@ from hopper_fw.canbus.links import DriverLink, LinkError, make_link
 from hopper_fw.canbus.port import BusPort, open_port
 from hopper_fw.canbus.protocol import worst_case_load
 from hopper_fw.canbus.realtime import CpuLatencyRequest, DeadlineSleeper, tight_timer_slack
+from hopper_fw.canbus.registry import lookup
 from hopper_fw.compiler.manifest import (
     NEVER_VERIFIED,
     Manifest,
@@ -206,11 +207,10 @@ def preflight(manifest: Manifest, config: BusConfig, options: StreamOptions) -> 
             raise VerifyError(
                 f"pre-flight: {a} table does not start and end at exactly 0 ({t[0]}, {t[-1]})"
             )
-    link = make_link(config, manifest)
-    problem = link.preflight_problem()
+    problem = make_link(config, manifest).preflight_problem()
     if problem:
         raise VerifyError(f"pre-flight: {problem}")
-    fps = link.frames_per_tick() * manifest.rate_hz + link.background_frames_per_second()
+    fps = lookup(config.protocol).load("bus_load")(config, manifest.rate_hz)  # frames/s
     load = worst_case_load(fps, config.bitrate)
     if load > options.max_bus_load:
         raise VerifyError(

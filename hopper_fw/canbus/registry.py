@@ -1,0 +1,128 @@
+"""The driver protocols by name, as python-can's ``BACKENDS`` names its interfaces.
+
+Each :class:`Protocol` names its parts as ``"module:attr"`` strings (``attr`` may be
+dotted, e.g. a classmethod), imported on first use by :meth:`Protocol.load`: the
+registry imports none of them, so it sits at the bottom of ``hopper_fw.canbus`` and
+reading it (the CLI's choices, the profile reader) loads no protocol's code, and
+canopen only when a cia402 link or drive is made.
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass
+from types import MappingProxyType
+
+from hopper_fw.errors import InputError
+
+
+@dataclass(frozen=True)
+class SimOption:
+    """A ``sim-driver`` option that only this protocol's simulated driver takes.
+
+    ``keyword``: the driver's keyword argument (and the option's argparse dest);
+    ``kind``: "positive" (a number > 0), "whole" (a whole number >= 1) or "choice"
+    (one of the names in ``choices``, a ``"module:attr"`` string).
+    """
+
+    flag: str
+    keyword: str
+    kind: str
+    default: object
+    help: str
+    metavar: str | None = None
+    choices: str | None = None
+
+
+@dataclass(frozen=True)
+class Protocol:
+    """One protocol's parts, each a ``"module:attr"`` string.
+
+    ``link``: the streamer's :class:`~hopper_fw.canbus.links.DriverLink` class;
+    ``driver``: the simulated driver class (``sim-driver``);
+    ``bus_load``: ``(config, rate_hz) -> frames/s`` on the bus while streaming, worst case;
+    ``dbc_writer``: ``(config, lsb, rate_hz) -> (nodes, messages, tail)`` of the DBC;
+    ``driver_filters``: ``(node) -> python-can filters`` of the frames a driver reads;
+    ``settings``: the dataclass of the profile's ``bus.<name>`` section (the
+    :class:`~hopper_fw.canbus.config.BusConfig` field of that name), None without one;
+    ``sim_options``: the simulator's own command-line options.
+    """
+
+    name: str
+    link: str
+    driver: str
+    bus_load: str
+    dbc_writer: str
+    driver_filters: str
+    settings: str | None = None
+    sim_options: tuple[SimOption, ...] = ()
+
+    def load(self, part: str):
+        """The object that field ``part`` names (e.g. ``load("link")``), imported now."""
+        return resolve(getattr(self, part))
+
+
+def resolve(target: str):
+    """The object a ``"module:attr.attr"`` string names."""
+    module, _, attrs = target.partition(":")
+    obj = importlib.import_module(module)
+    for attr in attrs.split("."):
+        obj = getattr(obj, attr)
+    return obj
+
+
+def _protocol(name, link, driver, dbc_writer, settings=None, *sim_options) -> Protocol:
+    """An entry of parts in ``hopper_fw.canbus`` ("module:attr" below it): its bus-load
+    model is the link's ``frames_per_second``, its driver filters the driver's
+    ``receive_filters``."""
+    link, driver, here = f"{_CANBUS}.{link}", f"{_CANBUS}.{driver}", f"{_CANBUS}."
+    return Protocol(
+        name,
+        link,
+        driver,
+        bus_load=f"{link}.frames_per_second",
+        dbc_writer=here + dbc_writer,
+        driver_filters=f"{driver}.receive_filters",
+        settings=None if settings is None else here + settings,
+        sim_options=sim_options,
+    )
+
+
+_CANBUS = "hopper_fw.canbus"
+
+PROTOCOLS = MappingProxyType({entry.name: entry for entry in (
+    _protocol("hopper", "links:HopperLink", "simulator:HopperDriver", "dbc:hopper_dbc"),
+    _protocol(
+        "odrive", "links:OdriveLink", "simulator:OdriveDriver", "dbc:odrive_dbc",
+        "config:OdriveConfig",
+        SimOption(
+            "--vel-ramp-rate", "vel_ramp_rate", "positive", 1.0,
+            "odrive: controller.config.vel_ramp_rate for the vel_ramp input mode (1)",
+            metavar="REV/S^2",
+        ),
+    ),
+    _protocol(
+        "cia402", "cia402_link:Cia402Link", "cia402_drive:Cia402Driver", "dbc:cia402_dbc",
+        "config:Cia402Config",
+        SimOption(
+            "--velocity-unit", "velocity_unit", "choice", "inc/s",
+            "cia402: the unit of target velocity 0x60FF (inc/s)",
+            choices=f"{_CANBUS}.config:VELOCITY_UNITS",
+        ),
+        SimOption(
+            "--increments-per-rev", "increments_per_rev", "whole", 4096,
+            "cia402: encoder increments per motor turn, for rpm (4096)",
+            metavar="N",
+        ),
+    ),
+)})  # fmt: skip
+"""Protocol name -> :class:`Protocol`, in the order the CLI and the errors list them."""
+
+
+def lookup(name: str) -> Protocol:
+    """The registry's entry for ``name``; an InputError (key "protocol") naming the
+    protocols otherwise."""
+    entry = PROTOCOLS.get(name) if isinstance(name, str) else None
+    if entry is None:
+        raise InputError(f"expected one of {', '.join(PROTOCOLS)}, got {name!r}", "protocol")
+    return entry

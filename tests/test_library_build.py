@@ -337,9 +337,8 @@ def test_single_builds_run_on_the_target_too_and_a_wrong_value_fails(golden_buil
     expected = {}
     for j, a in enumerate(("psi", "l")):
         cf = man.document["axes"][a]["coefficient_form"]
-        form = eval_form(
-            [cf["coefficients"]], cf["frac_bits"], n, cf["s_mul"], cf["w_mul"], False
-        )[0]
+        muls = (cf["s_mul"], cf["w_mul"])
+        form = eval_form([cf["coefficients"]], cf["frac_bits"], n, *muls, False)[0]
         for k, values in ((j, form), (j + 2, man.axes[a].table)):
             v = np.zeros(n + 2, dtype=np.int64)
             v[: n + 1] = values

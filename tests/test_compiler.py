@@ -9,7 +9,7 @@ from fractions import Fraction
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import example, given
 from hypothesis import strategies as st
 
 from hopper_fw.cli import main
@@ -98,9 +98,8 @@ def quantize_one(coef, smooth, duration, ticks, fmt, peak):
         None,
         tables=True,
         coef_types=SINGLE_COEF_TYPES,
-        clamp_form=False,
     )
-    return a.tables[0], a.table_exact[0], a.values[0], a
+    return a.tables[0], a.exact[0], a.values[0], a
 
 
 def _peak(coef):
@@ -109,6 +108,9 @@ def _peak(coef):
 
 
 @given(plans(), st.floats(1.2, 40.0), st.sampled_from(["int16", "int32"]))
+@example(  # u symmetric (p constant): its ticks k and N - k round up together
+    plan=(np.array([0.0, -1.0, 1.0]), False, 10.0, 100, 1000), headroom=1.25, ctype="int16"
+)
 def test_quantisation_invariants(plan, headroom, ctype):
     coef, smooth, duration, rate, ticks = plan
     peak = _peak(coef)
@@ -124,9 +126,12 @@ def test_quantisation_invariants(plan, headroom, ctype):
             coef, smooth, duration, ticks, AxisFormat(ctype, lsb), peak
         )
     except CompileError as exc:
-        # allowed only where it is genuinely impossible: more one-LSB moves are needed to
-        # match the integral than there are entries whose remainder points that way
-        assert "cannot match the planned displacement" in str(exc)
+        # allowed only where it is genuinely impossible: for the table, more one-LSB moves
+        # are needed to match the integral than there are entries whose remainder points
+        # that way; for the coefficient form, whose sum is matched by one smooth correction
+        # of all ticks (at its peak ~1.2 times its mean, after rounding's half an LSB), a
+        # miss of more than ~0.42 N LSB
+        assert "cannot match the planned displacement" in str(exc) or "sum is matched" in str(exc)
         k = np.arange(1, ticks)
         x = horner(coef, k / ticks) / lsb
         base = round_half_away(x)
@@ -136,7 +141,10 @@ def test_quantisation_invariants(plan, headroom, ctype):
         target = round_half_away(integral / (Fraction(lsb) * Fraction(duration) / ticks))
         missing = int(target) - int(base.sum())
         possible = int(np.count_nonzero((x - base) * np.sign(missing) > 0))
-        assert abs(missing) > possible - 2  # (the last two: float noise at the margin)
+        if "sum is matched" in str(exc):
+            assert abs(missing) > 0.4 * ticks, (missing, ticks)
+        else:
+            assert abs(missing) > possible - 2  # (the last two: float noise at the margin)
         return
     assert table[0] == 0 and table[-1] == 0
     assert np.max(np.abs(table - exact)) < 1.0
@@ -145,6 +153,9 @@ def test_quantisation_invariants(plan, headroom, ctype):
     assert abs(played - integral) <= Fraction(lsb) * Fraction(duration) / ticks / 2
     assert form[0] == 0 and form[-1] == 0
     assert np.max(np.abs(form - table)) <= 1
+    assert np.max(np.abs(form - exact)) <= 1.0
+    # the coefficient form is sum-matched too: the same played displacement as the table
+    assert int(form[:-1].sum()) == int(table[:-1].sum())
     # the exact samples agree with the plan's own polynomial
     k = np.arange(ticks + 1)
     assert np.allclose(exact * lsb, horner(coef, k / ticks), atol=1e-9 * max(1, peak))

@@ -34,14 +34,19 @@ def theta_final(
 ) -> np.ndarray:
     """theta(T) of S maneuvers: poly_tau arrays (S, D) of u1 and u2 (SI); (S,) rad.
 
-    theta(T) = theta(0) - T * int_0^1 k(l(tau)) u1(tau) dtau, l(tau) = l(0) + T int u2."""
+    theta(T) = theta(0) - T * int_0^1 k(l(tau)) u1(tau) dtau, l(tau) = l(0) + T int u2.
+    Elementwise Horner sums and numpy's own reductions, no BLAS product: the same bits on
+    every machine (a matrix product's rounding varies with the BLAS and its threads)."""
     x, w = np.polynomial.legendre.leggauss(SAMPLES)
     tau = 0.5 * (x + 1.0)
-    powers = tau[None, :] ** np.arange(psi_poly.shape[1])[:, None]  # (D, nodes)
-    u1 = psi_poly @ powers
-    integ = l_poly / np.arange(1, l_poly.shape[1] + 1)  # int_0^tau of u2, coefficients
-    l_nodes = start_l[:, None] + duration * (integ @ (tau[None, :] * powers))
-    return start_theta - duration * ((robot.k(l_nodes) * u1) @ (0.5 * w))
+    u1 = np.zeros((len(psi_poly), SAMPLES))
+    for c in psi_poly.T[::-1]:
+        u1 = u1 * tau + c[:, None]
+    integ = np.zeros((len(l_poly), SAMPLES))  # int_0^tau u2, Horner over c_k tau^(k+1) / (k+1)
+    for k in range(l_poly.shape[1] - 1, -1, -1):
+        integ = (integ + (l_poly[:, k] / (k + 1))[:, None]) * tau
+    l_nodes = start_l[:, None] + duration * integ
+    return start_theta - duration * (robot.k(l_nodes) * u1 * (0.5 * w)).sum(axis=1)
 
 
 def blend_error(lib) -> dict:

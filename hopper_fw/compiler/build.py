@@ -166,6 +166,5 @@ def _quantize_axis(plan, axis, rows, firmware, peak, rate_limit, storage) -> Qua
         rate_limit,
         tables=storage != "coefficients",
         coef_types=SINGLE_COEF_TYPES if single else LIBRARY_COEF_TYPES,
-        clamp_form=not single,
         where=(lambda r: "") if single else (lambda r: f": maneuver {r.index}"),
     )

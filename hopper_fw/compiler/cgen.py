@@ -270,8 +270,20 @@ static const int64_t {prefix}_{axis}_p_[{count}]{unused} {PREFIX}_TABLE_ATTRIBUT
 
 {storage}int32_t {prefix}_{axis}_vel_at(uint32_t tick)
 {{
-    return {prefix}_vel_at_({prefix}_{axis}_p_, {last}u, {frac}u, tick);
-}}
+{body}}}
+"""
+
+EVALUATOR_BODY = "    return {prefix}_vel_at_({prefix}_{axis}_p_, {last}u, {frac}u, tick);\n"
+
+EVALUATOR_BODY_CAP = """\
+    int32_t v = {prefix}_vel_at_({prefix}_{axis}_p_, {last}u, {frac}u, tick);
+    /* rounding never crosses the rate limit: a value rounded past it is the limit */
+    if (v > {cap}) {{
+        v = {cap};
+    }} else if (v < -{cap}) {{
+        v = -{cap};
+    }}
+    return v;
 """
 
 
@@ -804,14 +816,14 @@ def _generate_evaluator(b: Build, axis: str) -> str:
     a = b.axes[axis]
     ho = b.header_only
     coefs = a.coefficients[0]
+    fields = {**_names(b, axis), "frac": a.frac_bits, "last": len(coefs) - 1, "cap": a.cap}
     return EVALUATOR.format(
-        **_names(b, axis),
-        frac=a.frac_bits,
+        **fields,
         count=len(coefs),
-        last=len(coefs) - 1,
         coefs=_rows(coefs, "int64_t", per_line=3, wrap=lambda s: f"INT64_C({s})"),
         storage="static inline " if ho else "",
         unused=f" {b.name.upper()}_UNUSED_" if ho else "",
+        body=(EVALUATOR_BODY if a.cap is None else EVALUATOR_BODY_CAP).format(**fields),
     )
 
 
@@ -972,12 +984,11 @@ def _generate_array(b: Build, axis: str) -> str:
     from hopper_fw.compiler.manifest import full_rows
 
     a = b.axes[axis]
-    err = f"{a.max_error_lsb:.3f}"
     if b.storage == "tables":
         return TABLE_ARRAY.format(
             **_names(b, axis),
             ctype=_ctype(a),
-            err=err,
+            err=f"{a.table_error_lsb:.3f}",
             rows=_entry_rows(full_rows(a.tables, b.planned), _ctype(a), 16),
         )
     ctype = f"{a.coef_type}_t"
@@ -986,7 +997,7 @@ def _generate_array(b: Build, axis: str) -> str:
         frac=a.frac_bits,
         count=a.coefficients.shape[1],
         ctype=ctype,
-        err=err,
+        err=f"{a.max_error_lsb:.3f}",
         rows=_entry_rows(full_rows(a.coefficients, b.planned), ctype, 16),
     )
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import subprocess
 import tempfile
+from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
@@ -33,11 +34,6 @@ from hopper_fw.compiler.verify import (
 from hopper_fw.errors import InputError
 from hopper_fw.model import Robot
 from hopper_fw.planner.planfile import PlanSet, read_plan
-
-DISPLACEMENT_TOLERANCE = 1e-5
-"""Largest |psi(T) - goal| (rad) and |l(T) - goal| (m) of a coefficient-form maneuver as
-played (zero-order hold): its ticks are each rounded on their own (within 1 LSB), so the
-sum is not matched to the plan as a table's is."""
 
 HARNESS = """\
 #include <stdio.h>
@@ -387,17 +383,20 @@ def _check_maneuvers(report, man, lib, body, n_max, theta_tolerance, mirror) -> 
             if err > 1.0:
                 bad["plan"].append(k)
             played[a] = v[:n].astype(float) * lsb
+            planned = Fraction(entry.maneuver.duration) * sum(
+                Fraction(c) / (i + 1) for i, c in enumerate(entry.poly(a))
+            )
+            step = Fraction(lsb) * Fraction(entry.maneuver.duration) / n  # LSB * dt
+            e = float(int(v[:n].sum()) * step - planned)
+            worst["disp"][a] = max(worst["disp"][a], abs(e) / float(step))
+            if abs(e) > float(step) / 2 * (1 + 1e-9):
+                bad["disp"].append(k)
             rate = limits.get(f"{a}_rate")
             if rate is not None and np.max(np.abs(v)) * lsb > rate:
                 bad["rate"].append(k)
         m = entry.maneuver
         start, goal = m.start.as_array(), m.goal.as_array()
         final = zoh_final_state(robot, start, played["psi"], played["l"], dt)
-        for i, a in enumerate(AXES):
-            e = float(final[i] - goal[i])
-            worst["disp"][a] = max(worst["disp"][a], abs(e))
-            if abs(e) > DISPLACEMENT_TOLERANCE:
-                bad["disp"].append(k)
         te = float(final[2] - goal[2])
         worst["theta"] = max(worst["theta"], abs(te))
         if abs(te) > theta_tolerance:
@@ -423,8 +422,8 @@ def _check_maneuvers(report, man, lib, body, n_max, theta_tolerance, mirror) -> 
     line(
         "playback displacement (ZOH)",
         bad["disp"],
-        f"max |psi(T) - goal| {worst['disp']['psi']:.2e} rad, |l(T) - goal|"
-        f" {worst['disp']['l']:.2e} m (limit {DISPLACEMENT_TOLERANCE:.0e})",
+        f"max |played - planned| psi {worst['disp']['psi']:.3f}, l {worst['disp']['l']:.3f}"
+        f" LSB * dt (limit 0.5)",
     )
     if limits.get("psi_rate") is not None or limits.get("l_rate") is not None:
         line("rate limits", bad["rate"], "peak setpoint within each rate limit")

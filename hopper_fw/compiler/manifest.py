@@ -143,7 +143,9 @@ def _single_axis(build: Build, a) -> dict:
             "coefficients": [int(v) for v in a.coefficients[0]],
             "s_mul": build.s_mul[0],
             "w_mul": build.w_mul[0],
+            "cap_lsb": a.cap,
             "max_diff_lsb": a.form_diff_lsb,
+            "max_error_lsb": a.max_error_lsb,
         },
         "table": [int(v) for v in table],
     }

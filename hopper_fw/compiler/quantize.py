@@ -41,7 +41,10 @@ from hopper_fw.compiler.form import (
     MIN_FRAC_BITS,
     W_MUL_SHIFT,
     W_SHIFT,
-    eval_form,
+    finish,
+    horner_head,
+    horner_rest,
+    s_and_w,
 )
 from hopper_fw.errors import CompileError, InputError
 
@@ -208,7 +211,6 @@ class Quantized:
     displacement: np.ndarray
     tables: np.ndarray | None = None
     moved: np.ndarray | None = None
-    table_exact: np.ndarray | None = None
 
     @property
     def max_error_lsb(self) -> float:
@@ -218,7 +220,7 @@ class Quantized:
     @property
     def table_error_lsb(self) -> float:
         """max |table - u(k dt) / lsb| over the set (LSB)."""
-        return float(np.max(np.abs(self.tables - self.table_exact)))
+        return float(np.max(np.abs(self.tables - self.exact)))
 
     @property
     def form_diff_lsb(self) -> int:
@@ -236,7 +238,6 @@ def quantize(
     *,
     tables: bool,
     coef_types: tuple[str, ...],
-    clamp_form: bool = True,
     where: Callable[[Row], str] = lambda row: "",
 ) -> Quantized:
     """Quantises one axis of ``rows`` (one format for all), tables too when asked; ``peak``:
@@ -256,15 +257,23 @@ def quantize(
     target = np.array(
         [round_half_away(r.integral / (Fraction(lsb) * t)) for r, t in zip(rows, dt, strict=True)]
     )
+    matched = []
     for n in sorted(set(ticks.tolist())):
         at = np.flatnonzero(ticks == n)
+        rows_n = [rows[i] for i in at]
         try:
-            values[at, : n + 1] = eval_form(
-                coefs[at], frac, n, s_mul(n), w_mul(n), smooth, cap if clamp_form else None
+            c, values[at, : n + 1] = _matched_form(
+                coefs[at], frac, n, smooth, cap, target[at], rows_n, f"firmware.axes.{name}", where
             )
         except OverflowError as exc:
             raise CompileError(f"firmware.axes.{name}: {exc}") from None
-        exact[at, : n + 1] = samples(np.array([[float(v) for v in d[i]] for i in at]), smooth, n)
+        matched.append((at, c))
+        exact[at, : n + 1] = samples(
+            np.array([[float(v) for v in d_si[i]] for i in at]), smooth, n, lsb
+        )
+    coefs = np.zeros((len(rows), max(c.shape[1] for _, c in matched)), dtype=np.int64)
+    for at, c in matched:  # (zero coefficients of higher powers where a group needed them)
+        coefs[at, : c.shape[1]] = c
     out = Quantized(
         name,
         fmt,
@@ -280,20 +289,19 @@ def quantize(
         np.array([float(r.integral) for r in rows]),
     )
     if tables:
-        out = _with_tables(out, rows, d_si, smooth, where)
-    _check(out, rows, rate_limit, where, clamp_form)
+        out = _with_tables(out, rows, where)
+    _check(out, rows, rate_limit, where)
     return out
 
 
-def _with_tables(q: Quantized, rows, d_si, smooth: bool, where) -> Quantized:
+def _with_tables(q: Quantized, rows, where) -> Quantized:
     from dataclasses import replace
 
     tables = np.zeros_like(q.values)
-    table_exact = np.zeros_like(q.exact)
     moved = np.zeros(len(rows), dtype=np.int64)
     for i, r in enumerate(rows):
         n = r.ticks
-        x = samples(np.array([[float(v) for v in d_si[i]]]), smooth, n, q.lsb)[0]
+        x = q.exact[i, : n + 1]
         table = round_half_away(x)
         if q.cap is not None:  # never round across a rate limit: toward zero instead
             over = np.abs(table) > q.cap
@@ -312,11 +320,128 @@ def _with_tables(q: Quantized, rows, d_si, smooth: bool, where) -> Quantized:
                 f"{q.fmt.type} range [{lo}, {hi}]; use a coarser lsb or int32"
             )
         tables[i, : n + 1] = table
-        table_exact[i, : n + 1] = x
-    return replace(q, tables=tables, moved=moved, table_exact=table_exact)
+    return replace(q, tables=tables, moved=moved)
 
 
-def _check(q: Quantized, rows, rate_limit, where, clamped: bool) -> None:
+SPLIT_SIZES = tuple(sorted({round(1.6**i) for i in range(64)}))
+"""Sizes (units) of the moves tried where one step of the correction makes several ticks
+round up together across the target sum: c1 or c2 moved by one of them changes the
+ticks unequally (by s^j w), which splits them (symmetric ticks k and N - k only an odd
+power does, by about size |s_k|: near the middle it takes N / 4).  Only sizes up to
+2^(frac_bits - 3) are tried: at most 1/32 LSB per tick."""
+
+FLATTENERS = (0, 1, 2, 3, 4, 6)
+"""Candidate ratios r of the correction c2 += r t to c0 += t: w (1 + r s^2) is flatter
+than w (1.2 times its mean at its peak against 1.5 for r = 0, plain ends; 1.4 against
+1.9 with smooth ends), so the correction costs each tick less."""
+
+
+def _direction(s: np.ndarray, w: np.ndarray, k: int) -> np.ndarray:
+    """The correction's direction over (c0, c1, c2): c0 alone, or with c2 in the ratio whose
+    shape w (1 + r s^2) has the lowest peak over mean at these ticks (K >= 3)."""
+    if k < 3:
+        return np.array([1.0])
+    sf, wf = s / 2.0**31, w.astype(float)
+    best = min(
+        FLATTENERS,
+        key=lambda r: float(np.max(wf * (1 + r * sf * sf)) / np.mean(wf * (1 + r * sf * sf))),
+    )
+    return np.array([1.0, 0.0, float(best)])
+
+
+def _matched_form(coefs, frac, n, smooth, cap, target, rows, at, where):
+    """The coefficients with each maneuver's low coefficients moved by the integer
+    correction t (c0 += t, c2 += round(r t), :func:`_direction`) that makes its played sum
+    (ticks 0..N - 1) equal ``target``, and the form's values (M, N + 1).
+
+    p gains a polynomial of a few 2^-frac_bits LSB that is >= 0 on [-1, 1]: u = w p keeps
+    w as its exact zero-end factor, and the sum grows monotonically with t (w >= 0), so
+    a search brackets it.  Where one step makes several ticks round up together across
+    the target (a flat stretch of u rounds alike), c1 or c2 is moved first
+    (:data:`SPLIT_SIZES`), which splits them.  CompileError when no move does."""
+    s, w = s_and_w(n, s_mul(n), w_mul(n), smooth)
+    coefs = coefs.copy()
+    g = _direction(s, w, coefs.shape[1])
+    upto = len(g) - 1
+    head = horner_head(coefs, s, upto)
+    t, ok = _correction(head, coefs[:, : upto + 1], g, s, w, frac, cap, target, n)
+    if not ok.all() and coefs.shape[1] < 3:
+        # too few coefficients to split ticks that round alike (p constant: u symmetric, its
+        # ticks k and N - k round up together): zero coefficients of higher powers of s
+        # change no value and make room for the moves
+        coefs = np.hstack([coefs, np.zeros((len(coefs), 3 - coefs.shape[1]), np.int64)])
+        head = horner_head(coefs, s, upto)
+    moves = [(j, sign * size) for size in SPLIT_SIZES for j in (1, 2) for sign in (1, -1)]
+    for j, move in moves:
+        todo = np.flatnonzero(~ok)
+        if len(todo) == 0 or abs(move) > 2.0 ** (frac - 3):
+            break
+        trial = coefs[todo].copy()
+        trial[:, j] += move
+        h = horner_head(trial, s, upto)
+        d, found = _correction(h, trial[:, : upto + 1], g, s, w, frac, cap, target[todo], n)
+        hit = todo[found]
+        coefs[hit], head[hit], t[hit], ok[hit] = trial[found], h[found], d[found], True
+    if not ok.all():
+        r = rows[int(np.flatnonzero(~ok)[0])]
+        raise CompileError(
+            f"{at}{where(r)}: cannot match the planned displacement with the coefficient"
+            f" form (its played sum steps over the target): raise rate_hz or use a coarser lsb"
+        )
+    coefs[:, : upto + 1] += _moves(g, t)
+    return coefs, finish(horner_rest(head, coefs[:, : upto + 1], s), w, frac, cap)
+
+
+def _moves(g: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """The integer changes of c0 .. c_upto for corrections t (M,): round(g t), (M, upto + 1)."""
+    return np.round(t[:, None] * g[None, :]).astype(np.int64)
+
+
+def _correction(head, low, g, s, w, frac, cap, target, n, rounds: int = 200):
+    """Per row, the integer t whose correction (:func:`_moves`) makes sum_{k < N} of the
+    form equal ``target``: on the monotone step function, Newton steps of its slope until
+    bracketed, then interpolation within the bracket; (t (M,), found (M,)).  Each round
+    evaluates only the rows still searching."""
+    sf = s / 2.0**31
+    shape = w * (g[0] + (g[2] * sf * sf if len(g) > 2 else 0.0))
+    slope = float(shape.sum()) / 2.0 ** (W_SHIFT + frac)  # LSB of played sum per unit of t
+    m = len(low)
+    d = np.zeros(m, dtype=np.int64)
+    lo, hi = np.zeros(m, dtype=np.int64), np.zeros(m, dtype=np.int64)
+    s_lo, s_hi = np.zeros(m, dtype=np.int64), np.zeros(m, dtype=np.int64)
+    has_lo, has_hi = np.zeros(m, dtype=bool), np.zeros(m, dtype=bool)
+    found = np.zeros(m, dtype=bool)
+    active = np.arange(m)
+    for step in range(rounds):
+        if len(active) == 0:
+            break
+        p = horner_rest(head[active], low[active] + _moves(g, d[active]), s)
+        got = finish(p, w, frac, cap)[:, :n].sum(axis=1)
+        err = target[active] - got
+        found[active[err == 0]] = True
+        below, above = active[err > 0], active[err < 0]
+        lo[below], s_lo[below], has_lo[below] = d[below], got[err > 0], True
+        hi[above], s_hi[above], has_hi[above] = d[above], got[err < 0], True
+        searching = err != 0
+        a = active[searching]
+        both = has_lo[a] & has_hi[a]
+        keep = ~(both & (hi[a] - lo[a] <= 1))  # a step over the target: give up here
+        a, both, e = a[keep], both[keep], err[searching][keep]
+        # not yet bracketed: a Newton step on the slope, doubled every round after the 8th
+        size = np.round(np.abs(e) / max(slope, 1e-300) * 2.0 ** max(0, step - 8))
+        size = np.clip(size, 1, 2.0**50).astype(np.int64)
+        d[a] = np.clip(d[a] + np.sign(e) * size, -(2**50), 2**50)
+        b = a[both]  # bracketed: interpolate in the bracket, else bisect it
+        span = np.maximum(s_hi[b] - s_lo[b], 1)
+        step_in = np.round((target[b] - s_lo[b]) / span * (hi[b] - lo[b]).astype(float))
+        inter = lo[b] + step_in.astype(np.int64)
+        inside = (inter > lo[b]) & (inter < hi[b])
+        d[b] = np.where(inside, inter, lo[b] + (hi[b] - lo[b]) // 2)
+        active = a
+    return d, found
+
+
+def _check(q: Quantized, rows, rate_limit, where) -> None:
     """Every maneuver's coefficient form: exactly 0 at both ends, within 1 LSB of the plan
     (and of the table), within the axis type and the rate limit."""
     lo, hi = q.fmt.range
@@ -332,11 +457,18 @@ def _check(q: Quantized, rows, rate_limit, where, clamped: bool) -> None:
                 raise CompileError(
                     f"{at}: the coefficient form is {diff} LSB off the table (limit 1)"
                 )
-        err = v - q.exact[i, : n + 1]
+        x = q.exact[i, : n + 1]
+        err = v - x
         worst = int(np.argmax(np.abs(err)))
         if abs(err[worst]) > 1.0:
+            # the sum's correction is spread over every tick: where the held samples miss
+            # the integral by a large part of N LSB, it does not fit within 1 LSB
+            miss = int(q.target[i]) - int(round_half_away(x[:n]).sum())
             raise CompileError(
-                f"{at}: tick {worst} is {err[worst]:+.3f} LSB off the plan (limit 1)"
+                f"{at}: tick {worst} is {err[worst]:+.3f} LSB off the plan (limit 1): the"
+                f" coefficient form's sum is matched to the plan, and the held samples miss"
+                f" its integral by {miss} LSB * dt over {n} ticks; raise rate_hz or use a"
+                f" coarser lsb"
             )
         if v.min() < lo or v.max() > hi:
             k = int(np.argmax((v < lo) | (v > hi)))
@@ -344,7 +476,7 @@ def _check(q: Quantized, rows, rate_limit, where, clamped: bool) -> None:
                 f"{at}: tick {k} needs {int(v[k])} LSB at lsb {q.lsb:g}, outside {q.fmt.type}"
                 f" range [{lo}, {hi}]; use a coarser lsb or int32"
             )
-        if clamped and rate_limit is not None and np.max(np.abs(v)) * q.lsb > rate_limit:
+        if rate_limit is not None and np.max(np.abs(v)) * q.lsb > rate_limit:
             raise CompileError(
                 f"{at}: a setpoint of {np.max(np.abs(v)) * q.lsb:.6g}"
                 f" {VELOCITY_UNIT[q.name]} passes the rate limit {rate_limit:g} after"

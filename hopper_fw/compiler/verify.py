@@ -313,6 +313,7 @@ def _on_target(man: Manifest, report: VerifyReport) -> None:
             cf["s_mul"],
             cf["w_mul"],
             man.document["smooth_ends"],
+            cf.get("cap_lsb"),
         )[0]
         for j, values in ((i, form), (i + 2, man.axes[a].table)):
             v = np.zeros(n + 2, dtype=np.int64)

@@ -946,7 +946,7 @@ static int32_t paper_example_vel_at_(const int64_t *p, unsigned last, unsigned f
 
 /* psi: coefficient form u = w(tau) p(tau), p in Q40 LSB. */
 static const int64_t paper_example_psi_p_[4] PAPER_EXAMPLE_TABLE_ATTRIBUTE = {
-    INT64_C(-10508375069148632), INT64_C(-2818822375321211), INT64_C(728610560379102),
+    INT64_C(-10508364702323824), INT64_C(-2818822375321211), INT64_C(728631294028718),
     INT64_C(-14350530361675820)
 };
 
@@ -957,7 +957,7 @@ int32_t paper_example_psi_vel_at(uint32_t tick)
 
 /* l: coefficient form u = w(tau) p(tau), p in Q40 LSB. */
 static const int64_t paper_example_l_p_[4] PAPER_EXAMPLE_TABLE_ATTRIBUTE = {
-    INT64_C(32667249629796091), INT64_C(-91532208438125774), INT64_C(1590496017425781),
+    INT64_C(32667219367044884), INT64_C(-91532208438125774), INT64_C(1590435491923367),
     INT64_C(-431460906632471058)
 };
 

@@ -13,7 +13,7 @@
 #if !defined(SMALL_LIB_FORMAT_VERSION) || SMALL_LIB_FORMAT_VERSION != 1u
 #error "small_lib.h is not the header this small_lib.c was generated with (format 1)"
 #endif
-#if SMALL_LIB_CRC32 != 0xd4ab2e92u
+#if SMALL_LIB_CRC32 != 0x0b1373f4u
 #error "small_lib.h is from another build than this small_lib.c: regenerate both"
 #endif
 
@@ -38,26 +38,26 @@ static const uint8_t small_lib_planned_[1] SMALL_LIB_TABLE_ATTRIBUTE = {
 
 /* psi: leg angle velocity u1 = dpsi/dt (rad/s).
  * u = w(tau) p(tau), p in Q13 LSB with 4 coefficients per maneuver, ascending powers
- * of s = 2 tau - 1, int32_t; max |u - u_plan| = 0.500 LSB. */
+ * of s = 2 tau - 1, int32_t; max |u - u_plan| = 0.606 LSB. */
 static const int32_t small_lib_psi_p_[SMALL_LIB_COUNT][4] SMALL_LIB_TABLE_ATTRIBUTE = {
-    {-975679920, 52297036, 1419269625, 1122280520}, /* 0 */
-    {-625693542, 18447931, -330662266, 531122932}, /* 1 */
-    {-788232150, 132655749, 1346813269, 927135900}, /* 2 */
-    {-432286561, 27727544, -432914675, 405837098}, /* 3 */
-    {-563405843, 207642842, 1087464226, 722144914}, /* 4 */
-    {-217011677, 2583010, -644506603, 39711089}, /* 5 */
+    {-975678047, 52297036, 1419273371, 1122280520}, /* 0 */
+    {-625695853, 18447931, -330666888, 531122932}, /* 1 */
+    {-788231144, 132655749, 1346815281, 927135900}, /* 2 */
+    {-432289676, 27727544, -432920905, 405837098}, /* 3 */
+    {-563405248, 207642842, 1087465416, 722144914}, /* 4 */
+    {-217013694, 2583010, -644510637, 39711089}, /* 5 */
 };
 
 /* l: leg extension velocity u2 = dl/dt (m/s).
  * u = w(tau) p(tau), p in Q12 LSB with 4 coefficients per maneuver, ascending powers
- * of s = 2 tau - 1, int32_t; max |u - u_plan| = 0.500 LSB. */
+ * of s = 2 tau - 1, int32_t; max |u - u_plan| = 0.539 LSB. */
 static const int32_t small_lib_l_p_[SMALL_LIB_COUNT][4] SMALL_LIB_TABLE_ATTRIBUTE = {
-    {69210888, 508643749, -83490339, 1664065213}, /* 0 */
-    {41390727, 190227898, 55610470, 1416345786}, /* 1 */
-    {78576244, 509604006, -130317118, 1196618262}, /* 2 */
-    {40517616, 119541945, 59976021, 944875878}, /* 3 */
-    {86285932, 430202146, -168865557, 763799670}, /* 4 */
-    {32804150, 4919563, 98543355, 72920459}, /* 5 */
+    {69211134, 508643749, -83489847, 1664065213}, /* 0 */
+    {41391254, 190227898, 55611524, 1416345786}, /* 1 */
+    {78576121, 509604006, -130317364, 1196618262}, /* 2 */
+    {40517789, 119541945, 59976367, 944875878}, /* 3 */
+    {86285862, 430202146, -168865697, 763799670}, /* 4 */
+    {32804788, 4919563, 98544631, 72920459}, /* 5 */
 };
 
 /* x / 2^s rounded half away from zero, for any sign of x (no implementation-defined

@@ -62,7 +62,7 @@ extern "C" {
 #endif
 
 /* CRC-32 (zlib) of the psi then l arrays, little-endian bytes */
-#define SMALL_LIB_CRC32                          0xd4ab2e92u
+#define SMALL_LIB_CRC32                          0x0b1373f4u
 
 /*
  * Setpoint of maneuver `index`, axis `axis` (SMALL_LIB_AXIS_PSI or SMALL_LIB_AXIS_L), tick 0..N, in

@@ -101,3 +101,68 @@ def test_the_readme_error_tree_lists_every_error_class_with_its_exit_status():
         if cls is not errors.HopperError:
             assert f" {cls.exit_code} " in line, (cls.__name__, line)
     assert not issubclass(errors.VerifyError, AssertionError)  # tools read that as a bug
+
+
+def _imports(package: str) -> dict[str, set[str]]:
+    """Module -> the modules of ``package`` it imports, from every import statement in it
+    (module level, in functions, under TYPE_CHECKING); a package is its ``__init__``."""
+    import ast
+    from pathlib import Path
+
+    from tests.conftest import ROOT
+
+    root = Path(ROOT, *package.split("."))
+    names = {package} | {f"{package}.{p.stem}" for p in root.glob("*.py") if p.stem != "__init__"}
+    graph: dict[str, set[str]] = {}
+    for path in root.glob("*.py"):
+        module = package if path.stem == "__init__" else f"{package}.{path.stem}"
+        found = set()
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Import):
+                found |= {a.name for a in node.names}
+            elif isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:  # relative: from the module's package, one level up per dot
+                    parts = package.split(".")[: len(package.split(".")) - node.level + 1]
+                    base = ".".join([*parts, base] if base else parts)
+                found |= {f"{base}.{a.name}" for a in node.names} | {base}
+        graph[module] = {m for m in found if m in names and m != module}
+    return graph
+
+
+def _circles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    out: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        for w in sorted(graph.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = []
+            while True:
+                w = stack.pop()
+                component.append(w)
+                if w == v:
+                    break
+            if len(component) > 1:
+                out.append(sorted(component))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return out
+
+
+def test_no_import_circle_inside_the_planner():
+    # every import statement counts: a function-level or TYPE_CHECKING import still ties
+    # the two modules together
+    assert _circles(_imports("hopper_fw.planner")) == []

@@ -23,7 +23,7 @@ from math import comb
 import numpy as np
 from numpy.polynomial import legendre as npleg
 
-from hopper_fw.planner.config import Parametrization, family_size, zero_order
+from hopper_fw.errors import InputError
 
 
 def shifted_legendre_to_monomial(degree: int) -> np.ndarray:
@@ -47,17 +47,22 @@ class ZeroEndBasis:
     smooth_ends: bool = False
 
     def __post_init__(self) -> None:
-        Parametrization("legendre", None, self.degree, self.smooth_ends)  # the degree's bounds
+        # the family must not be empty; a profile's bounds on the degree are
+        # config.Parametrization's (which builds this basis)
+        if isinstance(self.degree, bool) or not isinstance(self.degree, int) or self.size < 1:
+            ends = "smooth_ends needs" if self.smooth_ends else "zero ends need"
+            low = 2 * self.zero_order
+            raise InputError(f"{ends} degree >= {low}, got {self.degree!r}", "degree")
 
     @property
     def zero_order(self) -> int:
         """Multiplicity of the zero at each end: 1, or 2 with smooth ends."""
-        return zero_order(self.smooth_ends)
+        return 2 if self.smooth_ends else 1
 
     @property
     def size(self) -> int:
-        """Number of coefficients per control."""
-        return family_size(self.degree, self.smooth_ends)
+        """Number of coefficients per control: degree + 1 - 2 zero_order."""
+        return self.degree + 1 - 2 * self.zero_order
 
     @cached_property
     def legendre(self) -> np.ndarray:

@@ -2,9 +2,10 @@
 
 The profile reader builds them, the plan file records them, the solvers
 (:mod:`.pso`, :mod:`.refine`, :mod:`.solve`) take them as input.  This module
-imports no numerics (numpy only inside :attr:`Parametrization.decode`), so reading
-a profile does not load the planner.  Each bound is stated once, here; a bad
-value raises :class:`~hopper_fw.errors.InputError` whose ``key`` names the field.
+imports no numerics (the basis and numpy only inside the properties of
+:class:`Parametrization` that need them), so reading a profile does not load the
+planner.  Each bound is stated once, here; a bad value raises
+:class:`~hopper_fw.errors.InputError` whose ``key`` names the field.
 """
 
 from __future__ import annotations
@@ -27,16 +28,6 @@ MAX_DEGREE = 11
 BASES = ("knots", "legendre")
 METHODS = ("refined", "paper")
 MAX_SEGMENTS = 64
-
-
-def zero_order(smooth_ends: bool) -> int:
-    """Multiplicity of the zero of each control at each end: 1, or 2 with smooth ends."""
-    return 2 if smooth_ends else 1
-
-
-def family_size(degree: int, smooth_ends: bool) -> int:
-    """Coefficients per control of the zero-end family of total degree ``degree``."""
-    return degree + 1 - 2 * zero_order(smooth_ends)
 
 
 @dataclass(frozen=True)
@@ -87,8 +78,8 @@ class Parametrization:
 
     @property
     def size(self) -> int:
-        """Coefficients per control in the zero-end family."""
-        return family_size(self.degree, self.smooth_ends)
+        """Coefficients per control in the zero-end family (loads the basis)."""
+        return self.zero_end.size
 
     @property
     def dim(self) -> int:

@@ -280,7 +280,7 @@ def _plan_library(profile):
     fail the command (exit 3) before anything is written."""
     from hopper_fw.errors import PlanningError
     from hopper_fw.planner import plan_library_profile
-    from hopper_fw.planner.libraryfile import gap_table, loads_library
+    from hopper_fw.planner.libraryfile import gap_table, gaps_of, loads_library
 
     spec = profile.library
     progress = _Progress()
@@ -294,13 +294,7 @@ def _plan_library(profile):
         else None
     )
     if stats.gaps:
-        from hopper_fw.planner.libraryfile import Gap
-
-        gaps = [
-            Gap(k, spec.point(k), str(r).split(": ", 1)[-1])
-            for k, r in enumerate(results)
-            if isinstance(r, PlanningError)
-        ]
+        gaps = gaps_of(results)
         print(
             f"{profile.name}: {len(gaps)} of {spec.count} grid points could not be planned:\n"
             + gap_table(gaps),

@@ -45,9 +45,18 @@ class ManifestError(InputError):
 
 
 class PlanningError(HopperError, RuntimeError):
-    """The planner could not reach the goal within the limits (exit 3)."""
+    """The planner could not reach the goal within the limits (exit 3).
+
+    ``failure``: the maneuver's typed record (a
+    :class:`~hopper_fw.planner.result.Failure`: kind, evidence, message, index), None
+    for an error about several maneuvers (a library's gaps).
+    """
 
     exit_code = 3
+
+    def __init__(self, message: str, failure=None) -> None:
+        super().__init__(message)
+        self.failure = failure
 
 
 class CompileError(InputError):

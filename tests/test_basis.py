@@ -8,9 +8,9 @@ from hypothesis import strategies as st
 from hopper_fw.errors import InputError
 from hopper_fw.planner.basis import ZeroEndBasis
 from hopper_fw.planner.config import Parametrization
+from hopper_fw.planner.emit import trajectory_of
 from hopper_fw.planner.physics import gauss_legendre_01
 from hopper_fw.planner.poly import exact_zero_ends, horner
-from hopper_fw.planner.solve import trajectory_of
 
 
 def _end_values(c, smooth):

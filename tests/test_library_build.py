@@ -423,3 +423,79 @@ def test_index_of_in_c_equals_the_python_nearest_at_any_goal(small_build, tmp_pa
     assert got == want
     si = [{g["key"]: v / 1e6 for g, v in zip(grid, p, strict=True)} for p in points]
     assert [man.nearest(goal) for goal in si] == want
+
+
+# --- typed origins and gaps ------------------------------------------------------------
+
+
+def _small_grid():
+    from hopper_fw.planner.batch import plan_grid
+    from hopper_fw.profile import load_profile
+
+    prof = load_profile(SMALL)
+    spec = prof.library
+    grid = plan_grid(spec.maneuvers(prof.maneuver), spec.shape, prof.planner, point=spec.point)
+    return prof, *grid
+
+
+def test_a_continued_plan_says_so_and_names_its_neighbours(small_build):
+    from hopper_fw.planner.batch import seed_positions
+    from hopper_fw.planner.result import CONTINUED, Origin
+
+    prof, results, stats = _small_grid()
+    shape = prof.library.shape
+    seeds = {prof.library.index(p) for p in seed_positions(shape, 8)}
+    doc = read_library(small_build / "small_lib.plan.json").document
+    assert stats.continued == len(results) - len(seeds) > 0
+    for k, r in enumerate(results):
+        source = doc["maneuvers"][k]["source"]
+        if k in seeds:
+            assert r.origin == Origin() and r.swarm is not None
+            assert source == "swarm and multi-start"
+            continue
+        assert r.origin.how == CONTINUED and r.swarm is None and r.refinement.nit > 0
+        assert source == "continuation from grid neighbours"
+        assert 1 <= len(r.origin.neighbours) <= 2
+        for j in r.origin.neighbours:  # grid neighbours, each planned
+            step = np.subtract(np.unravel_index(j, shape), np.unravel_index(k, shape))
+            assert np.abs(step).sum() == 1 and results[j].energy > 0.0
+
+
+def test_gaps_are_written_and_read_from_typed_records_never_parsed(tmp_path):
+    from dataclasses import replace
+
+    from hopper_fw.errors import PlanFileError
+    from hopper_fw.fileio import content_checksum
+    from hopper_fw.planner.libraryfile import (
+        Gap,
+        dumps_library,
+        gap_table,
+        gaps_of,
+        library_document,
+        loads_library,
+    )
+    from hopper_fw.planner.result import UNREACHABLE, Evidence, Failure
+
+    prof, results, stats = _small_grid()
+    spec = replace(prof.library, gaps="allow")
+    reason = "maneuver 7: a reason: with colons"  # read as given, never split
+    failure = Failure(UNREACHABLE, reason, Evidence(), index=1, point=spec.point(1))
+    results[1] = failure.error()
+    assert str(results[1]) == f"maneuver 1: {reason}" and results[1].failure is failure
+    (gap,) = gaps_of(results)
+    assert gap == Gap(1, spec.point(1), reason, UNREACHABLE)
+    assert gap_table([gap]).endswith(f": {reason}")
+    doc = library_document(
+        prof.name, "", prof.maneuver, spec, prof.planner, results, stats, prof.sha256
+    )
+    assert doc["unreachable"] == [
+        {"index": 1, "point": spec.point(1), "kind": UNREACHABLE, "reason": reason}
+    ]
+    assert loads_library(dumps_library(doc)).gaps == (gap,)
+    del doc["unreachable"][0]["kind"]  # a library plan need not record the kind
+    doc["checksum"] = content_checksum(doc)
+    assert loads_library(dumps_library(doc)).gaps == (replace(gap, kind=None),)
+    doc["unreachable"][0]["kind"] = "lost"
+    doc["checksum"] = content_checksum(doc)
+    with pytest.raises(PlanFileError, match="kind 'lost'"):
+        loads_library(dumps_library(doc))

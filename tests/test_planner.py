@@ -16,6 +16,14 @@ from hopper_fw.planner.physics import FastPath, Physics
 from hopper_fw.planner.planfile import dumps_plan
 from hopper_fw.planner.pso import minimize_pso
 from hopper_fw.planner.refine import Refiner
+from hopper_fw.planner.result import (
+    PLANNER_FAILED,
+    UNREACHABLE,
+    Extremum,
+    Failure,
+    Origin,
+    PlanResult,
+)
 from tests.conftest import ROOT
 
 
@@ -350,3 +358,66 @@ def test_plan_many_with_gaps_lists_the_unreachable_and_plans_the_rest():
         assert res.terminal_error <= 1e-9 and res.trajectory.peak_rates()[0] <= 0.05
     with pytest.raises(PlanningError, match="^maneuver 1: "):
         plan_many([near, far], cfg)
+
+
+# --- typed failures and origins ---------------------------------------------------------
+
+FAST = PlannerConfig(pso=PSOOptions(iterations=100), refine=RefineOptions(starts=3))
+
+
+def _far():
+    """The paper example's goal, out of reach at psi_rate 0.05 rad/s within 5 s."""
+    goal = State(-math.pi / 4, 0.25, math.pi / 12)
+    return Maneuver(Robot(16.66, 10.0, 0.5), 5.0, State(), goal, Limits(psi_rate=0.05))
+
+
+def test_an_unreachable_goal_is_a_typed_failure_with_its_evidence():
+    with pytest.raises(PlanningError) as info:
+        plan(_far(), FAST)
+    f = info.value.failure
+    assert isinstance(f, Failure) and f.kind == UNREACHABLE
+    assert f.index is None and f.point is None and str(info.value) == f.line == f.message
+    ev = f.evidence
+    assert len(ev.residual) == 3 and max(abs(r) for r in ev.residual) == ev.distance
+    assert ev.distance > FAST.refine.tolerance and ev.violation is None
+    assert ev.binding == ("psi_rate",) and ev.starts == 4 * 3 + 1
+    (psi,) = ev.limits
+    assert isinstance(psi, Extremum) and psi.name == "psi_rate" and psi.limit == 0.05
+    assert ev.reach.searched == ("duration", "psi_rate") and ev.reach.looser == 4.0
+    found = dict(ev.reach.changes)
+    assert found["duration"] > 5.0 and found["psi_rate"] > 0.05
+    # the message is written from the record
+    assert f"with duration {found['duration']:.4g} s or with psi_rate" in f.message
+    assert f"minimised from {ev.starts} starts; binding there: psi_rate;" in f.message
+
+
+def test_a_batch_failure_records_its_index_and_a_plan_its_origin():
+    near = Maneuver(Robot(16.66, 10.0, 0.5), 5.0, State(), State(-0.1, 0.05, 0.02), _far().limits)
+    got = plan_many([near, _far()], FAST, gaps=True)
+    f = got[1].failure
+    assert f.index == 1 and f.kind == UNREACHABLE and f.message.startswith("goal unreachable:")
+    assert str(got[1]) == f.line == f"maneuver 1: {f.message}"
+    assert isinstance(got[0], PlanResult) and got[0].origin == Origin("swarm")
+    assert got[0].swarm.nit == 100 and got[0].refinement.nit > 0
+
+
+def test_a_plan_crossing_a_limit_is_a_planner_failure_naming_it():
+    with pytest.raises(PlanningError) as info:
+        plan(_far(), replace(FAST, method="paper"))  # the penalty PSO keeps no limit exactly
+    f = info.value.failure
+    assert f.kind == PLANNER_FAILED and f.index is None
+    name, t, excess = f.evidence.violation
+    assert name == "psi_rate" and 0.0 <= t <= 5.0 and excess > 0.0
+    assert f.evidence.limits[0].excess > 0.0 and f.evidence.reach is None
+    assert f.message.startswith(f"paper plan violates psi_rate by {excess:.3g} at t = {t:.3f} s")
+
+
+def test_a_reachable_goal_no_optimum_accepts_is_a_planner_failure(monkeypatch, paper_maneuver):
+    monkeypatch.setattr(Refiner, "accepts", lambda self, z: False)
+    man = replace(paper_maneuver, limits=Limits(l_range=(0.0, 0.35)))
+    with pytest.raises(PlanningError) as info:
+        plan(man, PlannerConfig(pso=PSOOptions(iterations=50), refine=RefineOptions(starts=2)))
+    f = info.value.failure
+    assert f.kind == PLANNER_FAILED and f.evidence.reach is None
+    assert f.evidence.distance <= 1e-11 and f.evidence.starts == 4 * 2 + 1
+    assert {e.name for e in f.evidence.limits} == {"l_min", "l_max"}

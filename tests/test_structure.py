@@ -10,7 +10,7 @@ from .conftest import GOLDEN
 
 SOLVERS = {
     "hopper_fw.planner." + m
-    for m in ("solve", "pso", "refine", "physics", "objective", "trajectory", "basis", "paper")
+    for m in "solve pso refine physics objective trajectory basis paper emit evidence".split()
 }
 
 

@@ -10,6 +10,8 @@ __all__ = [
     "ZeroEndBasis",
     "PlannerConfig",
     "PlanResult",
+    "Failure",
+    "Origin",
     "plan",
     "plan_many",
     "PlanFile",
@@ -27,7 +29,9 @@ _WHERE = {
     "Parametrization": "config",
     "ZeroEndBasis": "basis",
     "PlannerConfig": "config",
-    "PlanResult": "solve",
+    "PlanResult": "result",
+    "Failure": "result",
+    "Origin": "result",
     "plan": "solve",
     "plan_many": "solve",
     "PlanFile": "planfile",
@@ -54,13 +58,18 @@ def plan_profile(profile, progress=None):
 
 def plan_library_profile(profile, progress=None):
     """Plans a library profile's grid in one batch; returns (results, stats, library plan
-    text), ``results[k]`` grid point k's PlanResult or PlanningError."""
+    text), ``results[k]`` grid point k's PlanResult or PlanningError (``.failure``: the
+    typed record, with the point's index and values)."""
     from hopper_fw.planner.batch import plan_grid
     from hopper_fw.planner.libraryfile import dumps_library, library_document
 
     spec = profile.library
     results, stats = plan_grid(
-        spec.maneuvers(profile.maneuver), spec.shape, profile.planner, progress=progress
+        spec.maneuvers(profile.maneuver),
+        spec.shape,
+        profile.planner,
+        progress=progress,
+        point=spec.point,
     )
     doc = library_document(
         profile.name,

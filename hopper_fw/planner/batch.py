@@ -10,28 +10,31 @@
    lowest energy kept: a guard against following a worse local optimum).
 3. **Fallback.**  A point whose warm starts do not give an accepted plan, or a
    seed the batched swarm did not plan, is planned on its own, swarm and
-   multi-start, exactly as ``plan`` plans it; one that still fails is a gap, with
-   the planner's reason.
+   multi-start, exactly as ``plan`` plans it; one that still fails is a gap: its
+   :class:`~hopper_fw.errors.PlanningError` carries the typed
+   :class:`~hopper_fw.planner.result.Failure` (index, grid point, kind, evidence).
 
 Every plan is finished and checked on its own, as a single plan is (goal within
-:data:`~hopper_fw.planner.solve.GOAL_TOLERANCE`, ends exactly zero, limits exact).
+:data:`~hopper_fw.planner.solve.GOAL_TOLERANCE`, ends exactly zero, limits exact), and
+records how it was made (:class:`~hopper_fw.planner.result.Origin`).  The steps of one
+plan are the orchestrator's (:mod:`.solve`: :func:`~.solve.plan_many`,
+:func:`~.solve.continue_from`); this module only chooses which runs where.
 """
 
 from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from hopper_fw.errors import PlanningError
 from hopper_fw.model import Maneuver
 from hopper_fw.planner.config import PlannerConfig
-from hopper_fw.planner.refine import Refiner
-from hopper_fw.planner.result import SolverResult
-from hopper_fw.planner.solve import PlanResult, Progress, _finish, _one_blas_thread, _plan_many
+from hopper_fw.planner.result import ALONE, Failure, Origin, PlanResult
+from hopper_fw.planner.solve import Progress, continue_from, one_blas_thread, plan_many
 
 SEED_STRIDE = 8
 """Grid steps between seeds along each axis (ends always seeds)."""
@@ -84,24 +87,35 @@ def plan_grid(
     config: PlannerConfig,
     options: BatchOptions | None = None,
     progress: Progress | None = None,
+    point: Callable[[int], dict[str, float]] | None = None,
 ) -> tuple[list[PlanResult | PlanningError], BatchStats]:
     """Plans the maneuvers of a grid (row-major, ``len(maneuvers) == prod(shape)``).
 
     Returns one entry per maneuver in index order, a :class:`PlanResult` or the
-    :class:`PlanningError` saying why that point cannot be reached, and the stats.
+    :class:`PlanningError` whose ``failure`` says why that point could not be planned
+    (``index`` k and, given ``point``, ``point(k)``: its values, key -> SI), and the stats.
     """
     maneuvers = list(maneuvers)
     if len(maneuvers) != math.prod(shape):
         raise ValueError(f"{len(maneuvers)} maneuvers for a grid of {shape}")
-    with _one_blas_thread():
-        return _plan_grid(maneuvers, shape, config, options or BatchOptions(), progress)
+    options = options or BatchOptions()
+    with one_blas_thread():
+        if config.method == "refined":
+            results, stats = _plan_grid(maneuvers, shape, config, options, progress)
+        else:  # the paper's method has no refinement to continue: one swarm for all
+            results = plan_many(maneuvers, config, progress, True)
+            stats = BatchStats(len(maneuvers), 0, 0, 0, 0)
+    final = [
+        r if isinstance(r, PlanResult) else _placed(r.failure, k, point)
+        for k, r in enumerate(results)
+    ]
+    return final, replace(stats, gaps=sum(1 for r in final if isinstance(r, PlanningError)))
 
 
 def _plan_grid(maneuvers, shape, config, options, progress):
+    """(results, stats without the gaps) of the refined method."""
     count = len(maneuvers)
     results: list[PlanResult | PlanningError | None] = [None] * count
-    if config.method != "refined":  # the paper's method has no refinement to continue
-        return _plan_many(maneuvers, config, progress, True), BatchStats(count, 0, 0, 0, 0)
     seeds = seed_positions(shape, options.seed_stride)
     seed_index = [int(np.ravel_multi_index(p, shape)) for p in seeds]
 
@@ -109,17 +123,16 @@ def _plan_grid(maneuvers, shape, config, options, progress):
         if progress:
             progress(fraction * len(seeds) / count, f"seeds: {stage}")
 
-    seeded = _plan_many([maneuvers[k] for k in seed_index], config, seed_progress, True)
+    seeded = plan_many([maneuvers[k] for k in seed_index], config, seed_progress, True)
     solves = fallbacks = continued = 0
     for k, r in zip(seed_index, seeded, strict=True):
         if not _solved(r):  # once more alone, as `plan` would: the batch never does worse
-            r = _plan_many([maneuvers[k]], config, None, True)[0]
+            r = _alone(maneuvers[k], config)
             fallbacks += 1
         results[k] = r
     done = len(seeds)
     queue = deque(p for p, k in zip(seeds, seed_index, strict=True) if _solved(results[k]))
     visited = set(seeds)
-    par = config.parametrization
     while queue:
         pos = queue.popleft()
         for nb in _neighbours(pos, shape):
@@ -127,16 +140,12 @@ def _plan_grid(maneuvers, shape, config, options, progress):
                 continue
             visited.add(nb)
             k = int(np.ravel_multi_index(nb, shape))
-            starts = [
-                results[int(np.ravel_multi_index(q, shape))].x
-                for q in _neighbours(nb, shape)
-                if _solved(results[int(np.ravel_multi_index(q, shape))])
-            ][: options.guard_starts]
-            refiner = Refiner(par.zero_end, maneuvers[k], config.refine)
-            result, n = _continue(maneuvers[k], config, refiner, starts)
-            solves += n
+            around = [int(np.ravel_multi_index(q, shape)) for q in _neighbours(nb, shape)]
+            solved = [j for j in around if _solved(results[j])][: options.guard_starts]
+            result = continue_from(maneuvers[k], config, [results[j].x for j in solved], solved)
+            solves += len(solved)
             if result is None:
-                result = _plan_many([maneuvers[k]], config, None, True)[0]
+                result = _alone(maneuvers[k], config)
                 fallbacks += 1
             else:
                 continued += 1
@@ -148,48 +157,24 @@ def _plan_grid(maneuvers, shape, config, options, progress):
                 progress(done / count, "continuation")
     for k in range(count):  # points no solved neighbour reached: each planned alone
         if results[k] is None:
-            results[k] = _plan_many([maneuvers[k]], config, None, True)[0]
+            results[k] = _alone(maneuvers[k], config)
             fallbacks += 1
             done += 1
             if progress:
                 progress(done / count, "continuation")
-    final = [
-        r if _solved(r) else PlanningError(f"maneuver {k}: {_reason(r)}")
-        for k, r in enumerate(results)
-    ]
-    gaps = sum(1 for r in final if isinstance(r, PlanningError))
-    return final, BatchStats(len(seeds), continued, fallbacks, gaps, solves)
+    return results, BatchStats(len(seeds), continued, fallbacks, 0, solves)
 
 
 def _solved(r) -> bool:
     return isinstance(r, PlanResult)
 
 
-def _reason(r) -> str:
-    text = str(r)
-    return text.split(": ", 1)[1] if text.startswith("maneuver ") else text
+def _alone(maneuver: Maneuver, config: PlannerConfig) -> PlanResult | PlanningError:
+    """The maneuver planned on its own (a swarm of one, multi-start), as ``plan`` would."""
+    r = plan_many([maneuver], config, None, True)[0]
+    return replace(r, origin=Origin(ALONE)) if isinstance(r, PlanResult) else r
 
 
-def _continue(
-    maneuver: Maneuver, config: PlannerConfig, refiner: Refiner, starts: list
-) -> tuple[PlanResult | None, int]:
-    """The best accepted local optimum from the warm ``starts`` as a finished plan (None
-    when none is accepted or finishing refuses it), and the local solves spent."""
-    best = None
-    nit = nfev = 0
-    for z0 in starts:
-        z, it, fe, _ = refiner.solve_from(z0, exact=True)
-        nit, nfev = nit + it, nfev + fe
-        if refiner.accepts(z) and (best is None or refiner.energy(z) < refiner.energy(best)):
-            best = z
-    if best is None:
-        return None, len(starts)
-    energy = refiner.energy(best)
-    refinement = SolverResult(best, energy, True, "goal reached exactly", nit, nfev)
-    swarm = SolverResult(
-        best, energy, True, "continuation from grid neighbours", 0, 0, np.array([energy])
-    )
-    try:
-        return _finish(maneuver, config, best, swarm, refiner, refinement, (energy,)), len(starts)
-    except PlanningError:
-        return None, len(starts)
+def _placed(failure: Failure, k: int, point) -> PlanningError:
+    """The error of grid point k's failure, with its index and values."""
+    return replace(failure, index=k, point=None if point is None else point(k)).error()

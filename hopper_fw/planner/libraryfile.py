@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from hopper_fw.axes import AXES, VELOCITY_UNIT
-from hopper_fw.errors import PlanFileError
+from hopper_fw.errors import PlanFileError, PlanningError
 from hopper_fw.fileio import content_checksum
 from hopper_fw.library import GridAxis, LibrarySpec
 from hopper_fw.model import Limits, Maneuver, Robot
@@ -29,6 +29,7 @@ from hopper_fw.planner.planfile import (
     provenance,
     read_text,
 )
+from hopper_fw.planner.result import CONTINUED, PLANNER_FAILED, UNREACHABLE
 
 if TYPE_CHECKING:
     from hopper_fw.planner.batch import BatchStats
@@ -36,6 +37,9 @@ if TYPE_CHECKING:
     from hopper_fw.planner.solve import PlanResult
 
 FORMAT = "hopper-library-plan/1"
+_SOURCE = {CONTINUED: "continuation from grid neighbours"}
+"""An entry's "source" by how its plan was made (:class:`~.result.Origin`); else the swarm's."""
+KINDS = (UNREACHABLE, PLANNER_FAILED)
 MAX_LIBRARY_PLAN = 1 << 28
 """Largest library plan file (bytes): about 1.3 kB per maneuver, 100,000 maneuvers."""
 
@@ -56,11 +60,20 @@ class LibraryEntry:
 
 @dataclass(frozen=True)
 class Gap:
-    """A grid point that could not be planned: index, its values (key -> SI), why."""
+    """A grid point that could not be planned: index, its values (key -> SI), why, and
+    the failure's kind ("unreachable" or "planner failed"; None in a file without it)."""
 
     index: int
     point: dict
     reason: str
+    kind: str | None = None
+
+
+def gaps_of(results) -> list[Gap]:
+    """The gaps of a planned grid, in index order: ``results[k]`` is a PlanResult or the
+    PlanningError whose ``failure`` records grid point k (index, values, kind, message)."""
+    failures = [r.failure for r in results if isinstance(r, PlanningError)]
+    return [Gap(f.index, dict(f.point), f.message, f.kind) for f in failures]
 
 
 @dataclass(frozen=True)
@@ -115,16 +128,15 @@ def library_document(
     profile_sha256: str = "",
 ) -> dict:
     """The file's content as a JSON-ready dict; ``results[k]`` is grid point k's
-    PlanResult or PlanningError."""
+    PlanResult or PlanningError (see :func:`gaps_of`)."""
 
-    entries, gaps = [], []
-    for k, r in enumerate(results):
-        if isinstance(r, Exception):
-            reason = str(r).split(": ", 1)[1] if str(r).startswith("maneuver ") else str(r)
-            gaps.append({"index": k, "point": spec.point(k), "reason": reason})
-            entries.append(None)
-            continue
-        entries.append(_entry_doc(k, r))
+    entries = [
+        None if isinstance(r, PlanningError) else _entry_doc(k, r) for k, r in enumerate(results)
+    ]
+    gaps = [
+        {"index": g.index, "point": g.point, "kind": g.kind, "reason": g.reason}
+        for g in gaps_of(results)
+    ]
     doc = {
         "format": FORMAT,
         "name": name,
@@ -174,7 +186,7 @@ def _entry_doc(k: int, r: PlanResult) -> dict:
         },
         "energy": r.energy,
         "terminal_error": r.terminal_error,
-        "source": r.swarm.message if r.swarm.nit == 0 else "swarm and multi-start",
+        "source": _SOURCE.get(r.origin.how, "swarm and multi-start"),
     }
 
 
@@ -229,9 +241,7 @@ def _validate(doc) -> LibraryPlan:
     raw = _get(doc, "maneuvers")
     if not isinstance(raw, list) or len(raw) != spec.count:
         raise PlanFileError(f"maneuvers: expected {spec.count} entries (the grid's points)")
-    gaps = tuple(
-        Gap(int(g["index"]), dict(g["point"]), str(g["reason"])) for g in _get(doc, "unreachable")
-    )
+    gaps = tuple(_gap(g) for g in _get(doc, "unreachable"))
     gap_index = {g.index for g in gaps}
     entries: list[LibraryEntry | None] = []
     for k, e in enumerate(raw):
@@ -254,6 +264,13 @@ def _validate(doc) -> LibraryPlan:
         checksum=doc["checksum"],
         document=doc,
     )
+
+
+def _gap(g: dict) -> Gap:
+    kind = g.get("kind")  # optional: a library plan may not record it
+    if kind is not None and kind not in KINDS:
+        raise PlanFileError(f"unreachable: kind {kind!r}, expected one of {', '.join(KINDS)}")
+    return Gap(int(g["index"]), dict(g["point"]), str(g["reason"]), kind)
 
 
 def _entry(e: dict, k: int, spec: LibrarySpec, base: Maneuver, smooth: bool) -> LibraryEntry:

@@ -19,6 +19,8 @@ an end that sits on it, at the order at which l leaves the bound there.
 When no start reaches the goal, :meth:`Refiner.closest` minimises the largest
 goal residual within the limits (a feasibility problem); it decides whether
 the goal is reachable at all and, if so, gives the start that reaches it.
+:meth:`Refiner.warm` is the refinement of a maneuver continued from known optima
+(a library's grid neighbours): one exact local solve from each.
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ from hopper_fw.model import Maneuver
 from hopper_fw.planner.basis import ZeroEndBasis
 from hopper_fw.planner.config import RefineOptions
 from hopper_fw.planner.physics import FastPath, Physics
-from hopper_fw.planner.result import SolverResult
+from hopper_fw.planner.result import Extremum, SolverResult
 
 LIMIT_MARGIN = 1e-8
 """Relative margin kept inside every limit, so that neither SLSQP's constraint slack
@@ -44,17 +46,6 @@ END_CLEARANCE = 1e-6
 smooth end's own double zero shows as a root there)."""
 _RAMP = 1.0
 """Width (in tau) over which the margin fades in from an end that sits on the bound."""
-
-
-@dataclass(frozen=True)
-class Extremum:
-    """A local extreme of a limited quantity: name, tau, value, limit, excess (> 0: violated)."""
-
-    name: str
-    tau: float
-    value: float
-    limit: float
-    excess: float
 
 
 @dataclass(frozen=True)
@@ -539,6 +530,20 @@ class Refiner:
             energy, z = found[0]
             return SolverResult(z, energy, True, "goal reached exactly", nit, nfev), found, None
         return SolverResult(near.x, float("nan"), False, message, nit, nfev), found, near
+
+    def warm(self, starts: list[np.ndarray]) -> SolverResult | None:
+        """The lowest-energy accepted optimum of one exact local solve from each of the
+        warm ``starts`` (coefficients, shape (2 size,)); None when none is accepted."""
+        best = None
+        nit = nfev = 0
+        for z0 in starts:
+            z, it, fe, _ = self.solve_from(z0, exact=True)
+            nit, nfev = nit + it, nfev + fe
+            if self.accepts(z) and (best is None or self.energy(z) < self.energy(best)):
+                best = z
+        if best is None:
+            return None
+        return SolverResult(best, self.energy(best), True, "goal reached exactly", nit, nfev)
 
     def closest(self, starts: list[np.ndarray]) -> Closest:
         """min over (z, s) of s subject to |q_i(T) - qf_i| <= s and the limits, from

@@ -1,10 +1,32 @@
-"""The one result type every solver of the planner returns (after scipy.optimize)."""
+"""What the planner returns: a solver's result, a planned maneuver, a failed one.
+
+:class:`SolverResult` is every solver's outcome (after scipy.optimize);
+:class:`PlanResult` a planned maneuver and how it was made (:class:`Origin`);
+:class:`Failure` a maneuver that could not be planned, with the evidence as data
+(:class:`Evidence`, :class:`Reach`).  A :class:`~hopper_fw.errors.PlanningError`
+carries its :class:`Failure` as ``.failure``: readers take the fields, never the text.
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+from hopper_fw.errors import PlanningError
+
+if TYPE_CHECKING:
+    from hopper_fw.model import Maneuver
+    from hopper_fw.planner.config import PlannerConfig
+    from hopper_fw.planner.trajectory import Trajectory
+
+UNREACHABLE = "unreachable"
+"""Failure kind: no plan of the family within the limits reaches the goal."""
+PLANNER_FAILED = "planner failed"
+"""Failure kind: the planner made no plan that passed its checks (the goal may be reachable)."""
+SWARM, CONTINUED, ALONE = "swarm", "continued", "alone"
+"""How a plan was made (:attr:`Origin.how`)."""
 
 
 @dataclass(frozen=True)
@@ -24,3 +46,128 @@ class SolverResult:
     nit: int
     nfev: int
     history: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class Extremum:
+    """A local extreme of a limited quantity: name, tau, value, limit, excess (> 0: violated)."""
+
+    name: str
+    tau: float
+    value: float
+    limit: float
+    excess: float
+
+
+@dataclass(frozen=True)
+class Origin:
+    """How a plan was made.
+
+    ``how``: :data:`SWARM` (the swarm, then the multi-start refinement),
+    :data:`CONTINUED` (exact local solves warm-started from the optima of the grid
+    points ``neighbours``, their indices) or :data:`ALONE` (a grid point the batch did
+    not plan, planned on its own as :func:`~hopper_fw.planner.solve.plan` would: swarm
+    and multi-start).
+    """
+
+    how: str = SWARM
+    neighbours: tuple[int, ...] = ()
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """A planned maneuver.
+
+    ``x``: coefficients (a1, a2) of the family, shape (2 * size,);
+    ``final``: q(T) of the emitted polynomials, shape (3,);
+    ``swarm``: the PSO's result (with its best-cost history), None for a plan continued
+    from its neighbours (no swarm ran);
+    ``refinement``: the SLSQP result, None for the paper method;
+    ``optima``: energies of the distinct local optima the refinement found;
+    ``origin``: how the plan was made.
+    """
+
+    maneuver: Maneuver
+    config: PlannerConfig
+    trajectory: Trajectory
+    x: np.ndarray
+    success: bool
+    message: str
+    energy: float
+    final: np.ndarray
+    swarm: SolverResult | None
+    refinement: SolverResult | None = None
+    optima: tuple[float, ...] = ()
+    origin: Origin = Origin()
+
+    @property
+    def terminal_error(self) -> float:
+        """max |q(T) - qf| (rad or m)."""
+        return float(np.max(np.abs(self.final - self.maneuver.goal.as_array())))
+
+    @property
+    def nfev(self) -> int:
+        """Objective evaluations of the swarm and the refinement."""
+        runs = (self.swarm, self.refinement)
+        return sum(r.nfev for r in runs if r is not None)
+
+
+@dataclass(frozen=True)
+class Reach:
+    """What would make an unreachable goal reachable, as the search found it, one change
+    at a time.
+
+    ``changes``: (what, value) pairs in SI, e.g. (("duration", 19.38), ("psi_rate",
+    0.1938)), empty when nothing tried reached it; ``searched``: what was loosened (the
+    duration, then each binding limit), each up to ``looser`` times.
+    """
+
+    changes: tuple[tuple[str, float], ...]
+    searched: tuple[str, ...]
+    looser: float
+
+
+@dataclass(frozen=True)
+class Evidence:
+    """What the planner found where it stopped (SI: rad, m, s); None where not known.
+
+    ``residual``: q(T) - qf there, (psi, l, theta); ``distance``: max |q(T) - qf| there;
+    ``limits``: each limit's worst extreme there (empty without limits);
+    ``binding``: the limits active there; ``starts``: the starts the closest point was
+    sought from (standing still included); ``violation``: (limit, t in s, excess) of
+    the worst limit an emitted plan crosses; ``reach``: what would reach the goal.
+    """
+
+    residual: tuple[float, float, float] | None = None
+    distance: float | None = None
+    limits: tuple[Extremum, ...] = ()
+    binding: tuple[str, ...] = ()
+    starts: int | None = None
+    violation: tuple[str, float, float] | None = None
+    reach: Reach | None = None
+
+
+@dataclass(frozen=True)
+class Failure:
+    """A maneuver the planner could not plan.
+
+    ``kind``: :data:`UNREACHABLE` or :data:`PLANNER_FAILED`; ``message``: the one-line
+    reason; ``evidence``: what the planner found; ``index``: the maneuver's position
+    in a batch or grid (None for a single plan); ``point``: its grid point's values,
+    key -> SI (None outside a library).
+    """
+
+    kind: str
+    message: str
+    evidence: Evidence
+    index: int | None = None
+    point: dict[str, float] | None = None
+
+    @property
+    def line(self) -> str:
+        """The message as the user reads it: after ``maneuver INDEX: `` in a batch."""
+        return self.message if self.index is None else f"maneuver {self.index}: {self.message}"
+
+    def error(self) -> PlanningError:
+        """The :class:`PlanningError` (exit 3) that carries this failure."""
+        return PlanningError(self.line, self)

@@ -10,7 +10,7 @@ from .conftest import GOLDEN
 
 SOLVERS = {
     "hopper_fw.planner." + m
-    for m in ("solve", "pso", "refine", "physics", "objective", "trajectory", "basis", "paper")
+    for m in "solve pso refine physics objective trajectory basis paper emit evidence".split()
 }
 
 
@@ -72,57 +72,54 @@ def test_the_registry_loads_none_of_the_modules_it_names():
         if getattr(e, part)
     }
     assert "hopper_fw.canbus.cia402_link" in named
-    assert not _imports(_canbus_sources()["hopper_fw.canbus.registry"]) & named
+    assert not _import_graph()["hopper_fw.canbus.registry"] & named
 
 
-def _canbus_sources() -> dict[str, str]:
-    """Module name -> source of every module of hopper_fw.canbus."""
+def _import_graph() -> dict[str, set[str]]:
+    """Module of hopper_fw -> the modules of hopper_fw it imports, from every import
+    statement in it (module level, in functions, under TYPE_CHECKING: each still ties the
+    two together); ``from package import name`` names ``package.name`` where that is a
+    module; a package is its ``__init__``."""
+    import ast
     import pathlib
 
     from tests.conftest import ROOT
 
-    package = pathlib.Path(ROOT) / "hopper_fw" / "canbus"
-    out = {}
-    for path in sorted(package.glob("*.py")):
-        name = "hopper_fw.canbus" + ("" if path.stem == "__init__" else "." + path.stem)
-        out[name] = path.read_text(encoding="utf-8")
-    return out
+    root = pathlib.Path(ROOT)
+    paths = {}
+    for path in sorted((root / "hopper_fw").rglob("*.py")):
+        parts = path.relative_to(root).with_suffix("").parts
+        paths[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
+    graph = {}
+    for module, path in paths.items():
+        package = module if path.stem == "__init__" else module.rpartition(".")[0]
+        found = set()
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Import):
+                found |= {a.name for a in node.names}
+            elif isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:  # relative: from the module's package, one level up per dot
+                    up = package.split(".")[: len(package.split(".")) - node.level + 1]
+                    base = ".".join([*up, base] if base else up)
+                found |= {base} | {f"{base}.{a.name}" for a in node.names}
+        graph[module] = {m for m in found if m in paths and m != module}
+    return graph
 
 
-def _imports(source: str) -> set[str]:
-    """Every module an ``import`` statement anywhere in ``source`` names (module level,
-    in functions, under TYPE_CHECKING); ``from package import name`` names
-    ``package.name`` too, since ``name`` may be a submodule."""
-    import ast
-
-    out = set()
-    for node in ast.walk(ast.parse(source)):
-        if isinstance(node, ast.Import):
-            out |= {a.name for a in node.names}
-        elif isinstance(node, ast.ImportFrom) and node.module:
-            out.add(node.module)
-            out |= {f"{node.module}.{a.name}" for a in node.names}
-    return out
-
-
-def test_no_import_circle_in_the_canbus_package():
-    sources = _canbus_sources()
-    graph = {m: _imports(src) & set(sources) - {m} for m, src in sources.items()}
-    for cia402 in ("hopper_fw.canbus.cia402_link", "hopper_fw.canbus.cia402_drive"):
-        assert cia402 in graph
+def test_no_import_circle_inside_hopper_fw():
+    graph = _import_graph()
+    assert len(graph) > 40 and "hopper_fw.canbus.cia402_link" in graph
+    assert {"hopper_fw.compiler.cgen", "hopper_fw.errors"} <= graph["hopper_fw.compiler.build"]
+    assert "hopper_fw.canbus.protocol" in graph["hopper_fw.canbus.links"]  # from pkg import mod
+    assert _circles(graph) == []
     for common in ("hopper_fw.canbus.links", "hopper_fw.canbus.simulator"):
         assert not {m for m in graph[common] if m.startswith("hopper_fw.canbus.cia402")}
-    done: set[str] = set()
 
-    def visit(module: str, path: tuple[str, ...]) -> None:
-        assert module not in path, " -> ".join((*path[path.index(module) :], module))
-        if module not in done:
-            for dep in sorted(graph[module]):
-                visit(dep, (*path, module))
-            done.add(module)
 
-    for module in graph:
-        visit(module, ())
+def test_the_circle_finder_finds_one():
+    graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}
+    assert _circles(graph) == [["a", "b", "c"]]
 
 
 def test_only_the_cia402_protocol_loads_canopen():
@@ -171,3 +168,35 @@ def test_the_readme_error_tree_lists_every_error_class_with_its_exit_status():
         if cls is not errors.HopperError:
             assert f" {cls.exit_code} " in line, (cls.__name__, line)
     assert not issubclass(errors.VerifyError, AssertionError)  # tools read that as a bug
+
+
+def _circles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    out: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        for w in sorted(graph.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = []
+            while True:
+                w = stack.pop()
+                component.append(w)
+                if w == v:
+                    break
+            if len(component) > 1:
+                out.append(sorted(component))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return out

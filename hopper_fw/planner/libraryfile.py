@@ -15,15 +15,27 @@ import json
 from typing import TYPE_CHECKING
 
 from hopper_fw.axes import AXES, VELOCITY_UNIT
+from hopper_fw.errors import PlanningError
 from hopper_fw.fileio import content_checksum
 from hopper_fw.library import LibrarySpec
 from hopper_fw.model import Maneuver
-from hopper_fw.planner.planfile import LIBRARY_FORMAT, provenance
+from hopper_fw.planner.planfile import LIBRARY_FORMAT, Gap, provenance
+from hopper_fw.planner.result import CONTINUED
 
 if TYPE_CHECKING:
     from hopper_fw.planner.batch import BatchStats
     from hopper_fw.planner.config import PlannerConfig
     from hopper_fw.planner.solve import PlanResult
+
+_SOURCE = {CONTINUED: "continuation from grid neighbours"}
+"""An entry's "source" by how its plan was made (:class:`~.result.Origin`); else the swarm's."""
+
+
+def gaps_of(results) -> list[Gap]:
+    """The gaps of a planned grid, in index order: ``results[k]`` is a PlanResult or the
+    PlanningError whose ``failure`` records grid point k (index, values, kind, message)."""
+    failures = [r.failure for r in results if isinstance(r, PlanningError)]
+    return [Gap(f.index, dict(f.point), f.message, f.kind) for f in failures]
 
 
 def gap_table(gaps) -> str:
@@ -50,16 +62,15 @@ def library_document(
     profile_sha256: str = "",
 ) -> dict:
     """The file's content as a JSON-ready dict; ``results[k]`` is grid point k's
-    PlanResult or PlanningError."""
+    PlanResult or PlanningError (see :func:`gaps_of`)."""
 
-    entries, gaps = [], []
-    for k, r in enumerate(results):
-        if isinstance(r, Exception):
-            reason = str(r).split(": ", 1)[1] if str(r).startswith("maneuver ") else str(r)
-            gaps.append({"index": k, "point": spec.point(k), "reason": reason})
-            entries.append(None)
-            continue
-        entries.append(_entry_doc(k, r))
+    entries = [
+        None if isinstance(r, PlanningError) else _entry_doc(k, r) for k, r in enumerate(results)
+    ]
+    gaps = [
+        {"index": g.index, "point": g.point, "kind": g.kind, "reason": g.reason}
+        for g in gaps_of(results)
+    ]
     doc = {
         "format": LIBRARY_FORMAT,
         "name": name,
@@ -109,7 +120,7 @@ def _entry_doc(k: int, r: PlanResult) -> dict:
         },
         "energy": r.energy,
         "terminal_error": r.terminal_error,
-        "source": r.swarm.message if r.swarm.nit == 0 else "swarm and multi-start",
+        "source": _SOURCE.get(r.origin.how, "swarm and multi-start"),
     }
 
 

@@ -25,6 +25,7 @@ from hopper_fw.fileio import content_checksum, nonfinite_key, read_input
 from hopper_fw.library import GridAxis, LibrarySpec
 from hopper_fw.model import STATE_NAMES, Limits, Maneuver, Robot, State
 from hopper_fw.planner.poly import horner
+from hopper_fw.planner.result import PLANNER_FAILED, UNREACHABLE
 
 if TYPE_CHECKING:  # the reader (compiler, streamer) must not load the planner's solvers
     from hopper_fw.planner.solve import PlanResult
@@ -34,6 +35,8 @@ FORMAT = "hopper-plan/1"
 """One maneuver."""
 LIBRARY_FORMAT = "hopper-library-plan/1"
 """A maneuver library: a grid of maneuvers."""
+KINDS = (UNREACHABLE, PLANNER_FAILED)
+"""Kinds of a gap."""
 MAX_COEFFICIENTS = 16
 MAX_LIBRARY_PLAN = 1 << 28
 """Largest plan file (bytes): about 1.3 kB per maneuver, 100,000 maneuvers."""
@@ -65,11 +68,13 @@ class PlanEntry:
 
 @dataclass(frozen=True)
 class Gap:
-    """A grid point that could not be planned: index, its values (key -> SI), why."""
+    """A grid point that could not be planned: index, its values (key -> SI), why, and
+    the failure's kind ("unreachable" or "planner failed"; None in a file without it)."""
 
     index: int
     point: dict
     reason: str
+    kind: str | None = None
 
 
 @dataclass(frozen=True)
@@ -367,9 +372,7 @@ def _library(doc: dict) -> PlanSet:
     raw = _get(doc, "maneuvers")
     if not isinstance(raw, list) or len(raw) != spec.count:
         raise PlanFileError(f"maneuvers: expected {spec.count} entries (the grid's points)")
-    gaps = tuple(
-        Gap(int(g["index"]), dict(g["point"]), str(g["reason"])) for g in _get(doc, "unreachable")
-    )
+    gaps = tuple(_gap(g) for g in _get(doc, "unreachable"))
     gap_index = {g.index for g in gaps}
     entries: list[PlanEntry | None] = []
     for k, e in enumerate(raw):
@@ -391,6 +394,13 @@ def _library(doc: dict) -> PlanSet:
         str(doc.get("checksum")),
         doc.get("provenance") or {},
     )
+
+
+def _gap(g: dict) -> Gap:
+    kind = g.get("kind")  # optional: a library plan may not record it
+    if kind is not None and kind not in KINDS:
+        raise PlanFileError(f"unreachable: kind {kind!r}, expected one of {', '.join(KINDS)}")
+    return Gap(int(g["index"]), dict(g["point"]), str(g["reason"]), kind)
 
 
 def _entry(e: dict, k: int, spec: LibrarySpec, base: Maneuver, smooth: bool) -> PlanEntry:

@@ -73,29 +73,25 @@ def plan_mismatch(plan, profile) -> str | None:
 
 
 def manifest_mismatch(manifest, profile) -> str | None:
-    """The first field in which ``manifest`` (a build) was not made from ``profile``:
-    name, maneuver, rate and each axis' type and (unless ``lsb: auto``) LSB."""
-    doc = manifest.document
+    """The first field in which ``manifest`` (a
+    :class:`~hopper_fw.compiler.manifest.BuildManifest`) was not made from ``profile``:
+    name, base maneuver, rate, each axis' type and (unless ``lsb: auto``) LSB, and a
+    library's grid."""
+    if manifest.is_library and profile.library is None:
+        return "library: the build is a maneuver library, the profile has no library section"
+    base, fw = manifest.base, profile.firmware
     theirs = {
-        "name": doc.get("name"),
-        "robot": doc.get("model"),
-        **{k: doc.get(k) for k in ("duration", "start", "goal", "limits")},
+        "name": manifest.name,
+        "robot": manifest.robot.as_dict(),
+        "duration": base.duration,
+        "start": base.start.as_dict(),
+        "goal": base.goal.as_dict(),
+        "limits": manifest.limits.as_dict(),
         "firmware": {
-            "rate_hz": doc.get("rate_hz"),
+            "rate_hz": manifest.rate_hz,
             **{a: {"type": manifest.axes[a].type, "lsb": manifest.axes[a].lsb} for a in AXES},
         },
     }
-    fw = profile.firmware
-    if "grid" in doc:  # a library build: its grid too
-        theirs["grid"] = {
-            str(i): {
-                "key": g.get("key"),
-                "start": g.get("from"),
-                "stop": g.get("to"),
-                "steps": g.get("steps"),
-            }
-            for i, g in enumerate(doc["grid"])
-        }
     mine = {
         "name": profile.name,
         **_maneuver_fields(profile.maneuver),
@@ -110,8 +106,7 @@ def manifest_mismatch(manifest, profile) -> str | None:
             },
         },
     }
-    if "grid" in doc:
-        if profile.library is None:
-            return "library: the build is a maneuver library, the profile has no library section"
+    if manifest.is_library:
         mine["grid"] = _grid_fields(profile.library.axes)
+        theirs["grid"] = _grid_fields(manifest.grid)
     return _first_difference(mine, theirs)

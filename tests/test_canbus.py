@@ -590,7 +590,7 @@ def test_every_protocol_of_the_registry_has_its_parts(build):
     from hopper_fw.canbus.links import DriverLink
     from hopper_fw.canbus.registry import PROTOCOLS, lookup
     from hopper_fw.canbus.simulator import SimulatedDriver
-    from hopper_fw.cli import build_parser
+    from hopper_fw.cliargs import build_parser
 
     assert tuple(PROTOCOLS) == ("hopper", "odrive", "cia402")
     lsb = {"psi": 1e-4, "l": 1e-5}

@@ -465,7 +465,7 @@ def test_a_build_that_fails_verify_leaves_outdir_as_it_was(
 ):
     import shutil
 
-    import hopper_fw.compiler as compiler
+    import hopper_fw.compiler.workflow as compiler
 
     out = tmp_path / "b"
     shutil.copytree(golden_build, out)

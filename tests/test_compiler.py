@@ -15,7 +15,8 @@ from hypothesis import strategies as st
 from hopper_fw.cli import main
 from hopper_fw.compiler import AxisFormat, FirmwareConfig, compile_set, verify_build
 from hopper_fw.compiler.form import eval_form, mul_q31
-from hopper_fw.compiler.manifest import read_manifest
+from hopper_fw.compiler.harness import GCC_FLAGS, parse_harness, run_harness
+from hopper_fw.compiler.manifest import read_build, read_manifest
 from hopper_fw.compiler.quantize import (
     SINGLE_COEF_TYPES,
     Row,
@@ -24,7 +25,6 @@ from hopper_fw.compiler.quantize import (
     round_half_away,
 )
 from hopper_fw.compiler.toolchain import ARM_FLAGS, cortex_m4_sizes
-from hopper_fw.compiler.verify import GCC_FLAGS, parse_harness, run_harness
 from hopper_fw.errors import CompileError
 from hopper_fw.planner.planfile import read_plan
 from hopper_fw.planner.poly import exact_zero_ends, horner
@@ -206,11 +206,12 @@ def test_c_evaluator_is_bit_identical_to_the_mirror(tmp_path):
         d.mkdir()
         for name, text in build.files.items():
             (d / name).write_text(text)
-        out, msg = run_harness(read_manifest(d))
-        assert out is not None, msg
-        got = parse_harness(out)["axes"]["psi"]
-        assert np.array_equal(got["form"], build.build.axes["psi"].values[0])
-        assert np.array_equal(got["table"], build.build.axes["psi"].tables[0])
+        man = read_build(d)
+        words, msg = run_harness(man)
+        assert words is not None, msg
+        got = parse_harness(man, words).values[0, :, 0, : ticks + 1]  # (table, form) of psi
+        assert np.array_equal(got[1], build.build.axes["psi"].values[0])
+        assert np.array_equal(got[0], build.build.axes["psi"].tables[0])
 
 
 def _muls(ticks):

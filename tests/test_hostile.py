@@ -550,7 +550,7 @@ CASES = [
         "build {ws}/p.yaml -o {ws}/b",
         130,
         "interrupted",
-        during=patched("hopper_fw.compiler.verify_build", KeyboardInterrupt),
+        during=patched("hopper_fw.compiler.workflow.verify_build", KeyboardInterrupt),
     ),
     Case(
         "compile-interrupted",
@@ -564,7 +564,7 @@ CASES = [
         "build {ws}/p.yaml -o {ws}/b",
         4,
         "left as it was",
-        during=patched("hopper_fw.compiler.verify_build", failing_verify),
+        during=patched("hopper_fw.compiler.workflow.verify_build", failing_verify),
     ),
     Case(
         "verify-interrupted",

@@ -13,7 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from hopper_fw.cli import main
-from hopper_fw.compiler.manifest import LibraryManifest, read_build
+from hopper_fw.compiler.manifest import read_build
 from hopper_fw.planner.planfile import read_plan
 
 from .conftest import LIBRARY_PROFILE, ROOT
@@ -64,7 +64,7 @@ def small_build(tmp_path_factory):
 
 def test_the_example_library_builds_verifies_and_fits_the_flash_target(example_build):
     man = read_build(example_build)
-    assert isinstance(man, LibraryManifest) and man.count == 1000
+    assert man.is_library and man.count == 1000
     assert len(man.planned) == 1000 and man.document["unreachable"] == []
     record = man.document["verification"]
     assert record is not None and record["compiler"]
@@ -72,8 +72,8 @@ def test_the_example_library_builds_verifies_and_fits_the_flash_target(example_b
     assert flash["per_maneuver"] <= 128 and flash["total"] <= 160 * 1024
     assert flash["psi_data"] + flash["l_data"] == 1000 * flash["per_maneuver"]
     for name in (
-        "within 1 LSB of the plan at every tick",
-        "ends exactly zero (tick 0 and N)",
+        "psi: within 1 LSB of the plan",
+        "l: ends exactly zero",
         "theta(T), zero-order-hold re-simulation",
         "index_of: every grid point finds itself",
     ):
@@ -333,18 +333,18 @@ def test_single_builds_run_on_the_target_too_and_a_wrong_value_fails(golden_buil
     assert check and "4 of 4" in check[0].detail
     assert report.record()["target"]["instructions_per_vel_at"] > 0
     man = read_build(golden_build)
-    n = man.ticks
+    n = man.ticks[0]
     expected = {}
     for j, a in enumerate(("psi", "l")):
         cf = man.document["axes"][a]["coefficient_form"]
         muls = (cf["s_mul"], cf["w_mul"])
         form = eval_form([cf["coefficients"]], cf["frac_bits"], n, *muls, False)[0]
-        for k, values in ((j, form), (j + 2, man.axes[a].table)):
+        for k, values in ((j, form), (j + 2, man.axes[a].tables[0])):
             v = np.zeros(n + 2, dtype=np.int64)
             v[: n + 1] = values
             expected[(0, k)] = expected_line(v, n)
     v = np.zeros(n + 2, dtype=np.int64)
-    v[: n + 1] = man.axes["psi"].table
+    v[: n + 1] = man.axes["psi"].tables[0]
     v[n // 2] += 1  # one LSB at one tick
     expected[(0, 2)] = expected_line(v, n)
     wrong = VerifyReport("x")

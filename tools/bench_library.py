@@ -34,8 +34,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from hopper_fw.compiler.build import compile_set  # noqa: E402
-from hopper_fw.compiler.libverify import verify_library  # noqa: E402
 from hopper_fw.compiler.manifest import read_build  # noqa: E402
+from hopper_fw.compiler.verify import verify_build  # noqa: E402
 from hopper_fw.library import GridAxis  # noqa: E402
 from hopper_fw.planner import plan_library_profile, plan_many  # noqa: E402
 from hopper_fw.planner.planfile import loads_plan  # noqa: E402
@@ -68,7 +68,7 @@ def run(size: int, baseline: int) -> dict:
         for name, body in {**build.files, f"{prof.name}.plan.json": text}.items():
             Path(tmp, name).write_text(body)
         t0 = time.perf_counter()
-        report = verify_library(read_build(tmp), lib)
+        report = verify_build(read_build(tmp), lib)
         t_verify = time.perf_counter() - t0
     # the unbatched path on maneuvers spread over the grid, in this run
     maneuvers = prof.library.maneuvers(prof.maneuver)

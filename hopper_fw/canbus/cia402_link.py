@@ -44,7 +44,7 @@ from hopper_fw.canbus.cia402 import (
 )
 from hopper_fw.canbus.config import CIA402_MODES, BusConfig
 from hopper_fw.canbus.links import DriverLink, LinkError
-from hopper_fw.compiler.manifest import Manifest
+from hopper_fw.compiler.manifest import Playback
 
 
 def interpolation_period(rate_hz: int) -> tuple[int, int]:
@@ -66,7 +66,7 @@ class Cia402Link(DriverLink):
     """The streamer's side of CiA 402 drives, through canopen's RemoteNode (SDO, NMT,
     PDO mapping, heartbeat and EMCY consumers)."""
 
-    def __init__(self, config: BusConfig, manifest: Manifest) -> None:
+    def __init__(self, config: BusConfig, manifest: Playback) -> None:
         super().__init__(config, manifest)
         canopen = require_canopen()
         self._canopen = canopen

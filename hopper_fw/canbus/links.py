@@ -12,7 +12,7 @@ from hopper_fw.axes import AXES
 from hopper_fw.canbus import protocol as p
 from hopper_fw.canbus.config import BusConfig
 from hopper_fw.canbus.registry import lookup
-from hopper_fw.compiler.manifest import Manifest
+from hopper_fw.compiler.manifest import Playback
 
 
 class LinkError(Exception):
@@ -22,7 +22,7 @@ class LinkError(Exception):
 class DriverLink(ABC):
     """Frames of one protocol, and how to read the drivers' heartbeats."""
 
-    def __init__(self, config: BusConfig, manifest: Manifest) -> None:
+    def __init__(self, config: BusConfig, manifest: Playback) -> None:
         self.config = config
         self.manifest = manifest
         self.nodes = {a: config.axis(a).node for a in AXES}
@@ -156,7 +156,7 @@ class OdriveLink(DriverLink):
     heartbeat sent before the drive read it may still carry it).
     """
 
-    def __init__(self, config: BusConfig, manifest: Manifest) -> None:
+    def __init__(self, config: BusConfig, manifest: Playback) -> None:
         super().__init__(config, manifest)
         self._scale = {}
         for a in AXES:
@@ -252,6 +252,6 @@ class OdriveLink(DriverLink):
         return None if axis is None else (axis, struct.unpack("<ff", bytes(msg.data))[0])
 
 
-def make_link(config: BusConfig, manifest: Manifest) -> DriverLink:
+def make_link(config: BusConfig, manifest: Playback) -> DriverLink:
     """The streamer's link for ``config.protocol``, its class named by the registry."""
     return lookup(config.protocol).load("link")(config, manifest)

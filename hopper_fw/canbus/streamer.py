@@ -31,7 +31,7 @@ from hopper_fw.canbus.realtime import CpuLatencyRequest, DeadlineSleeper, tight_
 from hopper_fw.canbus.registry import lookup
 from hopper_fw.compiler.manifest import (
     NEVER_VERIFIED,
-    Manifest,
+    Playback,
     source_mismatches,
     table_crc32,
     verification_problem,
@@ -55,6 +55,33 @@ class StreamStats:
     send_retries: int
     positions: dict = field(default_factory=dict)
     cpu_latency_held: bool = False
+
+    def timing_lines(self, cpu_latency_us: int | None) -> list[str]:
+        """The run's timing (and the drivers' last positions) as lines of text, for the
+        CLI; ``cpu_latency_us``: the PM QoS latency asked for (None: not asked)."""
+        us = 1e6
+        lines = [
+            f"  duration        {self.duration:.6f} s (nominal {self.expected_duration:.6f} s)",
+            f"  late ticks      {self.late_ticks} (largest lateness"
+            f" {self.max_lateness * us:.0f} us)",
+            f"  period error    p50 {self.period_error_p50 * us:.0f} us, p99"
+            f" {self.period_error_p99 * us:.0f} us, max {self.period_error_max * us:.0f} us",
+        ]
+        if cpu_latency_us is not None:
+            held = f"held at {cpu_latency_us} us (PM QoS)"
+            lines.append(
+                "  cpu latency     "
+                + (
+                    held
+                    if self.cpu_latency_held
+                    else "not held (no write access to /dev/cpu_dma_latency)"
+                )
+            )
+        if self.positions:
+            lines.append(
+                "  driver position " + ", ".join(f"{a} {v}" for a, v in self.positions.items())
+            )
+        return lines
 
 
 class _AbortError(Exception):
@@ -175,13 +202,13 @@ class _NominalClock(_TickClock):
         return 1e9 + now - self.t0
 
 
-def preflight(manifest: Manifest, config: BusConfig, options: StreamOptions) -> float:
+def preflight(manifest: Playback, config: BusConfig, options: StreamOptions) -> float:
     """Checks the artifact (CRC, zero ends) and the bus load; returns the load (fraction).
 
     Raises :class:`InputError` (exit 2) for a build that was never verified and
     :class:`VerifyError` (exit 4) when something does not check.
     """
-    unverified = verification_problem(manifest)
+    unverified = verification_problem(manifest.manifest)
     if unverified == NEVER_VERIFIED:
         raise InputError(
             f"{manifest.directory}: refusing to stream: {unverified}; run"
@@ -189,7 +216,7 @@ def preflight(manifest: Manifest, config: BusConfig, options: StreamOptions) -> 
         )
     if unverified:
         raise VerifyError(f"pre-flight: {unverified}: verify it again")
-    edited = source_mismatches(manifest)
+    edited = source_mismatches(manifest.manifest)
     if edited:
         raise VerifyError(
             f"pre-flight: the build's files changed since it was made ({', '.join(edited)}):"
@@ -254,7 +281,7 @@ class Streamer:
     def __init__(
         self,
         bus: can.BusABC | None,
-        manifest: Manifest,
+        manifest: Playback,
         config: BusConfig,
         options: StreamOptions | None = None,
         log_path: str | None = None,

@@ -107,10 +107,11 @@ def blend_error(lib) -> dict:
     }
 
 
-def cell_of(g: dict, x: int) -> tuple[int, int]:
-    """(step, fraction Q16) of value ``x`` (micro-units) on grid axis ``g``, as the C does:
-    clamped to the axis; the last cell takes its upper end."""
-    lo, hi, n = g["from_u"], g["to_u"], g["steps"]
+def cell_of(g, x: int) -> tuple[int, int]:
+    """(step, fraction Q16) of value ``x`` (micro-units) on grid axis ``g`` (a
+    :class:`~hopper_fw.library.GridConstant`), as the C does: clamped to the axis; the last
+    cell takes its upper end."""
+    lo, hi, n = g.start_u, g.stop_u, g.steps
     x = min(max(x, lo), hi)
     num = (x - lo) * (n - 1)
     span = hi - lo
@@ -121,21 +122,22 @@ def cell_of(g: dict, x: int) -> tuple[int, int]:
     return step, frac
 
 
-def blend_coefficients(grid: list[dict], planned, coefficients: dict, goal_u) -> tuple[bool, dict]:
+def blend_coefficients(grid, planned, coefficients: dict, goal_u) -> tuple[bool, dict]:
     """The C blend: (ok, axis -> (K,) int64 coefficients) for ``goal_u`` (micro-units per
-    grid axis).  ``coefficients[axis]`` is (COUNT, K) int64 (gaps zero), ``planned``
-    (COUNT,) bool; not ok (and zeros) when a corner of weight > 0 is a gap."""
+    grid axis, ``grid`` its GridConstants).  ``coefficients[axis]`` is (COUNT, K) int64
+    (gaps zero), ``planned`` (COUNT,) bool; not ok (and zeros) when a corner of weight > 0
+    is a gap."""
     base, fracs = 0, []
     for g, x in zip(grid, goal_u, strict=True):
         step, frac = cell_of(g, x)
-        base += step * g["stride"]
+        base += step * g.stride
         fracs.append(frac)
     acc = {a: np.zeros(c.shape[1], dtype=np.int64) for a, c in coefficients.items()}
     for c in range(1 << len(grid)):
         index, w = base, 1 << Q
         for a, g in enumerate(grid):
             if (c >> a) & 1:
-                index += g["stride"]
+                index += g.stride
                 w = (w * fracs[a] + (1 << (Q - 1))) >> Q
             else:
                 w = (w * ((1 << Q) - fracs[a]) + (1 << (Q - 1))) >> Q

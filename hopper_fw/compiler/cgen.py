@@ -846,7 +846,7 @@ def _generate_single_code(b: Build) -> str:
 # --- a library ----------------------------------------------------------------------
 
 
-def _macro_key(key: str) -> str:
+def macro_key(key: str) -> str:
     return key.replace(".", "_").upper()
 
 
@@ -924,7 +924,7 @@ def _generate_grid(b: Build) -> str:
     P = b.name.upper()
     parts = [GRID_NOTE, _define(f"{P}_GRID_AXES", f"{len(b.grid)}u", "values varied")]
     for number, g in enumerate(b.grid):
-        m = f"{P}_GRID_{_macro_key(g.key)}"
+        m = f"{P}_GRID_{macro_key(g.key)}"
         lines = [
             _define(m, f"{number}u", "its position in goal_u"),
             _define(f"{m}_STEPS", f"{g.steps}u"),
@@ -1041,7 +1041,7 @@ def _generate_sw(b: Build) -> str:
 def _generate_api(b: Build) -> str:
     P = b.name.upper()
     index_lines = "\n".join(
-        INDEX_LINE.format(prefix=b.name, number=i, M=f"{P}_GRID_{_macro_key(g.key)}")
+        INDEX_LINE.format(prefix=b.name, number=i, M=f"{P}_GRID_{macro_key(g.key)}")
         for i, g in enumerate(b.grid)
     )
     return API.format(**_names(b), index_lines=index_lines)

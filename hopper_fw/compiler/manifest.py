@@ -11,6 +11,7 @@ import hashlib
 import json
 import zlib
 from dataclasses import dataclass
+from fractions import Fraction
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -21,7 +22,9 @@ from hopper_fw.axes import AXES, VELOCITY_UNIT
 from hopper_fw.checks import c_name, whole
 from hopper_fw.compiler.config import COEF_RANGE, INT_TYPES, LSB_RANGE, MAX_TICKS
 from hopper_fw.errors import InputError, ManifestError
-from hopper_fw.fileio import content_checksum, read_input
+from hopper_fw.fileio import content_checksum, nonfinite_key, read_input
+from hopper_fw.library import GridConstant, nearest_index, to_micro
+from hopper_fw.model import Limits, Robot, State
 
 if TYPE_CHECKING:
     from hopper_fw.compiler.view import Build
@@ -60,19 +63,6 @@ def stored_crc32(build: Build) -> int:
             data = full_rows(rows, build.planned).astype(TABLE_DTYPES[a.fmt.type])
         else:
             data = full_rows(a.coefficients, build.planned).astype(COEF_DTYPES[a.coef_type])
-        crc = zlib.crc32(data.tobytes(), crc)
-    return crc & 0xFFFFFFFF
-
-
-def library_crc32(axes: dict, planned: np.ndarray) -> int:
-    """CRC-32 (zlib) of a library manifest's stored arrays, as :func:`stored_crc32`."""
-    crc = 0
-    for name in AXES:
-        a = axes[name]
-        if a.tables is not None:
-            data = full_rows(a.tables, planned).astype(TABLE_DTYPES[a.type])
-        else:
-            data = full_rows(a.coefficients, planned).astype(COEF_DTYPES[a.coef_type])
         crc = zlib.crc32(data.tobytes(), crc)
     return crc & 0xFFFFFFFF
 
@@ -250,9 +240,175 @@ def _maneuver_doc(build: Build, i: int, e, errors: dict) -> dict:
     return doc
 
 
+# --- reading -------------------------------------------------------------------------
+
+
 @dataclass(frozen=True)
-class AxisBuild:
-    """One axis of a build: its table (int64 array, shape (N + 1,)) and format."""
+class AxisRecord:
+    """One control axis of a build as its manifest records it: setpoint type, LSB (SI per
+    count), unit; the coefficient form's type, Q format and rate cap (LSB, None without a
+    limit); per planned maneuver its ``coefficients`` (M, K) int64 and, where the build
+    stores tables (a single build; a library of tables), its ``tables`` (M, N + 1)."""
+
+    name: str
+    type: str
+    lsb: float
+    lsb_auto: bool
+    unit: str
+    coef_type: str
+    frac_bits: int
+    cap: int | None
+    coefficients: np.ndarray
+    tables: np.ndarray | None
+
+
+@dataclass(frozen=True)
+class ManeuverRecord:
+    """One planned maneuver of a build: its grid index (0 in a single build), the
+    maneuver's duration (s), start and goal, and its planned displacement per axis (SI,
+    recorded by a single build; None in a library's record)."""
+
+    index: int
+    duration: float
+    start: State
+    goal: State
+    displacement: dict[str, float] | None = None
+
+
+@dataclass(frozen=True)
+class BuildManifest:
+    """A loaded, validated build manifest of either format: a single build
+    (``hopper-build/1``, the set of one) or a library (``hopper-library-build/1``).
+
+    ``ticks``, ``s_mul``, ``w_mul``: per duration step; ``planned``: the indices of the
+    planned maneuvers, ascending, and ``maneuvers`` their records; ``grid``: the grid's C
+    constants (none for a single build); ``blend``: the library's blend record (None
+    without one); ``verification``: the record a passed verify wrote (None before)."""
+
+    format: str
+    name: str
+    rate_hz: int
+    ticks: tuple[int, ...]
+    s_mul: tuple[int, ...]
+    w_mul: tuple[int, ...]
+    duration_stride: int
+    smooth_ends: bool
+    storage: str
+    header_only: bool
+    robot: Robot
+    limits: Limits
+    base: ManeuverRecord
+    """The maneuver a library's grid varies (a single build's own)."""
+    count: int
+    planned: tuple[int, ...]
+    maneuvers: tuple[ManeuverRecord, ...]
+    grid: tuple[GridConstant, ...]
+    unreachable: tuple[dict, ...]
+    axes: dict[str, AxisRecord]
+    crc32: int
+    plan_checksum: str
+    profile_sha256: str
+    blend: dict | None
+    files: dict[str, str]
+    verification: dict | None
+    document: dict
+    """The parsed file, kept to rewrite it with a verification record (read attributes)."""
+    directory: Path
+    path: Path | None = None
+
+    @property
+    def is_library(self) -> bool:
+        return self.format == LIBRARY_FORMAT
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.rate_hz
+
+    @property
+    def planned_mask(self) -> np.ndarray:
+        """(count,) bool: which maneuvers are planned (the others are gaps)."""
+        mask = np.zeros(self.count, dtype=bool)
+        mask[list(self.planned)] = True
+        return mask
+
+    def duration_step(self, index: int) -> int:
+        return (index // self.duration_stride) % len(self.ticks)
+
+    def ticks_of(self, index: int) -> int:
+        return self.ticks[self.duration_step(index)]
+
+    def row(self, index: int) -> int:
+        """The row of maneuver ``index`` in the per-maneuver arrays; InputError for an
+        index out of range or a gap."""
+        if not 0 <= index < self.count:
+            raise InputError(f"maneuver {index}: the library has maneuvers 0..{self.count - 1}")
+        row = int(np.searchsorted(self.planned, index))
+        if row >= len(self.planned) or self.planned[row] != index:
+            reasons = {g["index"]: g["reason"] for g in self.unreachable}
+            raise InputError(
+                f"maneuver {index} is a gap of the library (not planned: "
+                f"{reasons.get(index, 'unreachable')})"
+            )
+        return row
+
+    def form_values(self, index: int) -> dict[str, np.ndarray]:
+        """Maneuver ``index``'s coefficient form at every tick per axis, (N + 1,) int64 LSB:
+        the bit-exact mirror of the generated ``vel_at``."""
+        from hopper_fw.compiler.form import eval_form
+
+        row, d = self.row(index), self.duration_step(index)
+        return {
+            name: eval_form(
+                a.coefficients[row : row + 1],
+                a.frac_bits,
+                self.ticks[d],
+                self.s_mul[d],
+                self.w_mul[d],
+                self.smooth_ends,
+                a.cap,
+            )[0]
+            for name, a in self.axes.items()
+        }
+
+    def setpoints(self, index: int) -> dict[str, np.ndarray]:
+        """Maneuver ``index``'s setpoints per axis, (N + 1,) int64 LSB: its table where the
+        build stores one, else the coefficient form (as ``vel_at`` gives it)."""
+        if self.storage == "coefficients":
+            return self.form_values(index)
+        row = self.row(index)
+        return {name: a.tables[row].copy() for name, a in self.axes.items()}
+
+    def playback(self, index: int | None = None) -> Playback:
+        """What the streamer plays: maneuver ``index`` (None: a single build's one) as
+        tables, bound to this manifest (its verification record and source hashes)."""
+        if index is None:
+            if self.is_library:
+                raise InputError(
+                    f"{self.directory}: a library of {self.count} maneuvers: name one with"
+                    f" --maneuver INDEX or --goal KEY=VALUE,..."
+                )
+            index = 0
+        values = self.setpoints(index)
+        axes = {a: PlaybackAxis(a, r.type, r.lsb, r.unit, values[a]) for a, r in self.axes.items()}
+        crc = table_crc32([(values[a], self.axes[a].type) for a in AXES])
+        name = f"{self.name}[{index}]" if self.is_library else self.name
+        return Playback(name, index, self.rate_hz, self.ticks_of(index), crc, axes, self)
+
+    def nearest(self, goal: dict[str, float]) -> int:
+        """The index the generated ``index_of`` gives for ``goal`` (key -> SI value, one
+        per grid axis)."""
+        missing = [g.key for g in self.grid if g.key not in goal]
+        if missing:
+            raise InputError(f"--goal: needs {missing[0]} (the library varies it)")
+        extra = set(goal) - {g.key for g in self.grid}
+        if extra:
+            raise InputError(f"--goal: {', '.join(sorted(extra))} is not varied by the library")
+        return nearest_index(self.grid, [to_micro(goal[g.key]) for g in self.grid])
+
+
+@dataclass(frozen=True)
+class PlaybackAxis:
+    """One axis of what the streamer plays: setpoint type, LSB, unit, ``table`` (N + 1,)."""
 
     name: str
     type: str
@@ -262,102 +418,39 @@ class AxisBuild:
 
 
 @dataclass(frozen=True)
-class Manifest:
-    """A loaded, validated build manifest."""
+class Playback:
+    """One maneuver's setpoints as the streamer plays them, from the build ``manifest``."""
 
     name: str
+    index: int
     rate_hz: int
     ticks: int
     crc32: int
-    axes: dict[str, AxisBuild]
-    header_only: bool
-    plan_checksum: str
-    document: dict
-    directory: Path
-    path: Path | None = None
-    """The manifest file itself (None when loaded from text)."""
+    axes: dict[str, PlaybackAxis]
+    manifest: BuildManifest
 
     @property
     def dt(self) -> float:
         return 1.0 / self.rate_hz
 
+    @property
+    def directory(self) -> Path:
+        return self.manifest.directory
 
-def loads_manifest(
-    text: str,
-    source: str = "<manifest>",
-    directory: Path | None = None,
-    path: Path | None = None,
-) -> Manifest:
-    try:
-        doc = json.loads(text)
-    except RecursionError:
-        raise ManifestError(f"{source}: nested too deeply to be a manifest") from None
-    except json.JSONDecodeError as exc:
-        raise ManifestError(f"{source}:{exc.lineno}: not valid JSON: {exc.msg}") from None
-    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
-        got = doc.get("format") if isinstance(doc, dict) else type(doc).__name__
-        raise ManifestError(f"{source}: format is {got!r}, expected {FORMAT!r}")
-    if doc.get("checksum") != content_checksum(doc):
-        raise ManifestError(f"{source}: checksum does not match: the manifest was edited")
-    try:  # a re-signed manifest is still checked field by field
-        ticks = whole("ticks", doc["ticks"], 2, MAX_TICKS)
-        axes = {}
-        for name in AXES:
-            a = doc["axes"][name]
-            if (
-                a["type"] not in INT_TYPES
-                or isinstance(a["lsb"], bool)
-                or not (LSB_RANGE[0] <= a["lsb"] <= LSB_RANGE[1])
-            ):
-                raise ManifestError(f"{source}: axes.{name}: bad type or lsb")
-            table = a["table"]
-            low, high, _ = INT_TYPES[a["type"]]
-            if (
-                not isinstance(table, list)
-                or len(table) != ticks + 1
-                or not all(type(v) is int and low <= v <= high for v in table)
-            ):
-                raise ManifestError(
-                    f"{source}: axes.{name}.table: expected {ticks + 1} whole"
-                    f" numbers in the range of {a['type']}"
-                )
-            axes[name] = AxisBuild(
-                name, a["type"], float(a["lsb"]), str(a["unit"]), np.array(table, dtype=np.int64)
-            )
-        header_only = doc["header_only"]
-        if not isinstance(header_only, bool):
-            raise ManifestError(f"{source}: header_only: expected true or false")
-        record = doc.get("verification")
-        if record is not None and not (
-            isinstance(record, dict) and isinstance(record.get("subject"), str)
-        ):
-            raise ManifestError(f"{source}: verification: expected null or a record")
-        return Manifest(
-            name=c_name("name", doc["name"]),
-            rate_hz=whole("rate_hz", doc["rate_hz"], 1, 10**6),
-            ticks=ticks,
-            crc32=whole("crc32", doc["crc32"], 0, 2**32 - 1),
-            axes=axes,
-            header_only=header_only,
-            plan_checksum=str(doc["plan"]["checksum"]),
-            document=doc,
-            directory=directory or Path("."),
-            path=path,
-        )
-    except InputError as exc:
-        raise ManifestError(f"{source}: {exc}") from None
-    except (KeyError, TypeError, ValueError, OverflowError) as exc:
-        raise ManifestError(f"{source}: missing or malformed field ({exc})") from None
+    @property
+    def document(self) -> dict:
+        """The build manifest's parsed file (for tools reading it as JSON)."""
+        return self.manifest.document
 
 
-def read_manifest(build_dir: str | Path) -> Manifest:
-    """The manifest of a single build's directory (see :func:`read_build`)."""
+def read_manifest(build_dir: str | Path) -> Playback:
+    """What the streamer plays from a single build's directory (see :func:`read_build`)."""
     man = read_build(build_dir)
-    if isinstance(man, LibraryManifest):
+    if man.is_library:
         raise ManifestError(
             f"{build_dir}: a maneuver library ({man.count} maneuvers), not a single build"
         )
-    return man
+    return man.playback()
 
 
 def verification_subject(doc: dict) -> str:
@@ -366,21 +459,21 @@ def verification_subject(doc: dict) -> str:
     return content_checksum({k: v for k, v in doc.items() if k != "verification"})
 
 
-def with_verification(manifest: Manifest, record: dict) -> str:
+def with_verification(manifest: BuildManifest, record: dict) -> str:
     """The manifest's text with ``record`` (what verify checked) as its verification
     record, bound to the manifest's content."""
     doc = dict(manifest.document)
     doc["verification"] = {**record, "subject": verification_subject(doc)}
-    return dumps_manifest(doc, doc["format"])
+    return dumps_manifest(doc, manifest.format)
 
 
 NEVER_VERIFIED = "the build was never verified"
 
 
-def verification_problem(manifest: Manifest) -> str | None:
+def verification_problem(manifest: BuildManifest) -> str | None:
     """Why ``manifest`` does not count as verified, or None when its record vouches for
     exactly its content (the sources are checked by :func:`source_mismatches`)."""
-    record = manifest.document.get("verification")
+    record = manifest.verification
     if record is None:
         return NEVER_VERIFIED
     if record.get("subject") != verification_subject(manifest.document):
@@ -388,13 +481,11 @@ def verification_problem(manifest: Manifest) -> str | None:
     return None
 
 
-def source_mismatches(manifest: Manifest) -> list[str]:
+def source_mismatches(manifest: BuildManifest) -> list[str]:
     """The build's source files whose bytes differ from the hashes its manifest records
     (or that are missing): [] when the directory holds what the build wrote."""
-    import hashlib
-
     bad = []
-    for name, digest in sorted((manifest.document.get("files") or {}).items()):
+    for name, digest in sorted(manifest.files.items()):
         try:
             data = (manifest.directory / name).read_bytes()
         except OSError:
@@ -405,140 +496,6 @@ def source_mismatches(manifest: Manifest) -> list[str]:
     return bad
 
 
-# --- maneuver libraries ------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class LibraryAxisBuild:
-    """One control axis of a library build: setpoint type and LSB, and the stored form:
-    ``coefficients`` (planned maneuvers, K) int64 in Q ``frac_bits`` of type
-    ``coef_type``, or ``tables`` (planned maneuvers, N + 1) for storage tables."""
-
-    name: str
-    type: str
-    lsb: float
-    unit: str
-    coef_type: str
-    frac_bits: int
-    cap: int | None
-    coefficients: np.ndarray
-    tables: np.ndarray | None
-
-
-@dataclass(frozen=True)
-class LibraryManifest:
-    """A loaded, validated library build manifest (``hopper-library-build/1``)."""
-
-    name: str
-    rate_hz: int
-    count: int
-    ticks: tuple[int, ...]
-    s_mul: tuple[int, ...]
-    w_mul: tuple[int, ...]
-    duration_stride: int
-    smooth_ends: bool
-    storage: str
-    planned: tuple[int, ...]
-    """Indices of the planned maneuvers, ascending (the others are gaps)."""
-    axes: dict[str, LibraryAxisBuild]
-    crc32: int
-    document: dict
-    directory: Path
-    path: Path | None = None
-    header_only: bool = False
-
-    @property
-    def dt(self) -> float:
-        return 1.0 / self.rate_hz
-
-    def duration_step(self, index: int) -> int:
-        return (index // self.duration_stride) % len(self.ticks)
-
-    def setpoints(self, index: int) -> dict[str, np.ndarray]:
-        """Maneuver ``index``'s setpoints per axis, (N + 1,) int64 LSB, as the generated
-        ``vel_at`` gives them (the bit-exact mirror of its evaluator)."""
-        from hopper_fw.compiler.form import eval_form
-
-        row = self._row(index)
-        d = self.duration_step(index)
-        out = {}
-        for name, a in self.axes.items():
-            if a.tables is not None:
-                out[name] = a.tables[row].copy()
-            else:
-                out[name] = eval_form(
-                    a.coefficients[row : row + 1],
-                    a.frac_bits,
-                    self.ticks[d],
-                    self.s_mul[d],
-                    self.w_mul[d],
-                    self.smooth_ends,
-                    a.cap,
-                )[0]
-        return out
-
-    def _row(self, index: int) -> int:
-        if not 0 <= index < self.count:
-            raise InputError(f"maneuver {index}: the library has maneuvers 0..{self.count - 1}")
-        row = int(np.searchsorted(self.planned, index))
-        if row >= len(self.planned) or self.planned[row] != index:
-            reasons = {g["index"]: g["reason"] for g in self.document.get("unreachable", [])}
-            raise InputError(
-                f"maneuver {index} is a gap of the library (not planned: "
-                f"{reasons.get(index, 'unreachable')})"
-            )
-        return row
-
-    def entry(self, index: int) -> Manifest:
-        """Maneuver ``index`` as a single build's manifest for the streamer: its setpoints
-        as tables; the document (verification record, source hashes) is the library's."""
-        values = self.setpoints(index)
-        axes = {
-            a: AxisBuild(a, self.axes[a].type, self.axes[a].lsb, self.axes[a].unit, values[a])
-            for a in AXES
-        }
-        crc = table_crc32([(values[a], self.axes[a].type) for a in AXES])
-        return Manifest(
-            name=f"{self.name}[{index}]",
-            rate_hz=self.rate_hz,
-            ticks=self.ticks[self.duration_step(index)],
-            crc32=crc,
-            axes=axes,
-            header_only=False,
-            plan_checksum=str(self.document["library_plan"]["checksum"]),
-            document=self.document,
-            directory=self.directory,
-            path=self.path,
-        )
-
-    def nearest(self, goal: dict[str, float]) -> int:
-        """The index the generated ``index_of`` gives for ``goal`` (key -> SI value, one
-        per grid axis)."""
-        from hopper_fw.library import GridConstant, nearest_index, to_micro
-
-        grid = [
-            GridConstant(
-                g["key"],
-                g["unit"],
-                g["micro_unit"],
-                g["steps"],
-                g["stride"],
-                g["from"],
-                g["to"],
-                g["from_u"],
-                g["to_u"],
-            )
-            for g in self.document["grid"]
-        ]
-        missing = [g.key for g in grid if g.key not in goal]
-        if missing:
-            raise InputError(f"--goal: needs {missing[0]} (the library varies it)")
-        extra = set(goal) - {g.key for g in grid}
-        if extra:
-            raise InputError(f"--goal: {', '.join(sorted(extra))} is not varied by the library")
-        return nearest_index(grid, [to_micro(goal[g.key]) for g in grid])
-
-
 def _whole_list(value, path: str, low: int, high: int, length: int | None = None) -> list[int]:
     if not isinstance(value, list) or (length is not None and len(value) != length):
         raise ManifestError(f"{path}: expected a list of {length or 'some'} whole numbers")
@@ -547,142 +504,321 @@ def _whole_list(value, path: str, low: int, high: int, length: int | None = None
     return value
 
 
-def loads_library_manifest(text: str, source: str, directory: Path, path: Path | None):
-    """Parses and validates a library manifest (format, checksum, then each field)."""
-    try:
-        doc = json.loads(text)
-    except (RecursionError, json.JSONDecodeError) as exc:
-        raise ManifestError(f"{source}: not valid JSON ({type(exc).__name__})") from None
-    if not isinstance(doc, dict) or doc.get("format") != LIBRARY_FORMAT:
-        raise ManifestError(f"{source}: format is not {LIBRARY_FORMAT!r}")
-    if doc.get("checksum") != content_checksum(doc):
-        raise ManifestError(f"{source}: checksum does not match: the manifest was edited")
-    try:
-        return _library_manifest(doc, source, directory, path)
-    except InputError as exc:
-        raise ManifestError(f"{source}: {exc}") from None
-    except (KeyError, TypeError, ValueError, OverflowError, AttributeError) as exc:
-        raise ManifestError(f"{source}: missing or malformed field ({exc})") from None
+def _number(value, path: str, low: float, high: float) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not low <= value <= high:
+        raise ManifestError(f"{path}: expected a number in [{low:g}, {high:g}], got {value!r}")
+    return float(value)
 
 
-def _library_manifest(doc: dict, source: str, directory: Path, path: Path | None):
-    from fractions import Fraction
+def _state(doc: dict, path: str) -> State:
+    return State(*(_number(doc[k], f"{path}.{k}", -1e6, 1e6) for k in ("psi", "l", "theta")))
 
-    count = whole("count", doc["count"], 1, 100_000)
-    ticks = tuple(_whole_list(doc["ticks"], "ticks", 2, MAX_TICKS))
-    if not ticks:
-        raise ManifestError(f"{source}: ticks: empty")
-    s_mul = tuple(_whole_list(doc["s_mul"], "s_mul", 1, 2**62, len(ticks)))
-    w_mul = tuple(_whole_list(doc["w_mul"], "w_mul", 1, 2**64, len(ticks)))
+
+def _muls(ticks: tuple[int, ...], s_mul: list, w_mul: list):
+    """s_mul and w_mul per duration step, checked against each N."""
     for n, s, w in zip(ticks, s_mul, w_mul, strict=True):
         if s != round(Fraction(2**62, n)) or w != round(Fraction(2**64, n * n)):
-            raise ManifestError(f"{source}: s_mul/w_mul do not belong to N = {n}")
-    stride = whole("duration_stride", doc["duration_stride"], 1, count)
-    smooth = doc["smooth_ends"]
-    storage = doc["storage"]
-    if not isinstance(smooth, bool) or storage not in ("coefficients", "tables"):
-        raise ManifestError(f"{source}: smooth_ends or storage malformed")
-    entries = doc["maneuvers"]
-    if not isinstance(entries, list) or not entries:
-        raise ManifestError(f"{source}: maneuvers: expected a list of planned maneuvers")
-    planned = [whole("maneuvers[].index", e["index"], 0, count - 1) for e in entries]
-    if planned != sorted(set(planned)):
-        raise ManifestError(f"{source}: maneuvers: indices must ascend, each once")
-    if storage == "tables" and len(ticks) != 1:
-        raise ManifestError(f"{source}: tables need one duration")
+            raise ManifestError(f"s_mul/w_mul do not belong to N = {n}")
+    return tuple(s_mul), tuple(w_mul)
+
+
+def _axis(name: str, a: dict, form: dict, coefficients: list, tables: list | None, n: int):
+    """An AxisRecord from the axis' fields, its coefficient form's fields (type, Q, cap)
+    and its rows of coefficients and tables, each checked."""
+    if a["type"] not in INT_TYPES:
+        raise ManifestError(f"axes.{name}: bad type")
+    lsb = _number(a["lsb"], f"axes.{name}.lsb", *LSB_RANGE)
+    coef_type = form.get("coefficient_type", "int64")
+    if coef_type not in COEF_RANGE:
+        raise ManifestError(f"axes.{name}.coefficient_type: int32 or int64")
+    frac = whole(f"axes.{name}.frac_bits", form["frac_bits"], 8, 40)
+    cap = form.get("cap_lsb")
+    if cap is not None:
+        cap = whole(f"axes.{name}.cap_lsb", cap, 1, 2**31 - 1)
+    lo, hi = COEF_RANGE[coef_type]
+    k = len(coefficients[0]) if coefficients else 0
+    if not 1 <= k <= 16:
+        raise ManifestError(f"axes.{name}: expected 1 to 16 coefficients per maneuver")
+    coefs = np.array(
+        [
+            _whole_list(c, f"axes.{name}.coefficients[{i}]", lo, hi, k)
+            for i, c in enumerate(coefficients)
+        ],
+        dtype=np.int64,
+    )
+    rows = None
+    if tables is not None:
+        low, high, _ = INT_TYPES[a["type"]]
+        rows = np.array(
+            [_whole_list(t, f"axes.{name}.table", low, high, n + 1) for t in tables], dtype=np.int64
+        )
+        if np.any(rows[:, 0] != 0) or np.any(rows[:, -1] != 0):
+            raise ManifestError(f"axes.{name}: a table's ends are not zero")
+    return AxisRecord(
+        name,
+        a["type"],
+        lsb,
+        bool(a.get("lsb_auto")),
+        str(a["unit"]),
+        coef_type,
+        frac,
+        cap,
+        coefs,
+        rows,
+    )
+
+
+def _single(doc: dict) -> dict:
+    """The BuildManifest fields of a ``hopper-build/1`` document."""
+    n = whole("ticks", doc["ticks"], 2, MAX_TICKS)
     axes = {}
     for name in AXES:
         a = doc["axes"][name]
-        if a["type"] not in INT_TYPES or isinstance(a["lsb"], bool):
-            raise ManifestError(f"{source}: axes.{name}: bad type")
-        if not LSB_RANGE[0] <= a["lsb"] <= LSB_RANGE[1]:
-            raise ManifestError(f"{source}: axes.{name}: bad lsb")
-        coef_type = a["coefficient_type"]
-        if coef_type not in COEF_RANGE:
-            raise ManifestError(f"{source}: axes.{name}.coefficient_type: int32 or int64")
-        frac = whole(f"axes.{name}.frac_bits", a["frac_bits"], 8, 40)
-        k = whole(f"axes.{name}.coefficients_per_maneuver", a["coefficients_per_maneuver"], 1, 16)
-        lo, hi = COEF_RANGE[coef_type]
-        coefs = np.array(
-            [
-                _whole_list(
-                    e["coefficients"][name], f"maneuvers[{i}].coefficients.{name}", lo, hi, k
-                )
-                for i, e in enumerate(entries)
-            ],
-            dtype=np.int64,
+        cf = a["coefficient_form"]
+        axes[name] = _axis(name, a, cf, [cf["coefficients"]], [a["table"]], n)
+    s_mul, w_mul = _muls(
+        (n,),
+        [doc["axes"][x]["coefficient_form"]["s_mul"] for x in AXES[:1]],
+        [doc["axes"][x]["coefficient_form"]["w_mul"] for x in AXES[:1]],
+    )
+    header_only = doc["header_only"]
+    if not isinstance(header_only, bool):
+        raise ManifestError("header_only: expected true or false")
+    duration = _number(doc["duration"], "duration", 1e-3, 1e6)
+    planned = {
+        a: _number(
+            doc["axes"][a]["displacement_planned"], f"axes.{a}.displacement_planned", -1e12, 1e12
         )
-        tables = None
-        if storage == "tables":
-            low, high, _ = INT_TYPES[a["type"]]
-            tables = np.array(
-                [
-                    _whole_list(
-                        e["tables"][name], f"maneuvers[{i}].tables.{name}", low, high, ticks[0] + 1
-                    )
-                    for i, e in enumerate(entries)
-                ],
-                dtype=np.int64,
-            )
-            if np.any(tables[:, 0] != 0) or np.any(tables[:, -1] != 0):
-                raise ManifestError(f"{source}: axes.{name}: a table's ends are not zero")
-        cap = a["cap_lsb"]
-        if cap is not None:
-            cap = whole(f"axes.{name}.cap_lsb", cap, 1, 2**31 - 1)
-        axes[name] = LibraryAxisBuild(
-            name, a["type"], float(a["lsb"]), str(a["unit"]), coef_type, frac, cap, coefs, tables
+        for a in AXES
+    }
+    record = ManeuverRecord(
+        0, duration, _state(doc["start"], "start"), _state(doc["goal"], "goal"), planned
+    )
+    return dict(
+        ticks=(n,),
+        s_mul=s_mul,
+        w_mul=w_mul,
+        duration_stride=1,
+        storage="tables and coefficients",
+        header_only=header_only,
+        count=1,
+        planned=(0,),
+        maneuvers=(record,),
+        grid=(),
+        unreachable=(),
+        axes=axes,
+        plan_checksum=str(doc["plan"]["checksum"]),
+        blend=None,
+    )
+
+
+def _library(doc: dict) -> dict:
+    """The BuildManifest fields of a ``hopper-library-build/1`` document."""
+    count = whole("count", doc["count"], 1, 100_000)
+    ticks = tuple(_whole_list(doc["ticks"], "ticks", 2, MAX_TICKS))
+    if not ticks:
+        raise ManifestError("ticks: empty")
+    s_mul, w_mul = _muls(
+        ticks,
+        _whole_list(doc["s_mul"], "s_mul", 1, 2**62, len(ticks)),
+        _whole_list(doc["w_mul"], "w_mul", 1, 2**64, len(ticks)),
+    )
+    stride = whole("duration_stride", doc["duration_stride"], 1, count)
+    storage = doc["storage"]
+    if storage not in ("coefficients", "tables"):
+        raise ManifestError("storage: coefficients or tables")
+    if storage == "tables" and len(ticks) != 1:
+        raise ManifestError("tables need one duration")
+    entries = doc["maneuvers"]
+    if not isinstance(entries, list) or not entries:
+        raise ManifestError("maneuvers: expected a list of planned maneuvers")
+    planned = [whole("maneuvers[].index", e["index"], 0, count - 1) for e in entries]
+    if planned != sorted(set(planned)):
+        raise ManifestError("maneuvers: indices must ascend, each once")
+    axes = {
+        name: _axis(
+            name,
+            doc["axes"][name],
+            doc["axes"][name],
+            [e["coefficients"][name] for e in entries],
+            [e["tables"][name] for e in entries] if storage == "tables" else None,
+            ticks[0],
         )
-    record = doc.get("verification")
-    if record is not None and not (
-        isinstance(record, dict) and isinstance(record.get("subject"), str)
+        for name in AXES
+    }
+    grid = tuple(_grid(g, count) for g in doc["grid"])
+    records = tuple(
+        ManeuverRecord(
+            e["index"],
+            _number(e["duration"], "maneuvers[].duration", 1e-3, 1e6),
+            _state(e["start"], "maneuvers[].start"),
+            _state(e["goal"], "maneuvers[].goal"),
+        )
+        for e in entries
+    )
+    unreachable = doc["unreachable"]
+    if not isinstance(unreachable, list) or not all(
+        isinstance(g, dict) and type(g.get("index")) is int and isinstance(g.get("reason"), str)
+        for g in unreachable
     ):
-        raise ManifestError(f"{source}: verification: expected null or a record")
-    for g in doc["grid"]:
-        for key in ("from_u", "to_u"):
-            whole(f"grid.{key}", g[key], -(2**31) + 1, 2**31 - 1)
-        whole("grid.steps", g["steps"], 2, count)
-        whole("grid.stride", g["stride"], 1, count)
-        if not g["from_u"] < g["to_u"]:
-            raise ManifestError(f"{source}: grid.{g['key']}: from_u must be below to_u")
-    return LibraryManifest(
-        name=c_name("name", doc["name"]),
-        rate_hz=whole("rate_hz", doc["rate_hz"], 1, 10**6),
-        count=count,
+        raise ManifestError("unreachable: expected records of index and reason")
+    blend = doc["blend"]
+    if not isinstance(blend, dict) or not isinstance(blend.get("available"), bool):
+        raise ManifestError("blend: expected a record")
+    return dict(
         ticks=ticks,
         s_mul=s_mul,
         w_mul=w_mul,
         duration_stride=stride,
-        smooth_ends=smooth,
         storage=storage,
+        header_only=False,
+        count=count,
         planned=tuple(planned),
+        maneuvers=records,
+        grid=grid,
+        unreachable=tuple(unreachable),
         axes=axes,
-        crc32=whole("crc32", doc["crc32"], 0, 2**32 - 1),
-        document=doc,
-        directory=directory,
-        path=path,
+        plan_checksum=str(doc["library_plan"]["checksum"]),
+        blend=blend,
     )
 
 
-def read_build(build_dir: str | Path) -> Manifest | LibraryManifest:
-    """The manifest of a build directory: a single build's or a library's (the one
-    ``*.json`` whose format is hopper-build/1 or hopper-library-build/1)."""
+def _grid(g: dict, count: int) -> GridConstant:
+    for key in ("from_u", "to_u"):
+        whole(f"grid.{key}", g[key], -(2**31) + 1, 2**31 - 1)
+    whole("grid.steps", g["steps"], 2, count)
+    whole("grid.stride", g["stride"], 1, count)
+    if not g["from_u"] < g["to_u"]:
+        raise ManifestError(f"grid.{g['key']}: from_u must be below to_u")
+    return GridConstant(
+        str(g["key"]),
+        str(g["unit"]),
+        str(g["micro_unit"]),
+        g["steps"],
+        g["stride"],
+        _number(g["from"], "grid.from", -1e7, 1e7),
+        _number(g["to"], "grid.to", -1e7, 1e7),
+        g["from_u"],
+        g["to_u"],
+    )
+
+
+_READERS = {FORMAT: _single, LIBRARY_FORMAT: _library}
+
+
+def loads_build(
+    text: str, source: str, directory: Path | None = None, path: Path | None = None
+) -> BuildManifest:
+    """Parses and validates a manifest of either format (its parsed ``format`` field
+    decides): a non-finite number by its key, the checksum, then every field."""
+    return _load(_parse(text, source), source, directory, path)
+
+
+def _parse(text: str, source: str) -> dict:
+    try:
+        doc = json.loads(text, parse_constant=lambda c: float("nan"))
+    except RecursionError:
+        raise ManifestError(f"{source}: nested too deeply to be a manifest") from None
+    except json.JSONDecodeError as exc:
+        raise ManifestError(f"{source}:{exc.lineno}: not valid JSON: {exc.msg}") from None
+    return doc
+
+
+def _load(doc, source: str, directory: Path | None, path: Path | None) -> BuildManifest:
+    tag = doc.get("format") if isinstance(doc, dict) else type(doc).__name__
+    if tag not in _READERS:
+        raise ManifestError(
+            f"{source}: format is {tag!r}, expected {FORMAT!r} or {LIBRARY_FORMAT!r}"
+        )
+    bad = nonfinite_key(doc)
+    if bad:
+        raise ManifestError(f"{source}: {bad}: not finite")
+    if doc.get("checksum") != content_checksum(doc):
+        raise ManifestError(f"{source}: checksum does not match: the manifest was edited")
+    try:  # a re-signed manifest is still checked field by field
+        return _manifest(doc, tag, directory, path)
+    except InputError as exc:
+        raise ManifestError(f"{source}: {exc}") from None
+    except (KeyError, TypeError, ValueError, OverflowError, AttributeError, IndexError) as exc:
+        raise ManifestError(f"{source}: missing or malformed field ({exc})") from None
+
+
+def _manifest(doc: dict, tag: str, directory: Path | None, path: Path | None) -> BuildManifest:
+    fields = _READERS[tag](doc)
+    record = doc.get("verification")
+    if record is not None and not (
+        isinstance(record, dict) and isinstance(record.get("subject"), str)
+    ):
+        raise ManifestError("verification: expected null or a record")
+    files = doc["files"]
+    if not isinstance(files, dict) or not all(isinstance(v, str) for v in files.values()):
+        raise ManifestError("files: expected file name -> hash")
+    model = doc["model"]
+    return BuildManifest(
+        format=tag,
+        name=c_name("name", doc["name"]),
+        rate_hz=whole("rate_hz", doc["rate_hz"], 1, 10**6),
+        smooth_ends=_boolean(doc["smooth_ends"], "smooth_ends"),
+        robot=Robot(*(model[k] for k in ("body_inertia", "leg_mass", "upper_leg_length"))),
+        limits=_limits(doc["limits"]),
+        base=ManeuverRecord(
+            -1,
+            _number(doc["duration"], "duration", 1e-3, 1e6),
+            _state(doc["start"], "start"),
+            _state(doc["goal"], "goal"),
+        ),
+        crc32=whole("crc32", doc["crc32"], 0, 2**32 - 1),
+        profile_sha256=str(doc.get("profile_sha256", "")),
+        files=files,
+        verification=record,
+        document=doc,
+        directory=directory or Path("."),
+        path=path,
+        **fields,
+    )
+
+
+def _boolean(value, path: str) -> bool:
+    if not isinstance(value, bool):
+        raise ManifestError(f"{path}: expected true or false")
+    return value
+
+
+def _limits(lim: dict) -> Limits:
+    span = lim.get("l_range")
+    return Limits(
+        None
+        if lim.get("psi_rate") is None
+        else _number(lim["psi_rate"], "limits.psi_rate", 0, 1e12),
+        None if lim.get("l_rate") is None else _number(lim["l_rate"], "limits.l_rate", 0, 1e12),
+        None if span is None else tuple(_number(v, "limits.l_range", -1e6, 1e6) for v in span),
+    )
+
+
+def read_build(build_dir: str | Path) -> BuildManifest:
+    """The manifest of a build directory, a single build's or a library's: the one
+    ``*.json`` whose parsed ``format`` is a manifest's (the plan file beside it is not)."""
     d = Path(build_dir)
     if not d.is_dir():
         raise ManifestError(f"{d}: not a build directory")
-    found = []
+    found, broken = [], []
     for p in sorted(d.glob("*.json")):
         try:
             text = read_input(p, "manifest", MAX_LIBRARY_MANIFEST).decode("utf-8")
+            doc = _parse(text, str(p))
+        except ManifestError as exc:  # not JSON: said if nothing else is a manifest
+            broken.append(exc)
+            continue
         except (InputError, UnicodeDecodeError):
             continue
-        if f'"format": "{FORMAT}"' in text or f'"format": "{LIBRARY_FORMAT}"' in text:
-            found.append((p, text))
+        if isinstance(doc, dict) and doc.get("format") in _READERS:
+            found.append((p, doc))
+    if not found and broken:
+        raise broken[0]
     if len(found) != 1:
         raise ManifestError(f"{d}: expected one build manifest, found {len(found)}")
-    path, text = found[0]
-    if f'"format": "{LIBRARY_FORMAT}"' in text:
-        return loads_library_manifest(text, str(path), d, path)
-    return loads_manifest(text, str(path), d, path)
+    path, doc = found[0]
+    return _load(doc, str(path), d, path)
 
 
 MAX_LIBRARY_MANIFEST = 1 << 28

@@ -1,64 +1,41 @@
 """``hopper-fw verify``: checks what firmware will link, through the C compiler.
 
-A small host harness is compiled with gcc against the generated sources; it
-prints every table entry, every value of the coefficient form and the
-macros as the compiler sees them.  The checks run on those printed values,
-not on Python's copy of the numbers.
+One pipeline for a single build and a library (the set of one and the set of many): a
+host harness compiled with gcc against the generated sources writes every setpoint of
+every maneuver (:mod:`hopper_fw.compiler.harness`), and the checks, a table of functions
+(:data:`CHECKS`), run on what it wrote: against the manifest bit for bit (through the
+one mirror of the evaluator), against the plan (every tick, the played displacement,
+theta(T) re-simulated), and against the limits; then the Cortex-M4 build and the run
+on an emulated Cortex-M4.
 """
 
 from __future__ import annotations
 
-import shutil
-import subprocess
-import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
 
 from hopper_fw import __version__
-from hopper_fw.axes import AXES
-from hopper_fw.compiler.manifest import Manifest, read_manifest, source_mismatches, table_crc32
+from hopper_fw.axes import AXES, VELOCITY_UNIT
+from hopper_fw.compiler.harness import (
+    GCC_FLAGS,
+    HarnessOutput,
+    compiler_identity,
+    parse_harness,
+    run_harness,
+)
+from hopper_fw.compiler.manifest import BuildManifest, full_rows, read_build, source_mismatches
 from hopper_fw.compiler.toolchain import cortex_m4_sizes
 from hopper_fw.errors import InputError
-from hopper_fw.model import STATE_NAMES, Robot
-from hopper_fw.planner.planfile import PlanSet
+from hopper_fw.planner.planfile import PlanSet, read_plan
 
-GCC_FLAGS = [
-    "-std=c99",
-    "-Wall",
-    "-Wextra",
-    "-Werror",
-    "-pedantic",
-    "-Wconversion",
-    "-Wsign-conversion",
-]
 THETA_TOLERANCE = 1e-5
 """Largest |theta_zoh(T) - theta_goal| (rad) verify accepts."""
-
-HARNESS = """\
-#include <stdio.h>
-#include "{name}.h"
-
-int main(void)
-{{
-    unsigned long k;
-    printf("CRC32 %lu\\n", (unsigned long){PREFIX}_CRC32);
-    printf("RATE %lu TICKS %lu\\n", (unsigned long){PREFIX}_RATE_HZ,
-           (unsigned long){PREFIX}_TICKS);
-{axes}    return 0;
-}}
-"""
-
-HARNESS_AXIS = """\
-    printf("AXIS {axis} %lu %.17g\\n", (unsigned long){PREFIX}_{AXIS}_VEL_LEN, \
-(double){PREFIX}_{AXIS}_VEL_LSB);
-    for (k = 0; k < {PREFIX}_{AXIS}_VEL_LEN; k++) {{
-        printf("%ld %ld\\n", (long){prefix}_{axis}_vel[k],
-               (long){prefix}_{axis}_vel_at((uint32_t)k));
-    }}
-    printf("AFTER %ld\\n", (long){prefix}_{axis}_vel_at((uint32_t)({PREFIX}_TICKS + 1u)));
-"""
+L_RANGE_SLACK = 1e-6
+"""How far (m) the zero-order-hold path of l may pass l_range (its polynomial keeps it)."""
 
 
 @dataclass(frozen=True)
@@ -76,7 +53,7 @@ class VerifyReport:
     checks: list[Check] = field(default_factory=list)
     figures: dict = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
-    manifest: Manifest | None = None
+    manifest: BuildManifest | None = None
     compiler: str = ""
     """The host compiler's identification (``gcc --version``, first line)."""
     theta_tolerance: float = THETA_TOLERANCE
@@ -108,93 +85,271 @@ class VerifyReport:
         }
 
 
-def _harness_source(man: Manifest) -> str:
-    prefix, PREFIX = man.name, man.name.upper()
-    axes = "".join(
-        HARNESS_AXIS.format(prefix=prefix, PREFIX=PREFIX, axis=a, AXIS=a.upper()) for a in AXES
-    )
-    return HARNESS.format(name=man.name, PREFIX=PREFIX, axes=axes)
+@dataclass(frozen=True)
+class Reference:
+    """What one maneuver must play: u(k dt) / LSB per axis ((N + 1,), None without the
+    plan), the planned displacement per axis (SI, exact), start and goal (rad, m)."""
+
+    exact: dict[str, np.ndarray] | None
+    displacement: dict[str, Fraction]
+    start: np.ndarray
+    goal: np.ndarray
 
 
-def run_harness(man: Manifest, compiler: str = "gcc") -> tuple[str | None, str]:
-    """Compiles and runs the harness; (its output, or None, and the compiler's message)."""
-    require_sources(man, compiler)
-    with tempfile.TemporaryDirectory(prefix="hopper-verify-") as tmp:
-        _check_compiler(compiler, Path(tmp))
-        src = Path(tmp) / "harness.c"
-        src.write_text(_harness_source(man))
-        sources = [str(src)]
-        if not man.header_only:
-            sources.append(str(man.directory / f"{man.name}.c"))
-        exe = Path(tmp) / "harness"
-        cmd = [compiler, *GCC_FLAGS, "-I", str(man.directory), *sources, "-o", str(exe)]
-        res = subprocess.run(cmd, capture_output=True, text=True)
-        if res.returncode != 0:
-            return None, (res.stderr.strip().splitlines() or ["compiler failed"])[0]
-        out = subprocess.run([str(exe)], capture_output=True, text=True, timeout=60)
-        if out.returncode != 0:
-            return None, f"harness exited {out.returncode}"
-        return out.stdout, " ".join(GCC_FLAGS)
+@dataclass
+class Run:
+    """What the checks read: the manifest, the plan (or None), the harness' output, and
+    per planned maneuver the values each stream must have (the manifest's, through the
+    mirror) and its reference."""
+
+    man: BuildManifest
+    plan: PlanSet | None
+    out: HarnessOutput | None
+    tolerance: float
+    report: VerifyReport
+    expected: dict[int, list[dict[str, np.ndarray]]] = field(default_factory=dict)
+    reference: dict[int, Reference] = field(default_factory=dict)
 
 
-def require_sources(man, compiler: str) -> None:
-    """The compiler on PATH and the build's sources readable, or InputError (exit 2): an
-    unreadable source is bad input, not a failed check."""
-    if shutil.which(compiler) is None:
-        raise InputError(f"verify needs {compiler} on PATH (Debian: apt-get install gcc)")
-    for name in [f"{man.name}.h"] + ([] if man.header_only else [f"{man.name}.c"]):
-        try:
-            (man.directory / name).read_bytes()
-        except OSError as exc:
-            raise InputError(f"{man.directory / name}: cannot read: {exc.strerror}") from None
+def streams(man: BuildManifest) -> tuple[str, ...]:
+    """The harness' streams per maneuver: a single build's table and coefficient form, a
+    library's one (its tables or its form, as stored)."""
+    if not man.is_library:
+        return ("table", "form")
+    return ("table",) if man.storage == "tables" else ("form",)
 
 
-def _check_compiler(compiler: str, tmp: Path) -> None:
-    """Refuses a compiler that cannot build an empty program (a missing cc1 or libc
-    headers): the environment is at fault (exit 2), not the build."""
-    probe = tmp / "probe.c"
-    probe.write_text("#include <stdint.h>\n#include <stdio.h>\nint main(void) { return 0; }\n")
-    res = subprocess.run(
-        [compiler, str(probe), "-o", str(tmp / "probe")], capture_output=True, text=True
-    )
-    if res.returncode != 0:
-        first = (res.stderr.strip().splitlines() or ["failed"])[0]
+def expected_values(man: BuildManifest, index: int) -> list[dict[str, np.ndarray]]:
+    """Per stream, per axis, what maneuver ``index`` must give at ticks 0..N (LSB)."""
+    row = man.row(index)
+    out = []
+    for stream in streams(man):
+        if stream == "table":
+            out.append({a: r.tables[row] for a, r in man.axes.items()})
+        else:
+            out.append(man.form_values(index))
+    return out
+
+
+def find_plan(man: BuildManifest, plan_path: str | None) -> PlanSet | None:
+    """The plan to check against: ``plan_path``, else the build's ``NAME.plan.json``; a
+    library needs one (InputError), a single build without one is checked against its
+    manifest's record of the plan."""
+    if plan_path:
+        return read_plan(plan_path)
+    beside = man.directory / f"{man.name}.plan.json"
+    if beside.is_file():
+        return read_plan(beside)
+    if man.is_library:
         raise InputError(
-            f"{compiler} does not build an empty C program ({first}); "
-            f"install a working C compiler (Debian: apt-get install gcc libc6-dev)"
+            f"{man.directory}: verifying a library needs its library plan (--plan FILE, or"
+            f" {beside.name} in the build directory)"
+        )
+    return None
+
+
+def verify_build(
+    build: str | Path | BuildManifest,
+    plan: PlanSet | None = None,
+    theta_tolerance: float = THETA_TOLERANCE,
+) -> VerifyReport:
+    """Runs every check (:data:`CHECKS`) on a build directory or manifest, a single
+    build's or a library's; bad input raises InputError (exit 2)."""
+    man = build if isinstance(build, BuildManifest) else read_build(build)
+    report = VerifyReport(str(man.directory), manifest=man, theta_tolerance=theta_tolerance)
+    for name in [f"{man.name}.h"] + ([] if man.header_only else [f"{man.name}.c"]):
+        if not (man.directory / name).is_file():
+            raise InputError(f"{man.directory}: {name} is missing")
+    if plan is not None and plan.count != man.count:
+        raise InputError(
+            f"the plan holds {plan.count} maneuvers, the build {man.count}: not its plan"
+        )
+    run = Run(man, plan, None, theta_tolerance, report)
+    for check in CHECKS:
+        if check(run) is STOP:
+            break
+    return report
+
+
+STOP = object()
+"""What a check returns when the checks after it cannot run."""
+
+
+def _sources(run: Run):
+    edited = source_mismatches(run.man)
+    run.report.add(
+        "sources match the manifest's hashes",
+        not edited,
+        "all files as the build wrote them"
+        if not edited
+        else "changed since the build: " + ", ".join(edited),
+    )
+
+
+def _plan_matches(run: Run):
+    if run.plan is None:
+        run.report.notes.append("no plan given: checked against the manifest's record of it")
+        return
+    got, want = run.plan.checksum, run.man.plan_checksum
+    run.report.add(
+        "plan matches build", got == want, f"plan {got[:19]}..., build made from {want[:19]}..."
+    )
+
+
+def _harness(run: Run):
+    words, message = run_harness(run.man)
+    run.report.compiler = compiler_identity()
+    run.report.add("harness compiles warning-free (gcc)", words is not None, message)
+    if words is None:
+        return STOP
+    run.out = parse_harness(run.man, words)
+    if run.out is None:
+        run.report.add("harness output has the build's shape", False, "count or N differs")
+        return STOP
+    for k in run.man.planned:
+        run.expected[k] = expected_values(run.man, k)
+        run.reference[k] = _reference(run, k)
+    return None
+
+
+def _reference(run: Run, index: int) -> Reference:
+    from hopper_fw.compiler.quantize import p_coefficients, samples
+
+    man, row = run.man, run.man.row(index)
+    rec = man.maneuvers[row]
+    n = man.ticks_of(index)
+    start, goal = rec.start.as_array(), rec.goal.as_array()
+    if run.plan is None:  # a single build: the manifest's record of its plan
+        return Reference(None, {a: Fraction(v) for a, v in rec.displacement.items()}, start, goal)
+    entry = run.plan.entries[index]
+    if entry is None:
+        raise InputError(f"maneuver {index} is a gap of the plan and planned in the build")
+    exact, disp = {}, {}
+    for a in AXES:
+        d = p_coefficients(entry.poly(a), man.smooth_ends)
+        lsb = man.axes[a].lsb
+        exact[a] = samples(np.array([[float(v) for v in d]]), man.smooth_ends, n, lsb)[0]
+        poly = entry.poly(a)
+        disp[a] = Fraction(rec.duration) * sum(Fraction(c) / (i + 1) for i, c in enumerate(poly))
+    m = entry.maneuver
+    return Reference(exact, disp, m.start.as_array(), m.goal.as_array())
+
+
+def _macros(run: Run):
+    man, out = run.man, run.out
+    crc = _stored_crc(man, out)
+    ticks = [man.ticks_of(k) for k in range(man.count)]
+    shape = out.count == man.count and out.rate == man.rate_hz
+    run.report.add(
+        "CRC32 macro, count, rate and ticks",
+        shape and out.crc == man.crc32 == crc and np.array_equal(out.ticks, ticks),
+        f"CRC32 macro 0x{out.crc:08x}, stored arrays 0x{crc:08x} (tables as the C has them,"
+        f" else the manifest's coefficients), manifest 0x{man.crc32:08x};"
+        f" {out.count} maneuvers at {out.rate} Hz, N in {sorted(set(man.ticks))}",
+    )
+    for a in AXES:
+        single = float(np.float32(man.axes[a].lsb))
+        run.report.add(
+            f"{a}: LSB macro",
+            out.lsb[a] == single,
+            f"{out.lsb[a]!r} (float), manifest {man.axes[a].lsb!r} -> float {single!r}",
+        )
+    if man.is_library:
+        run.report.add(
+            "planned flags",
+            np.array_equal(out.planned.astype(bool), man.planned_mask),
+            f"{int(out.planned.sum())} planned, {man.count - int(out.planned.sum())} gaps",
         )
 
 
-def compiler_identity(compiler: str = "gcc") -> str:
-    """The first line of ``compiler --version`` (e.g. 'gcc (Debian 12.2.0-14) 12.2.0')."""
-    try:
-        res = subprocess.run([compiler, "--version"], capture_output=True, text=True, timeout=60)
-    except (OSError, subprocess.SubprocessError):
-        return compiler
-    return (res.stdout.strip().splitlines() or [compiler])[0]
+def _stored_crc(man: BuildManifest, out: HarnessOutput) -> int:
+    """CRC-32 of what the build's C stores, as its macro states it: the tables as the
+    harness read them from the C, else (coefficients, which vel_at does not show) the
+    manifest's."""
+    import zlib
+
+    from hopper_fw.compiler.manifest import COEF_DTYPES, TABLE_DTYPES
+
+    crc = 0
+    for i, a in enumerate(AXES):
+        r = man.axes[a]
+        if "table" in streams(man):
+            rows = out.values[:, streams(man).index("table"), i, : man.ticks[0] + 1]
+            data = rows.astype(TABLE_DTYPES[r.type])
+        else:
+            data = full_rows(r.coefficients, man.planned_mask).astype(COEF_DTYPES[r.coef_type])
+        crc = zlib.crc32(data.tobytes(), crc)
+    return crc & 0xFFFFFFFF
 
 
-def parse_harness(output: str) -> dict:
-    """The harness' output as numbers: crc, rate, ticks, and per axis lsb (the macro),
-    table and form (the coefficient form at every tick), shapes (N + 1,), int64."""
-    lines = output.splitlines()
-    crc = int(lines[0].split()[1])
-    parts = lines[1].split()
-    data = {"crc": crc, "rate": int(parts[1]), "ticks": int(parts[3]), "axes": {}}
-    i = 2
-    while i < len(lines):
-        head = lines[i].split()
-        name, length, lsb = head[1], int(head[2]), float(head[3])
-        rows = np.array(
-            [[int(v) for v in row.split()] for row in lines[i + 1 : i + 1 + length]], dtype=np.int64
-        )
-        after = int(lines[i + 1 + length].split()[1])
-        data["axes"][name] = {"lsb": lsb, "table": rows[:, 0], "form": rows[:, 1], "after": after}
-        i += length + 2
-    return data
+def _per_axis(run: Run):
+    """Per axis, over every maneuver and stream: bit for bit against the manifest, exact
+    zero ends (and 0 after N), within 1 LSB of the plan, the played displacement, the
+    rate limit."""
+    man = run.man
+    names = streams(man)
+    for a in AXES:
+        i = AXES.index(a)
+        bad = {key: [] for key in ("manifest", "ends", "plan", "disp", "rate")}
+        worst_plan, worst_disp = 0.0, 0.0
+        rate = getattr(man.limits, f"{a}_rate")
+        lsb = man.axes[a].lsb
+        for k, expected in run.expected.items():
+            n = man.ticks_of(k)
+            ref = run.reference[k]
+            step = Fraction(lsb) / man.rate_hz  # LSB * dt
+            for j, stream in enumerate(names):
+                v = run.out.values[k, j, i]
+                if not np.array_equal(v[: n + 1], expected[j][a]):
+                    bad["manifest"].append((k, stream))
+                if v[0] != 0 or v[n] != 0 or np.any(v[n + 1 :]):
+                    bad["ends"].append((k, stream))
+                against = ref.exact[a] if ref.exact is not None else expected[0][a]
+                err = float(np.max(np.abs(v[: n + 1] - against)))
+                worst_plan = max(worst_plan, err)
+                if err > 1.0:
+                    bad["plan"].append((k, stream))
+                miss = abs(int(v[:n].sum()) * step - ref.displacement[a]) / step
+                worst_disp = max(worst_disp, float(miss))
+                if miss > Fraction(1, 2) * (1 + Fraction(1, 10**9)):
+                    bad["disp"].append((k, stream))
+                if rate is not None and np.max(np.abs(v)) * lsb > rate:
+                    bad["rate"].append((k, stream))
+        _report_axis(run, a, names, bad, worst_plan, worst_disp, rate)
 
 
-def zoh_final_state(robot: Robot, start, u1: np.ndarray, u2: np.ndarray, dt: float) -> np.ndarray:
+def _report_axis(run: Run, a: str, names, bad: dict, worst_plan: float, worst_disp, rate):
+    count = len(run.expected)
+    what = " and ".join(names)
+    against = "u(k dt) / lsb" if run.plan is not None else "the table (no plan given)"
+
+    def line(name: str, found: list, detail: str) -> None:
+        if found:
+            detail += f"; {len(found)} fail, first: maneuver {found[0][0]} ({found[0][1]})"
+        run.report.add(f"{a}: {name}", not found, detail)
+
+    stored = "table" if "table" in names else "coefficient form"
+    line(
+        f"{stored} matches manifest", bad["manifest"], f"{what} of {count} maneuver(s), every tick"
+    )
+    line("ends exactly zero", bad["ends"], "tick 0 and N, and 0 after N")
+    line(
+        "within 1 LSB of the plan",
+        bad["plan"],
+        f"max |setpoint - {against}| = {worst_plan:.4f} LSB",
+    )
+    line(
+        "playback displacement",
+        bad["disp"],
+        f"max |played - planned| = {worst_disp:.3f} LSB * dt (limit 0.5)",
+    )
+    if rate is not None:
+        line("rate limit", bad["rate"], f"every setpoint within {rate:g} {VELOCITY_UNIT[a]}")
+    run.report.figures[f"{a}_max_error_lsb"] = worst_plan
+    run.report.figures[f"{a}_displacement_error_lsb_dt"] = worst_disp
+
+
+def zoh_final_state(robot, start, u1: np.ndarray, u2: np.ndarray, dt: float) -> np.ndarray:
     """q(T) when u1, u2 (SI, shape (N,)) are each held for dt (exact per tick up to ~1e-16)."""
     l_start = start[1] + np.concatenate([[0.0], np.cumsum(u2 * dt)])[:-1]
     x, w = np.polynomial.legendre.leggauss(4)
@@ -206,192 +361,195 @@ def zoh_final_state(robot: Robot, start, u1: np.ndarray, u2: np.ndarray, dt: flo
     )
 
 
-def _cortex_m4(man: Manifest, report: VerifyReport) -> None:
-    """Cross-compiles for a Cortex-M4 when the toolchain is there; flash per table."""
-    src = man.directory / (f"{man.name}.h" if man.header_only else f"{man.name}.c")
+def _dynamics(run: Run):
+    """theta(T) of every stream as played (zero-order hold), and l within l_range."""
+    man = run.man
+    lsb = {a: man.axes[a].lsb for a in AXES}
+    worst, theta_bad, l_bad = 0.0, [], []
+    l_range = man.limits.l_range
+    for k in run.expected:
+        n, ref = man.ticks_of(k), run.reference[k]
+        for j, stream in enumerate(streams(man)):
+            played = {
+                a: run.out.values[k, j, i, :n].astype(float) * lsb[a] for i, a in enumerate(AXES)
+            }
+            final = zoh_final_state(man.robot, ref.start, played["psi"], played["l"], man.dt)
+            err = float(final[2] - ref.goal[2])
+            if abs(err) > abs(worst):
+                worst = err
+            if abs(err) > run.tolerance:
+                theta_bad.append((k, stream))
+            if l_range is not None:
+                path = ref.start[1] + np.concatenate([[0.0], np.cumsum(played["l"] * man.dt)])
+                if (
+                    path.min() < l_range[0] - L_RANGE_SLACK
+                    or path.max() > l_range[1] + L_RANGE_SLACK
+                ):
+                    l_bad.append((k, stream))
+    first = f"; first: maneuver {theta_bad[0][0]} ({theta_bad[0][1]})" if theta_bad else ""
+    run.report.figures["theta_error"] = worst
+    run.report.add(
+        "theta(T), zero-order-hold re-simulation",
+        not theta_bad,
+        f"worst theta(T) - goal = {worst:.2e} rad (limit {run.tolerance:.0e}){first}",
+    )
+    if l_range is not None:
+        run.report.add(
+            "l within l_range (ZOH)",
+            not l_bad,
+            f"limit [{l_range[0]}, {l_range[1]}] +- {L_RANGE_SLACK:.0e}"
+            + (f"; first: maneuver {l_bad[0][0]}" if l_bad else ""),
+        )
+
+
+def _library_grid(run: Run):
+    """A library's gaps (they play zero), ``index_of`` of every grid point, the calls out
+    of range, and the blend."""
+    man, out = run.man, run.out
+    if not man.is_library:
+        return
+    gaps = [k for k in range(man.count) if k not in run.expected and np.any(out.values[k])]
+    run.report.add("gaps play zero", not gaps, f"{man.count - len(run.expected)} gaps")
+    wrong = np.flatnonzero(out.index_of != np.arange(man.count))
+    run.report.add(
+        "index_of: every grid point finds itself",
+        len(wrong) == 0,
+        f"{man.count - len(wrong)} of {man.count}"
+        + (
+            f"; first wrong: {int(wrong[0])} -> {int(out.index_of[wrong[0]])}" if len(wrong) else ""
+        ),
+    )
+    run.report.add(
+        "out of range: index, axis",
+        len(out.tail) == 4 and not np.any(out.tail),
+        "vel_at(COUNT, .), vel_at(., 2, .), ticks(COUNT), planned(COUNT) are 0",
+    )
+    if man.blend["available"]:
+        _blend(run)
+
+
+def _blend(run: Run) -> None:
+    """The C blend at every cell centre against the mirror: result, coefficients bit for
+    bit, and (first points) every setpoint, exactly 0 at tick 0 and N."""
+    from hopper_fw.compiler.blend import blend_coefficients
+    from hopper_fw.compiler.form import eval_form
+    from hopper_fw.compiler.harness import BLEND_FULL, blend_points
+
+    man, words = run.man, run.out.blend
+    pts = blend_points(man)
+    mask = man.planned_mask
+    coefs = {a: full_rows(man.axes[a].coefficients, mask) for a in AXES}
+    k = {a: coefs[a].shape[1] for a in AXES}
+    n = man.ticks[0]
+    pos, wrong = 0, []
+    for i, p in enumerate(pts):
+        ok, want = blend_coefficients(man.grid, mask, coefs, p)
+        got = {"psi": words[pos + 1 : pos + 1 + k["psi"]]}
+        got["l"] = words[pos + 1 + k["psi"] : pos + 1 + k["psi"] + k["l"]]
+        if (int(words[pos]) == 0) != ok or any(not np.array_equal(got[a], want[a]) for a in AXES):
+            wrong.append(i)
+        pos += 1 + k["psi"] + k["l"]
+        if i >= min(BLEND_FULL, len(pts)):
+            continue
+        for j, a in enumerate(AXES):
+            v = words[pos + j * (n + 2) : pos + (j + 1) * (n + 2)]
+            r = man.axes[a]
+            mirror = np.zeros(n + 1, dtype=np.int64)
+            if ok:
+                mirror = eval_form(
+                    want[a][None, :],
+                    r.frac_bits,
+                    n,
+                    man.s_mul[0],
+                    man.w_mul[0],
+                    man.smooth_ends,
+                    r.cap,
+                )[0]
+            if not np.array_equal(v[: n + 1], mirror) or v[n + 1] != 0 or v[0] != 0 or v[n] != 0:
+                wrong.append(i)
+        pos += 2 * (n + 2)
+    bound = man.blend.get("max_theta_error")
+    run.report.add(
+        "blend: C equals the mirror, ends exactly zero",
+        not wrong and pos == len(words),
+        f"{len(pts)} points (every cell's centre, two outside the grid), setpoints at every"
+        f" tick for {min(BLEND_FULL, len(pts))}; theta bound {bound:.2e} rad"
+        if bound is not None
+        else f"{len(pts)} points; no cell without a gap to bound",
+    )
+    run.report.figures["blend_theta_error"] = bound
+
+
+def _cortex_m4(run: Run):
+    """Cross-compiles for a Cortex-M4 when the toolchain is there: flash per axis, code,
+    other constants, in total and per maneuver, from arm-none-eabi-size."""
+    man, report = run.man, run.report
     if man.header_only:
         report.notes.append("Cortex-M4 size: header-only build, measured where it is included")
         return
     try:
-        sizes = cortex_m4_sizes(src, man.directory)
+        sizes = cortex_m4_sizes(man.directory / f"{man.name}.c", man.directory)
     except FileNotFoundError as exc:
         report.notes.append(f"Cortex-M4 build not run: {exc}")
         return
     except RuntimeError as exc:
         report.add("builds warning-free for Cortex-M4", False, str(exc).splitlines()[0])
         return
-    tables = {a: sizes.get(f".rodata.{man.name}_{a}_vel", 0) for a in AXES}
     code = sum(v for k, v in sizes.items() if k.startswith(".text"))
-    coef = sum(v for k, v in sizes.items() if k.startswith(".rodata.") and k.endswith("_p_"))
-    report.figures["flash"] = {**tables, "evaluator_code": code, "coefficients": coef}
+    data = {
+        a: sum(sizes.get(f".rodata.{man.name}_{a}_{s}", 0) for s in ("vel", "vel_", "p_"))
+        for a in AXES
+    }
+    other = sum(v for k, v in sizes.items() if k.startswith(".rodata")) - sum(data.values())
+    total = code + sum(data.values()) + other
+    per = sum(data.values()) / man.count
+    report.figures["flash"] = {
+        **{f"{a}_data": v for a, v in data.items()},
+        "code": code,
+        "other_constants": other,
+        "total": total,
+        "per_maneuver": per,
+    }
     report.add(
         "builds warning-free for Cortex-M4",
         True,
-        "flash: "
-        + ", ".join(f"{a} table {n} B" for a, n in tables.items())
-        + f", coefficient form {code} B code + {coef} B constants",
+        f"flash {total} B: {per:g} B per maneuver ({man.count} maneuvers, "
+        + ", ".join(f"{a} {v} B" for a, v in data.items())
+        + f"), code {code} B, other constants {other} B",
     )
 
 
-def check_sources(report: VerifyReport, man) -> None:
-    """The build's files as its manifest's hashes record them (single build or library)."""
-    edited = source_mismatches(man)
-    report.add(
-        "sources match the manifest's hashes",
-        not edited,
-        "all files as the build wrote them"
-        if not edited
-        else "changed since the build: " + ", ".join(edited),
-    )
-
-
-def verify_build(
-    build_dir: str | Path, plan: PlanSet | None = None, theta_tolerance: float = THETA_TOLERANCE
-) -> VerifyReport:
-    """Runs every check on a build directory; bad input raises InputError (exit 2)."""
-    man = read_manifest(build_dir)
-    report = VerifyReport(str(build_dir), manifest=man, theta_tolerance=theta_tolerance)
-    for fn in [f"{man.name}.h"] + ([] if man.header_only else [f"{man.name}.c"]):
-        if not (man.directory / fn).is_file():
-            raise InputError(f"{build_dir}: {fn} is missing")
-    check_sources(report, man)
-    if plan is not None:
-        report.add(
-            "plan matches build",
-            plan.checksum == man.plan_checksum,
-            f"plan {plan.checksum[:19]}..., build made from {man.plan_checksum[:19]}...",
-        )
-    output, message = run_harness(man)
-    report.compiler = compiler_identity()
-    report.add("harness compiles warning-free (gcc)", output is not None, message)
-    if output is None:
-        return report
-    got = parse_harness(output)
-    report.add(
-        "ticks and rate",
-        got["ticks"] == man.ticks and got["rate"] == man.rate_hz,
-        f"N = {got['ticks']}, {got['rate']} Hz",
-    )
-    crc = table_crc32([(got["axes"][a]["table"], man.axes[a].type) for a in AXES])
-    report.add(
-        "CRC32 macro matches table bytes",
-        crc == got["crc"] == man.crc32,
-        f"macro 0x{got['crc']:08x}, tables 0x{crc:08x}, manifest 0x{man.crc32:08x}",
-    )
-    doc = man.document
-    start = np.array([doc["start"][k] for k in STATE_NAMES])
-    goal = (
-        plan.base.goal.as_array()
-        if plan is not None
-        else np.array([doc["goal"][k] for k in STATE_NAMES])
-    )
-    dt = 1.0 / got["rate"]
-    played = {
-        a: _check_axis(report, man, a, got["axes"][a], goal[i] - start[i], dt)
-        for i, a in enumerate(AXES)
-    }
-    _cortex_m4(man, report)
-    _check_dynamics(report, man, start, goal, played, dt, theta_tolerance)
-    if not man.header_only:
-        _on_target(man, report)
-    return report
-
-
-def _on_target(man: Manifest, report: VerifyReport) -> None:
-    """The coefficient form and the tables on mps2-an386, against the manifest's."""
-    from hopper_fw.compiler.form import eval_form
+def _on_target(run: Run):
+    """Every stream of every maneuver on mps2-an386 against the manifest's (the mirror)."""
     from hopper_fw.compiler.target import check_on_target, expected_line
 
+    man = run.man
+    if man.header_only:
+        return
     expected = {}
-    n = man.ticks
-    for i, a in enumerate(AXES):
-        cf = man.document["axes"][a]["coefficient_form"]
-        form = eval_form(
-            [cf["coefficients"]],
-            cf["frac_bits"],
-            n,
-            cf["s_mul"],
-            cf["w_mul"],
-            man.document["smooth_ends"],
-            cf.get("cap_lsb"),
-        )[0]
-        for j, values in ((i, form), (i + 2, man.axes[a].table)):
-            v = np.zeros(n + 2, dtype=np.int64)
-            v[: n + 1] = values
-            expected[(0, j)] = expected_line(v, n)
-    check_on_target(report, man.name, man.directory, False, expected)
+    for k in range(man.count):
+        n = man.ticks_of(k)
+        values = run.expected.get(k)
+        for j in range(len(streams(man))):
+            for i, a in enumerate(AXES):
+                v = np.zeros(n + 2, dtype=np.int64)
+                if values is not None:
+                    v[: n + 1] = values[j][a]
+                # the target's single-build streams: 0, 1 the form, 2, 3 the tables
+                slot = i if man.is_library else (i + 2 if streams(man)[j] == "table" else i)
+                expected[(k, slot)] = expected_line(v, n)
+    check_on_target(run.report, man.name, man.directory, man.is_library, expected)
 
 
-def _check_axis(
-    report: VerifyReport, man: Manifest, a: str, c: dict, displacement: float, dt: float
-) -> np.ndarray:
-    """One axis' checks (table, ends, coefficient form, displacement, rate limit) on the
-    harness' output ``c``; returns the setpoints played, SI (shape (N,))."""
-    n = man.ticks
-    table, form, lsb = c["table"], c["form"], man.axes[a].lsb
-    single = float(np.float32(lsb))
-    report.add(
-        f"{a}: LSB macro",
-        c["lsb"] == single,
-        f"{c['lsb']!r} (float), manifest {lsb!r} -> float {single!r}",
-    )
-    report.add(
-        f"{a}: table matches manifest",
-        np.array_equal(table, man.axes[a].table),
-        f"{int(np.count_nonzero(table != man.axes[a].table))} entries differ",
-    )
-    report.add(
-        f"{a}: ends exactly zero",
-        table[0] == 0 and table[n] == 0,
-        f"table[0] = {table[0]}, table[{n}] = {table[n]}",
-    )
-    diff = int(np.max(np.abs(form - table)))
-    report.add(
-        f"{a}: coefficient form within 1 LSB",
-        diff <= 1 and form[0] == 0 and form[n] == 0 and c["after"] == 0,
-        f"max |form - table| = {diff} LSB; form(0) = {form[0]}, form(N) = {form[n]}",
-    )
-    played = float(np.sum(table[:n])) * lsb * dt
-    err = played - displacement
-    report.add(
-        f"{a}: playback displacement",
-        abs(err) <= 0.5 * lsb * dt * (1 + 1e-9),
-        f"{played:.9g} vs goal {displacement:.9g}: error {err:.2e} (limit {0.5 * lsb * dt:.1e})",
-    )
-    report.figures[f"{a}_displacement_error"] = err
-    rate = man.document["limits"].get(f"{a}_rate")
-    peak = float(np.max(np.abs(table))) * lsb
-    report.figures[f"{a}_peak"] = peak
-    if rate is not None:
-        report.add(f"{a}: rate limit", peak <= rate, f"peak {peak:.6g} <= {rate:.6g}")
-    return table[:n].astype(float) * lsb
-
-
-def _check_dynamics(
-    report: VerifyReport,
-    man: Manifest,
-    start: np.ndarray,
-    goal: np.ndarray,
-    played: dict,
-    dt: float,
-    theta_tolerance: float,
-) -> None:
-    """theta(T) of the setpoints as played (zero-order hold), and l within l_range."""
-    doc = man.document
-    final = zoh_final_state(Robot(**doc["model"]), start, played["psi"], played["l"], dt)
-    theta_err = float(final[2] - goal[2])
-    report.figures["theta_error"] = theta_err
-    report.add(
-        "theta(T), zero-order-hold re-simulation",
-        abs(theta_err) <= theta_tolerance,
-        f"theta(T) - goal = {theta_err:.2e} rad (limit {theta_tolerance:.0e})",
-    )
-    if doc["limits"].get("l_range") is not None:
-        lo, hi = doc["limits"]["l_range"]
-        path = start[1] + np.concatenate([[0.0], np.cumsum(played["l"] * dt)])
-        tol = 1e-6
-        report.add(
-            "l within l_range (ZOH)",
-            path.min() >= lo - tol and path.max() <= hi + tol,
-            f"l in [{path.min():.6g}, {path.max():.6g}], limit [{lo}, {hi}] +- {tol:.0e}",
-        )
+CHECKS: tuple[Callable[[Run], object], ...] = (
+    _sources,
+    _plan_matches,
+    _harness,
+    _macros,
+    _per_axis,
+    _dynamics,
+    _library_grid,
+    _cortex_m4,
+    _on_target,
+)
+"""The checks, in order; each adds its lines to the report (STOP: the rest cannot run)."""

@@ -1,0 +1,260 @@
+"""The ``hopper-fw`` command line's arguments: the parser and its value types.
+
+Every command's options, and the one-line errors of a bad value (argparse's, exit 2);
+:mod:`hopper_fw.cli` runs what they ask for.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+from hopper_fw import __version__
+
+
+def _value(parse, rule: str):
+    """An argparse type: ``parse(text)``, or the one line 'expected <rule>, got <text>'
+    where it fails or gives None."""
+
+    def convert(text: str):
+        try:
+            value = parse(text)
+        except (ValueError, OverflowError):
+            value = None
+        if value is None:
+            raise argparse.ArgumentTypeError(f"expected {rule}, got {text!r}")
+        return value
+
+    return convert
+
+
+def _real(low: float, strict: bool = True):
+    def parse(text: str):
+        v = float(text)
+        return v if math.isfinite(v) and (v > low if strict else v >= low) else None
+
+    return parse
+
+
+def _whole(low: int, high: int):
+    def parse(text: str):
+        v = int(text)
+        return v if low <= v <= high else None
+
+    return parse
+
+
+_positive = _value(_real(0.0), "a finite number > 0")
+_microseconds = _value(_real(0.0, strict=False), "microseconds >= 0")
+_node_id = _value(_whole(0, 63), "a node id in [0, 63]")
+_maneuver_index = _value(_whole(0, 2**63 - 1), "a whole number >= 0")
+_whole_at_least_one = _value(_whole(1, 2**31 - 1), "a whole number >= 1")
+_latency = _value(_whole(0, 2**31 - 1), "microseconds >= 0 or 'off'")
+
+
+def _cpu_latency(text: str) -> int | None:
+    return None if text == "off" else _latency(text)
+
+
+def _seconds_or_off(text: str) -> float | str | None:
+    """Seconds > 0, 'off' (None) or 'default' (the protocol's own)."""
+    return (
+        {"off": None, "default": "default"}[text] if text in ("off", "default") else _positive(text)
+    )
+
+
+def _goal_values(text: str) -> dict[str, float]:
+    """``KEY=VALUE,...`` (SI; 'deg' allowed on angles) as key -> value."""
+    out = {}
+    for part in text.split(","):
+        key, sep, value = (s.strip() for s in part.partition("="))
+        if not sep or not key:
+            raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {part!r}")
+        scale = math.pi / 180.0 if value.endswith("deg") else 1.0
+        try:
+            number = float(value.removesuffix("deg").strip()) * scale
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{key}: expected a number, got {value!r}") from None
+        if not math.isfinite(number) or abs(number) > 1e6:
+            raise argparse.ArgumentTypeError(f"{key}: expected a finite number, got {value!r}")
+        if key in out:
+            raise argparse.ArgumentTypeError(f"{key} given twice")
+        out[key] = number
+    return out
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with its errors as one line (no usage block) and exit status 2."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+OUTDIR = {"required": True, "metavar": "OUTDIR", "help": "output directory"}
+SEED = {"type": int, "help": "override planner.pso.seed"}
+
+
+def _commands(sub) -> None:
+    """Every command but stream and sim-driver (:func:`_stream_commands`)."""
+    p = sub.add_parser("plan", help="plan a maneuver: profile (YAML) -> plan file (JSON)")
+    p.add_argument("profile", help="profile YAML file, e.g. profiles/paper_example.yaml")
+    p.add_argument(
+        "-o", "--output", metavar="PLAN.json", help="plan file to write (default: NAME.plan.json)"
+    )
+    p.add_argument("--seed", **SEED)
+    p.add_argument("--method", choices=("refined", "paper"), help="override planner.method")
+    p = sub.add_parser("plot", help="plot a plan: configuration and controls over time")
+    p.add_argument("plan", help="plan file (JSON)")
+    p.add_argument("-o", "--output", metavar="PLOT.png", help="image to write (default NAME.png)")
+    p = sub.add_parser("compile", help="compile a plan into fixed-point tables and C sources")
+    p.add_argument("plan", help="plan file (JSON) from hopper-fw plan")
+    p.add_argument("--profile", required=True, help="the profile (its firmware section)")
+    p.add_argument("-o", "--output", **OUTDIR)
+    p.add_argument(
+        "--header-only",
+        action="store_true",
+        help="one header with static const definitions instead of .h + .c",
+    )
+    p = sub.add_parser("verify", help="check a build through the C compiler (exit 4 on failure)")
+    p.add_argument("build", metavar="OUTDIR", help="build directory from hopper-fw compile")
+    p.add_argument("--plan", help="the plan file the build was made from (default: OUTDIR's own)")
+    p.add_argument(
+        "--theta-tol",
+        type=_positive,
+        default=1e-5,
+        metavar="RAD",
+        help="largest accepted theta(T) error of the ZOH re-simulation (1e-5)",
+    )
+    p.add_argument(
+        "--no-record",
+        dest="record",
+        action="store_false",
+        help="check only: leave the manifest without a verification record (stream needs one)",
+    )
+    p = sub.add_parser("build", help="plan, compile and verify a profile in one go")
+    p.add_argument("profile", help="profile YAML file")
+    p.add_argument("-o", "--output", **OUTDIR)
+    p.add_argument("--seed", **SEED)
+    p.add_argument("--header-only", action="store_true", help="single-header output")
+    p = sub.add_parser(
+        "library", help="plan, compile and verify a maneuver library (a profile with a grid)"
+    )
+    p.add_argument("profile", help="library profile YAML file (with a library section)")
+    p.add_argument("-o", "--output", **OUTDIR)
+    p.add_argument("--seed", **SEED)
+    p = sub.add_parser("dbc", help="write a DBC file of the bus with the build's scales")
+    p.add_argument("--profile", required=True)
+    p.add_argument("--build", metavar="DIR", help="build whose LSBs to use (needed for lsb: auto)")
+    p.add_argument("-o", "--output", required=True, metavar="FILE.dbc")
+
+
+def _stream_commands(sub) -> None:
+    import can.cli
+
+    from hopper_fw.canbus.registry import PROTOCOLS, resolve
+    from hopper_fw.canbus.streamer import LOG_FORMATS
+
+    p = sub.add_parser("stream", help="stream a build's setpoints to the drivers over CAN")
+    p.add_argument("build", metavar="BUILD_DIR", help="build directory (its manifest)")
+    p.add_argument("--profile", help="profile with the bus section (protocol, nodes, ...)")
+    can.cli.add_bus_arguments(p)
+    p.add_argument("--log", metavar="FILE", help="also write every frame to a log (candump)")
+    p.add_argument(
+        "--log-format",
+        choices=LOG_FORMATS,
+        default="candump",
+        help="the log's format, whatever FILE's suffix (default candump: can-utils' -L)",
+    )
+    p.add_argument("--dry-run", action="store_true", help="write the log without a bus")
+    pick = p.add_mutually_exclusive_group()
+    pick.add_argument(
+        "--maneuver",
+        type=_maneuver_index,
+        metavar="INDEX",
+        help="a library build: the maneuver to play (its grid index)",
+    )
+    pick.add_argument(
+        "--goal",
+        type=_goal_values,
+        metavar="KEY=VALUE,...",
+        help="a library build: play the grid point nearest these values, e.g."
+        " goal.psi=-40deg,goal.theta=0.2 (rad, m or s; 'deg' allowed on angles)",
+    )
+    p.add_argument("--estop", action="store_true", help="send Estop (odrive) after an abort")
+    p.add_argument(
+        "--late-abort",
+        type=_positive,
+        default=20.0,
+        metavar="MS",
+        help="abort when a tick starts later than this (default 20 ms)",
+    )
+    p.add_argument(
+        "--max-bus-load",
+        type=_positive,
+        default=70.0,
+        metavar="PCT",
+        help="pre-flight limit of the worst-case bus load (default 70 %%)",
+    )
+    p.add_argument(
+        "--spin",
+        type=_microseconds,
+        default=100.0,
+        metavar="US",
+        help="sleep until US before each tick, then poll the clock (default 100 us,"
+        " at most a quarter period; 0: sleep only)",
+    )
+    p.add_argument(
+        "--cpu-latency",
+        type=_cpu_latency,
+        default=0,
+        metavar="US|off",
+        help="hold the kernel's CPU wake-up latency (PM QoS, /dev/cpu_dma_latency)"
+        " at US microseconds while streaming, when permitted (default 0)",
+    )
+    p = sub.add_parser("sim-driver", help="simulate a motor driver on the bus")
+    p.add_argument("--protocol", choices=tuple(PROTOCOLS), default="hopper")
+    p.add_argument("--node", type=_node_id, required=True)
+    can.cli.add_bus_arguments(p)
+    p.add_argument(
+        "--rate",
+        type=_positive,
+        default=1000.0,
+        metavar="HZ",
+        help="setpoint rate, for the watchdog (default 1000)",
+    )
+    p.add_argument("--heartbeat-period", type=_positive, default=0.1, metavar="S")
+    p.add_argument(
+        "--watchdog-timeout",
+        type=_seconds_or_off,
+        default="default",
+        metavar="S|off|default",
+        help="fault when nothing comes for S seconds while running (hopper: 0.1;"
+        " odrive: off, as a new ODrive; any valid frame feeds it)",
+    )
+    types = {"positive": _positive, "whole": _whole_at_least_one}
+    for o in (o for entry in PROTOCOLS.values() for o in entry.sim_options):  # from the registry
+        kw = {"choices": resolve(o.choices)} if o.kind == "choice" else {"type": types[o.kind]}
+        p.add_argument(
+            o.flag, dest=o.keyword, default=o.default, help=o.help, metavar=o.metavar, **kw
+        )
+    p.add_argument("--fault-after-ticks", type=int, metavar="K", help="inject a fault")
+    p.add_argument(
+        "--once",
+        action="store_true",
+        help="exit when the stream has ended (done, aborted or faulted)",
+    )
+    p.add_argument("--timeout", type=_positive, metavar="S", help="exit after S seconds")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command line: one sub-parser per command."""
+    parser = _Parser(
+        prog="hopper-fw",
+        description="Motor commands for the flight phase of a one-legged hopping robot.",
+    )
+    parser.add_argument("--version", action="version", version=f"hopper-fw {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    _commands(sub)
+    _stream_commands(sub)
+    return parser

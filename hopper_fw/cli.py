@@ -40,28 +40,24 @@ def _planned(work, profile, *args):
     """``work(profile, *args, progress)`` (a :mod:`hopper_fw.compiler.workflow` function
     that plans) with a progress bar; a library's gaps go to stderr as a table, whether
     they fail it or not."""
-    from hopper_fw.planner.libraryfile import gap_table
+    from hopper_fw.planner.planfile import gap_table
 
-    progress = _Progress()
+    progress, gaps = _Progress(), ()
     try:
         done = work(profile, *args, progress=progress)
+        gaps = getattr(done, "planned", done).gaps
+        return done
     except PlanningError as exc:
-        progress.close()
-        _print_gaps(profile, getattr(exc, "gaps", ()), gap_table)
+        gaps = getattr(exc, "gaps", ())
         raise
-    progress.close()
-    _print_gaps(profile, getattr(done, "planned", done).gaps, gap_table)
-    return done
-
-
-def _print_gaps(profile, gaps, gap_table) -> None:
-    if gaps:
-        count = profile.library.count
-        print(
-            f"{profile.name}: {len(gaps)} of {count} grid points could not be planned:\n"
-            + gap_table(gaps),
-            file=sys.stderr,
-        )
+    finally:
+        progress.close()
+        if gaps:
+            print(
+                f"{profile.name}: {len(gaps)} of {profile.library.count} grid points could not"
+                f" be planned:\n" + gap_table(gaps),
+                file=sys.stderr,
+            )
 
 
 def _print_plan(planned) -> None:
@@ -212,7 +208,7 @@ def _cmd_build(args) -> int:
     return 0
 
 
-def _bus_config(args, manifest, profile):
+def _bus_config(args, profile):
     """The profile's bus section (defaults without --profile), with -b overriding the bitrate
     and --estop setting estop_on_abort."""
     from dataclasses import replace
@@ -291,7 +287,7 @@ def _cmd_stream(args) -> int:
     from hopper_fw.fileio import check_output
 
     man, profile, playback = _playback(args)
-    config = _bus_config(args, man, profile)
+    config = _bus_config(args, profile)
     options = StreamOptions(
         late_abort=args.late_abort / 1e3,
         max_bus_load=args.max_bus_load / 100,

@@ -95,7 +95,7 @@ SEED = {"type": int, "help": "override planner.pso.seed"}
 
 
 def _commands(sub) -> None:
-    """Every command but stream and sim-driver (:func:`_stream_commands`)."""
+    """Every command but stream and sim-driver (their own functions)."""
     p = sub.add_parser("plan", help="plan a maneuver: profile (YAML) -> plan file (JSON)")
     p.add_argument("profile", help="profile YAML file, e.g. profiles/paper_example.yaml")
     p.add_argument(
@@ -148,10 +148,9 @@ def _commands(sub) -> None:
     p.add_argument("-o", "--output", required=True, metavar="FILE.dbc")
 
 
-def _stream_commands(sub) -> None:
+def _stream_command(sub) -> None:
     import can.cli
 
-    from hopper_fw.canbus.registry import PROTOCOLS, resolve
     from hopper_fw.canbus.streamer import LOG_FORMATS
 
     p = sub.add_parser("stream", help="stream a build's setpoints to the drivers over CAN")
@@ -211,6 +210,13 @@ def _stream_commands(sub) -> None:
         help="hold the kernel's CPU wake-up latency (PM QoS, /dev/cpu_dma_latency)"
         " at US microseconds while streaming, when permitted (default 0)",
     )
+
+
+def _sim_driver_command(sub) -> None:
+    import can.cli
+
+    from hopper_fw.canbus.registry import PROTOCOLS, resolve
+
     p = sub.add_parser("sim-driver", help="simulate a motor driver on the bus")
     p.add_argument("--protocol", choices=tuple(PROTOCOLS), default="hopper")
     p.add_argument("--node", type=_node_id, required=True)
@@ -256,5 +262,6 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     _commands(sub)
-    _stream_commands(sub)
+    _stream_command(sub)
+    _sim_driver_command(sub)
     return parser

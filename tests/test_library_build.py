@@ -486,8 +486,7 @@ def test_gaps_are_written_and_read_from_typed_records_never_parsed(tmp_path):
 
     from hopper_fw.errors import PlanFileError
     from hopper_fw.fileio import content_checksum
-    from hopper_fw.planner.libraryfile import dumps_library, gap_table, gaps_of, library_document
-    from hopper_fw.planner.planfile import Gap
+    from hopper_fw.planner.planfile import Gap, dumps_library, gap_table, gaps_of, library_document
     from hopper_fw.planner.planfile import loads_plan as loads_library
     from hopper_fw.planner.result import UNREACHABLE, Evidence, Failure
 

@@ -190,18 +190,16 @@ def _library_document(build: Build, hashes: dict) -> dict:
     }
 
 
+GRID_FIELDS = (
+    ("key", "key"), ("unit", "unit"), ("micro_unit", "micro_unit"), ("steps", "steps"),
+    ("stride", "stride"), ("from", "start"), ("to", "stop"), ("from_u", "start_u"),
+    ("to_u", "stop_u"),
+)  # fmt: skip
+"""A grid axis' record in the manifest: (its key in the file, the GridConstant field)."""
+
+
 def _grid_doc(g) -> dict:
-    return {
-        "key": g.key,
-        "unit": g.unit,
-        "micro_unit": g.micro_unit,
-        "steps": g.steps,
-        "stride": g.stride,
-        "from": g.start,
-        "to": g.stop,
-        "from_u": g.start_u,
-        "to_u": g.stop_u,
-    }
+    return {key: getattr(g, name) for key, name in GRID_FIELDS}
 
 
 def _library_axis(a, errors: np.ndarray) -> dict:
@@ -690,17 +688,11 @@ def _grid(g: dict, count: int) -> GridConstant:
     whole("grid.stride", g["stride"], 1, count)
     if not g["from_u"] < g["to_u"]:
         raise ManifestError(f"grid.{g['key']}: from_u must be below to_u")
-    return GridConstant(
-        str(g["key"]),
-        str(g["unit"]),
-        str(g["micro_unit"]),
-        g["steps"],
-        g["stride"],
-        _number(g["from"], "grid.from", -1e7, 1e7),
-        _number(g["to"], "grid.to", -1e7, 1e7),
-        g["from_u"],
-        g["to_u"],
-    )
+    for key in ("from", "to"):
+        _number(g[key], f"grid.{key}", -1e7, 1e7)
+    if not all(isinstance(g[key], str) for key in ("key", "unit", "micro_unit")):
+        raise ManifestError("grid: key, unit and micro_unit are text")
+    return GridConstant(**{name: g[key] for key, name in GRID_FIELDS})
 
 
 _READERS = {FORMAT: _single, LIBRARY_FORMAT: _library}

@@ -53,7 +53,7 @@ def plan_profile(profile, progress=None) -> Planned:
     if profile.library is None:
         result, text = plan_one(profile, progress)
         return Planned(profile, text, loads_plan(text, name), result, seconds=_since(start))
-    from hopper_fw.planner.libraryfile import gaps_of
+    from hopper_fw.planner.planfile import gaps_of
 
     results, stats, text = plan_library_profile(profile, progress)
     gaps = tuple(gaps_of(results))

@@ -61,7 +61,7 @@ def plan_library_profile(profile, progress=None):
     text), ``results[k]`` grid point k's PlanResult or PlanningError (``.failure``: the
     typed record, with the point's index and values)."""
     from hopper_fw.planner.batch import plan_grid
-    from hopper_fw.planner.libraryfile import dumps_library, library_document
+    from hopper_fw.planner.planfile import dumps_library, library_document
 
     spec = profile.library
     results, stats = plan_grid(

@@ -10,6 +10,7 @@ planner.  Each bound is stated once, here; a bad value raises
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import TYPE_CHECKING
@@ -122,12 +123,7 @@ class Parametrization:
         return np.block([[m, z], [z, m]])
 
     def as_dict(self) -> dict:
-        return {
-            "basis": self.basis,
-            "segments": self.segments,
-            "degree": self.degree,
-            "smooth_ends": self.smooth_ends,
-        }
+        return dataclasses.asdict(self)
 
 
 @dataclass(frozen=True)

@@ -524,6 +524,13 @@ def test_build_command_plans_compiles_and_verifies(tmp_path, capsys):
     assert "firmware sources:" in text and str(out / "paper_example.h") in text
     record = read_manifest(out).document["verification"]  # ready to stream
     assert record["checks"][0] == "sources match the manifest's hashes"
+    # verify without --plan takes the build's own plan file, and checks against it
+    assert main(["verify", str(out), "--no-record"]) == 0
+    text = capsys.readouterr().out
+    assert "PASS  plan matches build" in text and "no plan given" not in text
+    for axis in ("psi", "l"):  # every tick of table and form against the plan's u(k dt)
+        assert f"PASS  {axis}: within 1 LSB of the plan" in text
+        assert f"PASS  {axis}: playback displacement" in text
 
 
 @pytest.mark.parametrize("profile", SINGLE_PROFILES)

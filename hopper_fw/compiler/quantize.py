@@ -445,10 +445,15 @@ def _check(q: Quantized, rows, rate_limit, where) -> None:
     """Every maneuver's coefficient form: exactly 0 at both ends, within 1 LSB of the plan
     (and of the table), within the axis type and the rate limit."""
     lo, hi = q.fmt.range
+    c_lo, c_hi = COEF_RANGE[q.coef_type]
     for i, r in enumerate(rows):
         n = r.ticks
         v = q.values[i, : n + 1]
         at = f"firmware.axes.{q.name}{where(r)}"
+        if q.coefficients[i].min() < c_lo or q.coefficients[i].max() > c_hi:
+            raise CompileError(  # the sum's correction moved one past its type
+                f"{at}: a coefficient of the form does not fit {q.coef_type}; use a coarser lsb"
+            )
         if v[0] != 0 or v[n] != 0:  # cannot happen (w is exactly 0 there): stated
             raise CompileError(f"{at}: the form is not exactly zero at its ends")
         if q.tables is not None:

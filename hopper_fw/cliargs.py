@@ -65,13 +65,19 @@ def _seconds_or_off(text: str) -> float | str | None:
 
 def _goal_values(text: str) -> dict[str, float]:
     """``KEY=VALUE,...`` (SI; 'deg' allowed on angles) as key -> value."""
+    from hopper_fw.library import ANGLE_KEYS
+
     out = {}
     for part in text.split(","):
         key, sep, value = (s.strip() for s in part.partition("="))
         if not sep or not key:
             raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {part!r}")
         scale = math.pi / 180.0 if value.endswith("deg") else 1.0
+        if scale != 1.0 and key not in ANGLE_KEYS:
+            raise argparse.ArgumentTypeError(f"{key}: 'deg' is for angles, got {value!r}")
         try:
+            if "_" in value:  # float() reads 1_0 as 10; the profile reader refuses it
+                raise ValueError(value)
             number = float(value.removesuffix("deg").strip()) * scale
         except ValueError:
             raise argparse.ArgumentTypeError(f"{key}: expected a number, got {value!r}") from None

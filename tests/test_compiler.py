@@ -374,6 +374,31 @@ def test_a_zeroed_end_change_fails(paper_build, tmp_path, capsys):
     assert "FAIL  l: ends exactly zero" in capsys.readouterr().out
 
 
+def test_a_coefficient_edited_below_every_value_is_still_caught(paper_build, tmp_path, capsys):
+    """One unit of c0 at Q40 moves no setpoint: verify reads the coefficient arrays out of
+    the C (its harness includes the .c) and compares them with the manifest."""
+    import hashlib
+
+    from hopper_fw.fileio import content_checksum
+
+    d = _copy(paper_build, tmp_path / "b")
+    c = (d / "paper_example.c").read_text()
+    start = c.index("paper_example_psi_p_[4]")
+    first = c.index("INT64_C(", start) + len("INT64_C(")
+    end = c.index(")", first)
+    c = c[:first] + str(int(c[first:end]) + 1) + c[end:]
+    (d / "paper_example.c").write_text(c)
+    doc = json.loads((d / "paper_example.json").read_text())  # the hash re-signed: hostile
+    doc["files"]["paper_example.c"] = "sha256:" + hashlib.sha256(c.encode()).hexdigest()
+    doc.pop("checksum")
+    doc["checksum"] = content_checksum(doc)
+    (d / "paper_example.json").write_text(json.dumps(doc))
+    assert main(["verify", str(d), "--no-record"]) == 4
+    out = capsys.readouterr().out
+    assert "FAIL  psi: coefficients match manifest" in out
+    assert "PASS  psi: table matches manifest" in out  # table and form: no setpoint moved
+
+
 def test_independent_harness_on_the_build(tmp_path):
     """The issue's acceptance: our own C program, not verify's, reads build/paper_example.*."""
     out = tmp_path / "build"

@@ -53,55 +53,43 @@ def blend_error(lib) -> dict:
     """max |theta(T) - blended goal theta| (rad) of the blend over the library's cells, and
     where; None entries when the library cannot blend (duration varied, or gaps)."""
     spec = lib.grid
+    none = {"max_theta_error": None, "cells": 0, "samples": 0, "worst_at": None}
     if any(a.key == "duration" for a in spec.axes):
-        return {"max_theta_error": None, "cells": 0, "samples": 0, "worst_at": None}
+        return none
     shape = spec.shape
-    cells = list(itertools.product(*[range(n - 1) for n in shape]))
+    planned = lib.planned
+    width = max(len(e.psi_poly) for e in planned), max(len(e.l_poly) for e in planned)
+    arrays = np.zeros((lib.count, width[0] + width[1] + 6))  # psi, l polys, start, goal
+    for e in planned:  # a lower degree is the same polynomial with zeros above
+        arrays[e.index, : len(e.psi_poly)] = e.psi_poly
+        arrays[e.index, width[0] : width[0] + len(e.l_poly)] = e.l_poly
+        arrays[e.index, -6:] = [*e.maneuver.start.as_array(), *e.maneuver.goal.as_array()]
+    corners = list(itertools.product((0, 1), repeat=len(shape)))
     offsets = [
         o for o in itertools.product((0.0, 0.5, 1.0), repeat=len(shape)) if any(v == 0.5 for v in o)
     ]
-    corners = list(itertools.product((0, 1), repeat=len(shape)))
-    psi, lp, starts, goals, where = [], [], [], [], []
-    whole = [
-        cell
-        for cell in cells
-        if all(
-            lib.entries[spec.index(tuple(p + c for p, c in zip(cell, corner, strict=True)))]
-            is not None
-            for corner in corners
-        )
-    ]  # cells with a gap at a corner do not blend
-    for cell in whole:
+    blended, where = [], []
+    for cell in itertools.product(*[range(n - 1) for n in shape]):
+        index = [spec.index(tuple(p + c for p, c in zip(cell, k, strict=True))) for k in corners]
+        if any(lib.entries[i] is None for i in index):
+            continue  # a cell with a gap at a corner does not blend
         for off in offsets:
             weights = [
-                math.prod(o if c else 1.0 - o for o, c in zip(off, corner, strict=True))
-                for corner in corners
+                math.prod(o if c else 1.0 - o for o, c in zip(off, k, strict=True)) for k in corners
             ]
-            entries = [
-                lib.entries[spec.index(tuple(p + c for p, c in zip(cell, corner, strict=True)))]
-                for corner in corners
-            ]
-            psi.append(sum(w * np.array(e.psi_poly) for w, e in zip(weights, entries, strict=True)))
-            lp.append(sum(w * np.array(e.l_poly) for w, e in zip(weights, entries, strict=True)))
-            starts.append(
-                sum(w * e.maneuver.start.as_array() for w, e in zip(weights, entries, strict=True))
-            )
-            goals.append(
-                sum(w * e.maneuver.goal.as_array() for w, e in zip(weights, entries, strict=True))
-            )
+            blended.append(sum(w * arrays[i] for w, i in zip(weights, index, strict=True)))
             where.append((cell, off))
     if not where:
-        return {"max_theta_error": None, "cells": 0, "samples": 0, "worst_at": None}
-    starts, goals = np.array(starts), np.array(goals)
-    theta = theta_final(
-        lib.robot, lib.base.duration, starts[:, 1], starts[:, 2], np.array(psi), np.array(lp)
-    )
+        return none
+    b = np.array(blended)
+    psi, lp, starts, goals = b[:, : width[0]], b[:, width[0] : -6], b[:, -6:-3], b[:, -3:]
+    theta = theta_final(lib.robot, lib.base.duration, starts[:, 1], starts[:, 2], psi, lp)
     err = np.abs(theta - goals[:, STATE_NAMES.index("theta")])
     k = int(np.argmax(err))
     cell, off = where[k]
     return {
         "max_theta_error": float(err[k]),
-        "cells": len(whole),
+        "cells": len({c for c, _ in where}),
         "samples": len(err),
         "worst_at": {"cell": list(cell), "offset": list(off)},
     }

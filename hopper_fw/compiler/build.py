@@ -6,12 +6,13 @@ One path for one maneuver and for a library of many: a single plan is the set of
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from hopper_fw.axes import AXES
 from hopper_fw.checks import c_name, comment_text
+from hopper_fw.compiler.blend import blend_error
 from hopper_fw.compiler.cgen import generate
 from hopper_fw.compiler.config import FirmwareConfig
 from hopper_fw.compiler.manifest import dumps_build, stored_crc32
@@ -125,7 +126,7 @@ def _quantized_build(
         )
         for i, axis in enumerate(AXES)
     }
-    planned = np.array([e is not None for e in plan.entries])
+    blend = blend_error(plan) if storage == "coefficients" else {"max_theta_error": None}
     build = Build(
         name=name,
         description=description,
@@ -139,20 +140,13 @@ def _quantized_build(
         storage=storage,
         header_only=header_only,
         axes=axes,
-        planned=planned,
+        planned_mask=np.array([e is not None for e in plan.entries]),
         grid=grid_constants(plan.grid),
-        crc32=0,
-        blend={"max_theta_error": None},
+        crc32=0,  # of what the C stores, just below
+        blend=blend,
         profile_sha256=profile_sha256,
     )
-    from dataclasses import replace
-
-    blend = {"max_theta_error": None}
-    if storage == "coefficients":
-        from hopper_fw.compiler.blend import blend_error
-
-        blend = blend_error(plan)
-    return replace(build, crc32=stored_crc32(build), blend=blend)
+    return replace(build, crc32=stored_crc32(build))
 
 
 def _quantize_axis(plan, axis, rows, firmware, peak, rate_limit, storage) -> Quantized:
@@ -166,5 +160,6 @@ def _quantize_axis(plan, axis, rows, firmware, peak, rate_limit, storage) -> Qua
         rate_limit,
         tables=storage != "coefficients",
         coef_types=SINGLE_COEF_TYPES if single else LIBRARY_COEF_TYPES,
+        form_stored=storage != "tables",
         where=(lambda r: "") if single else (lambda r: f": maneuver {r.index}"),
     )

@@ -903,7 +903,9 @@ def _generate_constants(b: Build) -> str:
     lines = [
         _define(f"{P}_FORMAT_VERSION", f"{LIBRARY_FORMAT_VERSION}u", "layout of these sources"),
         _define(f"{P}_COUNT", f"{b.count}u", "maneuvers (grid points), index 0..COUNT-1"),
-        _define(f"{P}_PLANNED", f"{int(b.planned.sum())}u", "of them planned; the rest are gaps"),
+        _define(
+            f"{P}_PLANNED", f"{int(b.planned_mask.sum())}u", "of them planned; the rest are gaps"
+        ),
         _define(f"{P}_RATE_HZ", f"{b.rate_hz}u", "setpoint ticks per second"),
     ]
     if len(ticks) == 1:
@@ -959,7 +961,7 @@ def _generate_durations(b: Build) -> str:
 
 
 def _generate_planned(b: Build) -> str:
-    planned, count = b.planned, b.count
+    planned, count = b.planned_mask, b.count
     data = [
         sum(1 << k for k in range(8) if 8 * i + k < count and planned[8 * i + k])
         for i in range((count + 7) // 8)
@@ -989,7 +991,7 @@ def _generate_array(b: Build, axis: str) -> str:
             **_names(b, axis),
             ctype=_ctype(a),
             err=f"{a.table_error_lsb:.3f}",
-            rows=_entry_rows(full_rows(a.tables, b.planned), _ctype(a), 16),
+            rows=_entry_rows(full_rows(a.tables, b.planned_mask), _ctype(a), 16),
         )
     ctype = f"{a.coef_type}_t"
     return COEF_ARRAY.format(
@@ -998,7 +1000,7 @@ def _generate_array(b: Build, axis: str) -> str:
         count=a.coefficients.shape[1],
         ctype=ctype,
         err=f"{a.max_error_lsb:.3f}",
-        rows=_entry_rows(full_rows(a.coefficients, b.planned), ctype, 16),
+        rows=_entry_rows(full_rows(a.coefficients, b.planned_mask), ctype, 16),
     )
 
 

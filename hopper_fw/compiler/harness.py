@@ -36,7 +36,7 @@ GCC_FLAGS = [
 MAIN = """\
 #include <stdio.h>
 #include <string.h>
-#include "{name}.h"
+#include "{source}"
 
 static void put(int32_t v)
 {{
@@ -55,7 +55,7 @@ static void put_float(float f)
     memcpy(&u, &f, sizeof u);
     put((int32_t)u);
 }}
-
+{put64}
 {layout}
 int main(void)
 {{
@@ -81,8 +81,45 @@ int main(void)
             }}
         }}
     }}
-{extras}    return 0;
+{coefficients}{extras}    return 0;
 }}
+"""
+
+PUT64 = """
+static void put64(int64_t v)
+{
+    uint64_t u = (uint64_t)v;
+    put((int32_t)(uint32_t)(u & 0xFFFFFFFFu));
+    put((int32_t)(uint32_t)(u >> 32));
+}
+"""
+
+SINGLE_COEFFICIENTS = """\
+    /* the coefficient arrays as the C holds them: per axis K, then K int64 */
+    put((int32_t)(sizeof {prefix}_psi_p_ / sizeof {prefix}_psi_p_[0]));
+    for (index = 0u; index < sizeof {prefix}_psi_p_ / sizeof {prefix}_psi_p_[0]; index++) {{
+        put64({prefix}_psi_p_[index]);
+    }}
+    put((int32_t)(sizeof {prefix}_l_p_ / sizeof {prefix}_l_p_[0]));
+    for (index = 0u; index < sizeof {prefix}_l_p_ / sizeof {prefix}_l_p_[0]; index++) {{
+        put64({prefix}_l_p_[index]);
+    }}
+"""
+
+LIBRARY_COEFFICIENTS = """\
+    /* the coefficient arrays as the C holds them: per axis K, then COUNT x K int64 */
+    put((int32_t){PREFIX}_PSI_COEFFICIENTS);
+    for (index = 0u; index < {PREFIX}_COUNT; index++) {{
+        for (tick = 0u; tick < {PREFIX}_PSI_COEFFICIENTS; tick++) {{
+            put64((int64_t){prefix}_psi_p_[index][tick]);
+        }}
+    }}
+    put((int32_t){PREFIX}_L_COEFFICIENTS);
+    for (index = 0u; index < {PREFIX}_COUNT; index++) {{
+        for (tick = 0u; tick < {PREFIX}_L_COEFFICIENTS; tick++) {{
+            put64((int64_t){prefix}_l_p_[index][tick]);
+        }}
+    }}
 """
 
 SINGLE_LAYOUT = """\
@@ -197,7 +234,8 @@ BLEND_FULL = 8
 class HarnessOutput:
     """What the compiled sources gave: the macros (count, rate, CRC, N_max, the LSB macros
     as floats), per maneuver its planned flag and N (count,), ``values`` (count, streams,
-    2, N_max + 2) int64 at every tick of every stream and axis, and for a library
+    2, N_max + 2) int64 at every tick of every stream and axis, the ``coefficients`` the C
+    holds per axis ((rows, K) int64; none for a library of tables), and for a library
     ``index_of`` (count,), ``tail`` (the 4 calls out of range) and the ``blend`` words."""
 
     count: int
@@ -208,6 +246,7 @@ class HarnessOutput:
     planned: np.ndarray
     ticks: np.ndarray
     values: np.ndarray
+    coefficients: dict[str, np.ndarray]
     index_of: np.ndarray | None
     tail: np.ndarray | None
     blend: np.ndarray | None
@@ -235,9 +274,15 @@ def harness_source(man) -> str:
     """The harness' C source for the build ``man`` (a BuildManifest)."""
     from hopper_fw.compiler.cgen import macro_key
 
-    fields = {"name": man.name, "prefix": man.name, "PREFIX": man.name.upper()}
+    # the harness includes the .c (not links it): its static coefficient arrays are visible
+    source = f"{man.name}.h" if man.header_only else f"{man.name}.c"
+    fields = {"name": man.name, "prefix": man.name, "PREFIX": man.name.upper(), "source": source}
     if not man.is_library:
-        return MAIN.format(**fields, layout=SINGLE_LAYOUT.format(**fields), extras="")
+        coefficients = SINGLE_COEFFICIENTS.format(**fields)
+        layout = SINGLE_LAYOUT.format(**fields)
+        return MAIN.format(
+            **fields, layout=layout, coefficients=coefficients, extras="", put64=PUT64
+        )
     points = "".join(
         GRID_POINT.format(number=i, M=f"{fields['PREFIX']}_GRID_{macro_key(g.key)}")
         for i, g in enumerate(man.grid)
@@ -250,7 +295,12 @@ def harness_source(man) -> str:
         )
         blend = BLEND.format(**fields, count=len(pts), full=min(BLEND_FULL, len(pts)), points=rows)
     extras = LIBRARY_EXTRAS.format(**fields, grid_point=points, blend=blend)
-    return MAIN.format(**fields, layout=LIBRARY_LAYOUT.format(**fields), extras=extras)
+    stored = man.storage == "coefficients"
+    coefficients = LIBRARY_COEFFICIENTS.format(**fields) if stored else ""
+    layout = LIBRARY_LAYOUT.format(**fields)
+    return MAIN.format(
+        **fields, layout=layout, coefficients=coefficients, extras=extras, put64=PUT64 * stored
+    )
 
 
 def require_sources(man, compiler: str) -> None:
@@ -303,9 +353,8 @@ def run_harness(man, compiler: str = "gcc") -> tuple[np.ndarray | None, str]:
         _check_compiler(compiler, Path(tmp))
         src = Path(tmp) / "harness.c"
         src.write_text(harness_source(man))
-        built = [str(man.directory / f) for f in sources(man) if f.endswith(".c")]
         exe = Path(tmp) / "harness"
-        cmd = [compiler, *GCC_FLAGS, "-O1", "-I", str(man.directory), str(src), *built]
+        cmd = [compiler, *GCC_FLAGS, "-O1", "-I", str(man.directory), str(src)]
         res = subprocess.run([*cmd, "-o", str(exe)], capture_output=True, text=True)
         if res.returncode != 0:
             return None, (res.stderr.strip().splitlines() or ["compiler failed"])[0]
@@ -329,14 +378,14 @@ def parse_harness(man, words: np.ndarray) -> HarnessOutput | None:
     if len(body) != count * per:
         return None
     body = body.reshape(count, per)
-    values = body[:, 2:].reshape(count, streams, 2, n_max + 2)
+    coefficients, end = _coefficients(man, words, end)
+    if coefficients is None:
+        return None
     index_of = tail = blend = None
     if man.is_library:
-        index_of, tail, blend = (
-            words[end : end + count],
-            words[end + count : end + count + 4],
-            words[end + count + 4 :],
-        )
+        index_of, tail = words[end : end + count], words[end + count : end + count + 4]
+        blend = words[end + count + 4 :]
+    values = body[:, 2:].reshape(count, streams, 2, n_max + 2)
     return HarnessOutput(
         count,
         rate,
@@ -346,7 +395,29 @@ def parse_harness(man, words: np.ndarray) -> HarnessOutput | None:
         body[:, 0],
         body[:, 1],
         values,
+        coefficients,
         index_of,
         tail,
         blend,
     )
+
+
+def _coefficients(man, words: np.ndarray, pos: int):
+    """The coefficient arrays the harness read from the C, axis -> (rows, K) int64 (a
+    single build's one row, a library's COUNT; none for a library of tables), and the
+    position after them; (None, pos) when the words do not hold them."""
+    out = {}
+    if man.is_library and man.storage != "coefficients":
+        return out, pos
+    rows = man.count if man.is_library else 1
+    for a in AXES:
+        if pos >= len(words):
+            return None, pos
+        k = int(words[pos])
+        pair = words[pos + 1 : pos + 1 + 2 * rows * k]
+        if k < 1 or len(pair) != 2 * rows * k:
+            return None, pos
+        low, high = pair[0::2] & 0xFFFFFFFF, pair[1::2]
+        out[a] = ((high << 32) | low).reshape(rows, k)
+        pos += 1 + 2 * rows * k
+    return out, pos

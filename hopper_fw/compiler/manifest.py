@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import zlib
 from dataclasses import dataclass
 from fractions import Fraction
@@ -60,9 +61,9 @@ def stored_crc32(build: Build) -> int:
         a = build.axes[name]
         if a.tables is not None:
             rows = a.tables[:, : build.ticks[0] + 1]
-            data = full_rows(rows, build.planned).astype(TABLE_DTYPES[a.fmt.type])
+            data = full_rows(rows, build.planned_mask).astype(TABLE_DTYPES[a.fmt.type])
         else:
-            data = full_rows(a.coefficients, build.planned).astype(COEF_DTYPES[a.coef_type])
+            data = full_rows(a.coefficients, build.planned_mask).astype(COEF_DTYPES[a.coef_type])
         crc = zlib.crc32(data.tobytes(), crc)
     return crc & 0xFFFFFFFF
 
@@ -175,7 +176,7 @@ def _library_document(build: Build, hashes: dict) -> dict:
         "goal": plan.base.goal.as_dict(),
         "grid": [_grid_doc(g) for g in build.grid],
         "count": build.count,
-        "planned": int(build.planned.sum()),
+        "planned": int(build.planned_mask.sum()),
         "unreachable": [
             {"index": g.index, "point": g.point, "reason": g.reason} for g in plan.gaps
         ],
@@ -552,12 +553,14 @@ def _axis(name: str, a: dict, form: dict, coefficients: list, tables: list | Non
         )
         if np.any(rows[:, 0] != 0) or np.any(rows[:, -1] != 0):
             raise ManifestError(f"axes.{name}: a table's ends are not zero")
+    if a["unit"] != VELOCITY_UNIT[name]:
+        raise ManifestError(f"axes.{name}.unit: expected {VELOCITY_UNIT[name]!r}")
     return AxisRecord(
         name,
         a["type"],
         lsb,
-        bool(a.get("lsb_auto")),
-        str(a["unit"]),
+        _boolean(a["lsb_auto"], f"axes.{name}.lsb_auto"),
+        a["unit"],
         coef_type,
         frac,
         cap,
@@ -574,11 +577,9 @@ def _single(doc: dict) -> dict:
         a = doc["axes"][name]
         cf = a["coefficient_form"]
         axes[name] = _axis(name, a, cf, [cf["coefficients"]], [a["table"]], n)
-    s_mul, w_mul = _muls(
-        (n,),
-        [doc["axes"][x]["coefficient_form"]["s_mul"] for x in AXES[:1]],
-        [doc["axes"][x]["coefficient_form"]["w_mul"] for x in AXES[:1]],
-    )
+    for x in AXES:  # each axis records them: each must belong to N
+        form = doc["axes"][x]["coefficient_form"]
+        s_mul, w_mul = _muls((n,), [form["s_mul"]], [form["w_mul"]])
     header_only = doc["header_only"]
     if not isinstance(header_only, bool):
         raise ManifestError("header_only: expected true or false")
@@ -644,7 +645,7 @@ def _library(doc: dict) -> dict:
         )
         for name in AXES
     }
-    grid = tuple(_grid(g, count) for g in doc["grid"])
+    grid = _grid_axes(doc["grid"], count, stride, len(ticks))
     records = tuple(
         ManeuverRecord(
             e["index"],
@@ -660,9 +661,14 @@ def _library(doc: dict) -> dict:
         for g in unreachable
     ):
         raise ManifestError("unreachable: expected records of index and reason")
+    if sorted(g["index"] for g in unreachable) != sorted(set(range(count)) - set(planned)):
+        raise ManifestError("unreachable: not the grid points that are not planned")
     blend = doc["blend"]
     if not isinstance(blend, dict) or not isinstance(blend.get("available"), bool):
         raise ManifestError("blend: expected a record")
+    can_blend = storage == "coefficients" and len(ticks) == 1
+    if blend["available"] != (can_blend and all(a.coef_type == "int32" for a in axes.values())):
+        raise ManifestError("blend.available: not what the build's storage and types make")
     return dict(
         ticks=ticks,
         s_mul=s_mul,
@@ -679,6 +685,24 @@ def _library(doc: dict) -> dict:
         plan_checksum=str(doc["library_plan"]["checksum"]),
         blend=blend,
     )
+
+
+def _grid_axes(grid, count: int, duration_stride: int, durations: int):
+    """The grid's axes, each checked, and together checked against ``count`` (the product
+    of the steps), the strides (row-major) and the duration axis."""
+    if not isinstance(grid, list) or not grid:
+        raise ManifestError("grid: expected a list of axes")
+    axes = tuple(_grid(g, count) for g in grid)
+    if math.prod(g.steps for g in axes) != count:
+        raise ManifestError(f"grid: the steps do not make the {count} maneuvers")
+    for i, g in enumerate(axes):
+        if g.stride != math.prod(h.steps for h in axes[i + 1 :]):
+            raise ManifestError(f"grid.{g.key}: stride {g.stride} is not row-major")
+    if durations > 1 and not any(
+        g.key == "duration" and g.stride == duration_stride and g.steps == durations for g in axes
+    ):
+        raise ManifestError("duration_stride: no duration axis of that stride and steps")
+    return axes
 
 
 def _grid(g: dict, count: int) -> GridConstant:
@@ -743,12 +767,16 @@ def _manifest(doc: dict, tag: str, directory: Path | None, path: Path | None) ->
     ):
         raise ManifestError("verification: expected null or a record")
     files = doc["files"]
-    if not isinstance(files, dict) or not all(isinstance(v, str) for v in files.values()):
-        raise ManifestError("files: expected file name -> hash")
+    name = c_name("name", doc["name"])
+    sources = {f"{name}.h"} | (set() if fields["header_only"] else {f"{name}.c"})
+    if not isinstance(files, dict) or set(files) != sources:
+        raise ManifestError(f"files: expected the hashes of {', '.join(sorted(sources))}")
+    if not all(isinstance(v, str) and v.startswith("sha256:") for v in files.values()):
+        raise ManifestError("files: expected 'sha256:...' hashes")
     model = doc["model"]
     return BuildManifest(
         format=tag,
-        name=c_name("name", doc["name"]),
+        name=name,
         rate_hz=whole("rate_hz", doc["rate_hz"], 1, 10**6),
         smooth_ends=_boolean(doc["smooth_ends"], "smooth_ends"),
         robot=Robot(*(model[k] for k in ("body_inertia", "leg_mass", "upper_leg_length"))),

@@ -34,13 +34,20 @@ from math import comb
 import numpy as np
 
 from hopper_fw.axes import VELOCITY_UNIT
-from hopper_fw.compiler.config import AUTO_HEADROOM, COEF_RANGE, AxisFormat, tick_count
+from hopper_fw.compiler.config import (
+    AUTO_HEADROOM,
+    COEF_RANGE,
+    LSB_RANGE,
+    AxisFormat,
+    tick_count,
+)
 from hopper_fw.compiler.form import (
     HORNER_LIMIT,
     MAX_FRAC_BITS,
     MIN_FRAC_BITS,
     W_MUL_SHIFT,
     W_SHIFT,
+    eval_form,
     finish,
     horner_head,
     horner_rest,
@@ -119,6 +126,20 @@ def horner_bound(rows: Sequence[Sequence[Fraction]]) -> float:
     )
 
 
+def _auto(peak: float, bound: float, fmt: AxisFormat, axis: str) -> float:
+    """:func:`auto_lsb`, refused (CompileError) outside the range a given LSB has: a plan
+    whose control is noise (a leg that does not move) would otherwise get an LSB no
+    float32 macro holds."""
+    lsb = auto_lsb(peak, bound, fmt)
+    if not LSB_RANGE[0] <= lsb <= LSB_RANGE[1]:
+        raise CompileError(
+            f"firmware.axes.{axis}.lsb: auto gives {lsb:.3g} {VELOCITY_UNIT[axis]} per LSB"
+            f" (the plan's peak {peak:.3g}), outside [{LSB_RANGE[0]:g}, {LSB_RANGE[1]:g}];"
+            f" give the lsb"
+        )
+    return lsb
+
+
 def auto_lsb(peak: float, bound: float, fmt: AxisFormat) -> float:
     """The finest LSB (3 significant digits, rounded up) at which the peak fits the type with
     10 % headroom and p's Horner sums (``bound``, SI) fit the 64-bit coefficient form."""
@@ -180,6 +201,11 @@ class Row:
     ticks: int
 
     @property
+    def duration_tick(self) -> Fraction:
+        """dt = T / N (s), exact."""
+        return Fraction(self.duration) / self.ticks
+
+    @property
     def integral(self) -> Fraction:
         return Fraction(self.duration) * sum(Fraction(c) / (i + 1) for i, c in enumerate(self.poly))
 
@@ -238,42 +264,28 @@ def quantize(
     *,
     tables: bool,
     coef_types: tuple[str, ...],
+    form_stored: bool = True,
     where: Callable[[Row], str] = lambda row: "",
 ) -> Quantized:
     """Quantises one axis of ``rows`` (one format for all), tables too when asked; ``peak``:
-    the set's largest |u| (SI); ``where(row)`` names a maneuver in messages.  Raises
-    :class:`CompileError` when a value does not fit or misses a check."""
+    the set's largest |u| (SI); ``where(row)`` names a maneuver in messages.  The
+    coefficient form is sum-matched and checked where the build stores it
+    (``form_stored``; a library of tables does not, and keeps it for the record only).
+    Raises :class:`CompileError` when a value does not fit or misses a check."""
     d_si = [p_coefficients(r.poly, smooth) for r in rows]
-    lsb = fmt.lsb if fmt.lsb is not None else auto_lsb(peak, horner_bound(d_si), fmt)
+    size = max(len(row) for row in d_si)  # a lower degree is a valid polynomial too
+    d_si = [row + [Fraction(0)] * (size - len(row)) for row in d_si]
+    lsb = fmt.lsb if fmt.lsb is not None else _auto(peak, horner_bound(d_si), fmt, name)
     d = [[v / Fraction(lsb) for v in row] for row in d_si]
     frac, coef_type = coefficient_format(d, name, coef_types)
     cap = rate_cap(rate_limit, lsb)
     coefs = np.array([[round_half_away(v * 2**frac) for v in row] for row in d], np.int64)
     ticks = np.array([r.ticks for r in rows])
-    n_max = int(ticks.max())
-    values = np.zeros((len(rows), n_max + 1), dtype=np.int64)
-    exact = np.zeros((len(rows), n_max + 1))
-    dt = [Fraction(r.duration) / r.ticks for r in rows]
     target = np.array(
-        [round_half_away(r.integral / (Fraction(lsb) * t)) for r, t in zip(rows, dt, strict=True)]
+        [round_half_away(r.integral / (Fraction(lsb) * r.duration_tick)) for r in rows]
     )
-    matched = []
-    for n in sorted(set(ticks.tolist())):
-        at = np.flatnonzero(ticks == n)
-        rows_n = [rows[i] for i in at]
-        try:
-            c, values[at, : n + 1] = _matched_form(
-                coefs[at], frac, n, smooth, cap, target[at], rows_n, f"firmware.axes.{name}", where
-            )
-        except OverflowError as exc:
-            raise CompileError(f"firmware.axes.{name}: {exc}") from None
-        matched.append((at, c))
-        exact[at, : n + 1] = samples(
-            np.array([[float(v) for v in d_si[i]] for i in at]), smooth, n, lsb
-        )
-    coefs = np.zeros((len(rows), max(c.shape[1] for _, c in matched)), dtype=np.int64)
-    for at, c in matched:  # (zero coefficients of higher powers where a group needed them)
-        coefs[at, : c.shape[1]] = c
+    coefs, values, exact = _forms(rows, ticks, coefs, d_si, target, lsb, frac, smooth, cap,
+                                  form_stored, (f"firmware.axes.{name}", where))  # fmt: skip
     out = Quantized(
         name,
         fmt,
@@ -290,8 +302,36 @@ def quantize(
     )
     if tables:
         out = _with_tables(out, rows, where)
-    _check(out, rows, rate_limit, where)
+    if form_stored:
+        _check(out, rows, rate_limit, where)
     return out
+
+
+def _forms(rows, ticks, coefs, d_si, target, lsb, frac, smooth, cap, stored, where):
+    """Per duration step, its maneuvers' coefficient form (sum-matched when ``stored``)
+    and u(k dt) / lsb: (coefficients (M, K'), values (M, N_max + 1), exact (M, N_max + 1)),
+    K' >= K where a group needed zero coefficients of higher powers."""
+    values = np.zeros((len(rows), int(ticks.max()) + 1), dtype=np.int64)
+    exact = np.zeros(values.shape)
+    matched = []
+    for n in sorted(set(ticks.tolist())):
+        at = np.flatnonzero(ticks == n)
+        try:
+            if stored:
+                group = [rows[i] for i in at]
+                c, v = _matched_form(coefs[at], frac, n, smooth, cap, target[at], group, *where)
+            else:
+                c, v = coefs[at], eval_form(coefs[at], frac, n, s_mul(n), w_mul(n), smooth, cap)
+        except OverflowError as exc:
+            raise CompileError(f"{where[0]}: {exc}") from None
+        values[at, : n + 1] = v
+        matched.append((at, c))
+        d = np.array([[float(v) for v in d_si[i]] for i in at])
+        exact[at, : n + 1] = samples(d, smooth, n, lsb)
+    out = np.zeros((len(rows), max(c.shape[1] for _, c in matched)), dtype=np.int64)
+    for at, c in matched:
+        out[at, : c.shape[1]] = c
+    return out, values, exact
 
 
 def _with_tables(q: Quantized, rows, where) -> Quantized:
@@ -354,9 +394,9 @@ def _matched_form(coefs, frac, n, smooth, cap, target, rows, at, where):
     correction t (c0 += t, c2 += round(r t), :func:`_direction`) that makes its played sum
     (ticks 0..N - 1) equal ``target``, and the form's values (M, N + 1).
 
-    p gains a polynomial of a few 2^-frac_bits LSB that is >= 0 on [-1, 1]: u = w p keeps
-    w as its exact zero-end factor, and the sum grows monotonically with t (w >= 0), so
-    a search brackets it.  Where one step makes several ticks round up together across
+    p gains t (1 + r s^2) 2^-frac_bits LSB, of one sign on [-1, 1]: u = w p keeps w as its
+    exact zero-end factor, and the sum grows monotonically with t (w >= 0), so a search
+    brackets it.  Where one step makes several ticks round up together across
     the target (a flat stretch of u rounds alike), c1 or c2 is moved first
     (:data:`SPLIT_SIZES`), which splits them.  CompileError when no move does."""
     s, w = s_and_w(n, s_mul(n), w_mul(n), smooth)

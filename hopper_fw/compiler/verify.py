@@ -187,13 +187,35 @@ def _sources(run: Run):
 
 
 def _plan_matches(run: Run):
+    """The plan's checksum is the one the build records, and so are its robot, limits,
+    smoothness and every maneuver (the manifest's own copies of them: what the other
+    checks read)."""
     if run.plan is None:
         run.report.notes.append("no plan given: checked against the manifest's record of it")
-        return
-    got, want = run.plan.checksum, run.man.plan_checksum
+        return None
+    plan, man = run.plan, run.man
+    got, want = plan.checksum, man.plan_checksum
+    diff = _first_difference(plan, man)
     run.report.add(
-        "plan matches build", got == want, f"plan {got[:19]}..., build made from {want[:19]}..."
+        "plan matches build",
+        got == want and diff is None,
+        f"plan {got[:19]}..., build made from {want[:19]}..." + (f"; {diff}" if diff else ""),
     )
+    return STOP if diff else None  # the plan cannot be the reference of this build
+
+
+def _first_difference(plan: PlanSet, man: BuildManifest) -> str | None:
+    """The first of the build's records that the plan does not share, or None."""
+    if (plan.robot, plan.limits, plan.smooth_ends) != (man.robot, man.limits, man.smooth_ends):
+        return "robot, limits or smooth ends differ from the plan's"
+    mine = [e.index for e in plan.planned]
+    if mine != list(man.planned):
+        return "the planned maneuvers differ from the plan's"
+    for e, rec in zip(plan.planned, man.maneuvers, strict=True):
+        m = e.maneuver
+        if (m.duration, m.start, m.goal) != (rec.duration, rec.start, rec.goal):
+            return f"maneuver {e.index} differs from the plan's"
+    return None
 
 
 def _harness(run: Run):
@@ -243,8 +265,8 @@ def _macros(run: Run):
     run.report.add(
         "CRC32 macro, count, rate and ticks",
         shape and out.crc == man.crc32 == crc and np.array_equal(out.ticks, ticks),
-        f"CRC32 macro 0x{out.crc:08x}, stored arrays 0x{crc:08x} (tables as the C has them,"
-        f" else the manifest's coefficients), manifest 0x{man.crc32:08x};"
+        f"CRC32 macro 0x{out.crc:08x}, the C's stored arrays 0x{crc:08x}, manifest"
+        f" 0x{man.crc32:08x};"
         f" {out.count} maneuvers at {out.rate} Hz, N in {sorted(set(man.ticks))}",
     )
     for a in AXES:
@@ -253,6 +275,16 @@ def _macros(run: Run):
             f"{a}: LSB macro",
             out.lsb[a] == single,
             f"{out.lsb[a]!r} (float), manifest {man.axes[a].lsb!r} -> float {single!r}",
+        )
+    for a, got in out.coefficients.items():
+        want = full_rows(man.axes[a].coefficients, man.planned_mask)
+        if not man.is_library:
+            want = man.axes[a].coefficients
+        run.report.add(
+            f"{a}: coefficients match manifest",
+            got.shape == want.shape and np.array_equal(got, want),
+            f"{got.shape[1]} x {man.axes[a].coef_type} per maneuver, Q{man.axes[a].frac_bits},"
+            " as the C holds them",
         )
     if man.is_library:
         run.report.add(
@@ -263,9 +295,8 @@ def _macros(run: Run):
 
 
 def _stored_crc(man: BuildManifest, out: HarnessOutput) -> int:
-    """CRC-32 of what the build's C stores, as its macro states it: the tables as the
-    harness read them from the C, else (coefficients, which vel_at does not show) the
-    manifest's."""
+    """CRC-32 of what the build's C stores, as its macro states it, from the arrays the
+    harness read out of the C: its tables where it stores them, else its coefficients."""
     import zlib
 
     from hopper_fw.compiler.manifest import COEF_DTYPES, TABLE_DTYPES
@@ -277,7 +308,7 @@ def _stored_crc(man: BuildManifest, out: HarnessOutput) -> int:
             rows = out.values[:, streams(man).index("table"), i, : man.ticks[0] + 1]
             data = rows.astype(TABLE_DTYPES[r.type])
         else:
-            data = full_rows(r.coefficients, man.planned_mask).astype(COEF_DTYPES[r.coef_type])
+            data = out.coefficients[a].astype(COEF_DTYPES[r.coef_type])
         crc = zlib.crc32(data.tobytes(), crc)
     return crc & 0xFFFFFFFF
 

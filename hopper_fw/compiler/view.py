@@ -19,10 +19,6 @@ if TYPE_CHECKING:
     from hopper_fw.compiler.quantize import Quantized
     from hopper_fw.planner.planfile import PlanSet
 
-STORAGES = ("tables and coefficients", "coefficients", "tables")
-"""What a build's C stores per maneuver: a single build both (a table and the coefficient
-form per axis), a library its coefficients or (small ones) its tables."""
-
 
 @dataclass(frozen=True)
 class Build:
@@ -46,7 +42,7 @@ class Build:
     storage: str
     header_only: bool
     axes: dict[str, Quantized]
-    planned: np.ndarray
+    planned_mask: np.ndarray
     grid: tuple[GridConstant, ...]
     crc32: int
     blend: dict
@@ -58,7 +54,7 @@ class Build:
 
     @property
     def count(self) -> int:
-        return len(self.planned)
+        return len(self.planned_mask)
 
     @property
     def smooth(self) -> bool:

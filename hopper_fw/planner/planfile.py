@@ -483,13 +483,17 @@ def _library(doc: dict) -> PlanSet:
     raw = _get(doc, "maneuvers")
     if not isinstance(raw, list) or len(raw) != spec.count:
         raise PlanFileError(f"maneuvers: expected {spec.count} entries (the grid's points)")
-    gaps = tuple(_gap(g) for g in _get(doc, "unreachable"))
-    gap_index = {g.index for g in gaps}
-    entries: list[PlanEntry | None] = []
-    for k, e in enumerate(raw):
-        if e is None and k not in gap_index:
-            raise PlanFileError(f"maneuvers[{k}]: empty but not listed as unreachable")
-        entries.append(None if e is None else _entry(e, k, spec, base, smooth))
+    listed = _get(doc, "unreachable")
+    if not isinstance(listed, list):
+        raise PlanFileError("unreachable: expected a list of gap records")
+    gaps = tuple(_gap(g, spec) for g in listed)
+    empty = [k for k, e in enumerate(raw) if e is None]
+    if [g.index for g in gaps] != empty:
+        raise PlanFileError(
+            "unreachable: expected one record per empty entry, in index order"
+            f" ({len(empty)} empty, {len(gaps)} listed)"
+        )
+    entries = [None if e is None else _entry(e, k, spec, base, smooth) for k, e in enumerate(raw)]
     if gaps and spec.gaps != "allow":
         raise PlanFileError(f"{len(gaps)} unreachable points, and gaps are not allowed")
     return PlanSet(
@@ -507,11 +511,16 @@ def _library(doc: dict) -> PlanSet:
     )
 
 
-def _gap(g: dict) -> Gap:
+def _gap(g: dict, spec: LibrarySpec) -> Gap:
     kind = g.get("kind")  # optional: a library plan may not record it
     if kind is not None and kind not in KINDS:
         raise PlanFileError(f"unreachable: kind {kind!r}, expected one of {', '.join(KINDS)}")
-    return Gap(int(g["index"]), dict(g["point"]), str(g["reason"]), kind)
+    index = g["index"]
+    if type(index) is not int or not 0 <= index < spec.count:
+        raise PlanFileError(f"unreachable: index {index!r} is no grid point")
+    if not isinstance(g["reason"], str) or g["point"] != spec.point(index):
+        raise PlanFileError(f"unreachable[{index}]: expected its reason and its grid point")
+    return Gap(index, spec.point(index), g["reason"], kind)
 
 
 def _entry(e: dict, k: int, spec: LibrarySpec, base: Maneuver, smooth: bool) -> PlanEntry:

@@ -157,7 +157,7 @@ def _commands(sub) -> None:
 def _stream_command(sub) -> None:
     import can.cli
 
-    from hopper_fw.canbus.streamer import LOG_FORMATS
+    from hopper_fw.canbus.config import LOG_FORMATS
 
     p = sub.add_parser("stream", help="stream a build's setpoints to the drivers over CAN")
     p.add_argument("build", metavar="BUILD_DIR", help="build directory (its manifest)")

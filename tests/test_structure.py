@@ -38,6 +38,18 @@ def test_the_compiler_and_the_profile_reader_load_no_planner_solver(modules):
     assert "scipy" not in loaded
 
 
+def test_the_command_line_parser_loads_no_numpy():
+    # a driver simulator on a small bench CPU pays only for what it runs
+    code = (
+        "import json, sys\n"
+        "from hopper_fw.cliargs import build_parser\n"
+        "build_parser().parse_args(['sim-driver', '--node', '1'])\n"
+        "print(json.dumps(sorted(sys.modules)))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert "numpy" not in json.loads(out.stdout)
+
+
 def test_the_streamer_loads_neither_the_planner_nor_scipy():
     loaded = _loaded(
         "hopper_fw.profile",

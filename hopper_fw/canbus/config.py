@@ -8,6 +8,8 @@ from hopper_fw.canbus.registry import lookup
 from hopper_fw.checks import real, whole
 from hopper_fw.errors import InputError
 
+LOG_FORMATS = ("candump", "asc", "blf", "csv", "trc")
+"""Log formats of ``stream --log``: candump (can-utils' -L form) unless asked otherwise."""
 VELOCITY_UNITS = ("inc/s", "rpm")
 """Units of a CiA 402 drive's target velocity 0x60FF: encoder increments per second (the
 profile's own unit without a factor group), or motor revolutions per minute (e.g. Maxon

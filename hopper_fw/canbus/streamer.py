@@ -23,7 +23,7 @@ import can
 import numpy as np
 
 from hopper_fw.axes import AXES
-from hopper_fw.canbus.config import BusConfig, StreamOptions
+from hopper_fw.canbus.config import LOG_FORMATS, BusConfig, StreamOptions
 from hopper_fw.canbus.links import DriverLink, LinkError, make_link
 from hopper_fw.canbus.port import BusPort, open_port
 from hopper_fw.canbus.protocol import worst_case_load
@@ -246,10 +246,6 @@ def preflight(manifest: Playback, config: BusConfig, options: StreamOptions) -> 
             f"rate_hz or raise the bitrate"
         )
     return load
-
-
-LOG_FORMATS = ("candump", "asc", "blf", "csv", "trc")
-"""Log formats of ``stream --log``: candump (can-utils' -L form) unless asked otherwise."""
 
 
 def open_log(path: str, fmt: str = "candump"):

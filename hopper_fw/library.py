@@ -28,8 +28,6 @@ MAX_POINTS = 100_000
 """Largest number of maneuvers in one library."""
 GAPS = ("refuse", "allow")
 STORAGES = ("coefficients", "tables")
-GRID_SCALE = 1_000_000
-"""Grid values in the C constants are integers in micro-units (urad, um, us)."""
 
 
 @dataclass(frozen=True)
@@ -138,6 +136,10 @@ def apply_point(base: Maneuver, values: dict[str, float], index: int = 0) -> Man
     except InputError as exc:
         where = ", ".join(f"{k} = {v:.6g}" for k, v in values.items())
         raise InputError(f"grid point {index} ({where}): {exc}", "grid") from None
+
+
+GRID_SCALE = 1_000_000
+"""Grid values in the C constants are integers in micro-units (urad, um, us)."""
 
 
 def to_micro(value: float) -> int:

@@ -593,22 +593,9 @@ def _single(doc: dict) -> dict:
     record = ManeuverRecord(
         0, duration, _state(doc["start"], "start"), _state(doc["goal"], "goal"), planned
     )
-    return dict(
-        ticks=(n,),
-        s_mul=s_mul,
-        w_mul=w_mul,
-        duration_stride=1,
-        storage="tables and coefficients",
-        header_only=header_only,
-        count=1,
-        planned=(0,),
-        maneuvers=(record,),
-        grid=(),
-        unreachable=(),
-        axes=axes,
-        plan_checksum=str(doc["plan"]["checksum"]),
-        blend=None,
-    )
+    checksum = str(doc["plan"]["checksum"])
+    return _layout((n,), s_mul, w_mul, 1, "tables and coefficients", header_only, 1, (0,),
+                   (record,), (), (), axes, checksum, None)  # fmt: skip
 
 
 def _library(doc: dict) -> dict:
@@ -669,22 +656,20 @@ def _library(doc: dict) -> dict:
     can_blend = storage == "coefficients" and len(ticks) == 1
     if blend["available"] != (can_blend and all(a.coef_type == "int32" for a in axes.values())):
         raise ManifestError("blend.available: not what the build's storage and types make")
-    return dict(
-        ticks=ticks,
-        s_mul=s_mul,
-        w_mul=w_mul,
-        duration_stride=stride,
-        storage=storage,
-        header_only=False,
-        count=count,
-        planned=tuple(planned),
-        maneuvers=records,
-        grid=grid,
-        unreachable=tuple(unreachable),
-        axes=axes,
-        plan_checksum=str(doc["library_plan"]["checksum"]),
-        blend=blend,
-    )
+    checksum = str(doc["library_plan"]["checksum"])
+    return _layout(ticks, s_mul, w_mul, stride, storage, False, count, tuple(planned), records,
+                   grid, tuple(unreachable), axes, checksum, blend)  # fmt: skip
+
+
+LAYOUT = (
+    "ticks", "s_mul", "w_mul", "duration_stride", "storage", "header_only", "count",
+    "planned", "maneuvers", "grid", "unreachable", "axes", "plan_checksum", "blend",
+)  # fmt: skip
+"""The BuildManifest fields whose reading differs between the two formats."""
+
+
+def _layout(*values) -> dict:
+    return dict(zip(LAYOUT, values, strict=True))
 
 
 def _grid_axes(grid, count: int, duration_stride: int, durations: int):

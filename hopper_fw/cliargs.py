@@ -102,13 +102,15 @@ SEED = {"type": int, "help": "override planner.pso.seed"}
 
 def _commands(sub) -> None:
     """Every command but stream and sim-driver (their own functions)."""
+    from hopper_fw.planner.config import METHODS
+
     p = sub.add_parser("plan", help="plan a maneuver: profile (YAML) -> plan file (JSON)")
     p.add_argument("profile", help="profile YAML file, e.g. profiles/paper_example.yaml")
     p.add_argument(
         "-o", "--output", metavar="PLAN.json", help="plan file to write (default: NAME.plan.json)"
     )
     p.add_argument("--seed", **SEED)
-    p.add_argument("--method", choices=("refined", "paper"), help="override planner.method")
+    p.add_argument("--method", choices=METHODS, help="override planner.method")
     p = sub.add_parser("plot", help="plot a plan: configuration and controls over time")
     p.add_argument("plan", help="plan file (JSON)")
     p.add_argument("-o", "--output", metavar="PLOT.png", help="image to write (default NAME.png)")

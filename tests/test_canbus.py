@@ -347,7 +347,7 @@ def test_dry_run_writes_a_candump_log(build, tmp_path, capsys):
         main(
             [
                 "stream",
-                str(build.directory),
+                str(build.manifest.directory),
                 "--profile",
                 PAPER_PROFILE,
                 "--dry-run",
@@ -546,7 +546,7 @@ def test_tick_clock_sleeps_to_the_spin_window_then_polls_to_the_deadline(monkeyp
     ],
 )
 def test_bad_timing_options_are_exit_2(build, capsys, flag, value, words):
-    assert main(["stream", str(build.directory), "--dry-run", "--log", "x.log", flag, value]) == 2
+    assert main(["stream", str(build.manifest.directory), "--dry-run", "--log", "x.log", flag, value]) == 2
     err = capsys.readouterr().err
     assert words in err and err.count("\n") == 1
 
@@ -567,7 +567,7 @@ def test_timing_options_reach_the_streamer(build, tmp_path, capsys, monkeypatch)
         main(
             [
                 "stream",
-                str(build.directory),
+                str(build.manifest.directory),
                 "--dry-run",
                 "--log",
                 str(log),

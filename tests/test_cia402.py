@@ -62,7 +62,7 @@ def test_a_stream_configures_the_drives_and_ends_where_the_plan_goes(short_build
         sent = c.drive_velocities(m.table, m.lsb, factor)
         assert res["position_units"] == int(sent.sum())  # every setpoint applied once
         # the drive ends where the plan goes, to one increment
-        planned = short_build.document["axes"][axis]["displacement_planned"]
+        planned = short_build.manifest.document["axes"][axis]["displacement_planned"]
         want = planned * factor / short_build.rate_hz * short_build.rate_hz
         assert abs(res["position"] - want) <= 1.0, (res["position"], want)
 
@@ -233,7 +233,7 @@ def test_profile_velocity_mode_and_rpm_units(short_build):
         factor = c.units_per_si(axis, cfg.axis(axis))  # rpm per rad/s or per m/s
         sent = c.drive_velocities(m.table, m.lsb, factor)
         assert res["position_units"] == int(sent.sum())
-        planned = short_build.document["axes"][axis]["displacement_planned"]
+        planned = short_build.manifest.document["axes"][axis]["displacement_planned"]
         motor_rev = planned * factor / 60.0  # rpm * s / 60 = turns
         # the simulated drives count 4096 increments per turn (its default)
         assert abs(res["position"] - motor_rev * 4096) <= 1.0 + 4096 / 60 / short_build.rate_hz

@@ -547,7 +547,7 @@ def test_build_command_plans_compiles_and_verifies(tmp_path, capsys):
         "paper_example.plan.json",
     ]
     assert "firmware sources:" in text and str(out / "paper_example.h") in text
-    record = read_manifest(out).document["verification"]  # ready to stream
+    record = read_manifest(out).manifest.document["verification"]  # ready to stream
     assert record["checks"][0] == "sources match the manifest's hashes"
     # verify without --plan takes the build's own plan file, and checks against it
     assert main(["verify", str(out), "--no-record"]) == 0
@@ -565,7 +565,7 @@ def test_every_shipped_profile_builds(tmp_path, capsys, profile):
     man = read_manifest(out)
     for axis in man.axes.values():
         assert axis.table[0] == 0 and axis.table[-1] == 0
-    assert math.isfinite(man.document["axes"]["psi"]["displacement_error"])
+    assert math.isfinite(man.manifest.document["axes"]["psi"]["displacement_error"])
 
 
 @pytest.mark.parametrize(

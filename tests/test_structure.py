@@ -64,6 +64,7 @@ def test_the_streamer_loads_neither_the_planner_nor_scipy():
     assert not {m for m in loaded if m.startswith("hopper_fw.compiler.")} - {
         "hopper_fw.compiler.config",
         "hopper_fw.compiler.manifest",
+        "hopper_fw.compiler.view",  # the layout a build and its manifest share
     }
     assert "canopen" not in loaded  # only the cia402 protocol imports it
     assert not {m for m in loaded if m.startswith("hopper_fw.canbus.cia402")}

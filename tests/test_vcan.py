@@ -443,7 +443,7 @@ def test_odrive_end_to_end(build, tmp_path):
         lsb_values = back / man.axes[axis].lsb
         assert np.all(np.abs(lsb_values - table) <= np.abs(table) * 2**-23 + 1e-9)
         # the drive ends where the plan goes, in motor turns
-        planned = man.document["axes"][axis]["displacement_planned"]
+        planned = man.manifest.document["axes"][axis]["displacement_planned"]
         want = p.motor_rev_per_s(axis, planned, gear, lead)
         assert results[node]["position_rev"] == pytest.approx(want, rel=1e-6)
         # and, judged without the simulator: the DBC-decoded velocities, held one tick each
@@ -549,7 +549,7 @@ def test_cia402_end_to_end(build, tmp_path):
         factor = c.units_per_si(axis, cfg.axis(axis))
         m = man.axes[axis]
         assert velocity[: man.ticks + 1] == c.drive_velocities(m.table, m.lsb, factor).tolist()
-        planned = man.document["axes"][axis]["displacement_planned"]
+        planned = man.manifest.document["axes"][axis]["displacement_planned"]
         assert abs(res["position"] - planned * factor) <= 1.0, (res["position"], planned * factor)
 
 

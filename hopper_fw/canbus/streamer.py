@@ -211,8 +211,8 @@ def preflight(manifest: Playback, config: BusConfig, options: StreamOptions) -> 
     unverified = verification_problem(manifest.manifest)
     if unverified == NEVER_VERIFIED:
         raise InputError(
-            f"{manifest.directory}: refusing to stream: {unverified}; run"
-            f" `hopper-fw verify {manifest.directory}` first (or make it with `hopper-fw build`)"
+            f"{manifest.manifest.directory}: refusing to stream: {unverified}; run `hopper-fw"
+            f" verify {manifest.manifest.directory}` first (or make it with `hopper-fw build`)"
         )
     if unverified:
         raise VerifyError(f"pre-flight: {unverified}: verify it again")

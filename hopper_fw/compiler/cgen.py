@@ -798,7 +798,7 @@ def _generate_table(b: Build, axis: str) -> str:
 
 
 def _generate_helpers(b: Build) -> str:
-    smooth = b.smooth
+    smooth = b.plan.smooth_ends
     return HELPERS.format(
         prefix=b.name,
         PREFIX=b.name.upper(),
@@ -1035,8 +1035,8 @@ def _generate_sw(b: Build) -> str:
         prefix=p,
         s_shift=S_SHIFT,
         w_mul_shift=W_MUL_SHIFT,
-        w_text="tau^2 (1 - tau)^2" if b.smooth else "tau (1 - tau)",
-        smooth=f"    *w = {p}_rshift_round_(*w * *w, {W_SHIFT}u);\n" if b.smooth else "",
+        w_text="tau^2 (1 - tau)^2" if b.plan.smooth_ends else "tau (1 - tau)",
+        smooth=f"    *w = {p}_rshift_round_(*w * *w, {W_SHIFT}u);\n" if b.plan.smooth_ends else "",
     )
 
 

@@ -14,7 +14,6 @@ import zlib
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -22,13 +21,11 @@ from hopper_fw import __version__
 from hopper_fw.axes import AXES, VELOCITY_UNIT
 from hopper_fw.checks import c_name, whole
 from hopper_fw.compiler.config import COEF_RANGE, INT_TYPES, LSB_RANGE, MAX_TICKS
+from hopper_fw.compiler.view import Build, BuildLayout
 from hopper_fw.errors import InputError, ManifestError
 from hopper_fw.fileio import content_checksum, nonfinite_key, read_input
 from hopper_fw.library import GridConstant, nearest_index, to_micro
 from hopper_fw.model import Limits, Robot, State
-
-if TYPE_CHECKING:
-    from hopper_fw.compiler.view import Build
 
 FORMAT = "hopper-build/1"
 LIBRARY_FORMAT = "hopper-library-build/1"
@@ -275,40 +272,32 @@ class ManeuverRecord:
 
 
 @dataclass(frozen=True)
-class BuildManifest:
+class BuildManifest(BuildLayout):
     """A loaded, validated build manifest of either format: a single build
-    (``hopper-build/1``, the set of one) or a library (``hopper-library-build/1``).
-
-    ``ticks``, ``s_mul``, ``w_mul``: per duration step; ``planned``: the indices of the
-    planned maneuvers, ascending, and ``maneuvers`` their records; ``grid``: the grid's C
-    constants (none for a single build); ``blend``: the library's blend record (None
-    without one); ``verification``: the record a passed verify wrote (None before)."""
+    (``hopper-build/1``, the set of one) or a library (``hopper-library-build/1``), its
+    layout (:class:`~hopper_fw.compiler.view.BuildLayout`, ``axes`` its AxisRecords)
+    and what it records of the plan: ``robot``, ``limits``, ``base`` (the maneuver a
+    library's grid varies, a single build's own), ``planned`` (the indices of the planned
+    maneuvers, ascending) and ``maneuvers`` their records, the ``unreachable`` points;
+    the source ``files``' hashes and ``verification``, the record a passed verify wrote
+    (None before)."""
 
     format: str
-    name: str
-    rate_hz: int
-    ticks: tuple[int, ...]
-    s_mul: tuple[int, ...]
-    w_mul: tuple[int, ...]
-    duration_stride: int
+    """FORMAT (a single build) or LIBRARY_FORMAT."""
     smooth_ends: bool
-    storage: str
-    header_only: bool
     robot: Robot
     limits: Limits
+    """The plan's limits: the rate limits and l_range the checks hold the setpoints to."""
     base: ManeuverRecord
-    """The maneuver a library's grid varies (a single build's own)."""
     count: int
+    """Maneuvers (grid points), planned or gaps."""
     planned: tuple[int, ...]
     maneuvers: tuple[ManeuverRecord, ...]
-    grid: tuple[GridConstant, ...]
     unreachable: tuple[dict, ...]
-    axes: dict[str, AxisRecord]
-    crc32: int
+    """Per gap: index, point, reason."""
     plan_checksum: str
-    profile_sha256: str
-    blend: dict | None
     files: dict[str, str]
+    """Source file name -> 'sha256:<hex>' of its bytes as the build wrote them."""
     verification: dict | None
     document: dict
     """The parsed file, kept to rewrite it with a verification record (read attributes)."""
@@ -318,10 +307,6 @@ class BuildManifest:
     @property
     def is_library(self) -> bool:
         return self.format == LIBRARY_FORMAT
-
-    @property
-    def dt(self) -> float:
-        return 1.0 / self.rate_hz
 
     @property
     def planned_mask(self) -> np.ndarray:
@@ -431,15 +416,6 @@ class Playback:
     @property
     def dt(self) -> float:
         return 1.0 / self.rate_hz
-
-    @property
-    def directory(self) -> Path:
-        return self.manifest.directory
-
-    @property
-    def document(self) -> dict:
-        """The build manifest's parsed file (for tools reading it as JSON)."""
-        return self.manifest.document
 
 
 def read_manifest(build_dir: str | Path) -> Playback:

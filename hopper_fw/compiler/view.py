@@ -16,37 +16,52 @@ import numpy as np
 from hopper_fw.library import GridConstant
 
 if TYPE_CHECKING:
-    from hopper_fw.compiler.quantize import Quantized
     from hopper_fw.planner.planfile import PlanSet
 
 
 @dataclass(frozen=True)
-class Build:
-    """A compiled set of maneuvers: everything its files are generated from.
+class BuildLayout:
+    """What a build and its manifest share (:class:`Build` compiled,
+    :class:`~hopper_fw.compiler.manifest.BuildManifest` read back).
 
-    ``ticks``, ``durations``, ``s_mul``, ``w_mul``: per duration step (one for a single
-    build); ``duration_stride``: index step per duration step; ``axes``: the quantised
-    axes (rows: the planned maneuvers, ascending index); ``planned``: (count,) bool;
-    ``blend``: the blend's measured theta error (libraries with coefficient storage).
-    """
+    ``rate_hz``: setpoint ticks per second; ``ticks``, ``s_mul``, ``w_mul``: per duration
+    step (one for a single build), N and the evaluator's constants; ``duration_stride``:
+    index step per duration step; ``storage``: what the C stores per maneuver ("tables
+    and coefficients" for a single build, a library's "coefficients" or "tables");
+    ``axes``: per axis name, its quantised (or recorded) form; ``grid``: the grid's C
+    constants (none for a single build); ``crc32``: of what the C stores; ``blend``: the
+    blend's measured theta error (libraries with coefficient storage)."""
 
     name: str
-    description: str
-    plan: PlanSet
     rate_hz: int
-    durations: tuple[float, ...]
     ticks: tuple[int, ...]
     s_mul: tuple[int, ...]
     w_mul: tuple[int, ...]
     duration_stride: int
     storage: str
     header_only: bool
-    axes: dict[str, Quantized]
-    planned_mask: np.ndarray
+    axes: dict
     grid: tuple[GridConstant, ...]
     crc32: int
-    blend: dict
+    blend: dict | None
     profile_sha256: str
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.rate_hz
+
+
+@dataclass(frozen=True)
+class Build(BuildLayout):
+    """A compiled set of maneuvers: everything its files are generated from, the layout
+    and the ``plan`` it came from, its ``description``, the ``durations`` (s) per
+    duration step and ``planned_mask`` (count,) bool; ``axes``' rows are the planned
+    maneuvers, ascending index."""
+
+    description: str
+    plan: PlanSet
+    durations: tuple[float, ...]
+    planned_mask: np.ndarray
 
     @property
     def is_library(self) -> bool:
@@ -55,14 +70,6 @@ class Build:
     @property
     def count(self) -> int:
         return len(self.planned_mask)
-
-    @property
-    def smooth(self) -> bool:
-        return self.plan.smooth_ends
-
-    @property
-    def dt(self) -> float:
-        return 1.0 / self.rate_hz
 
     @property
     def can_blend(self) -> bool:

@@ -546,7 +546,10 @@ def test_tick_clock_sleeps_to_the_spin_window_then_polls_to_the_deadline(monkeyp
     ],
 )
 def test_bad_timing_options_are_exit_2(build, capsys, flag, value, words):
-    assert main(["stream", str(build.manifest.directory), "--dry-run", "--log", "x.log", flag, value]) == 2
+    assert (
+        main(["stream", str(build.manifest.directory), "--dry-run", "--log", "x.log", flag, value])
+        == 2
+    )
     err = capsys.readouterr().err
     assert words in err and err.count("\n") == 1
 

@@ -493,23 +493,41 @@ def test_gaps_are_written_and_read_from_typed_records_never_parsed(tmp_path):
     prof, results, stats = _small_grid()
     spec = replace(prof.library, gaps="allow")
     reason = "maneuver 7: a reason: with colons"  # read as given, never split
-    failure = Failure(UNREACHABLE, reason, Evidence(), index=1, point=spec.point(1))
+    evidence = Evidence(distance=0.25, binding=("psi_rate", "l_max"))
+    failure = Failure(UNREACHABLE, reason, evidence, index=1, point=spec.point(1))
     results[1] = failure.error()
     assert str(results[1]) == f"maneuver 1: {reason}" and results[1].failure is failure
     (gap,) = gaps_of(results)
-    assert gap == Gap(1, spec.point(1), reason, UNREACHABLE)
+    assert gap == Gap(1, spec.point(1), reason, UNREACHABLE, ("psi_rate", "l_max"), 0.25)
     assert gap_table([gap]).endswith(f": {reason}")
     doc = library_document(
         prof.name, "", prof.maneuver, spec, prof.planner, results, stats, prof.sha256
     )
     assert doc["unreachable"] == [
-        {"index": 1, "point": spec.point(1), "kind": UNREACHABLE, "reason": reason}
+        {
+            "index": 1,
+            "point": spec.point(1),
+            "kind": UNREACHABLE,
+            "reason": reason,
+            "binding": ["psi_rate", "l_max"],
+            "closest": 0.25,
+        }
     ]
     assert loads_library(dumps_library(doc)).gaps == (gap,)
-    del doc["unreachable"][0]["kind"]  # a library plan need not record the kind
+    for key in ("kind", "binding", "closest"):  # a library plan need not record them
+        del doc["unreachable"][0][key]
     doc["checksum"] = content_checksum(doc)
-    assert loads_library(dumps_library(doc)).gaps == (replace(gap, kind=None),)
-    doc["unreachable"][0]["kind"] = "lost"
-    doc["checksum"] = content_checksum(doc)
-    with pytest.raises(PlanFileError, match="kind 'lost'"):
-        loads_library(dumps_library(doc))
+    bare = replace(gap, kind=None, binding=(), closest=None)
+    assert loads_library(dumps_library(doc)).gaps == (bare,)
+    for key, bad, match in (
+        ("kind", "lost", "kind 'lost'"),
+        ("binding", ["psi_rate", "gravity"], r"unreachable\[1\]\.binding"),
+        ("binding", "psi_rate", r"unreachable\[1\]\.binding"),
+        ("closest", -1.0, r"unreachable\[1\]\.closest"),
+        ("closest", "0.2", r"unreachable\[1\]\.closest"),
+    ):
+        doc["unreachable"][0][key] = bad
+        doc["checksum"] = content_checksum(doc)
+        with pytest.raises(PlanFileError, match=match):
+            loads_library(dumps_library(doc))
+        del doc["unreachable"][0][key]

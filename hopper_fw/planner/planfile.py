@@ -43,6 +43,8 @@ LIBRARY_FORMAT = "hopper-library-plan/1"
 """A maneuver library: a grid of maneuvers."""
 KINDS = (UNREACHABLE, PLANNER_FAILED)
 """Kinds of a gap."""
+LIMIT_NAMES = ("psi_rate", "l_rate", "l_max", "l_min")
+"""The limits a gap's closest point can bind (``l_range`` as its two ends)."""
 MAX_COEFFICIENTS = 16
 MAX_LIBRARY_PLAN = 1 << 28
 """Largest plan file (bytes): about 1.3 kB per maneuver, 100,000 maneuvers."""
@@ -74,13 +76,17 @@ class PlanEntry:
 
 @dataclass(frozen=True)
 class Gap:
-    """A grid point that could not be planned: index, its values (key -> SI), why, and
-    the failure's kind ("unreachable" or "planner failed"; None in a file without it)."""
+    """A grid point that could not be planned: index, its values (key -> SI), why, the
+    failure's kind ("unreachable" or "planner failed"; None in a file without it), the
+    limits that bind at the closest point found (empty where none or not recorded) and
+    that point's max |q(T) - qf| (rad or m; None where not recorded)."""
 
     index: int
     point: dict
     reason: str
     kind: str | None = None
+    binding: tuple[str, ...] = ()
+    closest: float | None = None
 
 
 @dataclass(frozen=True)
@@ -218,7 +224,10 @@ def gaps_of(results) -> list[Gap]:
     """The gaps of a planned grid, in index order: ``results[k]`` is a PlanResult or the
     PlanningError whose ``failure`` records grid point k (index, values, kind, message)."""
     failures = [r.failure for r in results if isinstance(r, PlanningError)]
-    return [Gap(f.index, dict(f.point), f.message, f.kind) for f in failures]
+    return [
+        Gap(f.index, dict(f.point), f.message, f.kind, f.evidence.binding, f.evidence.distance)
+        for f in failures
+    ]
 
 
 def gap_table(gaps) -> str:
@@ -251,7 +260,14 @@ def library_document(
         None if isinstance(r, PlanningError) else _entry_doc(k, r) for k, r in enumerate(results)
     ]
     gaps = [
-        {"index": g.index, "point": g.point, "kind": g.kind, "reason": g.reason}
+        {
+            "index": g.index,
+            "point": g.point,
+            "kind": g.kind,
+            "reason": g.reason,
+            "binding": list(g.binding),
+            "closest": g.closest,
+        }
         for g in gaps_of(results)
     ]
     doc = {
@@ -520,7 +536,17 @@ def _gap(g: dict, spec: LibrarySpec) -> Gap:
         raise PlanFileError(f"unreachable: index {index!r} is no grid point")
     if not isinstance(g["reason"], str) or g["point"] != spec.point(index):
         raise PlanFileError(f"unreachable[{index}]: expected its reason and its grid point")
-    return Gap(index, spec.point(index), g["reason"], kind)
+    binding = g.get("binding", [])  # optional: a library plan may not record them
+    if not isinstance(binding, list) or not all(b in LIMIT_NAMES for b in binding):
+        raise PlanFileError(
+            f"unreachable[{index}].binding: expected a list of {', '.join(LIMIT_NAMES)}"
+        )
+    closest = g.get("closest")
+    if closest is not None and (
+        type(closest) is not float or not math.isfinite(closest) or closest < 0.0
+    ):
+        raise PlanFileError(f"unreachable[{index}].closest: expected a distance >= 0 or null")
+    return Gap(index, spec.point(index), g["reason"], kind, tuple(binding), closest)
 
 
 def _entry(e: dict, k: int, spec: LibrarySpec, base: Maneuver, smooth: bool) -> PlanEntry:

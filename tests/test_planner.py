@@ -11,12 +11,14 @@ from hopper_fw.errors import PlanningError
 from hopper_fw.model import Limits, Maneuver, Robot, State
 from hopper_fw.planner import PlannerConfig, PSOOptions, plan, plan_many
 from hopper_fw.planner.config import Parametrization, RefineOptions
+from hopper_fw.planner.feasibility import closest
 from hopper_fw.planner.objective import PenaltyObjective
 from hopper_fw.planner.physics import FastPath, Physics
 from hopper_fw.planner.planfile import dumps_plan
 from hopper_fw.planner.pso import minimize_pso
 from hopper_fw.planner.refine import Refiner
 from hopper_fw.planner.result import (
+    KKT,
     PLANNER_FAILED,
     UNREACHABLE,
     Extremum,
@@ -44,7 +46,8 @@ def test_refined_energy_is_the_family_optimum(paper_plan, paper_maneuver):
     rng = np.random.default_rng(12345)
     best = min(
         ref.run(
-            [rng.normal(0, s, 2 * par.zero_end.size) for s in (0.05, 0.2, 0.5) for _ in range(15)]
+            [rng.normal(0, s, 2 * par.zero_end.size) for s in (0.05, 0.2, 0.5) for _ in range(15)],
+            lambda pool: closest(ref, pool),
         )[0].fun,
         np.inf,
     )
@@ -380,7 +383,12 @@ def test_an_unreachable_goal_is_a_typed_failure_with_its_evidence():
     ev = f.evidence
     assert len(ev.residual) == 3 and max(abs(r) for r in ev.residual) == ev.distance
     assert ev.distance > FAST.refine.tolerance and ev.violation is None
-    assert ev.binding == ("psi_rate",) and ev.starts == 4 * 3 + 1
+    # certified before it is reported: a KKT point (multiplier of the right sign)
+    assert ev.binding == ("psi_rate",) and dict(ev.multipliers)["psi_rate"] > 0.0
+    # psi(T) is linear in the controls and the rate limit convex: a face of minima, not
+    # a strict one (zero curvature on a 6-dimensional tangent space), yet a minimum
+    assert ev.certificate.how == KKT and ev.certificate.curvature >= -1e-9
+    assert ev.certificate.stationarity <= 1e-8 and ev.starts == ev.certificate.starts >= 1
     (psi,) = ev.limits
     assert isinstance(psi, Extremum) and psi.name == "psi_rate" and psi.limit == 0.05
     assert ev.reach.searched == ("duration", "psi_rate") and ev.reach.looser == 4.0
@@ -388,7 +396,7 @@ def test_an_unreachable_goal_is_a_typed_failure_with_its_evidence():
     assert found["duration"] > 5.0 and found["psi_rate"] > 0.05
     # the message is written from the record
     assert f"with duration {found['duration']:.4g} s or with psi_rate" in f.message
-    assert f"minimised from {ev.starts} starts; binding there: psi_rate;" in f.message
+    assert f"minimised from {ev.starts} starts; binding there: psi_rate (multiplier" in f.message
 
 
 def test_a_batch_failure_records_its_index_and_a_plan_its_origin():
@@ -419,5 +427,5 @@ def test_a_reachable_goal_no_optimum_accepts_is_a_planner_failure(monkeypatch, p
         plan(man, PlannerConfig(pso=PSOOptions(iterations=50), refine=RefineOptions(starts=2)))
     f = info.value.failure
     assert f.kind == PLANNER_FAILED and f.evidence.reach is None
-    assert f.evidence.distance <= 1e-11 and f.evidence.starts == 4 * 2 + 1
+    assert f.evidence.distance <= 1e-11 and f.evidence.starts == 4 * 2
     assert {e.name for e in f.evidence.limits} == {"l_min", "l_max"}

@@ -16,17 +16,17 @@ Rows that the ends fix are not constraints: u is exactly zero at tau = 0 and
 therefore feasible, and the margin kept inside a bound fades to zero towards
 an end that sits on it, at the order at which l leaves the bound there.
 
-When no start reaches the goal, :meth:`Refiner.closest` minimises the largest
-goal residual within the limits (a feasibility problem); it decides whether
-the goal is reachable at all and, if so, gives the start that reaches it.
-:meth:`Refiner.warm` is the refinement of a maneuver continued from known optima
+When no start reaches the goal, the feasibility problem (:mod:`.feasibility`, passed
+to :meth:`Refiner.run` by the orchestrator) minimises the largest goal residual within
+the limits; it decides whether the goal is reachable at all and, if so, gives the start
+that reaches it.  :meth:`Refiner.warm` is the refinement of a maneuver continued from known optima
 (a library's grid neighbours): one exact local solve from each.
 """
 
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
+from collections.abc import Callable
 from math import comb
 
 import numpy as np
@@ -35,8 +35,10 @@ from hopper_fw.model import Maneuver
 from hopper_fw.planner.basis import ZeroEndBasis
 from hopper_fw.planner.config import RefineOptions
 from hopper_fw.planner.physics import FastPath, Physics
-from hopper_fw.planner.result import Extremum, SolverResult
+from hopper_fw.planner.result import Closest, Extremum, SolverResult
 
+FEASIBILITY_AFTER = 2
+"""Starts that must all miss the goal before a limited plan asks whether it is reachable."""
 LIMIT_MARGIN = 1e-8
 """Relative margin kept inside every limit, so that neither SLSQP's constraint slack
 (about 1e-11), the goal's Newton correction (steps of up to the goal tolerance) nor the
@@ -46,19 +48,6 @@ END_CLEARANCE = 1e-6
 smooth end's own double zero shows as a root there)."""
 _RAMP = 1.0
 """Width (in tau) over which the margin fades in from an end that sits on the bound."""
-
-
-@dataclass(frozen=True)
-class Closest:
-    """The closest the family gets to the goal within the limits.
-
-    ``residual``: min over z of max_i |q_i(T) - qf_i| (rad or m); ``x``: where;
-    ``binding``: the limits active there.
-    """
-
-    x: np.ndarray
-    residual: float
-    binding: tuple[str, ...]
 
 
 class _Side:
@@ -123,7 +112,7 @@ class LimitConstraints:
             slope = side.R @ z
             tag = np.abs(slope).tobytes()
             if tag not in roots:
-                roots[tag] = _interior_roots(slope, side.clearance)
+                roots[tag] = interior_roots(slope, side.clearance)
             crit = roots[tag]
             pw = np.vstack([self._powers[deg], self._pow(crit, deg)])
             f = pw @ coef + side.margin(np.concatenate([self.inner, crit]))
@@ -155,7 +144,7 @@ def _constant(value: float):
     return lambda tau: np.full(len(tau), value)
 
 
-def _interior_roots(coef: np.ndarray, clear: float = 0.0) -> np.ndarray:
+def interior_roots(coef: np.ndarray, clear: float = 0.0) -> np.ndarray:
     """Real roots in (clear, 1 - clear) of an ascending polynomial (within 1e-7 of the
     real axis)."""
     nz = np.flatnonzero(coef)
@@ -203,6 +192,9 @@ class Refiner:
             q = np.polynomial.polynomial.polydiv(self._mono[:, i], w)[0][: self.n]
             self._quotient[: len(q), i] = q
         self._limit_sides = self._sides()
+        self.end_rows: tuple[np.ndarray, float, tuple[str, ...]] | None = None
+        """Where an end of l sits on a bound: rows G (r, 2 size), the need h and each row's
+        limit name, G z >= h (set by :meth:`_end_rows`)."""
         self.limits = LimitConstraints(self._limit_sides, self.grid) if self._limit_sides else None
         self._ends = self._end_rows()
         self._grid = self._grid_rows()
@@ -227,6 +219,15 @@ class Refiner:
 
     def _equality(self):
         return {"type": "eq", "fun": self._equality_fun, "jac": self.constraint_jacobian}
+
+    @property
+    def sides(self) -> list[_Side]:
+        """The limits as sides ``poly(tau) <= bound - margin(tau)`` (see :class:`_Side`)."""
+        return self._limit_sides
+
+    def margins(self) -> dict[str, float]:
+        """The margin kept inside each limit (SI), by name."""
+        return self._margins()
 
     def _margins(self) -> dict[str, float]:
         lim = self.maneuver.limits
@@ -305,7 +306,7 @@ class Refiner:
         P = next(side.P for side in self._limit_sides if side.name == "l_max")
         at_start = P[k]  # coefficient of tau^k of l
         at_end = np.array([comb(j, k) * (-1) ** k for j in range(len(P))]) @ P  # of (1 - tau)^k
-        rows = []
+        rows, names = [], []
         for slack, row, upper in (
             (hi - l0, at_start, True),
             (l0 - lo, at_start, False),
@@ -314,9 +315,11 @@ class Refiner:
         ):
             if slack < m:
                 rows.append(-row if upper else row)
+                names.append("l_max" if upper else "l_min")
         if not rows:
             return None
         g = np.vstack(rows)
+        self.end_rows = (g, need, tuple(names))
         return {"type": "ineq", "fun": lambda z: g @ z - need, "jac": lambda z: g}
 
     def _end_need(self) -> float:
@@ -331,7 +334,7 @@ class Refiner:
         out: dict[str, Extremum] = {}
         for side in self._limit_sides:
             coef = side.P @ z + side.p0
-            tau = np.concatenate([[0.0, 1.0], _interior_roots(side.R @ z)])
+            tau = np.concatenate([[0.0, 1.0], interior_roots(side.R @ z)])
             vals = np.polynomial.polynomial.polyval(tau, coef)
             i = int(np.argmax(vals))
             flip = -1.0 if side.name == "l_min" else 1.0
@@ -466,14 +469,17 @@ class Refiner:
         return all(e.excess <= allowed(e) for e in self.extrema(z))
 
     def run(
-        self, starts: list[np.ndarray]
+        self, starts: list[np.ndarray], closest: Callable[[list[np.ndarray]], Closest]
     ) -> tuple[SolverResult, list[tuple[float, np.ndarray]], Closest | None]:
         """Best feasible optimum over ``starts``, every local optimum found, and (only when
         the goal was not reached) the closest point within the limits.
 
-        If no start reaches the goal, the feasibility problem (:meth:`closest`) is
-        solved from the same starts; if it finds a point that reaches the goal,
-        the optimisation is run once more from there.
+        ``closest(pool)`` solves the feasibility problem (:mod:`.feasibility`) from a pool
+        of points (the ends of the solves that missed the goal, then ``starts``).  With
+        limits it runs as soon as the first :data:`FEASIBILITY_AFTER` starts all miss the
+        goal (an unreachable goal costs SLSQP its whole iteration budget from every start):
+        an unreachable goal ends the search there; a point that reaches it is one more
+        start once no other start reached the goal.
         """
         zero = np.zeros(2 * self.n)
         if not np.any(self.residual(zero)):  # goal = start: standing still is the optimum
@@ -487,11 +493,10 @@ class Refiner:
         message = ""
         near = None
         candidates = []
+        missed = []  # where the solves that missed the goal ended
         for i, z0 in enumerate(starts):  # phase 1 (limits: on the grid only)
-            if i == self.options.starts and self.limits is not None and not candidates:
-                # none of the first starts reached the goal: is it reachable at all?  (An
-                # unreachable goal costs SLSQP its whole iteration budget from every start.)
-                near = self.closest(starts)
+            if i == FEASIBILITY_AFTER and self.limits is not None and not candidates:
+                near = closest([*missed, *starts])  # is it reachable at all?
                 if near.residual > self.options.tolerance:
                     break
             z, it, fe, message = self.solve_from(z0, exact=self.limits is None)
@@ -501,6 +506,8 @@ class Refiner:
                     found.append((self.energy(z), z))
             elif np.max(np.abs(self.residual(z))) <= self.options.tolerance:
                 candidates.append((self.energy(z), z))
+            else:
+                missed.append(z)
         # phase 2 (limits): the exact constraints from the best distinct grid optima
         distinct: list[tuple[float, np.ndarray]] = []
         for energy, z in sorted(candidates, key=lambda c: c[0]):
@@ -517,7 +524,7 @@ class Refiner:
                 if len(found) >= self.options.exact_starts:
                     break
         if not found:
-            near = near or self.closest(starts)
+            near = near or closest([*missed, *starts])
             if near.residual <= self.options.tolerance:
                 z, it, fe, message = self.solve_from(near.x)
                 nit, nfev = nit + it, nfev + fe
@@ -544,94 +551,6 @@ class Refiner:
         if best is None:
             return None
         return SolverResult(best, self.energy(best), True, "goal reached exactly", nit, nfev)
-
-    def closest(self, starts: list[np.ndarray]) -> Closest:
-        """min over (z, s) of s subject to |q_i(T) - qf_i| <= s and the limits, from
-        ``starts`` and from z = 0 (always within the limits).
-
-        Like :meth:`run`, in two phases: every start with the limits on the grid
-        (a relaxation: cheap), then the exact limits from the ``exact_starts`` best
-        distinct grid results (only the best one if none reaches the goal); it stops
-        at the first point that reaches the goal.
-        """
-        n2 = 2 * self.n
-
-        def fun(v):
-            g = np.zeros(n2 + 1)
-            g[-1] = 1.0
-            return float(v[-1]), g
-
-        def band(v):
-            r = self._equality_fun(v[:-1])
-            return np.concatenate([v[-1] - r, v[-1] + r])
-
-        def band_jac(v):
-            j = self.constraint_jacobian(v[:-1])
-            one = np.ones((3, 1))
-            return np.vstack([np.hstack([-j, one]), np.hstack([j, one])])
-
-        goal = {"type": "ineq", "fun": band, "jac": band_jac}
-        ends = [] if self._ends is None else [_padded(self._ends, n2)]
-
-        def solve(z0, limits):
-            s0 = float(np.max(np.abs(self._equality_fun(z0))))
-            res = self._slsqp(
-                fun,
-                np.append(z0, s0),
-                [goal, *limits, *ends],
-                self._settled(lambda v: float(v[-1]), lambda v: True),
-            )
-            return res.x[:-1]
-
-        def holds(z) -> bool:
-            margin = self._margins()
-            return all(e.excess <= 1e-3 * margin[e.name] for e in self.extrema(z))
-
-        def found(z) -> Closest:
-            binding = tuple(
-                sorted(
-                    {e.name for e in self.extrema(z) if e.excess > -1e-6 * max(abs(e.limit), 1e-3)}
-                )
-            )
-            return Closest(z, float(np.max(np.abs(self.residual(z)))), binding)
-
-        tries = [np.zeros(n2), *starts]
-        if self.limits is not None:  # phase 1: on the grid; phase 2 from its best
-            relaxed = [solve(z0, [_padded(self._grid, n2)]) for z0 in tries]
-            scored = sorted(
-                ((float(np.max(np.abs(self.residual(z)))), i) for i, z in enumerate(relaxed))
-            )
-            tries = []
-            for r, i in scored:
-                if all(abs(r - rr) > 1e-9 * max(r, 1e-300) for rr, _ in tries):
-                    tries.append((r, i))
-            # the relaxation's residual bounds the exact one's from below: if it misses the
-            # goal, only its best point is solved exactly (to report the minimum)
-            count = self.options.exact_starts if tries[0][0] <= self.options.tolerance else 1
-            tries = [relaxed[i] for _, i in tries[:count]]
-        limits = [] if self.limits is None else [_padded(self.limits.as_slsqp(), n2)]
-        best: Closest | None = None
-        for z0 in tries:
-            z = solve(z0, limits)
-            if not holds(z):
-                continue
-            near = found(z)
-            if best is None or near.residual < best.residual:
-                best = near
-            if best.residual <= self.options.tolerance:
-                break
-        return best if best is not None else found(np.zeros(n2))  # z = 0 holds every limit
-
-
-def _padded(con: dict, n: int) -> dict:
-    """A linear SLSQP constraint on z, restated on v = (z, s) with s unused (len(z) = n)."""
-    return {
-        "type": con["type"],
-        "fun": lambda v: con["fun"](v[:n]),
-        "jac": lambda v: np.hstack(
-            [con["jac"](v[:n]), np.zeros((len(con["fun"](v[:n])), len(v) - n))]
-        ),
-    }
 
 
 def newton_step(jac: np.ndarray, residual: np.ndarray) -> np.ndarray:

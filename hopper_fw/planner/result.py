@@ -27,6 +27,8 @@ PLANNER_FAILED = "planner failed"
 """Failure kind: the planner made no plan that passed its checks (the goal may be reachable)."""
 SWARM, CONTINUED, ALONE = "swarm", "continued", "alone"
 """How a plan was made (:attr:`Origin.how`)."""
+KKT, RESTARTS = "kkt", "restarts"
+"""How a closest point is certified (:attr:`Certificate.how`)."""
 
 
 @dataclass(frozen=True)
@@ -113,6 +115,55 @@ class PlanResult:
 
 
 @dataclass(frozen=True)
+class Certificate:
+    """Why a closest point is a local minimum of the goal residual within the limits.
+
+    ``how``: :data:`KKT` (the residual's gradient balanced by the active limits, the
+    multipliers of the right signs) or :data:`RESTARTS` (not certified stationary: the
+    best of ``starts`` local minimisations); ``stationarity``: max |KKT residual| there,
+    relative to the goal's gradient; ``tangent``: the dimension of the active
+    constraints' tangent space (0: a vertex; None where only the first-order conditions
+    were checked); ``curvature``: the least eigenvalue of the Lagrangian's Hessian on it
+    (> 0: a strict local minimum; None at a vertex or where not computed); ``weights``:
+    the goal components' multipliers (psi, l, theta), summing to 1; ``starts``: the
+    starts minimised from (standing still included).
+    """
+
+    how: str
+    stationarity: float | None
+    curvature: float | None
+    weights: tuple[float, float, float] | None
+    starts: int
+    tangent: int | None = None
+
+    @property
+    def strict(self) -> bool:
+        """A strict local minimum: a vertex of the active constraints or positive
+        curvature on their tangent space (second order), with the KKT conditions."""
+        if self.how != KKT or self.tangent is None:
+            return False
+        return self.tangent == 0 or (self.curvature is not None and self.curvature > 1e-9)
+
+
+@dataclass(frozen=True)
+class Closest:
+    """The closest the family gets to a goal within the limits.
+
+    ``x``: where, coefficients (2 size,); ``residual``: max_i |q_i(T) - qf_i| there (rad
+    or m); ``binding``: the limits binding there (a positive multiplier; without a
+    certificate, the active ones); ``multipliers``: per binding limit, the residual's fall
+    per unit the limit is loosened (SI), first order; ``certificate``: why it is a local
+    minimum (None for a point that reaches the goal).
+    """
+
+    x: np.ndarray
+    residual: float
+    binding: tuple[str, ...] = ()
+    multipliers: tuple[tuple[str, float], ...] = ()
+    certificate: Certificate | None = None
+
+
+@dataclass(frozen=True)
 class Reach:
     """What would make an unreachable goal reachable, as the search found it, one change
     at a time.
@@ -133,9 +184,11 @@ class Evidence:
 
     ``residual``: q(T) - qf there, (psi, l, theta); ``distance``: max |q(T) - qf| there;
     ``limits``: each limit's worst extreme there (empty without limits);
-    ``binding``: the limits active there; ``starts``: the starts the closest point was
-    sought from (standing still included); ``violation``: (limit, t in s, excess) of
-    the worst limit an emitted plan crosses; ``reach``: what would reach the goal.
+    ``binding``: the limits binding there, ``multipliers`` their multipliers (see
+    :class:`Closest`); ``starts``: the starts the closest point was sought from
+    (standing still included); ``certificate``: why it is a local minimum;
+    ``violation``: (limit, t in s, excess) of the worst limit an emitted plan crosses;
+    ``reach``: what would reach the goal (None where not searched).
     """
 
     residual: tuple[float, float, float] | None = None
@@ -145,6 +198,8 @@ class Evidence:
     starts: int | None = None
     violation: tuple[str, float, float] | None = None
     reach: Reach | None = None
+    multipliers: tuple[tuple[str, float], ...] = ()
+    certificate: Certificate | None = None
 
 
 @dataclass(frozen=True)

@@ -23,6 +23,7 @@ from hopper_fw.model import Maneuver
 from hopper_fw.planner.config import Parametrization, PlannerConfig, RefineOptions
 from hopper_fw.planner.emit import trajectory_of
 from hopper_fw.planner.evidence import missed, not_accepted, unreachable, violation
+from hopper_fw.planner.feasibility import closest
 from hopper_fw.planner.objective import PenaltyObjective
 from hopper_fw.planner.physics import FastPath
 from hopper_fw.planner.pso import SwarmState, minimize_pso
@@ -31,6 +32,9 @@ from hopper_fw.planner.result import CONTINUED, Failure, Origin, PlanResult, Sol
 
 LIMITED_STARTS = 4
 """Multiple of ``refine.starts`` tried on the grid for a limited plan."""
+CLOSEST_POOL = 6
+"""Points the feasibility problem is solved from (besides standing still): the ends of the
+refinement's solves that missed the goal, then its first starts (the swarm's best first)."""
 GOAL_TOLERANCE = 1e-9
 """Largest |q(T) - qf| (rad, m) a refined plan may have, checked on its final polynomials."""
 
@@ -86,6 +90,7 @@ def plan_many(
     config: PlannerConfig | None = None,
     progress: Progress | None = None,
     gaps: bool = False,
+    explain: bool = True,
 ) -> list[PlanResult | PlanningError]:
     """Plans K maneuvers with one vectorised swarm of shape (K, particles, D), then
     refines each from its own swarm.
@@ -93,7 +98,9 @@ def plan_many(
     A maneuver that cannot be planned raises the :class:`PlanningError` of its
     :class:`~.result.Failure` (``index``: its position); with ``gaps`` that error takes
     its place in the list instead and the others are planned (a library lists its
-    unreachable points).  Without ``gaps`` every entry is a PlanResult.
+    unreachable points).  Without ``gaps`` every entry is a PlanResult.  ``explain``: an
+    unreachable goal's evidence includes what would reach it (a search of several
+    feasibility solves; a library does it once per gap region instead).
     """
     maneuvers = list(maneuvers)
     if not maneuvers:
@@ -103,7 +110,7 @@ def plan_many(
     with one_blas_thread():
         swarm, state, rng = _swarm(maneuvers, config, progress)
         for k, maneuver in enumerate(maneuvers):
-            out = _after_swarm(maneuver, config, _member(swarm, k), _member(state, k), rng)
+            out = _after_swarm(maneuver, config, _member(swarm, k), _member(state, k), rng, explain)
             if isinstance(out, Failure):
                 out = replace(out, index=k).error()
                 if not gaps:
@@ -164,14 +171,16 @@ def _after_swarm(
     swarm: SolverResult,
     state: SwarmState,
     rng: np.random.Generator,
+    explain: bool = True,
 ) -> PlanResult | Failure:
-    """The paper method's plan from the swarm's best, or the refined plan from its swarm."""
+    """The paper method's plan from the swarm's best, or the refined plan from its swarm
+    (``explain``: see :func:`_refine`)."""
     par = config.parametrization
     if config.method == "paper":
         return _finish(maneuver, config, par.block_decode @ swarm.x, swarm)
     refiner = Refiner(par.zero_end, maneuver, config.refine)
     starts = _starts(par, state, swarm.x, config.refine, rng, maneuver.limits.any)
-    refined = _refine(maneuver, config, refiner, starts)
+    refined = _refine(maneuver, config, refiner, starts, explain)
     if isinstance(refined, Failure):
         return refined
     refinement, optima = refined
@@ -207,15 +216,20 @@ def _starts(
 
 
 def _refine(
-    maneuver: Maneuver, config: PlannerConfig, refiner: Refiner, starts: list[np.ndarray]
+    maneuver: Maneuver,
+    config: PlannerConfig,
+    refiner: Refiner,
+    starts: list[np.ndarray],
+    explain: bool = True,
 ) -> tuple[SolverResult, tuple[float, ...]] | Failure:
     """The best optimum from ``starts`` and the energies of the distinct local optima
-    found, or the failure with its evidence."""
-    result, found, near = refiner.run(starts)
+    found, or the failure with its evidence (``explain``: with what would reach an
+    unreachable goal)."""
+    result, found, near = refiner.run(starts, lambda pool: closest(refiner, pool[:CLOSEST_POOL]))
     if not result.success:
         if near.residual <= config.refine.tolerance:
             return not_accepted(refiner, near, starts)
-        return unreachable(maneuver, config, refiner, near, starts)
+        return unreachable(maneuver, config, refiner, near, explain)
     optima: list[float] = []
     for energy, _ in found:
         if all(abs(energy - e) > 1e-7 * max(1.0, e) for e in optima):

@@ -42,22 +42,34 @@ def _planned(work, profile, *args):
     they fail it or not."""
     from hopper_fw.planner.planfile import gap_table
 
-    progress, gaps = _Progress(), ()
+    progress, gaps, regions = _Progress(), (), ()
     try:
         done = work(profile, *args, progress=progress)
-        gaps = getattr(done, "planned", done).gaps
+        planned = getattr(done, "planned", done)
+        gaps, regions = planned.gaps, getattr(planned.stats, "regions", ())
         return done
     except PlanningError as exc:
-        gaps = getattr(exc, "gaps", ())
+        gaps, regions = getattr(exc, "gaps", ()), getattr(exc, "regions", ())
         raise
     finally:
         progress.close()
         if gaps:
-            print(
+            lines = [
                 f"{profile.name}: {len(gaps)} of {profile.library.count} grid points could not"
-                f" be planned:\n" + gap_table(gaps),
-                file=sys.stderr,
-            )
+                f" be planned:",
+                gap_table(gaps),
+            ]
+            if regions:
+                lines.append(
+                    f"  {len(regions)} gap region{'s' if len(regions) != 1 else ''} (what would"
+                    " reach each was searched once, at its nearest point; --explain INDEX for"
+                    " one point):"
+                )
+                lines += [
+                    f"    region {i}: {r.text(profile.library.point)}"
+                    for i, r in enumerate(regions, 1)
+                ]
+            print("\n".join(lines), file=sys.stderr)
 
 
 def _print_plan(planned) -> None:
@@ -87,6 +99,8 @@ def _cmd_plan(args) -> int:
     from hopper_fw.profile import load_profile
 
     profile = load_profile(args.profile).with_overrides(seed=args.seed, method=args.method)
+    if args.explain is not None:
+        return _explain(profile, args.explain)
     out = args.output or f"{profile.name}.plan.json"
     check_output(out, (args.profile,))  # before planning, not after
     planned = _planned(plan_profile, profile)
@@ -97,6 +111,25 @@ def _cmd_plan(args) -> int:
     else:
         print(f"{profile.name}: {profile.planner.method} plan written to {out}")
         _print_plan(planned)
+    return 0
+
+
+def _explain(profile, index: int) -> int:
+    """``plan --explain INDEX``: one grid point planned alone; a failure raises (exit 3)."""
+    import time
+
+    from hopper_fw.planner import plan_library_point
+
+    progress, start = _Progress(), time.perf_counter()
+    try:
+        r = plan_library_point(profile, index, progress)
+    finally:
+        progress.close()
+    where = ", ".join(f"{k} = {v:.6g}" for k, v in profile.library.point(index).items())
+    print(f"{profile.name}: grid point {index} ({where}) planned alone; no file written")
+    print(f"  energy          {r.energy:.10g}  (integral of |u|^2 dt)")
+    print(f"  terminal error  {r.terminal_error:.3g}  (max |q(T) - qf|, rad or m)")
+    print(f"  time            {time.perf_counter() - start:.2f} s")
     return 0
 
 

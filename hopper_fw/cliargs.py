@@ -111,6 +111,14 @@ def _commands(sub) -> None:
     )
     p.add_argument("--seed", **SEED)
     p.add_argument("--method", choices=METHODS, help="override planner.method")
+    p.add_argument(
+        "--explain",
+        metavar="INDEX",
+        type=int,
+        help="library profiles: plan grid point INDEX alone, as a single plan, and print its"
+        " evidence in full (an unreachable one: its certified closest point and what would"
+        " reach it); writes no file",
+    )
     p = sub.add_parser("plot", help="plot a plan: configuration and controls over time")
     p.add_argument("plan", help="plan file (JSON)")
     p.add_argument("-o", "--output", metavar="PLOT.png", help="image to write (default NAME.png)")

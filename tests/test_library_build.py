@@ -6,6 +6,7 @@ import json
 import os
 import shutil
 import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -531,3 +532,78 @@ def test_gaps_are_written_and_read_from_typed_records_never_parsed(tmp_path):
         with pytest.raises(PlanFileError, match=match):
             loads_library(dumps_library(doc))
         del doc["unreachable"][0][key]
+
+
+def test_gap_regions_are_written_and_read_as_typed_records(tmp_path):
+    from dataclasses import replace
+
+    from hopper_fw.errors import PlanFileError
+    from hopper_fw.fileio import content_checksum
+    from hopper_fw.planner.planfile import dumps_library, library_document
+    from hopper_fw.planner.planfile import loads_plan as loads_library
+    from hopper_fw.planner.result import UNREACHABLE, Evidence, Failure, GapRegion, Reach
+
+    prof, results, stats = _small_grid()
+    spec = replace(prof.library, gaps="allow")
+    for k in (1, 2):
+        ev = Evidence(distance=0.25 * k, binding=("psi_rate",))
+        results[k] = Failure(UNREACHABLE, f"why {k}", ev, index=k, point=spec.point(k)).error()
+    reach = Reach((("duration", 1.5), ("psi_rate", 0.9)), ("duration", "psi_rate"), 4.0)
+    region = GapRegion((1, 2), (0.25, 0.5), ("psi_rate",), 1, reach)
+    stats = replace(stats, regions=(region,))
+    doc = library_document(
+        prof.name, "", prof.maneuver, spec, prof.planner, results, stats, prof.sha256
+    )
+    (record,) = doc["gap_regions"]
+    assert record["summary"] == region.text(spec.point)
+    assert "2 unreachable points" in record["summary"] and "at its nearest point 1:" in record[
+        "summary"
+    ] and "with duration 1.5 s or with psi_rate 0.9" in record["summary"]  # fmt: skip
+    assert loads_library(dumps_library(doc)).regions == (region,)
+    del doc["gap_regions"]  # optional: a library plan need not record them
+    doc["checksum"] = content_checksum(doc)
+    assert loads_library(dumps_library(doc)).regions == ()
+    for bad, match in (
+        ({**record, "points": [1, 3]}, "unreachable gaps' indices"),  # 3 is planned
+        ({**record, "nearest": 0}, "the nearest among them"),
+        ({**record, "closest": [0.5, 0.25]}, "lo <= hi"),
+        ({**record, "binding": ["gravity"]}, "binding limits"),
+        ({**record, "reach": {"changes": 3}}, r"gap_regions\[0\]: expected"),
+        ("region", r"gap_regions\[0\]: expected"),
+    ):
+        doc["gap_regions"] = [bad]
+        doc["checksum"] = content_checksum(doc)
+        with pytest.raises(PlanFileError, match=match):
+            loads_library(dumps_library(doc))
+
+
+def test_explain_plans_one_grid_point_alone_with_its_full_evidence(tmp_path):
+    prof = tmp_path / "td.yaml"
+    text = open(os.path.join(ROOT, "profiles", "touchdown_prep.yaml")).read()
+    prof.write_text(
+        text.replace(
+            "bus:\n",
+            "library:\n  grid:\n    goal.psi: {from: 5 deg, to: 15 deg, steps: 3}\n"
+            "    goal.theta: {from: -12 deg, to: -4 deg, steps: 3}\n  gaps: allow\nbus:\n",
+            1,
+        )
+    )
+    run = lambda *a: subprocess.run(  # noqa: E731
+        [sys.executable, "-m", "hopper_fw.cli", "plan", str(prof), *a],
+        capture_output=True, text=True, cwd=tmp_path,
+    )  # fmt: skip
+    gap = run("--explain", "0")
+    assert gap.returncode == 3 and gap.stderr.count("\n") == 1 and not list(tmp_path.glob("*.json"))
+    assert "maneuver 0: goal unreachable" in gap.stderr and "KKT residual" in gap.stderr
+    assert "reachable, as found, with duration" in gap.stderr
+    ok = run("--explain", "2")
+    assert ok.returncode == 0 and "grid point 2 (goal.psi = 0.0872665" in ok.stdout
+    assert "no file written" in ok.stdout and not list(tmp_path.glob("*.json"))
+    for index in ("9", "-1"):
+        bad = run("--explain", index)
+        assert bad.returncode == 2 and "the grid has points 0 to 8" in bad.stderr
+    single = subprocess.run(
+        [sys.executable, "-m", "hopper_fw.cli", "plan", os.path.join(ROOT, "profiles",
+         "touchdown_prep.yaml"), "--explain", "0"], capture_output=True, text=True, cwd=tmp_path,
+    )  # fmt: skip
+    assert single.returncode == 2 and "takes a library profile" in single.stderr

@@ -429,3 +429,68 @@ def test_a_reachable_goal_no_optimum_accepts_is_a_planner_failure(monkeypatch, p
     assert f.kind == PLANNER_FAILED and f.evidence.reach is None
     assert f.evidence.distance <= 1e-11 and f.evidence.starts == 4 * 2
     assert {e.name for e in f.evidence.limits} == {"l_min", "l_max"}
+
+
+def _touchdown_grid():
+    """touchdown_prep over goal.psi {5, 10, 15} deg x goal.theta {-12, -8, -4} deg: three
+    reachable points, six beyond the rate limits and the leg's travel."""
+    from hopper_fw.profile import load_profile
+
+    prof = load_profile(os.path.join(ROOT, "profiles", "touchdown_prep.yaml"))
+    deg = math.pi / 180
+    mans = [
+        replace(prof.maneuver, goal=replace(prof.maneuver.goal, psi=p * deg, theta=t * deg))
+        for p in (5, 10, 15)
+        for t in (-12, -8, -4)
+    ]
+    return mans, prof.planner
+
+
+@pytest.fixture(scope="module")
+def touchdown_grid():
+    from hopper_fw.planner.batch import plan_grid
+
+    mans, cfg = _touchdown_grid()
+    results, stats = plan_grid(mans, (3, 3), cfg)
+    return mans, cfg, results, stats
+
+
+def test_a_limited_grid_decides_its_gaps_as_single_plans_do(touchdown_grid):
+    mans, cfg, results, stats = touchdown_grid
+    planned = [k for k, r in enumerate(results) if isinstance(r, PlanResult)]
+    assert planned == [2, 4, 7] and stats.gaps == 6 and stats.fallbacks == 0
+    for k, r in enumerate(results):
+        if k in planned:  # the same optimum as a single plan of it
+            assert r.energy == pytest.approx(plan(mans[k], cfg).energy, rel=1e-6)
+            continue
+        f = r.failure
+        assert f.kind == UNREACHABLE and f.index == k and f.evidence.reach is None
+        assert f.evidence.certificate.how == KKT and f.evidence.certificate.stationarity <= 1e-8
+        assert dict(f.evidence.multipliers) and set(dict(f.evidence.multipliers)) <= set(
+            f.evidence.binding
+        )
+        with pytest.raises(PlanningError) as alone:
+            plan(mans[k], cfg)
+        ev = alone.value.failure.evidence
+        assert alone.value.failure.kind == UNREACHABLE
+        assert f.evidence.distance == pytest.approx(ev.distance, rel=1e-6)
+
+
+def test_gap_regions_are_connected_and_searched_once_each(touchdown_grid):
+    mans, cfg, results, stats = touchdown_grid
+    gaps = {k for k, r in enumerate(results) if isinstance(r, PlanningError)}
+    regions = stats.regions
+    assert sorted(k for g in regions for k in g.indices) == sorted(gaps)
+    assert [g.indices for g in regions] == [(0, 1, 3, 6), (5, 8)]
+    for g in regions:
+        dist = {k: results[k].failure.evidence.distance for k in g.indices}
+        assert g.nearest == min(dist, key=dist.get) and g.closest == (
+            min(dist.values()),
+            max(dist.values()),
+        )
+        # the search from the nearest point: each change found reaches that goal
+        assert g.reach is not None and g.reach.searched[0] == "duration" and g.reach.changes
+        what, value = g.reach.changes[0]
+        assert what == "duration" and value > mans[g.nearest].duration
+        longer = plan(replace(mans[g.nearest], duration=value * 1.001), cfg)
+        assert longer.terminal_error <= 1e-9

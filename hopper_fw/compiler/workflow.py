@@ -62,7 +62,7 @@ def plan_profile(profile, progress=None) -> Planned:
             f"{len(gaps)} of {profile.library.count} grid points not planned (listed above);"
             f" nothing written (library.gaps: allow builds the library without them)"
         )
-        error.gaps = gaps
+        error.gaps, error.regions = gaps, stats.regions
         raise error
     plan = loads_plan(text, name)
     return Planned(profile, text, plan, None, results, stats, gaps, _since(start))

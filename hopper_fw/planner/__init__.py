@@ -56,6 +56,28 @@ def plan_profile(profile, progress=None):
     return result, dumps_plan(result, profile.name, profile.sha256)
 
 
+def plan_library_point(profile, index: int, progress=None):
+    """Grid point ``index`` of a library profile planned alone, as a single plan and with
+    the full evidence of a failure (what would reach an unreachable goal included); the
+    PlanResult, or PlanningError whose failure records the point's index and values."""
+    from dataclasses import replace
+
+    from hopper_fw.errors import InputError, PlanningError
+    from hopper_fw.planner.solve import plan
+
+    spec = profile.library
+    if spec is None:
+        raise InputError(f"{profile.name}: --explain takes a library profile (one with a grid)")
+    if not 0 <= index < spec.count:
+        raise InputError(
+            f"{profile.name}: --explain {index}: the grid has points 0 to {spec.count - 1}"
+        )
+    try:
+        return plan(spec.maneuver(profile.maneuver, index), profile.planner, progress)
+    except PlanningError as exc:
+        raise replace(exc.failure, index=index, point=spec.point(index)).error() from None
+
+
 def plan_library_profile(profile, progress=None):
     """Plans a library profile's grid in one batch; returns (results, stats, library plan
     text), ``results[k]`` grid point k's PlanResult or PlanningError (``.failure``: the

@@ -33,8 +33,24 @@ import numpy as np
 from hopper_fw.errors import PlanningError
 from hopper_fw.model import Maneuver
 from hopper_fw.planner.config import PlannerConfig
-from hopper_fw.planner.result import ALONE, Failure, Origin, PlanResult
-from hopper_fw.planner.solve import Progress, continue_from, one_blas_thread, plan_many
+from hopper_fw.planner.evidence import what_would_reach
+from hopper_fw.planner.result import (
+    ALONE,
+    LIMIT_NAMES,
+    UNREACHABLE,
+    Failure,
+    GapRegion,
+    Origin,
+    PlanResult,
+)
+from hopper_fw.planner.solve import (
+    Progress,
+    continue_from,
+    one_blas_thread,
+    plan_many,
+    reaches,
+    settle,
+)
 
 SEED_STRIDE = 8
 """Grid steps between seeds along each axis (ends always seeds)."""
@@ -61,6 +77,7 @@ class BatchStats:
     fallbacks: int
     gaps: int
     local_solves: int
+    regions: tuple[GapRegion, ...] = ()
 
 
 def seed_positions(shape: tuple[int, ...], stride: int) -> list[tuple[int, ...]]:
@@ -106,7 +123,7 @@ def plan_grid(
             results = plan_many(maneuvers, config, progress, True)
             stats = BatchStats(len(maneuvers), 0, 0, 0, 0)
     final = [
-        r if isinstance(r, PlanResult) else _placed(r.failure, k, point)
+        r if isinstance(r, PlanResult) else _placed(getattr(r, "failure", r), k, point)
         for k, r in enumerate(results)
     ]
     return final, replace(stats, gaps=sum(1 for r in final if isinstance(r, PlanningError)))
@@ -114,59 +131,198 @@ def plan_grid(
 
 def _plan_grid(maneuvers, shape, config, options, progress):
     """(results, stats without the gaps) of the refined method."""
-    count = len(maneuvers)
-    results: list[PlanResult | PlanningError | None] = [None] * count
-    seeds = seed_positions(shape, options.seed_stride)
-    seed_index = [int(np.ravel_multi_index(p, shape)) for p in seeds]
+    grid = _Grid(maneuvers, shape, config, options, progress)
+    grid.seed()
+    grid.continuation()
+    grid.settle_gaps()
+    grid.plan_rest_alone()
+    regions = gap_regions(grid.results, shape, maneuvers, config) if grid.limited else ()
+    return grid.results, grid.stats(regions)
 
-    def seed_progress(fraction: float, stage: str) -> None:
-        if progress:
-            progress(fraction * len(seeds) / count, f"seeds: {stage}")
 
-    seeded = plan_many([maneuvers[k] for k in seed_index], config, seed_progress, True)
-    solves = fallbacks = continued = 0
-    for k, r in zip(seed_index, seeded, strict=True):
-        if not _solved(r):  # once more alone, as `plan` would: the batch never does worse
-            r = _alone(maneuvers[k], config)
-            fallbacks += 1
-        results[k] = r
-    done = len(seeds)
-    queue = deque(p for p, k in zip(seeds, seed_index, strict=True) if _solved(results[k]))
-    visited = set(seeds)
-    while queue:
-        pos = queue.popleft()
-        for nb in _neighbours(pos, shape):
-            if nb in visited:
-                continue
-            visited.add(nb)
-            k = int(np.ravel_multi_index(nb, shape))
-            around = [int(np.ravel_multi_index(q, shape)) for q in _neighbours(nb, shape)]
-            solved = [j for j in around if _solved(results[j])][: options.guard_starts]
-            result = continue_from(maneuvers[k], config, [results[j].x for j in solved], solved)
-            solves += len(solved)
+class _Grid:
+    """The state of one grid's planning: ``results[k]`` grid point k's plan, failure
+    (:class:`~.result.Failure`, placed later) or None while undecided."""
+
+    def __init__(self, maneuvers, shape, config, options, progress) -> None:
+        self.maneuvers, self.shape, self.config = maneuvers, shape, config
+        self.options, self.progress = options, progress
+        self.count = len(maneuvers)
+        self.results: list = [None] * self.count
+        self.limited = any(m.limits.any for m in maneuvers)
+        self.candidates: list[int] = []  # out of their neighbours' reach: settled in a batch
+        self.solves = self.fallbacks = self.continued = self.done = 0
+        self.seeds = seed_positions(shape, options.seed_stride)
+
+    def _index(self, pos) -> int:
+        return int(np.ravel_multi_index(pos, self.shape))
+
+    def _around(self, k: int) -> list[int]:
+        pos = tuple(int(i) for i in np.unravel_index(k, self.shape))
+        return [self._index(q) for q in _neighbours(pos, self.shape)]
+
+    def _tick(self, stage: str) -> None:
+        self.done += 1
+        if self.progress:
+            self.progress(self.done / self.count, stage)
+
+    def seed(self) -> None:
+        """The seeds: one vectorised swarm, multi-start; an unreachable seed is a gap as a
+        single plan would say, any other failure is planned once more alone."""
+        index = [self._index(p) for p in self.seeds]
+        share = len(index) / self.count
+
+        def seed_progress(fraction: float, stage: str) -> None:
+            if self.progress:
+                self.progress(fraction * share, f"seeds: {stage}")
+
+        planned = plan_many(
+            [self.maneuvers[k] for k in index], self.config, seed_progress, True, explain=False
+        )
+        for k, r in zip(index, planned, strict=True):
+            if not _solved(r) and r.failure.kind != UNREACHABLE:
+                r = _alone(self.maneuvers[k], self.config)
+                self.fallbacks += 1
+            self.results[k] = r if _solved(r) else r.failure
+        self.done = len(index)
+
+    def continuation(self) -> None:
+        """Breadth-first from the solved seeds: each point warm-started from its solved
+        neighbours; with limits, a point next to a gap is first tested for reach from
+        them (:func:`~.solve.reaches`), and one out of their reach becomes a candidate."""
+        queue = deque(k for k in map(self._index, self.seeds) if _solved(self.results[k]))
+        visited = set(map(self._index, self.seeds))
+        while queue:
+            for k in self._around(queue.popleft()):
+                if k in visited:
+                    continue
+                visited.add(k)
+                around = self._around(k)
+                solved = [j for j in around if _solved(self.results[j])]
+                solved = solved[: self.options.guard_starts]
+                starts = [self.results[j].x for j in solved]
+                near_gap = any(j in self.candidates or _failed(self.results[j]) for j in around)
+                if (
+                    self.limited
+                    and near_gap
+                    and not reaches(self.maneuvers[k], self.config, starts[0])
+                ):
+                    self.candidates.append(k)
+                    continue
+                result = continue_from(self.maneuvers[k], self.config, starts, solved)
+                self.solves += len(solved)
+                if (
+                    result is None
+                    and self.limited
+                    and not reaches(self.maneuvers[k], self.config, starts[0])
+                ):
+                    self.candidates.append(k)
+                    continue
+                if result is None:
+                    result = _alone(self.maneuvers[k], self.config)
+                    self.fallbacks += 1
+                else:
+                    self.continued += 1
+                self.results[k] = result if _solved(result) else result.failure
+                if _solved(result):
+                    queue.append(k)
+                self._tick("continuation")
+
+    def settle_gaps(self) -> None:
+        """The candidates and the points no solved neighbour reached (limited grids),
+        decided in one pass, nearest the solved points first: each from its solved
+        neighbours' optima and its decided neighbours' closest points
+        (:func:`~.solve.settle`); a reachable one whose warm solves fail is planned alone."""
+        if not self.limited:
+            return
+        undecided = set(self.candidates) | {k for k in range(self.count) if self.results[k] is None}
+        queue = deque(self.candidates)
+        seen = set(queue)
+        while undecided:
+            if not queue:  # a region no decided point touches
+                queue.append(min(undecided - seen))
+                seen.add(queue[0])
+            k = queue.popleft()
+            around = self._around(k)
+            starts, neighbours = [], []
+            for j in around:
+                r = self.results[j]
+                if _solved(r):
+                    starts.insert(len(neighbours), r.x)
+                    neighbours.append(j)
+                elif _failed(r) and r.evidence.x is not None:
+                    starts.append(r.evidence.x)
+            result = settle(self.maneuvers[k], self.config, starts, neighbours)
+            self.solves += 1
             if result is None:
-                result = _alone(maneuvers[k], config)
-                fallbacks += 1
-            else:
-                continued += 1
-            results[k] = result
-            if _solved(result):
-                queue.append(nb)
-            done += 1
-            if progress:
-                progress(done / count, "continuation")
-    for k in range(count):  # points no solved neighbour reached: each planned alone
-        if results[k] is None:
-            results[k] = _alone(maneuvers[k], config)
-            fallbacks += 1
-            done += 1
-            if progress:
-                progress(done / count, "continuation")
-    return results, BatchStats(len(seeds), continued, fallbacks, 0, solves)
+                result = _alone(self.maneuvers[k], self.config)
+                self.fallbacks += 1
+            elif _solved(result):
+                self.continued += 1
+            self.results[k] = result if _solved(result) else getattr(result, "failure", result)
+            undecided.discard(k)
+            for j in around:
+                if j in undecided and j not in seen:
+                    queue.append(j)
+                    seen.add(j)
+            self._tick("gaps")
+
+    def plan_rest_alone(self) -> None:
+        """Points no solved neighbour reached (grids without limits): each planned alone."""
+        for k in range(self.count):
+            if self.results[k] is None:
+                r = _alone(self.maneuvers[k], self.config)
+                self.results[k] = r if _solved(r) else r.failure
+                self.fallbacks += 1
+                self._tick("continuation")
+
+    def stats(self, regions) -> BatchStats:
+        return BatchStats(
+            len(self.seeds), self.continued, self.fallbacks, 0, self.solves, tuple(regions)
+        )
+
+
+def gap_regions(results, shape, maneuvers, config) -> list[GapRegion]:
+    """The connected regions of unreachable points (``results[k]``: a PlanResult or a
+    Failure), each with one search of what would reach its nearest point
+    (:func:`~.evidence.what_would_reach`, from its certified closest point)."""
+    gaps = {k for k, r in enumerate(results) if _failed(r) and r.kind == UNREACHABLE}
+    regions = []
+    while gaps:
+        first = min(gaps)
+        members, stack = {first}, [first]
+        while stack:
+            pos = tuple(int(i) for i in np.unravel_index(stack.pop(), shape))
+            for q in _neighbours(pos, shape):
+                j = int(np.ravel_multi_index(q, shape))
+                if j in gaps and j not in members:
+                    members.add(j)
+                    stack.append(j)
+        gaps -= members
+        ev = {k: results[k].evidence for k in members}
+        nearest = min(members, key=lambda k: (ev[k].distance, k))
+        near = ev[nearest].closest()
+        reach = None if near is None else what_would_reach(maneuvers[nearest], config, near)
+        binding = sorted({b for e in ev.values() for b in e.binding}, key=LIMIT_NAMES.index)
+        distances = [e.distance for e in ev.values()]
+        regions.append(
+            GapRegion(
+                tuple(sorted(members)),
+                (min(distances), max(distances)),
+                tuple(binding),
+                nearest,
+                reach,
+            )
+        )
+    return regions
 
 
 def _solved(r) -> bool:
     return isinstance(r, PlanResult)
+
+
+def _failed(r) -> bool:
+    return isinstance(r, Failure)
 
 
 def _alone(maneuver: Maneuver, config: PlannerConfig) -> PlanResult | PlanningError:

@@ -48,21 +48,6 @@ def limit_report(extrema: tuple[Extremum, ...]) -> str:
     return ", ".join(parts) if parts else "none set"
 
 
-def reach_text(reach: Reach) -> str:
-    """e.g. 'reachable, as found, with duration 19.38 s or with psi_rate 0.1938 (one
-    change at a time)'."""
-    if reach.changes:
-        unit = {"duration": " s"}
-        found = [f"{what} {value:.4g}{unit.get(what, '')}" for what, value in reach.changes]
-        return "reachable, as found, with " + " or with ".join(found) + " (one change at a time)"
-    if reach.searched == ("duration",):
-        return "no limit binds there: the family itself cannot reach it (raise the degree)"
-    return (
-        f"no duration up to {reach.looser:g}x and no single binding limit up to"
-        f" {reach.looser:g}x looser reached it"
-    )
-
-
 def _closest_evidence(
     refiner: Refiner, near: Closest, starts: int | None = None, **more
 ) -> Evidence:
@@ -78,6 +63,7 @@ def _closest_evidence(
         starts,
         multipliers=near.multipliers,
         certificate=cert,
+        x=near.x,
         **more,
     )
 
@@ -130,7 +116,7 @@ def unreachable(
     reach = what_would_reach(maneuver, config, near) if explain else None
     ev = _closest_evidence(refiner, near, reach=reach)
     r = ev.residual
-    tail = f"; {reach_text(reach)}" if reach is not None else ""
+    tail = f"; {reach.text()}" if reach is not None else ""
     return Failure(
         UNREACHABLE,
         f"goal unreachable: the closest the family gets within the limits is"

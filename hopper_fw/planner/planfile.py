@@ -29,7 +29,14 @@ from hopper_fw.fileio import content_checksum, nonfinite_key, read_input
 from hopper_fw.library import GridAxis, LibrarySpec
 from hopper_fw.model import STATE_NAMES, Limits, Maneuver, Robot, State
 from hopper_fw.planner.poly import horner
-from hopper_fw.planner.result import CONTINUED, PLANNER_FAILED, UNREACHABLE
+from hopper_fw.planner.result import (
+    CONTINUED,
+    LIMIT_NAMES,
+    PLANNER_FAILED,
+    UNREACHABLE,
+    GapRegion,
+    Reach,
+)
 
 if TYPE_CHECKING:  # the reader (compiler, streamer) must not load the planner's solvers
     from hopper_fw.planner.batch import BatchStats
@@ -43,8 +50,6 @@ LIBRARY_FORMAT = "hopper-library-plan/1"
 """A maneuver library: a grid of maneuvers."""
 KINDS = (UNREACHABLE, PLANNER_FAILED)
 """Kinds of a gap."""
-LIMIT_NAMES = ("psi_rate", "l_rate", "l_max", "l_min")
-"""The limits a gap's closest point can bind (``l_range`` as its two ends)."""
 MAX_COEFFICIENTS = 16
 MAX_LIBRARY_PLAN = 1 << 28
 """Largest plan file (bytes): about 1.3 kB per maneuver, 100,000 maneuvers."""
@@ -94,9 +99,10 @@ class PlanSet:
     """A loaded, validated plan file: the maneuvers it holds, one (``hopper-plan/1``) or a
     grid of them (``hopper-library-plan/1``).
 
-    ``entries[k]`` is grid point k's entry, or None for a gap (listed in ``gaps``); a single
-    plan has one entry and no ``grid``.  ``base`` is the maneuver the grid varies (a single
-    plan's own maneuver).
+    ``entries[k]`` is grid point k's entry, or None for a gap (listed in ``gaps``; the
+    connected regions of unreachable ones, with what would reach each, in ``regions``,
+    empty where not recorded); a single plan has one entry and no ``grid``.  ``base`` is
+    the maneuver the grid varies (a single plan's own maneuver).
     """
 
     format: str
@@ -110,6 +116,7 @@ class PlanSet:
     gaps: tuple[Gap, ...]
     checksum: str
     provenance: dict
+    regions: tuple[GapRegion, ...] = ()
 
     @property
     def is_library(self) -> bool:
@@ -239,6 +246,24 @@ def gap_table(gaps) -> str:
     return "\n".join(lines)
 
 
+def _region_doc(region: GapRegion, spec: LibrarySpec) -> dict:
+    reach = region.reach
+    return {
+        "points": list(region.indices),
+        "closest": list(region.closest),
+        "binding": list(region.binding),
+        "nearest": region.nearest,
+        "reach": None
+        if reach is None
+        else {
+            "changes": [[what, value] for what, value in reach.changes],
+            "searched": list(reach.searched),
+            "looser": reach.looser,
+        },
+        "summary": region.text(spec.point),
+    }
+
+
 def _maneuver_doc(m: Maneuver) -> dict:
     return {"duration": m.duration, "start": m.start.as_dict(), "goal": m.goal.as_dict()}
 
@@ -290,6 +315,7 @@ def library_document(
         "storage": spec.storage,
         "maneuvers": entries,
         "unreachable": gaps,
+        "gap_regions": [_region_doc(r, spec) for r in stats.regions],
         "planner": {
             "method": config.method,
             "parametrization": config.parametrization.as_dict(),
@@ -512,6 +538,10 @@ def _library(doc: dict) -> PlanSet:
     entries = [None if e is None else _entry(e, k, spec, base, smooth) for k, e in enumerate(raw)]
     if gaps and spec.gaps != "allow":
         raise PlanFileError(f"{len(gaps)} unreachable points, and gaps are not allowed")
+    regions = doc.get("gap_regions", [])  # optional: a library plan may not record them
+    if not isinstance(regions, list):
+        raise PlanFileError("gap_regions: expected a list of region records")
+    regions = tuple(_region(r, i, gaps) for i, r in enumerate(regions))
     return PlanSet(
         LIBRARY_FORMAT,
         name,
@@ -524,7 +554,29 @@ def _library(doc: dict) -> PlanSet:
         gaps,
         str(doc.get("checksum")),
         doc.get("provenance") or {},
+        regions,
     )
+
+
+def _region(r, i: int, gaps: tuple[Gap, ...]) -> GapRegion:
+    """Region record i, checked against the gaps it names (each an unreachable gap)."""
+    where = f"gap_regions[{i}]"
+    unreachable = {g.index for g in gaps if g.kind in (None, UNREACHABLE)}
+    try:
+        points = tuple(r["points"])
+        lo, hi = (float(v) for v in r["closest"])
+        binding = tuple(r["binding"])
+        nearest, reach = r["nearest"], r["reach"]
+        if reach is not None:
+            changes = tuple((str(w), float(v)) for w, v in reach["changes"])
+            reach = Reach(changes, tuple(map(str, reach["searched"])), float(reach["looser"]))
+    except (KeyError, TypeError, ValueError) as exc:
+        raise PlanFileError(f"{where}: expected points, closest, binding, nearest, reach") from exc
+    if not points or not set(points) <= unreachable or nearest not in points:
+        raise PlanFileError(f"{where}: expected unreachable gaps' indices, the nearest among them")
+    if not all(b in LIMIT_NAMES for b in binding) or not 0.0 <= lo <= hi:
+        raise PlanFileError(f"{where}: expected binding limits and closest distances lo <= hi")
+    return GapRegion(points, (lo, hi), binding, nearest, reach)
 
 
 def _gap(g: dict, spec: LibrarySpec) -> Gap:

@@ -9,7 +9,7 @@ carries its :class:`Failure` as ``.failure``: readers take the fields, never the
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -27,6 +27,8 @@ PLANNER_FAILED = "planner failed"
 """Failure kind: the planner made no plan that passed its checks (the goal may be reachable)."""
 SWARM, CONTINUED, ALONE = "swarm", "continued", "alone"
 """How a plan was made (:attr:`Origin.how`)."""
+LIMIT_NAMES = ("psi_rate", "l_rate", "l_max", "l_min")
+"""The limits a closest point can bind (``l_range`` as its two ends), in report order."""
 KKT, RESTARTS = "kkt", "restarts"
 """How a closest point is certified (:attr:`Certificate.how`)."""
 
@@ -177,6 +179,22 @@ class Reach:
     searched: tuple[str, ...]
     looser: float
 
+    def text(self) -> str:
+        """e.g. 'reachable, as found, with duration 19.38 s or with psi_rate 0.1938 (one
+        change at a time)'."""
+        if self.changes:
+            unit = {"duration": " s"}
+            found = [f"{what} {value:.4g}{unit.get(what, '')}" for what, value in self.changes]
+            return (
+                "reachable, as found, with " + " or with ".join(found) + " (one change at a time)"
+            )
+        if self.searched == ("duration",):
+            return "no limit binds there: the family itself cannot reach it (raise the degree)"
+        return (
+            f"no duration up to {self.looser:g}x and no single binding limit up to"
+            f" {self.looser:g}x looser reached it"
+        )
+
 
 @dataclass(frozen=True)
 class Evidence:
@@ -188,7 +206,8 @@ class Evidence:
     :class:`Closest`); ``starts``: the starts the closest point was sought from
     (standing still included); ``certificate``: why it is a local minimum;
     ``violation``: (limit, t in s, excess) of the worst limit an emitted plan crosses;
-    ``reach``: what would reach the goal (None where not searched).
+    ``reach``: what would reach the goal (None where not searched); ``x``: the closest
+    point's coefficients, shape (2 size,) (a library's gap regions search from it).
     """
 
     residual: tuple[float, float, float] | None = None
@@ -200,6 +219,50 @@ class Evidence:
     reach: Reach | None = None
     multipliers: tuple[tuple[str, float], ...] = ()
     certificate: Certificate | None = None
+    x: np.ndarray | None = field(default=None, compare=False, repr=False)
+
+    def closest(self) -> Closest | None:
+        """The closest point these are the evidence of (None where not recorded)."""
+        if self.x is None or self.distance is None:
+            return None
+        return Closest(self.x, self.distance, self.binding, self.multipliers, self.certificate)
+
+
+@dataclass(frozen=True)
+class GapRegion:
+    """A connected set of a library's unreachable grid points (grid neighbours along one
+    axis), with one search of what would reach it.
+
+    ``indices``: its grid points, ascending; ``closest``: (least, largest) closest
+    max |q(T) - qf| over them (rad or m); ``binding``: the limits binding at any of them;
+    ``nearest``: the point of least closest distance, where ``reach`` was searched (what
+    would reach that point, one change at a time).
+    """
+
+    indices: tuple[int, ...]
+    closest: tuple[float, float]
+    binding: tuple[str, ...]
+    nearest: int
+    reach: Reach | None
+
+    def text(self, point_of) -> str:
+        """The region as one line, e.g. '12 unreachable points, goal.psi 0 to 0.1745,
+        goal.theta -0.2094 to -0.0698; closest |q(T) - qf| 0.0037 to 0.083; binding l_max,
+        psi_rate; at its nearest point 10: reachable, as found, with duration 0.5071 s ...'
+        (``point_of(k)``: grid point k's values, key -> SI)."""
+        values = [point_of(k) for k in self.indices]
+        spans = []
+        for key in values[0]:
+            lo, hi = min(v[key] for v in values), max(v[key] for v in values)
+            spans.append(f"{key} {lo:.4g}" + ("" if lo == hi else f" to {hi:.4g}"))
+        lo, hi = self.closest
+        n = len(self.indices)
+        reach = "not searched" if self.reach is None else self.reach.text()
+        return (
+            f"{n} unreachable point{'s' if n != 1 else ''}, {', '.join(spans)}; closest"
+            f" |q(T) - qf| {lo:.3g}" + ("" if lo == hi else f" to {hi:.3g}") + "; binding"
+            f" {', '.join(self.binding) or 'none'}; at its nearest point {self.nearest}: {reach}"
+        )
 
 
 @dataclass(frozen=True)

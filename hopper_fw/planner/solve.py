@@ -23,7 +23,7 @@ from hopper_fw.model import Maneuver
 from hopper_fw.planner.config import Parametrization, PlannerConfig, RefineOptions
 from hopper_fw.planner.emit import trajectory_of
 from hopper_fw.planner.evidence import missed, not_accepted, unreachable, violation
-from hopper_fw.planner.feasibility import closest
+from hopper_fw.planner.feasibility import ClosestSolver, closest
 from hopper_fw.planner.objective import PenaltyObjective
 from hopper_fw.planner.physics import FastPath
 from hopper_fw.planner.pso import SwarmState, minimize_pso
@@ -137,6 +137,34 @@ def continue_from(
             maneuver, config, refinement.x, None, refiner, refinement, (refinement.fun,), origin
         )
     return out if isinstance(out, PlanResult) else None
+
+
+def reaches(maneuver: Maneuver, config: PlannerConfig, z0: np.ndarray) -> bool:
+    """Whether the feasibility problem's sampled relaxation, from ``z0`` (a neighbour's
+    optimum, shape (2 size,)), gets within the goal tolerance: a cheap local test before
+    warm solves, which spend their whole iteration budget on an unreachable goal.  False
+    only says that this start does not reach it (:func:`settle` decides)."""
+    with one_blas_thread():
+        solver = ClosestSolver(Refiner(config.parametrization.zero_end, maneuver, config.refine))
+        z, _, _ = solver.approximate(z0)
+        return float(np.max(np.abs(solver.ref.residual(z)))) <= config.refine.tolerance
+
+
+def settle(
+    maneuver: Maneuver, config: PlannerConfig, starts: list[np.ndarray], neighbours: Sequence[int]
+) -> PlanResult | Failure | None:
+    """A library point its neighbours' optima did not reach: the closest point within the
+    limits from ``starts`` (the neighbours' optima and closest points, shape (2 size,)
+    each) and from standing still.  Out of reach: its certified unreachable failure,
+    without the search of what would reach it (a library searches once per gap region).
+    Within reach: the plan of warm solves from there, or None where none is accepted
+    (then the point is planned alone)."""
+    with one_blas_thread():
+        refiner = Refiner(config.parametrization.zero_end, maneuver, config.refine)
+        near = closest(refiner, starts[:CLOSEST_POOL])
+        if near.residual > config.refine.tolerance:
+            return unreachable(maneuver, config, refiner, near, explain=False)
+        return continue_from(maneuver, config, [near.x, *starts], neighbours)
 
 
 def _swarm(maneuvers, config: PlannerConfig, progress: Progress | None):

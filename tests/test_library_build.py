@@ -88,12 +88,83 @@ def test_the_example_library_builds_verifies_and_fits_the_flash_target(example_b
 def test_the_blend_bound_is_measured_and_stated(example_build):
     man = read_build(example_build)
     blend = man.document["blend"]
-    assert blend["available"] and blend["cells"] == 39 * 24 and blend["samples"] == 5 * 936
+    assert blend["available"] and blend["cells"] == 39 * 24 and blend["samples"] == 21 * 936
     assert 0 < blend["max_theta_error"] < 1e-3  # rad, between grid points 0.77 x 0.83 deg apart
-    header = (example_build / "hop_library.h").read_text()
-    assert f"{blend['max_theta_error']:.3e} rad" in header
+    assert blend["theta_bound"] == blend["safety"] * blend["max_theta_error"]
+    assert len(blend["cell_errors"]) == 936
+    assert max(blend["cell_errors"]) == blend["max_theta_error"]
+    header = " ".join((example_build / "hop_library.h").read_text().replace(" * ", " ").split())
+    assert f"<= {blend['theta_bound']:.3e} rad, {blend['method']}" in header
     record = man.document["verification"]
-    assert "blend: C equals the mirror, ends exactly zero" in record["checks"]
+    for check in (
+        "blend: C equals the mirror, ends exactly zero",
+        "blend: within 1 LSB of the weighted corners",
+        "blend: theta(T) within the stated bound",
+    ):
+        assert check in record["checks"]
+
+
+def _random_goals(man, count: int, seed: int) -> list[list[int]]:
+    rng = np.random.default_rng(seed)
+    return [[int(rng.integers(g.start_u, g.stop_u + 1)) for g in man.grid] for _ in range(count)]
+
+
+def test_the_blend_is_within_one_lsb_of_the_weighted_corners_at_random_goals(example_build):
+    """Through the mirror (which verify holds bit for bit to the C, at 64 random goals of
+    its own): 300 more random goals, every tick of both axes, against the weighted corners'
+    setpoints with the blend's own weights, which sum to exactly 2^16; and psi(T), l(T) as
+    played against the blend of the corners' goals."""
+    from hopper_fw.compiler.blend import blend_coefficients, corners, slack_lsb
+    from hopper_fw.compiler.form import eval_form
+    from hopper_fw.compiler.manifest import full_rows
+
+    man = read_build(example_build)
+    mask, n = man.planned_mask, man.ticks[0]
+    coefs = {a: full_rows(man.axes[a].coefficients, mask) for a in ("psi", "l")}
+
+    def play(a, c):
+        r = man.axes[a]
+        return eval_form(c, r.frac_bits, n, man.s_mul[0], man.w_mul[0], man.smooth_ends, r.cap)
+
+    values = {a: play(a, coefs[a]) for a in coefs}
+    worst = dict.fromkeys(coefs, 0.0)
+    for goal in _random_goals(man, 300, seed=5):
+        cs = corners(man.grid, goal)
+        assert sum(w for _, w in cs) == 2**16
+        ok, blended = blend_coefficients(man.grid, mask, coefs, goal)
+        assert ok
+        for a in coefs:
+            v = play(a, blended[a][None, :])[0]
+            weighted = sum(w * values[a][i] for i, w in cs) / 2**16
+            worst[a] = max(worst[a], float(np.max(np.abs(v - weighted))))
+            disp = v[:n].sum() * man.axes[a].lsb * man.dt
+            want = goal[0] * 1e-6 if a == "psi" else 0.25  # the grid varies goal.psi, not l
+            assert abs(disp - want) < 5e-6
+    for a in coefs:
+        assert worst[a] <= 1.0 + slack_lsb(man.axes[a])
+        assert worst[a] > 0.5  # the comparison is not vacuous
+    through_c = man.document["verification"]["blend"]  # verify's 64 random goals, as the C plays
+    for a in coefs:
+        assert 0.5 < through_c[f"{a}_deviation_lsb"] <= 1.0 + slack_lsb(man.axes[a])
+    assert 0 < through_c["theta_ratio"] <= 1.0
+
+
+def test_the_theta_bound_holds_at_random_points(example_build):
+    """The stated bound (1.5 x the largest error sampled) over the whole grid, and each
+    cell's 1.5 x its own sampled largest, at 4000 random points (fixed seed)."""
+    from hopper_fw.compiler.blend import SAFETY, theta_errors
+
+    blend = read_build(example_build).document["blend"]
+    lib = read_plan(example_build / "hop_library.plan.json")
+    shape = lib.grid.shape
+    rng = np.random.default_rng(7)
+    cells = np.stack([rng.integers(0, s - 1, 4000) for s in shape], axis=1)
+    offsets = rng.random((4000, len(shape)))
+    err = theta_errors(lib, cells, offsets)
+    per_cell = np.array(blend["cell_errors"]).reshape([s - 1 for s in shape])[tuple(cells.T)]
+    assert np.max(err) <= blend["theta_bound"]
+    assert np.max(err / (SAFETY * per_cell)) < 1.0
+    assert np.max(err / per_cell) > 0.9  # the samples are near the largest, not far above
 
 
 def test_every_entry_ends_exactly_zero_and_matches_its_plan(example_build):

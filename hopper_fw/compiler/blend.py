@@ -4,15 +4,28 @@ integer blend of the generated C, mirrored bit for bit.
 Every maneuver of a library is u = w(tau) p(tau) with the same w, so a convex blend of
 the p coefficients of a grid cell's corners keeps both ends exactly zero, and psi(T) and
 l(T) (linear in the controls) are the blend of the corners' goals: where the grid varies
-goal.psi or goal.l, exactly the goal asked for.  theta(T) is not linear in the controls:
-:func:`blend_error` measures it in every grid cell at the centre and at the midpoints of
-the edges (multilinear weights 0, 1/2, 1 per axis, corners excluded).
+goal.psi or goal.l, exactly the goal asked for.
+
+**The integer blend.**  The goal's fraction of its cell is rounded to the nearest 2^-16
+per axis; the corners' weights are integers summing to exactly 2^16 (:func:`weights`:
+split one axis at a time, each upper share rounded to the nearest, the lower share the
+rest), and the weighted sum of the coefficients is rounded to the nearest.  So a blend's
+setpoint is within 1/2 LSB (rounding) plus the evaluator's own error of the weighted
+corners' exact polynomials, and within 1 LSB + :func:`slack_lsb` of the weighted corners'
+setpoints (which are within 1/2 LSB of the same): no bias, whatever the goal.
+
+**The theta bound.**  theta(T) is not linear in the controls.  Its error in a cell is zero
+at the corners, and to second order in the cell's size it is a sum of one parabola per
+axis, -x_a (1 - x_a) H_a / 2 (x_a the position along axis a, 0 to 1): the multilinear
+blend reproduces everything else.  Such a sum is largest in magnitude where every axis
+sits at 0, 1/2 or 1, which is where :func:`blend_error` measures it (every cell's centre
+and the centres of its edges and faces); the rest, third order in the cell's size, is
+covered by the factor :data:`SAFETY`, and tests check the bound at random points.
 """
 
 from __future__ import annotations
 
 import itertools
-import math
 
 import numpy as np
 
@@ -22,6 +35,13 @@ Q = 16
 """Blend weights are fractions of 2^16."""
 SAMPLES = 64
 """Gauss-Legendre nodes of the theta(T) quadrature (the controls are polynomials)."""
+SAFETY = 1.5
+"""The stated theta bound: this times the largest error measured at the sampled points."""
+LEVELS = {1: 5, 2: 5, 3: 5}
+"""Sampled positions per axis in a cell (0 to 1, both ends) by the number of grid axes;
+3 (0, 1/2, 1) for more axes."""
+BATCH = 20_000
+"""Blended maneuvers evaluated at once."""
 
 
 def theta_final(
@@ -49,92 +69,184 @@ def theta_final(
     return start_theta - duration * (robot.k(l_nodes) * u1 * (0.5 * w)).sum(axis=1)
 
 
-def blend_error(lib) -> dict:
-    """max |theta(T) - blended goal theta| (rad) of the blend over the library's cells, and
-    where; None entries when the library cannot blend (duration varied, or gaps)."""
-    spec = lib.grid
-    none = {"max_theta_error": None, "cells": 0, "samples": 0, "worst_at": None}
-    if any(a.key == "duration" for a in spec.axes):
-        return none
-    shape = spec.shape
+def _arrays(lib) -> tuple[np.ndarray, int]:
+    """Per grid point its psi and l polynomials, start and goal in one row, (COUNT, W), and
+    the psi polynomial's width (a lower degree is the same polynomial with zeros above)."""
     planned = lib.planned
     width = max(len(e.psi_poly) for e in planned), max(len(e.l_poly) for e in planned)
-    arrays = np.zeros((lib.count, width[0] + width[1] + 6))  # psi, l polys, start, goal
-    for e in planned:  # a lower degree is the same polynomial with zeros above
+    arrays = np.zeros((lib.count, width[0] + width[1] + 6))
+    for e in planned:
         arrays[e.index, : len(e.psi_poly)] = e.psi_poly
         arrays[e.index, width[0] : width[0] + len(e.l_poly)] = e.l_poly
         arrays[e.index, -6:] = [*e.maneuver.start.as_array(), *e.maneuver.goal.as_array()]
-    corners = list(itertools.product((0, 1), repeat=len(shape)))
-    offsets = [
-        o for o in itertools.product((0.0, 0.5, 1.0), repeat=len(shape)) if any(v == 0.5 for v in o)
-    ]
-    blended, where = [], []
-    for cell in itertools.product(*[range(n - 1) for n in shape]):
-        index = [spec.index(tuple(p + c for p, c in zip(cell, k, strict=True))) for k in corners]
-        if any(lib.entries[i] is None for i in index):
-            continue  # a cell with a gap at a corner does not blend
-        for off in offsets:
-            weights = [
-                math.prod(o if c else 1.0 - o for o, c in zip(off, k, strict=True)) for k in corners
-            ]
-            blended.append(sum(w * arrays[i] for w, i in zip(weights, index, strict=True)))
-            where.append((cell, off))
-    if not where:
-        return none
-    b = np.array(blended)
-    psi, lp, starts, goals = b[:, : width[0]], b[:, width[0] : -6], b[:, -6:-3], b[:, -3:]
+    return arrays, width[0]
+
+
+def theta_errors(lib, cells: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """|theta(T) - blended goal theta| (rad) of the blend (exact multilinear weights, the
+    plan's polynomials) at P points of the grid: ``cells`` (P, d) int, the lower corner's
+    step per axis, ``offsets`` (P, d) the position in the cell (0 to 1).  Every corner of
+    each cell must be planned."""
+    spec = lib.grid
+    arrays, wpsi = _arrays(lib)
+    cells, offsets = np.asarray(cells), np.asarray(offsets, dtype=float)
+    blended = np.zeros((len(cells), arrays.shape[1]))
+    for k in itertools.product((0, 1), repeat=len(spec.shape)):
+        index = np.ravel_multi_index(tuple((cells + np.array(k)).T), spec.shape)
+        weight = np.prod(np.where(np.array(k, dtype=bool), offsets, 1.0 - offsets), axis=1)
+        blended += weight[:, None] * arrays[index]
+    psi, lp, starts, goals = (
+        blended[:, :wpsi],
+        blended[:, wpsi:-6],
+        blended[:, -6:-3],
+        blended[:, -3:],
+    )
     theta = theta_final(lib.robot, lib.base.duration, starts[:, 1], starts[:, 2], psi, lp)
-    err = np.abs(theta - goals[:, STATE_NAMES.index("theta")])
-    k = int(np.argmax(err))
-    cell, off = where[k]
-    return {
-        "max_theta_error": float(err[k]),
-        "cells": len({c for c, _ in where}),
-        "samples": len(err),
-        "worst_at": {"cell": list(cell), "offset": list(off)},
+    return np.abs(theta - goals[:, STATE_NAMES.index("theta")])
+
+
+def method(axes: int) -> str:
+    """How the theta bound of a library of ``axes`` grid axes is found, in words."""
+    n = LEVELS.get(axes, 3)
+    return (
+        f"sampled at {n} positions per axis in every cell (the corners are exact; the"
+        " second-order error peaks at centres of the cell, its faces or edges, all sampled),"
+        f" stated as {SAFETY} x the largest"
+    )
+
+
+def can_blend(lib) -> bool:
+    """A library blends when no grid axis is the duration."""
+    return not any(a.key == "duration" for a in lib.grid.axes)
+
+
+def blend_error(lib) -> dict:
+    """The blend's theta(T) error over the library's cells: the largest measured (rad) and
+    where, the stated ``theta_bound`` (:data:`SAFETY` times it), the method, and per cell
+    (row-major over the cells) its largest measured error, None for a cell with a gap at a
+    corner.  None entries when the library cannot blend (duration varied, or gaps)."""
+    none = {
+        "max_theta_error": None,
+        "theta_bound": None,
+        "cells": 0,
+        "samples": 0,
+        "worst_at": None,
+        "cell_errors": None,
     }
+    if not can_blend(lib):
+        return none
+    shape = lib.grid.shape
+    d = len(shape)
+    levels = np.linspace(0.0, 1.0, LEVELS.get(d, 3)).tolist()
+    offsets = [o for o in itertools.product(levels, repeat=d) if any(0 < v < 1 for v in o)]
+    all_cells = list(itertools.product(*[range(n - 1) for n in shape]))
+    full = [
+        all(
+            lib.entries[lib.grid.index(tuple(p + c for p, c in zip(cell, k, strict=True)))]
+            is not None
+            for k in itertools.product((0, 1), repeat=d)
+        )
+        for cell in all_cells
+    ]
+    cells = [c for c, ok in zip(all_cells, full, strict=True) if ok]
+    if not cells:
+        return {**none, "cell_errors": [None] * len(all_cells)}
+    per = max(1, BATCH // len(offsets))
+    err = np.concatenate(
+        [
+            theta_errors(
+                lib,
+                np.repeat(cells[i : i + per], len(offsets), axis=0),
+                np.tile(offsets, (len(cells[i : i + per]), 1)),
+            ).reshape(-1, len(offsets))
+            for i in range(0, len(cells), per)
+        ]
+    )
+    per_cell = iter(err.max(axis=1).tolist())
+    k = int(np.argmax(err))
+    worst = float(err.flat[k])
+    return {
+        "max_theta_error": worst,
+        "theta_bound": SAFETY * worst,
+        "safety": SAFETY,
+        "method": method(d),
+        "cells": len(cells),
+        "samples": int(err.size),
+        "worst_at": {
+            "cell": list(cells[k // len(offsets)]),
+            "offset": list(offsets[k % len(offsets)]),
+        },
+        "cell_errors": [next(per_cell) if ok else None for ok in full],
+    }
+
+
+def slack_lsb(axis) -> float:
+    """What a blended setpoint may be off the weighted corners' setpoints past 1 LSB (LSB),
+    for an axis' form (``frac_bits``, ``coefficients`` (M, K)): the Horner roundings of
+    the blend's and the corners' evaluations, (K - 1) / 2 each, the rounding of the
+    blended coefficients, K / 2, times w <= 1/4, and the two final products' roundings,
+    all in units of 2^-frac_bits LSB."""
+    k = axis.coefficients.shape[1]
+    return ((3 * k - 2) / 8 + 2) / 2**axis.frac_bits
 
 
 def cell_of(g, x: int) -> tuple[int, int]:
     """(step, fraction Q16) of value ``x`` (micro-units) on grid axis ``g`` (a
-    :class:`~hopper_fw.library.GridConstant`), as the C does: clamped to the axis; the last
-    cell takes its upper end."""
+    :class:`~hopper_fw.library.GridConstant`), as the C does: clamped to the axis, the
+    fraction rounded to the nearest (halves up); the last cell takes its upper end."""
     lo, hi, n = g.start_u, g.stop_u, g.steps
     x = min(max(x, lo), hi)
     num = (x - lo) * (n - 1)
     span = hi - lo
     step, rem = num // span, num % span
-    frac = (rem << Q) // span
+    frac = ((rem << Q) + span // 2) // span
     if step >= n - 1:
         step, frac = n - 2, 1 << Q
     return step, frac
 
 
-def blend_coefficients(grid, planned, coefficients: dict, goal_u) -> tuple[bool, dict]:
-    """The C blend: (ok, axis -> (K,) int64 coefficients) for ``goal_u`` (micro-units per
-    grid axis, ``grid`` its GridConstants).  ``coefficients[axis]`` is (COUNT, K) int64
-    (gaps zero), ``planned`` (COUNT,) bool; not ok (and zeros) when a corner of weight > 0
-    is a gap."""
+def weights(fracs) -> list[int]:
+    """The 2^d corners' weights (Q16) for the fractions ``fracs`` (Q16, one per axis; bit a
+    of a corner's number is the upper end of axis a), as the C computes them: 2^16 split
+    one axis at a time, the upper share (weight * frac) rounded to the nearest (halves up)
+    and the lower share the rest, so they sum to exactly 2^16, each within d/2 of its exact
+    multilinear weight (Q16), and a corner on a side of weight 0 gets exactly 0."""
+    w = [1 << Q]
+    for f in fracs:
+        upper = [(v * f + (1 << (Q - 1))) >> Q for v in w]
+        w = [v - u for v, u in zip(w, upper, strict=True)] + upper
+    return w
+
+
+def corners(grid, goal_u) -> list[tuple[int, int]]:
+    """(index, weight Q16) of the 2^d corners of the goal's cell (micro-units per grid
+    axis, ``grid`` its GridConstants), as the C blends them; the weights sum to 2^16."""
     base, fracs = 0, []
     for g, x in zip(grid, goal_u, strict=True):
         step, frac = cell_of(g, x)
         base += step * g.stride
         fracs.append(frac)
+    index = [
+        base + sum(g.stride for a, g in enumerate(grid) if (c >> a) & 1)
+        for c in range(1 << len(grid))
+    ]
+    return list(zip(index, weights(fracs), strict=True))
+
+
+def blend_coefficients(grid, planned, coefficients: dict, goal_u) -> tuple[bool, dict]:
+    """The C blend: (ok, axis -> (K,) int64 coefficients) for ``goal_u`` (micro-units per
+    grid axis, ``grid`` its GridConstants): the corners' coefficients weighted (Q16) and
+    rounded to the nearest (halves away from zero).  ``coefficients[axis]`` is (COUNT, K)
+    int64 (gaps zero), ``planned`` (COUNT,) bool; not ok (and zeros) when a corner of
+    weight > 0 is a gap."""
+    from hopper_fw.compiler.form import rshift_round
+
     acc = {a: np.zeros(c.shape[1], dtype=np.int64) for a, c in coefficients.items()}
-    for c in range(1 << len(grid)):
-        index, w = base, 1 << Q
-        for a, g in enumerate(grid):
-            if (c >> a) & 1:
-                index += g.stride
-                w = (w * fracs[a] + (1 << (Q - 1))) >> Q
-            else:
-                w = (w * ((1 << Q) - fracs[a]) + (1 << (Q - 1))) >> Q
+    for index, w in corners(grid, goal_u):
         if w == 0:
             continue
         if not planned[index]:
             return False, {a: np.zeros_like(v) for a, v in acc.items()}
         for a in acc:
             acc[a] += w * coefficients[a][index]
-    from hopper_fw.compiler.form import rshift_round
-
     return True, {a: rshift_round(v, Q) for a, v in acc.items()}

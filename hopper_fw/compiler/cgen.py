@@ -469,14 +469,7 @@ uint32_t {prefix}_index_of(const int32_t goal_u[{PREFIX}_GRID_AXES])
 """
 
 BLEND_DECL = """
-/* Blending the maneuvers around a goal between grid points.  Every maneuver is
- * u = w(tau) p(tau) with the same w, so the blend of the p coefficients of the 2^GRID_AXES
- * corners of the goal's grid cell (multilinear weights, Q16) is exactly 0 at tick 0 and N,
- * and psi(T), l(T) are the blend of the corners' goals.  theta(T) is not linear in the
- * controls: measured over all {cells} cells (centre and edge midpoints, {samples} points),
-{bound}
- * {prefix}_blend() fills `out` once (at liftoff) and returns 0, or -1 (out plays 0) when a
- * corner of the cell is a gap; {prefix}_blend_vel_at() then gives its setpoints (LSB). */
+{comment}
 typedef struct {{
     uint32_t ok;
     int32_t psi[{PREFIX}_PSI_COEFFICIENTS];
@@ -496,6 +489,7 @@ int32_t {prefix}_blend(const int32_t goal_u[{PREFIX}_GRID_AXES], {prefix}_blend_
 {{
     uint32_t base = 0u;
     uint64_t frac[{PREFIX}_GRID_AXES];
+    uint64_t weight[1u << {PREFIX}_GRID_AXES];
     int64_t psi[{PREFIX}_PSI_COEFFICIENTS];
     int64_t l[{PREFIX}_L_COEFFICIENTS];
     uint32_t a;
@@ -511,28 +505,36 @@ int32_t {prefix}_blend(const int32_t goal_u[{PREFIX}_GRID_AXES], {prefix}_blend_
         out->l[i] = 0;
     }}
     for (a = 0u; a < {PREFIX}_GRID_AXES; a++) {{
-        /* step and fraction (Q16) of the goal along grid axis a, clamped to the axis */
+        /* step and fraction (Q16, rounded) of the goal along grid axis a, clamped */
         int64_t lo = {prefix}_grid_lo_[a];
         int64_t hi = {prefix}_grid_hi_[a];
         int64_t x = goal_u[a] < lo ? lo : (goal_u[a] > hi ? hi : goal_u[a]);
         int64_t num = (x - lo) * (int64_t)({prefix}_grid_steps_[a] - 1u);
         uint64_t step = (uint64_t)(num / (hi - lo));
-        frac[a] = ((uint64_t)(num % (hi - lo)) << 16) / (uint64_t)(hi - lo);
+        frac[a] = (((uint64_t)(num % (hi - lo)) << 16) + (uint64_t)(hi - lo) / 2u) /
+                  (uint64_t)(hi - lo);
         if (step >= {prefix}_grid_steps_[a] - 1u) {{
             step = {prefix}_grid_steps_[a] - 2u;
             frac[a] = 65536u;
         }}
         base += (uint32_t)step * {prefix}_grid_stride_[a];
     }}
+    /* the corners' weights (Q16), exactly 2^16 in all: split one axis at a time, the
+     * upper share rounded to the nearest, the lower share the rest */
+    weight[0] = 65536u;
+    for (a = 0u; a < {PREFIX}_GRID_AXES; a++) {{
+        for (c = 0u; c < (1u << a); c++) {{
+            uint64_t upper = (weight[c] * frac[a] + 32768u) >> 16;
+            weight[c + (1u << a)] = upper;
+            weight[c] -= upper;
+        }}
+    }}
     for (c = 0u; c < (1u << {PREFIX}_GRID_AXES); c++) {{
         uint32_t index = base;
-        uint64_t w = 65536u;
+        uint64_t w = weight[c];
         for (a = 0u; a < {PREFIX}_GRID_AXES; a++) {{
             if ((c >> a) & 1u) {{
                 index += {prefix}_grid_stride_[a];
-                w = (w * frac[a] + 32768u) >> 16;
-            }} else {{
-                w = (w * (65536u - frac[a]) + 32768u) >> 16;
             }}
         }}
         if (w == 0u) {{
@@ -1049,18 +1051,36 @@ def _generate_api(b: Build) -> str:
     return API.format(**_names(b), index_lines=index_lines)
 
 
+BLEND_COMMENT = (
+    "Blending the maneuvers around a goal between grid points.  Every maneuver is"
+    " u = w(tau) p(tau) with the same w, so the blend of the p coefficients of the"
+    " 2^GRID_AXES corners of the goal's grid cell is exactly 0 at tick 0 and N, and psi(T),"
+    " l(T) are the blend of the corners' goals.  The corners' weights are integers summing to"
+    " exactly 2^16 (each within GRID_AXES/2 of its multilinear weight, Q16) and the weighted"
+    " sum is rounded to the nearest: at every tick a blended setpoint is within 1 LSB + {slack}"
+    " of the weighted corners' setpoints (so within 1 LSB of their sum rounded to the"
+    " nearest; 1.5 LSB where a corner plays an axis' rate cap).  theta(T) is not linear in"
+    " the controls: {theta}  {prefix}_blend() fills"
+    " `out` once (at liftoff) and returns 0, or -1 (out plays 0) when a corner of the cell"
+    " is a gap; {prefix}_blend_vel_at() then gives its setpoints (LSB)."
+)
+
+
 def _generate_blend_decl(b: Build) -> str:
+    from hopper_fw.compiler.blend import method, slack_lsb
+
     blend = b.blend
     if blend["max_theta_error"] is None:
-        bound = " * no cell has four planned corners: no bound was measured."
+        theta = "no cell has all its corners planned, no bound was measured."
     else:
-        bound = (
-            f" * max |theta(T) - blended goal theta| = {blend['max_theta_error']:.3e} rad"
-            f" (worst in cell {blend['worst_at']['cell']})."
+        theta = (
+            f"|theta(T) - blended goal theta| <= {blend['theta_bound']:.3e} rad,"
+            f" {method(len(b.grid))} ({blend['cells']} cells, {blend['samples']} points;"
+            f" largest {blend['max_theta_error']:.3e} rad, in cell {blend['worst_at']['cell']})."
         )
-    return BLEND_DECL.format(
-        **_names(b), cells=blend["cells"], samples=blend["samples"], bound=bound
-    )
+    slack = " and ".join(f"{slack_lsb(b.axes[a]):.2g} ({a})" for a in AXES)
+    text = BLEND_COMMENT.format(prefix=b.name, slack=slack, theta=theta)
+    return BLEND_DECL.format(**_names(b), comment=_comment_lines(text, "/* ", " * ") + " */")
 
 
 def _generate_blend(b: Build) -> str:

@@ -227,7 +227,9 @@ BLEND = """\
     }}
 """
 BLEND_FULL = 8
-"""Blend points whose setpoints at every tick are checked (the rest: coefficients)."""
+"""Cell centres whose blend's setpoints at every tick are checked (the rest: coefficients)."""
+BLEND_RANDOM = 64
+"""Random goals (fixed seed) whose blend's setpoints at every tick are checked."""
 
 
 @dataclass(frozen=True)
@@ -253,11 +255,15 @@ class HarnessOutput:
 
 
 def blend_points(man) -> list[list[int]]:
-    """Where verify checks the blend: every cell's centre (micro-units), then one point
-    below and one above the grid (clamped)."""
+    """Where verify checks the blend (micro-units): :data:`BLEND_RANDOM` random goals
+    inside the grid (fixed seed), every cell's centre, then one point below and one above
+    the grid (clamped)."""
     import itertools
 
-    out = []
+    rng = np.random.default_rng(19)
+    out = [
+        [int(rng.integers(g.start_u, g.stop_u + 1)) for g in man.grid] for _ in range(BLEND_RANDOM)
+    ]
     for cell in itertools.product(*[range(g.steps - 1) for g in man.grid]):
         out.append(
             [
@@ -293,7 +299,8 @@ def harness_source(man) -> str:
         rows = ",\n".join(
             "            {" + ", ".join(f"INT32_C({v})" for v in p) + "}" for p in pts
         )
-        blend = BLEND.format(**fields, count=len(pts), full=min(BLEND_FULL, len(pts)), points=rows)
+        full = min(BLEND_RANDOM + BLEND_FULL, len(pts))
+        blend = BLEND.format(**fields, count=len(pts), full=full, points=rows)
     extras = LIBRARY_EXTRAS.format(**fields, grid_point=points, blend=blend)
     stored = man.storage == "coefficients"
     coefficients = LIBRARY_COEFFICIENTS.format(**fields) if stored else ""

@@ -82,6 +82,7 @@ class VerifyReport:
             "theta_error": self.figures.get("theta_error"),
             "flash": self.figures.get("flash"),
             "target": self.figures.get("target"),
+            "blend": {k[6:]: v for k, v in self.figures.items() if k.startswith("blend_")},
         }
 
 
@@ -460,11 +461,13 @@ def _library_grid(run: Run):
 
 
 def _blend(run: Run) -> None:
-    """The C blend at every cell centre against the mirror: result, coefficients bit for
-    bit, and (first points) every setpoint, exactly 0 at tick 0 and N."""
+    """The C blend against the mirror at random goals and every cell centre: result,
+    coefficients bit for bit, and (the random goals, the first centres) every setpoint,
+    exactly 0 at tick 0 and N; at the random goals, every tick within 1 LSB (+ the
+    evaluator's slack) of the weighted corners as the C plays them, and theta(T) as played
+    within the stated bound."""
     from hopper_fw.compiler.blend import blend_coefficients
-    from hopper_fw.compiler.form import eval_form
-    from hopper_fw.compiler.harness import BLEND_FULL, blend_points
+    from hopper_fw.compiler.harness import BLEND_FULL, BLEND_RANDOM, blend_points
 
     man, words = run.man, run.out.blend
     pts = blend_points(man)
@@ -472,7 +475,8 @@ def _blend(run: Run) -> None:
     coefs = {a: full_rows(man.axes[a].coefficients, mask) for a in AXES}
     k = {a: coefs[a].shape[1] for a in AXES}
     n = man.ticks[0]
-    pos, wrong = 0, []
+    full = min(BLEND_RANDOM + BLEND_FULL, len(pts))
+    pos, wrong, random = 0, [], []
     for i, p in enumerate(pts):
         ok, want = blend_coefficients(man.grid, mask, coefs, p)
         got = {"psi": words[pos + 1 : pos + 1 + k["psi"]]}
@@ -480,35 +484,105 @@ def _blend(run: Run) -> None:
         if (int(words[pos]) == 0) != ok or any(not np.array_equal(got[a], want[a]) for a in AXES):
             wrong.append(i)
         pos += 1 + k["psi"] + k["l"]
-        if i >= min(BLEND_FULL, len(pts)):
+        if i >= full:
             continue
+        played = {}
         for j, a in enumerate(AXES):
             v = words[pos + j * (n + 2) : pos + (j + 1) * (n + 2)]
-            r = man.axes[a]
-            mirror = np.zeros(n + 1, dtype=np.int64)
-            if ok:
-                mirror = eval_form(
-                    want[a][None, :],
-                    r.frac_bits,
-                    n,
-                    man.s_mul[0],
-                    man.w_mul[0],
-                    man.smooth_ends,
-                    r.cap,
-                )[0]
+            mirror = _mirror(man, a, want[a]) if ok else np.zeros(n + 1, dtype=np.int64)
             if not np.array_equal(v[: n + 1], mirror) or v[n + 1] != 0 or v[0] != 0 or v[n] != 0:
                 wrong.append(i)
+            played[a] = v[: n + 1]
         pos += 2 * (n + 2)
-    bound = man.blend.get("max_theta_error")
+        if ok and i < BLEND_RANDOM:
+            random.append(_against_corners(run, p, played))
     run.report.add(
         "blend: C equals the mirror, ends exactly zero",
         not wrong and pos == len(words),
-        f"{len(pts)} points (every cell's centre, two outside the grid), setpoints at every"
-        f" tick for {min(BLEND_FULL, len(pts))}; theta bound {bound:.2e} rad"
-        if bound is not None
-        else f"{len(pts)} points; no cell without a gap to bound",
+        f"{len(pts)} points ({min(BLEND_RANDOM, len(pts))} random goals, every cell's centre,"
+        f" two outside the grid), setpoints at every tick for {full}",
     )
-    run.report.figures["blend_theta_error"] = bound
+    _blend_figures(run, random)
+
+
+def _mirror(man: BuildManifest, a: str, coefficients: np.ndarray) -> np.ndarray:
+    """The setpoints (N + 1,) of one axis' blended ``coefficients``, through the mirror."""
+    from hopper_fw.compiler.form import eval_form
+
+    r = man.axes[a]
+    return eval_form(
+        coefficients[None, :], r.frac_bits, man.ticks[0], man.s_mul[0], man.w_mul[0],
+        man.smooth_ends, r.cap,
+    )[0]  # fmt: skip
+
+
+def _against_corners(run: Run, goal_u, played: dict) -> dict:
+    """One blend as the C played it (``played``: axis -> (N + 1,) LSB) against its corners
+    as the C plays them: the largest deviation per axis (LSB) from the weighted corners'
+    setpoints, and the played psi(T), l(T), theta(T) (zero-order hold) less the weighted
+    corners' goals (rad, m)."""
+    from hopper_fw.compiler.blend import Q, corners
+
+    man, n = run.man, run.man.ticks[0]
+    cs = [(index, w) for index, w in corners(man.grid, goal_u) if w]
+    stream = streams(man).index("form")
+    out = {}
+    for j, a in enumerate(AXES):
+        rows = run.out.values[[index for index, _ in cs], stream, j, : n + 1]
+        dev = np.abs(played[a] - sum(w * r for (_, w), r in zip(cs, rows, strict=True)) / 2**Q)
+        cap = man.axes[a].cap
+        capped = np.any(np.abs(rows) == cap, axis=0) if cap is not None else np.zeros(n + 1, bool)
+        out[a] = float(np.max(dev, where=~capped, initial=0.0))
+        out[f"{a}_capped"] = float(np.max(dev, where=capped, initial=0.0))
+    start = sum(w * run.reference[index].start for index, w in cs) / 2**Q
+    goal = sum(w * run.reference[index].goal for index, w in cs) / 2**Q
+    u = {a: played[a][:n] * man.axes[a].lsb for a in AXES}
+    final = zoh_final_state(man.robot, start, u["psi"], u["l"], man.dt)
+    out["final"] = final - goal
+    return out
+
+
+def _blend_figures(run: Run, random: list[dict]) -> None:
+    """The checks of the blends at the random goals against their corners."""
+    from hopper_fw.compiler.blend import slack_lsb
+
+    man = run.man
+    bound = man.blend.get("theta_bound")
+    run.report.figures["blend_theta_bound"] = bound
+    run.report.figures["blend_theta_error"] = man.blend.get("max_theta_error")
+    if not random:
+        run.report.notes.append("blend: no random goal with all its corners planned")
+        return
+    worst = {a: max(r[a] for r in random) for a in AXES}
+    capped = {a: max(r[f"{a}_capped"] for r in random) for a in AXES}
+    slack = {a: slack_lsb(man.axes[a]) for a in AXES}
+    final = np.max(np.abs([r["final"] for r in random]), axis=0)
+    for a in AXES:
+        run.report.figures[f"blend_{a}_deviation_lsb"] = worst[a]
+        run.report.figures[f"blend_{a}_capped_deviation_lsb"] = capped[a]
+    run.report.figures["blend_final_error"] = final.tolist()
+    at_cap = [a for a in AXES if man.axes[a].cap is not None]
+    run.report.add(
+        "blend: within 1 LSB of the weighted corners",
+        all(worst[a] <= 1 + slack[a] and capped[a] <= 1.5 + slack[a] for a in AXES),
+        f"every tick at {len(random)} random goals: max "
+        + ", ".join(f"{a} {worst[a]:.4f} LSB (allowed 1 + {slack[a]:.2g})" for a in AXES)
+        + "".join(
+            f"; {a} where a corner plays the rate cap {capped[a]:.4f} LSB (allowed 1.5)"
+            for a in at_cap
+        )
+        + f"; psi(T), l(T) {final[0]:.2e} rad, {final[1]:.2e} m off the blended goals",
+    )
+    if bound is not None:
+        ratio = final[2] / bound
+        run.report.figures["blend_theta_ratio"] = ratio
+        run.report.add(
+            "blend: theta(T) within the stated bound",
+            bool(final[2] <= bound),
+            f"played (zero-order hold) at {len(random)} random goals: max {final[2]:.2e} rad"
+            f" = {ratio:.2f} x the bound {bound:.2e} rad ({man.blend['safety']} x the largest"
+            " sampled)",
+        )
 
 
 def _cortex_m4(run: Run):

@@ -207,6 +207,7 @@ int32_t small_lib_blend(const int32_t goal_u[SMALL_LIB_GRID_AXES], small_lib_ble
 {
     uint32_t base = 0u;
     uint64_t frac[SMALL_LIB_GRID_AXES];
+    uint64_t weight[1u << SMALL_LIB_GRID_AXES];
     int64_t psi[SMALL_LIB_PSI_COEFFICIENTS];
     int64_t l[SMALL_LIB_L_COEFFICIENTS];
     uint32_t a;
@@ -222,28 +223,36 @@ int32_t small_lib_blend(const int32_t goal_u[SMALL_LIB_GRID_AXES], small_lib_ble
         out->l[i] = 0;
     }
     for (a = 0u; a < SMALL_LIB_GRID_AXES; a++) {
-        /* step and fraction (Q16) of the goal along grid axis a, clamped to the axis */
+        /* step and fraction (Q16, rounded) of the goal along grid axis a, clamped */
         int64_t lo = small_lib_grid_lo_[a];
         int64_t hi = small_lib_grid_hi_[a];
         int64_t x = goal_u[a] < lo ? lo : (goal_u[a] > hi ? hi : goal_u[a]);
         int64_t num = (x - lo) * (int64_t)(small_lib_grid_steps_[a] - 1u);
         uint64_t step = (uint64_t)(num / (hi - lo));
-        frac[a] = ((uint64_t)(num % (hi - lo)) << 16) / (uint64_t)(hi - lo);
+        frac[a] = (((uint64_t)(num % (hi - lo)) << 16) + (uint64_t)(hi - lo) / 2u) /
+                  (uint64_t)(hi - lo);
         if (step >= small_lib_grid_steps_[a] - 1u) {
             step = small_lib_grid_steps_[a] - 2u;
             frac[a] = 65536u;
         }
         base += (uint32_t)step * small_lib_grid_stride_[a];
     }
+    /* the corners' weights (Q16), exactly 2^16 in all: split one axis at a time, the
+     * upper share rounded to the nearest, the lower share the rest */
+    weight[0] = 65536u;
+    for (a = 0u; a < SMALL_LIB_GRID_AXES; a++) {
+        for (c = 0u; c < (1u << a); c++) {
+            uint64_t upper = (weight[c] * frac[a] + 32768u) >> 16;
+            weight[c + (1u << a)] = upper;
+            weight[c] -= upper;
+        }
+    }
     for (c = 0u; c < (1u << SMALL_LIB_GRID_AXES); c++) {
         uint32_t index = base;
-        uint64_t w = 65536u;
+        uint64_t w = weight[c];
         for (a = 0u; a < SMALL_LIB_GRID_AXES; a++) {
             if ((c >> a) & 1u) {
                 index += small_lib_grid_stride_[a];
-                w = (w * frac[a] + 32768u) >> 16;
-            } else {
-                w = (w * (65536u - frac[a]) + 32768u) >> 16;
             }
         }
         if (w == 0u) {

@@ -82,14 +82,19 @@ uint32_t small_lib_planned(uint32_t index);
  * steps may round to either (the grid's ends are integers in micro-units). */
 uint32_t small_lib_index_of(const int32_t goal_u[SMALL_LIB_GRID_AXES]);
 
-/* Blending the maneuvers around a goal between grid points.  Every maneuver is
- * u = w(tau) p(tau) with the same w, so the blend of the p coefficients of the 2^GRID_AXES
- * corners of the goal's grid cell (multilinear weights, Q16) is exactly 0 at tick 0 and N,
- * and psi(T), l(T) are the blend of the corners' goals.  theta(T) is not linear in the
- * controls: measured over all 2 cells (centre and edge midpoints, 10 points),
- * max |theta(T) - blended goal theta| = 2.286e-03 rad (worst in cell [1, 0]).
- * small_lib_blend() fills `out` once (at liftoff) and returns 0, or -1 (out plays 0) when a
- * corner of the cell is a gap; small_lib_blend_vel_at() then gives its setpoints (LSB). */
+/* Blending the maneuvers around a goal between grid points.  Every maneuver is u = w(tau) p(tau)
+ * with the same w, so the blend of the p coefficients of the 2^GRID_AXES corners of the goal's grid
+ * cell is exactly 0 at tick 0 and N, and psi(T), l(T) are the blend of the corners' goals.  The
+ * corners' weights are integers summing to exactly 2^16 (each within GRID_AXES/2 of its multilinear
+ * weight, Q16) and the weighted sum is rounded to the nearest: at every tick a blended setpoint is
+ * within 1 LSB + 0.0004 (psi) and 0.00079 (l) of the weighted corners' setpoints (so within 1 LSB
+ * of their sum rounded to the nearest; 1.5 LSB where a corner plays an axis' rate cap).  theta(T)
+ * is not linear in the controls: |theta(T) - blended goal theta| <= 3.773e-03 rad, sampled at 5
+ * positions per axis in every cell (the corners are exact; the second-order error peaks at centres
+ * of the cell, its faces or edges, all sampled), stated as 1.5 x the largest (2 cells, 42 points;
+ * largest 2.516e-03 rad, in cell [1, 0]).  small_lib_blend() fills `out` once (at liftoff) and
+ * returns 0, or -1 (out plays 0) when a corner of the cell is a gap; small_lib_blend_vel_at() then
+ * gives its setpoints (LSB). */
 typedef struct {
     uint32_t ok;
     int32_t psi[SMALL_LIB_PSI_COEFFICIENTS];

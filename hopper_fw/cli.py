@@ -104,20 +104,19 @@ def _cmd_plot(args) -> int:
     from pathlib import Path
 
     from hopper_fw.fileio import check_output, write_atomic
-    from hopper_fw.planner.planfile import read_plan
 
-    plan = read_plan(args.plan)
     try:
-        from hopper_fw.plot import plot_plan
+        from hopper_fw.plot import load_input, plot_input
     except ImportError:
         raise InputError(
             "needs matplotlib; install it with: pip install 'hopper-fw[plot]'"
         ) from None
-    out = args.output or f"{plan.name}.png"
+    data = load_input(args.plan)
+    out = args.output or f"{data.plan.name}.png"
     fmt = out.rsplit(".", 1)[-1].lower() if "." in Path(out).name else "png"
     check_output(out, (args.plan,))  # before the drawing: refuse at once
-    write_atomic(out, plot_plan(plan, fmt=fmt), (args.plan,))
-    print(f"{plan.name}: plot written to {out}")
+    write_atomic(out, plot_input(data, fmt=fmt), (args.plan,))
+    print(f"{data.plan.name}: plot of the {data.source} written to {out}")
     return 0
 
 

@@ -111,8 +111,14 @@ def _commands(sub) -> None:
     )
     p.add_argument("--seed", **SEED)
     p.add_argument("--method", choices=METHODS, help="override planner.method")
-    p = sub.add_parser("plot", help="plot a plan: configuration and controls over time")
-    p.add_argument("plan", help="plan file (JSON)")
+    p = sub.add_parser(
+        "plot",
+        help="plot a plan (configuration and controls over time) or a library's grid"
+        " (energy, gaps, terminal and blend errors)",
+    )
+    p.add_argument(
+        "plan", metavar="PLAN", help="plan file (JSON), or a build directory or its manifest"
+    )
     p.add_argument("-o", "--output", metavar="PLOT.png", help="image to write (default NAME.png)")
     p = sub.add_parser("compile", help="compile a plan into fixed-point tables and C sources")
     p.add_argument("plan", help="plan file (JSON) from hopper-fw plan")

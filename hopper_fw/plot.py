@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import functools
 import io
+import itertools
+from dataclasses import dataclass
 
 import matplotlib
 
@@ -16,13 +19,7 @@ from hopper_fw.errors import InputError  # noqa: E402
 def plot_plan(plan, fmt: str = "png", samples: int = 501) -> bytes:
     """Configuration q(t) with the goal marked (top) and the controls u(t) (bottom) of a
     single plan (a :class:`~hopper_fw.planner.planfile.PlanSet` of one); image bytes."""
-    formats = plt.figure().canvas.get_supported_filetypes()
-    plt.close("all")
-    if fmt not in formats:
-        raise InputError(
-            f"cannot draw a .{fmt} file: the output's suffix names the format, one of"
-            f" {', '.join(sorted(formats))}"
-        )
+    _formats(fmt)
     if plan.is_library:
         raise InputError(
             f"{plan.name}: a library plan of {plan.count} maneuvers; plot a single plan"
@@ -51,7 +48,252 @@ def plot_plan(plan, fmt: str = "png", samples: int = 501) -> bytes:
     ax2.legend(loc="best")
     ax2.grid(alpha=0.3)
     fig.tight_layout()
+    return _save(fig, fmt)
+
+
+MAX_SLICES = 12
+"""Slices drawn of a grid of more than two axes (one per value of the other axes)."""
+KINDS = {"unreachable": ("X", "crimson"), "planner failed": ("s", "darkorange")}
+"""Marker and colour per gap kind; a gap of a file without kinds gets UNKNOWN."""
+UNKNOWN = ("P", "dimgrey")
+
+
+@dataclass(frozen=True)
+class LibraryInput:
+    """What a library picture reads: the library ``plan`` (a PlanSet) and, from a build,
+    the manifest's ``blend`` record (None for a plan file alone)."""
+
+    plan: object
+    blend: dict | None
+    source: str
+
+
+def load_input(path: str) -> LibraryInput:
+    """A plan file, a build directory or its manifest: the plan (a build's own
+    NAME.plan.json, which must be the one it was compiled from) and the build's blend
+    record; InputError (one line) otherwise."""
+    from pathlib import Path
+
+    from hopper_fw.compiler.manifest import read_build
+    from hopper_fw.errors import PlanFileError
+    from hopper_fw.planner.planfile import read_plan
+
+    p = Path(path)
+    if not p.is_dir():
+        try:
+            return LibraryInput(read_plan(p), None, "plan file")
+        except PlanFileError as exc:
+            if not _is_manifest(p):
+                raise
+            p = p.parent
+            del exc
+    man = read_build(p)
+    beside = man.directory / f"{man.name}.plan.json"
+    if not beside.is_file():
+        raise InputError(f"{man.directory}: no {beside.name} beside the manifest to draw")
+    plan = read_plan(beside)
+    if plan.checksum != man.plan_checksum:
+        raise InputError(f"{beside}: not the plan {man.name} was compiled from (checksum)")
+    return LibraryInput(plan, man.blend if man.is_library else None, "build")
+
+
+def _is_manifest(p) -> bool:
+    import json
+
+    try:
+        doc = json.loads(p.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    from hopper_fw.compiler.manifest import FORMAT, LIBRARY_FORMAT
+
+    return isinstance(doc, dict) and doc.get("format") in (FORMAT, LIBRARY_FORMAT)
+
+
+def _formats(fmt: str) -> None:
+    formats = plt.figure().canvas.get_supported_filetypes()
+    plt.close("all")
+    if fmt not in formats:
+        raise InputError(
+            f"cannot draw a .{fmt} file: the output's suffix names the format, one of"
+            f" {', '.join(sorted(formats))}"
+        )
+
+
+def plot_input(data: LibraryInput, fmt: str = "png") -> bytes:
+    """The picture of a plan (:func:`plot_plan`) or of a library
+    (:func:`library_figure`), image bytes in ``fmt``."""
+    if not data.plan.is_library:
+        return plot_plan(data.plan, fmt)
+    _formats(fmt)
+    fig = library_figure(data)
+    return _save(fig, fmt)
+
+
+def _save(fig, fmt: str) -> bytes:
     buf = io.BytesIO()
     fig.savefig(buf, format=fmt, dpi=100, metadata={"Software": None} if fmt == "png" else None)
     plt.close(fig)
     return buf.getvalue()
+
+
+def _shown(key: str, values: np.ndarray) -> tuple[str, np.ndarray]:
+    """An axis' label and values as drawn: angles in degrees, the rest SI."""
+    from hopper_fw.library import ANGLE_KEYS
+
+    if key in ANGLE_KEYS:
+        return f"{key} (deg)", np.degrees(values)
+    return f"{key} ({'s' if key == 'duration' else 'm'})", values
+
+
+def _edges(v: np.ndarray) -> np.ndarray:
+    """Cell edges (n + 1,) around n grid values: halfway between them, half a step out."""
+    if len(v) == 1:
+        return np.array([v[0] - 0.5, v[0] + 0.5])
+    mid = 0.5 * (v[1:] + v[:-1])
+    return np.concatenate([[2 * v[0] - mid[0]], mid, [2 * v[-1] - mid[-1]]])
+
+
+def library_figure(data: LibraryInput):
+    """A library's grid, one row per slice (a value of every axis past the first two):
+    energy with the gaps marked by kind and labelled with the limits binding there, the
+    grid points' terminal errors, and (from a build) the blend's largest theta error per
+    cell; a matplotlib Figure."""
+    plan = data.plan
+    spec = plan.grid
+    shape = spec.shape if len(spec.shape) > 1 else (1, *spec.shape)
+    axes = spec.axes if len(spec.axes) > 1 else (None, *spec.axes)
+    energy = np.full(plan.count, np.nan)
+    terminal = np.full(plan.count, np.nan)
+    for e in plan.planned:
+        energy[e.index], terminal[e.index] = e.energy, e.terminal_error
+    energy, terminal = energy.reshape(shape), terminal.reshape(shape)
+    cells = _cell_errors(data, shape)
+    rest = list(itertools.product(*[range(n) for n in shape[2:]]))
+    shown = rest[:: max(1, -(-len(rest) // MAX_SLICES))]
+    fig, grid = plt.subplots(len(shown), 3, figsize=(16, 4.2 * len(shown) + 0.8), squeeze=False)
+    gaps = {g.index: g for g in plan.gaps}
+    for row, where in zip(grid, shown, strict=True):
+        label = ", ".join(_at(a, i) for a, i in zip(axes[2:], where, strict=True))
+        sl = (slice(None), slice(None), *where)
+        titled = functools.partial(_titled, label=label)
+        _point_heat(row[0], axes, energy[sl], titled("energy (integral |u|^2 dt)"), "viridis")
+        _mark_gaps(row[0], axes, shape, where, gaps)
+        _point_heat(
+            row[1], axes, np.log10(terminal[sl]), titled("log10 terminal error max |q(T) - qf|"),
+            "magma",
+        )  # fmt: skip
+        _blend_panel(row[2], axes, data, cells, where, titled)
+    fig.suptitle(_summary(data, len(shown), len(rest)))
+    fig.tight_layout()
+    return fig
+
+
+def _at(axis, i: int) -> str:
+    """Value ``i`` of a grid axis as drawn, e.g. 'start.theta (deg) = 0.573'."""
+    name, values = _shown(axis.key, axis.values())
+    return f"{name} = {values[i]:.4g}"
+
+
+def _titled(title: str, label: str) -> str:
+    return f"{title}\n{label}" if label else title
+
+
+def _summary(data: LibraryInput, shown: int, slices: int) -> str:
+    plan = data.plan
+    kinds = {}
+    for g in plan.gaps:
+        kinds[g.kind or "gap of unknown kind"] = kinds.get(g.kind or "gap of unknown kind", 0) + 1
+    gaps = ", ".join(f"{n} {k}" for k, n in sorted(kinds.items())) or "no gaps"
+    text = f"{plan.name}: {len(plan.planned)} of {plan.count} grid points planned, {gaps}"
+    blend = data.blend or {}
+    if blend.get("theta_bound") is not None:
+        text += f"; blend theta bound {blend['theta_bound']:.2e} rad"
+    if slices > shown:
+        text += f" (every {-(-slices // MAX_SLICES)}th of {slices} slices shown)"
+    return text
+
+
+def _xy(axes) -> tuple[tuple[str, np.ndarray], tuple[str, np.ndarray]]:
+    """The slice's (label, values) across (the second grid axis) and up (the first; one
+    row at 0 for a grid of one axis)."""
+    x = _shown(axes[1].key, axes[1].values())
+    y = _shown(axes[0].key, axes[0].values()) if axes[0] is not None else ("", np.zeros(1))
+    return x, y
+
+
+def _heat(ax, edges, labels, values: np.ndarray, title: str, cmap: str, unit: str = "") -> None:
+    """A heatmap between ``edges`` (x, y), NaN blank (grey), with its colour bar."""
+    colours = plt.get_cmap(cmap).with_extremes(bad="lightgrey")
+    masked = np.ma.masked_invalid(values)
+    mesh = ax.pcolormesh(*edges, masked, cmap=colours, shading="flat")
+    if masked.count():
+        ax.figure.colorbar(mesh, ax=ax, label=unit)
+    ax.set_xlabel(labels[0])
+    ax.set_ylabel(labels[1])
+    ax.set_title(title, fontsize=10)
+
+
+def _point_heat(ax, axes, values: np.ndarray, title: str, cmap: str) -> None:
+    """A heatmap of one slice's grid points (rows: the first axis, columns: the second)."""
+    x, y = _xy(axes)
+    _heat(ax, (_edges(x[1]), _edges(y[1])), (x[0], y[0]), values, title, cmap)
+
+
+def _mark_gaps(ax, axes, shape, where, gaps: dict) -> None:
+    """Each gap of the slice: a marker by kind, labelled with the limits binding there."""
+    (_, x), (_, y) = _xy(axes)
+    seen = set()
+    for index, g in sorted(gaps.items()):
+        pos = np.unravel_index(index, shape)
+        if tuple(pos[2:]) != tuple(where):
+            continue
+        marker, colour = KINDS.get(g.kind, UNKNOWN)
+        kind = g.kind or "gap (kind not recorded)"
+        ax.plot(x[pos[1]], y[pos[0]], marker, color=colour, ms=9, mec="white",
+                label=None if kind in seen else kind)  # fmt: skip
+        seen.add(kind)
+        if g.binding:
+            ax.annotate("+".join(g.binding), (x[pos[1]], y[pos[0]]), fontsize=7,
+                        xytext=(0, 7), textcoords="offset points", ha="center")  # fmt: skip
+    if seen:
+        ax.legend(loc="upper right", fontsize=8, title="gaps (labels: binding limits)",
+                  title_fontsize=8)  # fmt: skip
+
+
+def _cell_errors(data: LibraryInput, shape) -> np.ndarray | None:
+    """The build's largest sampled theta error per cell, (n0 - 1, n1 - 1, ...) with NaN
+    for a cell with a gap at a corner; None without (a plan file, no blend)."""
+    blend = data.blend
+    if not blend or blend.get("cell_errors") is None:
+        return None
+    values = [np.nan if v is None else v for v in blend["cell_errors"]]
+    cells = tuple(max(n - 1, 1) for n in shape)
+    return np.array(values, dtype=float).reshape(cells)
+
+
+def _blend_panel(ax, axes, data: LibraryInput, cells, where, titled) -> None:
+    """The blend's theta error per cell of the slice (the larger of the cells on either
+    side of the slice's values), or why there is none."""
+    if cells is None:
+        why = (
+            "blend theta error per cell: from a build only\n(hopper-fw plot BUILD_DIR);"
+            " this is a plan file"
+            if data.blend is None
+            else "no blend in this build\n(a duration axis, tables, or int64 coefficients)"
+        )
+        ax.text(0.5, 0.5, why, ha="center", va="center", transform=ax.transAxes)
+        ax.set_title("blend theta error per cell", fontsize=10)
+        ax.set_xticks([])
+        ax.set_yticks([])
+        return
+    block = cells
+    for j in where:
+        n = block.shape[2] + 1
+        pair = block.take([max(j - 1, 0), min(j, n - 2)], axis=2)
+        block = np.fmax(pair[:, :, 0], pair[:, :, 1])
+    x, y = _xy(axes)
+    edges = (x[1], y[1] if axes[0] is not None else np.array([-0.5, 0.5]))
+    title = titled("blend: largest |theta(T) - blended goal| per cell")
+    _heat(ax, edges, (x[0], y[0]), block, title, "inferno", "rad")
+    ax.set_xlim(_edges(x[1])[[0, -1]])
+    ax.set_ylim(_edges(y[1])[[0, -1]])

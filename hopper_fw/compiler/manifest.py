@@ -632,9 +632,30 @@ def _library(doc: dict) -> dict:
     can_blend = storage == "coefficients" and len(ticks) == 1
     if blend["available"] != (can_blend and all(a.coef_type == "int32" for a in axes.values())):
         raise ManifestError("blend.available: not what the build's storage and types make")
+    _blend_record(blend, grid)
     checksum = str(doc["library_plan"]["checksum"])
     return _layout(ticks, s_mul, w_mul, stride, storage, False, count, tuple(planned), records,
                    grid, tuple(unreachable), axes, checksum, blend)  # fmt: skip
+
+
+def _blend_record(blend: dict, grid) -> None:
+    """Checks what the plot and verify read of a library's blend record: its errors and
+    bound (rad, >= 0 or null) and one largest error per cell (null for a cell with a gap),
+    where recorded (a manifest of an earlier version has neither)."""
+
+    def error(v) -> bool:
+        return v is None or (type(v) in (int, float) and 0 <= v < math.inf)
+
+    for key in ("max_theta_error", "theta_bound"):
+        if not error(blend.get(key)):
+            raise ManifestError(f"blend.{key}: expected a number >= 0 or null")
+    cells = blend.get("cell_errors")
+    if cells is not None and (
+        not isinstance(cells, list)
+        or len(cells) != math.prod(max(g.steps - 1, 1) for g in grid)
+        or not all(error(v) for v in cells)
+    ):
+        raise ManifestError("blend.cell_errors: expected one number >= 0 or null per grid cell")
 
 
 LAYOUT = (

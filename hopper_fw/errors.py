@@ -63,6 +63,12 @@ class CompileError(InputError):
     """A plan that cannot be compiled as configured, e.g. a value overflows its type."""
 
 
+class ResolutionError(CompileError):
+    """An LSB too fine for the plan: a value out of its type or of the coefficient form's
+    exact range, or a played sum the zero-order hold's samples cannot match within 1 LSB
+    per tick; a coarser LSB would do (``lsb: auto`` escalates on it)."""
+
+
 class VerifyError(HopperError, RuntimeError):
     """A verification check on a compiled artifact failed (exit 4)."""
 

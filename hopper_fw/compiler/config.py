@@ -22,6 +22,23 @@ LSB_RANGE = (1e-15, 1e6)
 AUTO_HEADROOM = 1.10
 """lsb: auto leaves 10 % headroom above the peak setpoint."""
 
+AUTO_ZOH_SHARE = 0.25
+"""lsb: auto keeps the zero-order hold's sum mismatch (integral of u minus dt times the
+sum of the held samples) within this many LSB per tick on average: the sum's correction
+then moves a tick by at most ~0.3 LSB (the form's, at its peak 1.2 times its mean), and
+a table needs fewer one-LSB moves than it has entries that may move."""
+
+AUTO_FORM_BITS = 22
+"""lsb: auto keeps the coefficient form's Horner sums below 2^22 LSB where the form is
+stored: its Q31 s and Q30 w then err by ~K 2^-10 LSB at most, K coefficients."""
+
+AUTO_STEP = 1.5
+"""lsb: auto escalates by this factor (3 significant digits, rounded up) while the
+quantiser refuses its LSB as too fine (:class:`~hopper_fw.errors.ResolutionError`)."""
+
+AUTO_ESCALATIONS = 24
+"""The most steps lsb: auto escalates (1.5^24: 17000 times coarser)."""
+
 
 @dataclass(frozen=True)
 class AxisFormat:

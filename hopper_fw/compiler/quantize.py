@@ -35,7 +35,11 @@ import numpy as np
 
 from hopper_fw.axes import VELOCITY_UNIT
 from hopper_fw.compiler.config import (
+    AUTO_ESCALATIONS,
+    AUTO_FORM_BITS,
     AUTO_HEADROOM,
+    AUTO_STEP,
+    AUTO_ZOH_SHARE,
     COEF_RANGE,
     LSB_RANGE,
     AxisFormat,
@@ -53,7 +57,7 @@ from hopper_fw.compiler.form import (
     horner_rest,
     s_and_w,
 )
-from hopper_fw.errors import CompileError, InputError
+from hopper_fw.errors import CompileError, InputError, ResolutionError
 
 SINGLE_COEF_TYPES = ("int64",)
 """A single build's coefficients: int64 at the most fraction bits (8 of them: flash is
@@ -126,11 +130,11 @@ def horner_bound(rows: Sequence[Sequence[Fraction]]) -> float:
     )
 
 
-def _auto(peak: float, bound: float, fmt: AxisFormat, axis: str) -> float:
+def _auto(peak: float, bound: float, zoh: float, fmt: AxisFormat, axis: str, form: bool) -> float:
     """:func:`auto_lsb`, refused (CompileError) outside the range a given LSB has: a plan
     whose control is noise (a leg that does not move) would otherwise get an LSB no
     float32 macro holds."""
-    lsb = auto_lsb(peak, bound, fmt)
+    lsb = auto_lsb(peak, bound, fmt, zoh, form)
     if not LSB_RANGE[0] <= lsb <= LSB_RANGE[1]:
         raise CompileError(
             f"firmware.axes.{axis}.lsb: auto gives {lsb:.3g} {VELOCITY_UNIT[axis]} per LSB"
@@ -140,16 +144,29 @@ def _auto(peak: float, bound: float, fmt: AxisFormat, axis: str) -> float:
     return lsb
 
 
-def auto_lsb(peak: float, bound: float, fmt: AxisFormat) -> float:
+def auto_lsb(
+    peak: float, bound: float, fmt: AxisFormat, zoh: float = 0.0, form: bool = True
+) -> float:
     """The finest LSB (3 significant digits, rounded up) at which the peak fits the type with
-    10 % headroom and p's Horner sums (``bound``, SI) fit the 64-bit coefficient form."""
+    10 % headroom, p's Horner sums (``bound``, SI) fit the 64-bit coefficient form (and,
+    with ``form`` stored, stay within its precision, :data:`AUTO_FORM_BITS`), and the
+    zero-order hold's sum mismatch ``zoh`` (SI velocity: the missed displacement over T)
+    costs at most :data:`AUTO_ZOH_SHARE` LSB per tick."""
     if peak == 0.0:
         return 1e-6
     raw = max(
-        peak * AUTO_HEADROOM / fmt.range[1], bound * 2.0 ** (MIN_FRAC_BITS + 2) / HORNER_LIMIT
+        peak * AUTO_HEADROOM / fmt.range[1],
+        bound * 2.0 ** (MIN_FRAC_BITS + 2) / HORNER_LIMIT,
+        zoh / AUTO_ZOH_SHARE,
+        bound * 2.0**-AUTO_FORM_BITS if form else 0.0,
     )
-    exp = math.floor(math.log10(raw)) - 2
-    return math.ceil(raw / 10.0**exp) * 10.0**exp  # 3 significant digits, rounded up
+    return round_up_3(raw)
+
+
+def round_up_3(x: float) -> float:
+    """x rounded up to 3 significant digits (x > 0)."""
+    exp = math.floor(math.log10(x)) - 2
+    return math.ceil(x / 10.0**exp) * 10.0**exp
 
 
 def coefficient_format(d_lsb, axis: str, types: tuple[str, ...]) -> tuple[int, str]:
@@ -160,7 +177,7 @@ def coefficient_format(d_lsb, axis: str, types: tuple[str, ...]) -> tuple[int, s
     frac64 = MAX_FRAC_BITS if tail == 0 else math.floor(math.log2(HORNER_LIMIT / 2 / tail))
     frac64 = min(MAX_FRAC_BITS, frac64)
     if frac64 < MIN_FRAC_BITS:
-        raise CompileError(
+        raise ResolutionError(
             f"firmware.axes.{axis}: the coefficient form needs more than 64 bits "
             f"(p reaches {tail:.3g} LSB); use a coarser lsb"
         )
@@ -271,24 +288,82 @@ def quantize(
     the set's largest |u| (SI); ``where(row)`` names a maneuver in messages.  The
     coefficient form is sum-matched and checked where the build stores it
     (``form_stored``; a library of tables does not, and keeps it for the record only).
-    Raises :class:`CompileError` when a value does not fit or misses a check."""
+    ``lsb: auto`` starts from :func:`auto_lsb` and escalates (:data:`AUTO_STEP`) while an
+    LSB is too fine for the plan.  Raises :class:`CompileError` when a value does not fit
+    or misses a check (:class:`ResolutionError` where a coarser LSB would do; for a given
+    LSB it names the one ``lsb: auto`` picks)."""
     d_si = [p_coefficients(r.poly, smooth) for r in rows]
     size = max(len(row) for row in d_si)  # a lower degree is a valid polynomial too
     d_si = [row + [Fraction(0)] * (size - len(row)) for row in d_si]
-    lsb = fmt.lsb if fmt.lsb is not None else _auto(peak, horner_bound(d_si), fmt, name)
-    d = [[v / Fraction(lsb) for v in row] for row in d_si]
-    frac, coef_type = coefficient_format(d, name, coef_types)
-    cap = rate_cap(rate_limit, lsb)
-    coefs = np.array([[round_half_away(v * 2**frac) for v in row] for row in d], np.int64)
     ticks = np.array([r.ticks for r in rows])
+    si = _sampled(d_si, ticks, smooth)
+    job = _Job(name, rows, smooth, fmt, rate_limit, tables, coef_types, form_stored, where)
+    if fmt.lsb is None:
+        return _escalated(job, d_si, si, ticks, peak)
+    try:
+        return _quantize_at(job, fmt.lsb, d_si, si, ticks)
+    except ResolutionError as exc:
+        try:
+            auto = _escalated(job, d_si, si, ticks, peak).lsb
+        except CompileError:
+            raise exc from None
+        raise ResolutionError(f"{exc} (lsb: auto picks {auto:.3g} for this plan)") from None
+
+
+@dataclass(frozen=True)
+class _Job:
+    """What :func:`quantize` was asked, for one LSB after another."""
+
+    name: str
+    rows: Sequence[Row]
+    smooth: bool
+    fmt: AxisFormat
+    rate_limit: float | None
+    tables: bool
+    coef_types: tuple[str, ...]
+    form_stored: bool
+    where: Callable[[Row], str]
+
+
+def zoh_mismatch(rows: Sequence[Row], si: np.ndarray) -> float:
+    """max over rows of |integral of u dt - dt sum_{k < N} u(k dt)| / T (SI velocity): what
+    the zero-order hold of the samples ``si`` (SI, (M, N_max + 1)) misses, per second."""
+    miss = [
+        abs(float(r.integral) - float(r.duration_tick) * float(np.sum(si[i, : r.ticks])))
+        / r.duration
+        for i, r in enumerate(rows)
+    ]
+    return max(miss, default=0.0)
+
+
+def _escalated(job: _Job, d_si, si, ticks, peak: float) -> Quantized:
+    """``lsb: auto``: the first LSB from :func:`auto_lsb` on, :data:`AUTO_STEP` coarser each
+    time, that the plan quantises at (the last one's error stands)."""
+    zoh = zoh_mismatch(job.rows, si)
+    lsb = _auto(peak, horner_bound(d_si), zoh, job.fmt, job.name, job.form_stored)
+    for _ in range(AUTO_ESCALATIONS):
+        try:
+            return _quantize_at(job, lsb, d_si, si, ticks)
+        except ResolutionError:
+            lsb = round_up_3(lsb * AUTO_STEP)
+    return _quantize_at(job, lsb, d_si, si, ticks)
+
+
+def _quantize_at(job: _Job, lsb: float, d_si, si, ticks) -> Quantized:
+    """:func:`quantize` at one LSB (SI per count)."""
+    rows, name, where = job.rows, job.name, job.where
+    d = [[v / Fraction(lsb) for v in row] for row in d_si]
+    frac, coef_type = coefficient_format(d, name, job.coef_types)
+    cap = rate_cap(job.rate_limit, lsb)
+    coefs = np.array([[round_half_away(v * 2**frac) for v in row] for row in d], np.int64)
     target = np.array(
         [round_half_away(r.integral / (Fraction(lsb) * r.duration_tick)) for r in rows]
     )
-    coefs, values, exact = _forms(rows, ticks, coefs, d_si, target, lsb, frac, smooth, cap,
-                                  form_stored, (f"firmware.axes.{name}", where))  # fmt: skip
+    coefs, values = _forms(rows, ticks, coefs, target, frac, job.smooth, cap,
+                           job.form_stored, (f"firmware.axes.{name}", where))  # fmt: skip
     out = Quantized(
         name,
-        fmt,
+        job.fmt,
         lsb,
         frac,
         coef_type,
@@ -296,23 +371,32 @@ def quantize(
         ticks,
         coefs,
         values,
-        exact,
+        si / lsb,
         target,
         np.array([float(r.integral) for r in rows]),
     )
-    if tables:
+    if job.tables:
         out = _with_tables(out, rows, where)
-    if form_stored:
-        _check(out, rows, rate_limit, where)
+    if job.form_stored:
+        _check(out, rows, job.rate_limit, where)
     return out
 
 
-def _forms(rows, ticks, coefs, d_si, target, lsb, frac, smooth, cap, stored, where):
-    """Per duration step, its maneuvers' coefficient form (sum-matched when ``stored``)
-    and u(k dt) / lsb: (coefficients (M, K'), values (M, N_max + 1), exact (M, N_max + 1)),
-    K' >= K where a group needed zero coefficients of higher powers."""
+def _sampled(d_si, ticks: np.ndarray, smooth: bool) -> np.ndarray:
+    """u(k dt) (SI) at k = 0..N of every row (p's s-coefficients ``d_si``), (M, N_max + 1),
+    0 past each row's N."""
+    out = np.zeros((len(ticks), int(ticks.max()) + 1))
+    for n in sorted(set(ticks.tolist())):
+        at = np.flatnonzero(ticks == n)
+        out[at, : n + 1] = samples(np.array([[float(v) for v in d_si[i]] for i in at]), smooth, n)
+    return out
+
+
+def _forms(rows, ticks, coefs, target, frac, smooth, cap, stored, where):
+    """Per duration step, its maneuvers' coefficient form (sum-matched when ``stored``):
+    (coefficients (M, K'), values (M, N_max + 1)), K' >= K where a group needed zero
+    coefficients of higher powers."""
     values = np.zeros((len(rows), int(ticks.max()) + 1), dtype=np.int64)
-    exact = np.zeros(values.shape)
     matched = []
     for n in sorted(set(ticks.tolist())):
         at = np.flatnonzero(ticks == n)
@@ -323,15 +407,13 @@ def _forms(rows, ticks, coefs, d_si, target, lsb, frac, smooth, cap, stored, whe
             else:
                 c, v = coefs[at], eval_form(coefs[at], frac, n, s_mul(n), w_mul(n), smooth, cap)
         except OverflowError as exc:
-            raise CompileError(f"{where[0]}: {exc}") from None
+            raise ResolutionError(f"{where[0]}: {exc}; use a coarser lsb") from None
         values[at, : n + 1] = v
         matched.append((at, c))
-        d = np.array([[float(v) for v in d_si[i]] for i in at])
-        exact[at, : n + 1] = samples(d, smooth, n, lsb)
     out = np.zeros((len(rows), max(c.shape[1] for _, c in matched)), dtype=np.int64)
     for at, c in matched:
         out[at, : c.shape[1]] = c
-    return out, values, exact
+    return out, values
 
 
 def _with_tables(q: Quantized, rows, where) -> Quantized:
@@ -354,7 +436,7 @@ def _with_tables(q: Quantized, rows, where) -> Quantized:
         bad = np.flatnonzero((table < lo) | (table > hi))
         if len(bad):
             k = int(bad[0])
-            raise CompileError(
+            raise ResolutionError(
                 f"{at}: tick {k} needs {int(table[k])} LSB "
                 f"({x[k] * q.lsb:.6g} {VELOCITY_UNIT[q.name]} at lsb {q.lsb:g}), outside "
                 f"{q.fmt.type} range [{lo}, {hi}]; use a coarser lsb or int32"
@@ -424,7 +506,7 @@ def _matched_form(coefs, frac, n, smooth, cap, target, rows, at, where):
         coefs[hit], head[hit], t[hit], ok[hit] = trial[found], h[found], d[found], True
     if not ok.all():
         r = rows[int(np.flatnonzero(~ok)[0])]
-        raise CompileError(
+        raise ResolutionError(
             f"{at}{where(r)}: cannot match the planned displacement with the coefficient"
             f" form (its played sum steps over the target): raise rate_hz or use a coarser lsb"
         )
@@ -491,7 +573,7 @@ def _check(q: Quantized, rows, rate_limit, where) -> None:
         v = q.values[i, : n + 1]
         at = f"firmware.axes.{q.name}{where(r)}"
         if q.coefficients[i].min() < c_lo or q.coefficients[i].max() > c_hi:
-            raise CompileError(  # the sum's correction moved one past its type
+            raise ResolutionError(  # the sum's correction moved one past its type
                 f"{at}: a coefficient of the form does not fit {q.coef_type}; use a coarser lsb"
             )
         if v[0] != 0 or v[n] != 0:  # cannot happen (w is exactly 0 there): stated
@@ -499,8 +581,9 @@ def _check(q: Quantized, rows, rate_limit, where) -> None:
         if q.tables is not None:
             diff = int(np.max(np.abs(v - q.tables[i, : n + 1])))
             if diff > 1:
-                raise CompileError(
-                    f"{at}: the coefficient form is {diff} LSB off the table (limit 1)"
+                raise ResolutionError(
+                    f"{at}: the coefficient form is {diff} LSB off the table (limit 1); use a"
+                    f" coarser lsb"
                 )
         x = q.exact[i, : n + 1]
         err = v - x
@@ -509,7 +592,7 @@ def _check(q: Quantized, rows, rate_limit, where) -> None:
             # the sum's correction is spread over every tick: where the held samples miss
             # the integral by a large part of N LSB, it does not fit within 1 LSB
             miss = int(q.target[i]) - int(round_half_away(x[:n]).sum())
-            raise CompileError(
+            raise ResolutionError(
                 f"{at}: tick {worst} is {err[worst]:+.3f} LSB off the plan (limit 1): the"
                 f" coefficient form's sum is matched to the plan, and the held samples miss"
                 f" its integral by {miss} LSB * dt over {n} ticks; raise rate_hz or use a"
@@ -517,7 +600,7 @@ def _check(q: Quantized, rows, rate_limit, where) -> None:
             )
         if v.min() < lo or v.max() > hi:
             k = int(np.argmax((v < lo) | (v > hi)))
-            raise CompileError(
+            raise ResolutionError(
                 f"{at}: tick {k} needs {int(v[k])} LSB at lsb {q.lsb:g}, outside {q.fmt.type}"
                 f" range [{lo}, {hi}]; use a coarser lsb or int32"
             )
@@ -544,7 +627,7 @@ def _match_sum(table: np.ndarray, x: np.ndarray, target: int, cap, where: str) -
         ok = ok[np.abs(table[ok] + step) <= cap]
     order = ok[np.lexsort((ok, -(rem[ok] * step)))]
     if len(order) < abs(missing):
-        raise CompileError(
+        raise ResolutionError(
             f"{where}: cannot match the planned displacement "
             f"within 1 LSB per entry ({abs(missing)} one-LSB moves needed, "
             f"{len(order)} possible): the held samples miss the integral by more"

@@ -117,8 +117,12 @@ class LibrarySpec:
     def check(self, base: Maneuver) -> None:
         """Raises InputError (naming the point) unless every grid point is a valid
         maneuver; the constraints are per value, so the corners of the grid decide."""
-        for corner in itertools.product(*[(0, a.steps - 1) for a in self.axes]):
-            self.maneuver(base, self.index(corner))
+        self.corners(base)
+
+    def corners(self, base: Maneuver) -> list[Maneuver]:
+        """The maneuvers at the grid's corners (InputError naming an invalid one)."""
+        ends = itertools.product(*[(0, a.steps - 1) for a in self.axes])
+        return [self.maneuver(base, self.index(corner)) for corner in ends]
 
 
 def apply_point(base: Maneuver, values: dict[str, float], index: int = 0) -> Maneuver:

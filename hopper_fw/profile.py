@@ -26,6 +26,7 @@ from hopper_fw.compiler.config import (
     INT_TYPES,
     AxisFormat,
     FirmwareConfig,
+    check_formats,
     check_ticks,
     tick_count,
 )
@@ -307,8 +308,28 @@ def parse_profile(text: str, source: str = "<profile>") -> Profile:
         r.fail(node or mv["duration"], "firmware.rate_hz", exc.detail)
     bus = _bus(r, top.get("bus"))
     library = _library(r, top.get("library"), maneuver, firmware)
+    try:  # a format no plan of these maneuvers builds with: said now, not after planning
+        corners = [maneuver] if library is None else library.corners(maneuver)
+        check_formats(corners, firmware, library is None or library.storage != "tables")
+    except InputError as exc:
+        node = _node_at(top.get("firmware"), exc.key.split("."))
+        r.fail(node or mv["duration"], f"firmware.{exc.key}", exc.detail)
     digest = hashlib.sha256(text.encode()).hexdigest()
     return Profile(name, maneuver, planner, source, digest, description, firmware, bus, library)
+
+
+def _node_at(node, keys: list[str]):
+    """The YAML node at ``keys`` below the mapping ``node`` (the deepest one there is), or
+    None where the first is missing."""
+    found = None
+    for key in keys:
+        if not isinstance(node, yaml.MappingNode):
+            break
+        node = next((v for k, v in node.value if getattr(k, "value", None) == key), None)
+        if node is None:
+            break
+        found = node
+    return found
 
 
 def _library(r: _Reader, node, maneuver: Maneuver, firmware: FirmwareConfig):

@@ -183,7 +183,12 @@ def test_p_coefficients_reconstruct_the_control():
         assert tau * (1 - tau) * p == exact
 
 
-def test_c_evaluator_is_bit_identical_to_the_mirror(tmp_path):
+def test_c_evaluator_is_bit_identical_to_the_mirror(tmp_path, monkeypatch):
+    from hopper_fw.compiler import build as build_module
+
+    # random polynomials, not the maneuver's: its goal is not theirs, so the build's
+    # theta(T) check (test_formats covers it) is left out here
+    monkeypatch.setattr(build_module, "_check_theta", lambda *a: None)
     rng = np.random.default_rng(4)
     plan = read_plan(GOLDEN_PLAN)
     for trial in range(3):
@@ -472,7 +477,8 @@ def _bad_plan(tmp_path, how):
 
 
 @pytest.mark.parametrize(
-    "case", ["truncated", "format", "nan", "rate", "overflow", "name", "mismatch", "lsb_type"]
+    "case",
+    ["truncated", "format", "nan", "rate", "overflow", "fine", "name", "mismatch", "lsb_type"],
 )
 def test_bad_compile_input_is_exit_2_and_writes_nothing(tmp_path, capsys, case):
     plan, prof = GOLDEN_PLAN, PAPER_PROFILE
@@ -482,6 +488,7 @@ def test_bad_compile_input_is_exit_2_and_writes_nothing(tmp_path, capsys, case):
         "nan": "duration",
         "rate": "whole number",
         "overflow": "tick",
+        "fine": "too fine: the mean rate 0.05 m/s would pass int16; use lsb: auto, int32",
         "name": "C identifier",
         "mismatch": "not",
         "lsb_type": "int16, int32",
@@ -499,7 +506,9 @@ def test_bad_compile_input_is_exit_2_and_writes_nothing(tmp_path, capsys, case):
             "rate_hz: 1001",
             os.path.join(PROFILES, "touchdown_prep.yaml"),
         )
-    elif case == "overflow":
+    elif case == "overflow":  # passes the load's check (the mean rate fits), not the peak
+        prof = _profile_with(tmp_path, "lsb: 1.0e-5}", "lsb: 1.6e-6}")
+    elif case == "fine":  # the mean rate alone is past int16: refused at load
         prof = _profile_with(tmp_path, "lsb: 1.0e-5}", "lsb: 1.0e-7}")
     elif case == "name":
         prof = _profile_with(tmp_path, "name: paper_example", "name: 2fast")

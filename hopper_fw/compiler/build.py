@@ -14,7 +14,7 @@ from hopper_fw.axes import AXES
 from hopper_fw.checks import c_name, comment_text
 from hopper_fw.compiler.blend import blend_error
 from hopper_fw.compiler.cgen import generate
-from hopper_fw.compiler.config import FirmwareConfig
+from hopper_fw.compiler.config import THETA_TOLERANCE, FirmwareConfig, valid_rate
 from hopper_fw.compiler.manifest import dumps_build, stored_crc32
 from hopper_fw.compiler.quantize import (
     LIBRARY_COEF_TYPES,
@@ -126,6 +126,7 @@ def _quantized_build(
         )
         for i, axis in enumerate(AXES)
     }
+    _check_theta(plan, entries, axes, firmware.rate_hz, durations)
     blend = blend_error(plan) if storage == "coefficients" else {"max_theta_error": None}
     build = Build(
         name=name,
@@ -147,6 +148,34 @@ def _quantized_build(
         profile_sha256=profile_sha256,
     )
     return replace(build, crc32=stored_crc32(build))
+
+
+def _check_theta(plan: PlanSet, entries, axes: dict[str, Quantized], rate: int, durations):
+    """theta(T) of every stored stream through the zero-order hold, as verify re-simulates
+    it: a miss past THETA_TOLERANCE is refused now (CompileError naming the rate that
+    would do, from the error's 1 / rate^2), not by verify."""
+    from hopper_fw.compiler.verify import zoh_final_state
+
+    worst, at = 0.0, None
+    for i, e in enumerate(entries):
+        n, m = int(axes["psi"].ticks[i]), e.maneuver
+        for kind in ("tables", "values"):
+            if getattr(axes["psi"], kind) is None or (
+                kind == "values" and plan.is_library and plan.grid.storage == "tables"
+            ):
+                continue  # fmt: skip
+            u = [getattr(axes[a], kind)[i, :n].astype(float) * axes[a].lsb for a in AXES]
+            final = zoh_final_state(plan.robot, m.start.as_array(), *u, m.duration / n)
+            err = float(final[2] - m.goal.theta)
+            if abs(err) > abs(worst):
+                worst, at = err, e.index
+    if abs(worst) > THETA_TOLERANCE:
+        need = valid_rate(rate * math.sqrt(abs(worst) / (THETA_TOLERANCE / 2)), durations)
+        where = f"maneuver {at}: " if plan.is_library else ""
+        raise CompileError(
+            f"firmware.rate_hz: {where}the zero-order hold at {rate} Hz misses theta(T) by"
+            f" {worst:.2e} rad (verify's limit {THETA_TOLERANCE:g}); use rate_hz: {need} or more"
+        )
 
 
 def _quantize_axis(plan, axis, rows, firmware, peak, rate_limit, storage) -> Quantized:

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
+from hopper_fw.axes import AXES, VELOCITY_UNIT
 from hopper_fw.checks import whole
 from hopper_fw.errors import InputError
 
@@ -18,6 +20,25 @@ controller's flash, and a .c of about 14 MB; refused before anything is allocate
 
 LSB_RANGE = (1e-15, 1e6)
 """Range of a given LSB (SI units per count): its C macro is a float32."""
+
+THETA_TOLERANCE = 1e-5
+"""Largest |theta_zoh(T) - theta_goal| (rad) verify accepts."""
+
+THETA_ZOH_C = 1.0
+"""The zero-order hold's theta(T) error is about C / N^2 rad at N ticks, C set by the
+path in normalised time (not by T): 0.8 rad for paper_example, 1.2 for touchdown_prep and
+body_flip_smooth, 0.2 to 6.2 over library_example's grid.  The profile is refused where
+C = 1 rad would miss THETA_TOLERANCE; a plan whose C is larger is refused at compile."""
+
+LOAD_ZOH_SHARE = 0.4
+"""A given LSB is refused at load where the zero-order hold of u = 6 (mean rate) tau
+(1 - tau), the least-energy profile, would miss its sum by more than this many LSB per
+tick (the form's correction fits ~0.42)."""
+
+LOAD_FORM_BITS = 24
+"""A given LSB is refused at load where the mean rate alone is 2^24 LSB or more and the
+coefficient form is stored: its Horner sums (several times the peak) would pass the
+precision of its Q31/Q30 arithmetic."""
 
 AUTO_HEADROOM = 1.10
 """lsb: auto leaves 10 % headroom above the peak setpoint."""
@@ -107,3 +128,74 @@ def check_ticks(duration: float, rate_hz: int) -> None:
             f" than the {MAX_TICKS} a build may have: lower rate_hz or shorten the maneuver",
             "rate_hz",
         )
+
+
+def valid_rate(least: float, durations) -> int:
+    """The smallest rate (Hz) >= ``least`` that gives every duration a whole number of
+    ticks (``least`` rounded up where none up to 10^6 Hz does)."""
+    first = max(1, math.ceil(least))
+    for rate in range(first, 10**6 + 1):
+        if all(_whole_ticks(t, rate) for t in durations):
+            return rate
+    return first
+
+
+def _whole_ticks(duration: float, rate_hz: int) -> bool:
+    try:
+        tick_count(duration, rate_hz)
+    except InputError:
+        return False
+    return True
+
+
+def check_formats(maneuvers, firmware: FirmwareConfig, form_stored: bool = True) -> None:
+    """Refuses, before planning, a firmware section that no plan of ``maneuvers`` (one, or
+    a library's corners) is expected to build and verify with (InputError, key
+    ``rate_hz`` or ``axes.AXIS.lsb``, naming the fix): too few ticks for theta(T) through
+    the zero-order hold (:data:`THETA_ZOH_C`), or a given LSB too fine for the mean rate
+    |goal - start| / T: past the type, past the form's precision (``form_stored``,
+    :data:`LOAD_FORM_BITS`), or a sum the held samples cannot match
+    (:data:`LOAD_ZOH_SHARE`).  A plan's peak and end slopes are larger than the mean
+    rate's: these are the least a plan needs."""
+    rate = firmware.rate_hz
+    durations = sorted({m.duration for m in maneuvers})
+    ticks = durations[0] * rate
+    miss = THETA_ZOH_C / ticks**2
+    if miss > THETA_TOLERANCE:
+        need = valid_rate(math.sqrt(THETA_ZOH_C / THETA_TOLERANCE) / durations[0], durations)
+        raise InputError(
+            f"{rate} Hz gives the {durations[0]:g} s flight {ticks:.0f} ticks, and the zero-order"
+            f" hold of a typical path would miss theta(T) by ~{miss:.1e} rad (verify's limit"
+            f" {THETA_TOLERANCE:g}); use rate_hz: {need} or more",
+            "rate_hz",
+        )
+    for axis in AXES:
+        fmt = firmware.axis(axis)
+        if fmt.lsb is None:
+            continue
+        worst, need = "", 0.0
+        for m in maneuvers:
+            mean = abs(getattr(m.goal, axis) - getattr(m.start, axis)) / m.duration
+            n = m.duration * rate
+            limits = {
+                f"the mean rate {mean:.3g} {VELOCITY_UNIT[axis]} would pass {fmt.type}": mean
+                / fmt.range[1],
+                "the held samples would miss the planned displacement by over"
+                f" {LOAD_ZOH_SHARE} LSB per tick ({n:.0f} ticks)": mean / (LOAD_ZOH_SHARE * n * n),
+            }
+            if form_stored:
+                limits[
+                    f"the mean rate would be 2^{LOAD_FORM_BITS} LSB or more, past the"
+                    " coefficient form's precision"
+                ] = mean * 2.0**-LOAD_FORM_BITS
+            why, least = max(limits.items(), key=lambda kv: kv[1])
+            if least > need:
+                worst, need = why, least
+        if fmt.lsb < need:
+            wider = fmt.type == "int16" and "pass int16" in worst
+            fix = "lsb: auto, int32" if wider else "lsb: auto"
+            raise InputError(
+                f"{fmt.lsb:g} {VELOCITY_UNIT[axis]} per LSB is too fine: {worst}; use {fix}, or"
+                f" an lsb above {need:.3g} (more where the plan's peak is higher)",
+                f"axes.{axis}.lsb",
+            )

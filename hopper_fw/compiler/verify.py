@@ -20,6 +20,7 @@ import numpy as np
 
 from hopper_fw import __version__
 from hopper_fw.axes import AXES, VELOCITY_UNIT
+from hopper_fw.compiler.config import THETA_TOLERANCE
 from hopper_fw.compiler.harness import (
     GCC_FLAGS,
     HarnessOutput,
@@ -32,8 +33,6 @@ from hopper_fw.compiler.toolchain import cortex_m4_sizes
 from hopper_fw.errors import InputError
 from hopper_fw.planner.planfile import PlanSet, read_plan
 
-THETA_TOLERANCE = 1e-5
-"""Largest |theta_zoh(T) - theta_goal| (rad) verify accepts."""
 L_RANGE_SLACK = 1e-6
 """How far (m) the zero-order-hold path of l may pass l_range (its polynomial keeps it)."""
 

@@ -666,3 +666,43 @@ def test_stream_plays_one_library_maneuver(tmp_path):
         assert values[0] == 0 and values[-1] == 0
         assert results[node]["state"] == "done", results[node]
         assert results[node]["position"] == int(expected[axis].sum())
+
+
+HOP_GAIT = os.path.join(ROOT, "profiles", "hop_gait.yaml")
+
+
+def test_the_gait_library_builds_verifies_and_streams_a_short_flight(tmp_path):
+    """profiles/hop_gait.yaml end to end in the rig: the library builds and verifies (the
+    Cortex-M4 and QEMU checks included where installed), and its shortest flight with the
+    largest swing that was planned (0.3 s, 601 ticks at 2 kHz, limits active) streams on
+    real SocketCAN: candump's record, decoded through the DBC, is the entry tick for tick."""
+    from hopper_fw.compiler.manifest import read_build
+    from hopper_fw.planner.planfile import read_plan
+
+    lib = tmp_path / "gait"
+    assert main(["library", HOP_GAIT, "-o", str(lib)]) == 0
+    man = read_build(lib)
+    plan = read_plan(lib / "hop_gait.plan.json")
+    assert man.count == 324 and 0 < len(plan.gaps) < 324
+    short = [e for e in plan.planned if e.maneuver.duration == 0.3]
+    index = max(short, key=lambda e: e.maneuver.goal.psi - e.maneuver.start.psi).index
+    dbc = tmp_path / "hopper.dbc"
+    assert main(["dbc", "--profile", HOP_GAIT, "--build", str(lib), "-o", str(dbc)]) == 0
+    db = cantools.database.load_file(str(dbc))
+    expected = man.setpoints(index)
+    assert len(expected["psi"]) == 601
+    bench = Bench(tmp_path, rate=man.rate_hz)
+    s = _stream(lib, "--maneuver", str(index), profile=HOP_GAIT)
+    out, err = s.communicate(timeout=60)
+    assert s.returncode == 0, err
+    assert f"hop_gait[{index}]: streamed 601 ticks" in out
+    results = bench.finish()
+    frames = bench.frames()
+    for node, axis in ((1, "psi"), (2, "l")):
+        msg = db.get_message_by_name(f"setpoint_{axis}")
+        decoded = [db.decode_message(cid, data) for _t, cid, data in frames if cid == msg.frame_id]
+        values = [round(d["velocity"] / man.axes[axis].lsb) for d in decoded]
+        assert values == expected[axis].tolist()
+        assert values[0] == 0 and values[-1] == 0 and max(map(abs, values)) > 0
+        assert results[node]["state"] == "done", results[node]
+        assert results[node]["position"] == int(expected[axis].sum())

@@ -638,6 +638,22 @@ def test_socketcan_port_reads_one_frame_per_call_and_gives_the_socket_back():
 SMALL_LIBRARY = os.path.join(ROOT, "tests", "data", "small_library.yaml")
 
 
+def _played_as_expected(bench, db, man, expected) -> None:
+    """Every setpoint candump recorded, decoded through the DBC, is ``expected`` (LSB per
+    axis) tick for tick, zero at both ends and moving between; both drivers done, at the
+    expected position."""
+    results = bench.finish()
+    frames = bench.frames()
+    for node, axis in ((1, "psi"), (2, "l")):
+        msg = db.get_message_by_name(f"setpoint_{axis}")
+        decoded = [db.decode_message(cid, data) for _t, cid, data in frames if cid == msg.frame_id]
+        values = [round(d["velocity"] / man.axes[axis].lsb) for d in decoded]
+        assert values == expected[axis].tolist()
+        assert values[0] == 0 and values[-1] == 0 and max(map(abs, values)) > 0
+        assert results[node]["state"] == "done", results[node]
+        assert results[node]["position"] == int(expected[axis].sum())
+
+
 def test_stream_plays_one_library_maneuver(tmp_path):
     """stream --maneuver on real SocketCAN: every setpoint candump recorded, decoded by
     cantools through the DBC, is the library entry's, tick for tick, zero at both ends."""
@@ -656,16 +672,7 @@ def test_stream_plays_one_library_maneuver(tmp_path):
     out, err = s.communicate(timeout=60)
     assert s.returncode == 0, err
     assert f"small_lib[{index}]: streamed {man.ticks[0] + 1} ticks" in out
-    results = bench.finish()
-    frames = bench.frames()
-    for node, axis in ((1, "psi"), (2, "l")):
-        msg = db.get_message_by_name(f"setpoint_{axis}")
-        decoded = [db.decode_message(cid, data) for _t, cid, data in frames if cid == msg.frame_id]
-        values = [round(d["velocity"] / man.axes[axis].lsb) for d in decoded]
-        assert values == expected[axis].tolist()
-        assert values[0] == 0 and values[-1] == 0
-        assert results[node]["state"] == "done", results[node]
-        assert results[node]["position"] == int(expected[axis].sum())
+    _played_as_expected(bench, db, man, expected)
 
 
 HOP_GAIT = os.path.join(ROOT, "profiles", "hop_gait.yaml")
@@ -696,13 +703,4 @@ def test_the_gait_library_builds_verifies_and_streams_a_short_flight(tmp_path):
     out, err = s.communicate(timeout=60)
     assert s.returncode == 0, err
     assert f"hop_gait[{index}]: streamed 601 ticks" in out
-    results = bench.finish()
-    frames = bench.frames()
-    for node, axis in ((1, "psi"), (2, "l")):
-        msg = db.get_message_by_name(f"setpoint_{axis}")
-        decoded = [db.decode_message(cid, data) for _t, cid, data in frames if cid == msg.frame_id]
-        values = [round(d["velocity"] / man.axes[axis].lsb) for d in decoded]
-        assert values == expected[axis].tolist()
-        assert values[0] == 0 and values[-1] == 0 and max(map(abs, values)) > 0
-        assert results[node]["state"] == "done", results[node]
-        assert results[node]["position"] == int(expected[axis].sum())
+    _played_as_expected(bench, db, man, expected)

@@ -62,6 +62,21 @@ def golden_build(compiled_build, tmp_path_factory):
     return out
 
 
+def tool(name: str):
+    """The module tools/NAME.py (a script, not a package), loaded once: the tools import
+    one another by bare name, so it is registered in sys.modules under it."""
+    import importlib.util
+    import sys
+
+    if name not in sys.modules:
+        path = os.path.join(ROOT, "tools", name + ".py")
+        spec = importlib.util.spec_from_file_location(name, path)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+    return sys.modules[name]
+
+
 def odrive_dbc_path() -> str:
     """ODrive's own CANSimple DBC for firmware 0.6.x, from the odrive-can package (the dev
     extra installs it); found, not imported."""

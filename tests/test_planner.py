@@ -26,7 +26,7 @@ from hopper_fw.planner.result import (
     Origin,
     PlanResult,
 )
-from tests.conftest import ROOT
+from tests.conftest import ROOT, tool
 
 
 def test_paper_example_reaches_the_goal_exactly(paper_plan, paper_maneuver):
@@ -186,16 +186,7 @@ def test_reachable_goal_that_no_optimum_accepts_is_not_called_unreachable(
 
 def _reference():
     """tools/sweep_reference.py: the independent solve the sweep benchmark uses."""
-    import importlib.util
-    import sys
-
-    if "sweep_reference" not in sys.modules:
-        path = os.path.join(ROOT, "tools", "sweep_reference.py")
-        spec = importlib.util.spec_from_file_location("sweep_reference", path)
-        module = importlib.util.module_from_spec(spec)
-        sys.modules["sweep_reference"] = module
-        spec.loader.exec_module(module)
-    return sys.modules["sweep_reference"]
+    return tool("sweep_reference")
 
 
 def _holds_exactly(res):
@@ -317,17 +308,8 @@ def test_random_limited_maneuvers_hold_their_limits_exactly(man):
 
 def _sweep_case(index, seed=0):
     """Maneuver ``index`` of tools/bench_sweep.py's sweep ``seed``."""
-    import importlib.util
-    import sys
-
-    tools = os.path.join(ROOT, "tools")
-    for name in ("sweep_reference", "bench_sweep"):
-        if name not in sys.modules:
-            spec = importlib.util.spec_from_file_location(name, os.path.join(tools, name + ".py"))
-            module = importlib.util.module_from_spec(spec)
-            sys.modules[name] = module
-            spec.loader.exec_module(module)
-    for i, kind, par, cfg, man in sys.modules["bench_sweep"].cases(index + 1, seed):
+    tool("sweep_reference")  # bench_sweep imports it by bare name
+    for i, kind, par, cfg, man in tool("bench_sweep").cases(index + 1, seed):
         if i == index:
             return kind, par, cfg, man
 

@@ -2,6 +2,7 @@
 """Sweep benchmark: random maneuvers planned by ``plan`` and by an independent reference.
 
     .venv/bin/python tools/bench_sweep.py [--k 40] [--seed 0] [--ref-starts 60]
+    .venv/bin/python tools/bench_sweep.py --set unreachable [--ref-starts 16]
 
 K random maneuvers (random robot, duration, start, goal and family), half of them
 limited: the leg starting at its lower stop, the goal on a stop, rate limits at
@@ -14,21 +15,39 @@ Prints the success rate, false "unreachable" count (the reference reached a goal
 planner called unreachable), the distribution of the energy gap
 (plan - reference) / reference, and the time per plan.  Targets (issue 8): no
 false "unreachable"; gap <= 1e-6 in >= 99 % of the cases.
+
+``--set unreachable``: touchdown_prep variants whose goal lies beyond the limits
+(:func:`unreachable_cases`), each planned as a single plan (the planner's normal path, to
+its PlanningError and certified evidence) and its closest max |q(T) - qf| compared with
+``sweep_reference.reference_closest``'s.  Prints per case the seconds, both residuals,
+their ratio and the binding limits; then the largest ratio and the mean seconds per case.
+Target (issue 19): no reported residual more than 10 % above the reference's; exits 1
+(FAIL) otherwise, or where the planner does not call a case unreachable.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
+import os
+import sys
 import time
 from dataclasses import replace
 
 import numpy as np
-from sweep_reference import reference_solve
+from sweep_reference import reference_closest, reference_solve
 
 from hopper_fw.errors import PlanningError
 from hopper_fw.model import Limits, Maneuver, Robot, State
 from hopper_fw.planner import PlannerConfig, PSOOptions, plan
 from hopper_fw.planner.config import Parametrization
+from hopper_fw.planner.result import UNREACHABLE
+from hopper_fw.profile import load_profile
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+TOUCHDOWN = os.path.join(ROOT, "profiles", "touchdown_prep.yaml")
+RATIO = 1.10
+"""Largest reported / reference closest residual accepted (issue 19)."""
 
 FAMILIES = (
     Parametrization("knots", 5, 5, False),  # the paper's
@@ -96,12 +115,97 @@ def cases(k: int, seed: int):
         yield i, kind, par, cfg, man
 
 
+def unreachable_cases():
+    """touchdown_prep variants beyond its limits: (name, maneuver, planner config)."""
+    prof = load_profile(TOUCHDOWN)
+    man, cfg, deg = prof.maneuver, prof.planner, math.pi / 180
+
+    def goal(psi, theta):
+        return replace(man, goal=replace(man.goal, psi=psi * deg, theta=theta * deg))
+
+    def limits(**kw):
+        return replace(man, limits=replace(man.limits, **kw))
+
+    out = [
+        ("goal psi 0 deg, theta -8 deg", goal(0, -8)),
+        ("goal psi 30 deg, theta 0 deg", goal(30, 0)),
+        ("goal psi 5 deg, theta -12 deg", goal(5, -12)),
+        ("duration 0.25 s", replace(man, duration=0.25)),
+        ("psi_rate 50 deg/s", limits(psi_rate=50 * deg)),
+        ("l_rate 0.2 m/s", limits(l_rate=0.2)),
+    ]
+    return [(name, m, cfg) for name, m in out]
+
+
+def closest_case(man, cfg, ref_starts: int, seed: int = 0):
+    """One unreachable case: (seconds of the plan, its Failure or None where it planned,
+    the reference's ReferenceClosest, the reference's seconds)."""
+    t0 = time.perf_counter()
+    try:
+        plan(man, cfg)
+        failure = None
+    except PlanningError as exc:
+        failure = exc.failure
+    dt = time.perf_counter() - t0
+    par = cfg.parametrization
+    t0 = time.perf_counter()
+    ref = reference_closest(man, par.degree, par.smooth_ends, starts=ref_starts, seed=seed)
+    return dt, failure, ref, time.perf_counter() - t0
+
+
+def main_unreachable(ref_starts: int) -> int:
+    """The unreachable set (see the module docstring): 0 if it passes, else 1."""
+    ratios, times, bad = [], [], []
+    print(
+        f"{'case':30s} {'plan s':>6s} {'reported':>16s} {'reference':>16s} {'ratio':>12s}"
+        f" {'ref s':>6s}  binding (plan) / active (reference)"
+    )
+    for i, (name, man, cfg) in enumerate(unreachable_cases()):
+        dt, failure, ref, ref_dt = closest_case(man, cfg, ref_starts, seed=i)
+        times.append(dt)
+        if failure is None or failure.kind != UNREACHABLE:
+            what = "planned" if failure is None else failure.kind
+            bad.append(f"{name}: {what}, not unreachable")
+            print(f"{name:30s} {dt:6.2f} {what}: not unreachable; reference {ref.residual:.10g}")
+            continue
+        ev = failure.evidence
+        ratio = ev.distance / ref.residual
+        ratios.append(ratio)
+        if ratio > RATIO:
+            bad.append(f"{name}: ratio {ratio:.4f} > {RATIO}")
+        cert = ev.certificate.how if ev.certificate else "none"
+        print(
+            f"{name:30s} {dt:6.2f} {ev.distance:16.10g} {ref.residual:16.10g} {ratio:12.9f}"
+            f" {ref_dt:6.1f}  {', '.join(ev.binding) or 'none'} / {', '.join(ref.active) or 'none'}"
+            f"  ({cert}; ref violation {ref.violation:.1e})",
+            flush=True,
+        )
+    print()
+    top = f"{max(ratios):.9f}" if ratios else "n/a"
+    print(
+        f"unreachable: {len(times)} cases; max ratio reported/reference {top}"
+        f" (target <= {RATIO}); mean {np.mean(times):.2f} s per case;"
+        f" reference {ref_starts} starts per case"
+    )
+    print("FAIL: " + "; ".join(bad) if bad else "PASS")
+    return 1 if bad else 0
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[1])
+    ap.add_argument("--set", choices=("sweep", "unreachable"), default="sweep", dest="which")
     ap.add_argument("--k", type=int, default=40, help="maneuvers (default 40)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--ref-starts", type=int, default=60, help="reference starts per maneuver")
+    ap.add_argument(
+        "--ref-starts",
+        type=int,
+        default=None,
+        help="reference starts per maneuver (default 60; unreachable set 16)",
+    )
     args = ap.parse_args()
+    if args.which == "unreachable":
+        sys.exit(main_unreachable(args.ref_starts or 16))
+    ref_starts = args.ref_starts or 60
     rows = []
     for i, kind, par, cfg, man in cases(args.k, args.seed):
         t0 = time.perf_counter()
@@ -111,9 +215,7 @@ def main() -> None:
         except PlanningError as exc:
             energy, error = float("nan"), str(exc)
         dt = time.perf_counter() - t0
-        ref = reference_solve(
-            man, par.degree, par.smooth_ends, starts=args.ref_starts, seed=1000 + i
-        )
+        ref = reference_solve(man, par.degree, par.smooth_ends, starts=ref_starts, seed=1000 + i)
         gap = (energy - ref.energy) / ref.energy if ref.success and not error else float("nan")
         rows.append((i, kind, par, energy, ref, gap, dt, error))
         status = (

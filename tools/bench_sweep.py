@@ -172,7 +172,7 @@ def main_unreachable(ref_starts: int) -> int:
         ratio = ev.distance / ref.residual
         ratios.append(ratio)
         if ratio > RATIO:
-            bad.append(f"{name}: ratio {ratio:.4f} > {RATIO}")
+            bad.append(f"{name}: ratio {ratio:.9f} > {RATIO}")
         cert = ev.certificate.how if ev.certificate else "none"
         print(
             f"{name:30s} {dt:6.2f} {ev.distance:16.10g} {ref.residual:16.10g} {ratio:12.9f}"

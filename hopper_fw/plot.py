@@ -167,7 +167,7 @@ def library_figure(data: LibraryInput):
     for e in plan.planned:
         energy[e.index], terminal[e.index] = e.energy, e.terminal_error
     energy, terminal = energy.reshape(shape), terminal.reshape(shape)
-    cells = _cell_errors(data, shape)
+    cells = _cell_errors(data, shape, axes)
     rest = list(itertools.product(*[range(n) for n in shape[2:]]))
     shown = rest[:: max(1, -(-len(rest) // MAX_SLICES))]
     fig, grid = plt.subplots(len(shown), 3, figsize=(16, 4.2 * len(shown) + 0.8), squeeze=False)
@@ -260,26 +260,33 @@ def _mark_gaps(ax, axes, shape, where, gaps: dict) -> None:
                   title_fontsize=8)  # fmt: skip
 
 
-def _cell_errors(data: LibraryInput, shape) -> np.ndarray | None:
-    """The build's largest sampled theta error per cell, (n0 - 1, n1 - 1, ...) with NaN
-    for a cell with a gap at a corner; None without (a plan file, no blend)."""
+def _cell_errors(data: LibraryInput, shape, axes) -> np.ndarray | None:
+    """The build's largest sampled theta error per cell, (n0 - 1, n1 - 1, ...) (along a
+    duration axis n: one per value, the blend stays in one duration; 1 for the drawn
+    row of a grid of one axis, ``axes[0]`` None) with NaN for a cell with a gap at a
+    corner; None without (a plan file, no blend)."""
+    from hopper_fw.compiler.blend import cell_shape
+
     blend = data.blend
     if not blend or blend.get("cell_errors") is None:
         return None
     values = [np.nan if v is None else v for v in blend["cell_errors"]]
-    cells = tuple(max(n - 1, 1) for n in shape)
-    return np.array(values, dtype=float).reshape(cells)
+    cells = cell_shape([a for a in axes if a is not None])
+    return np.array(values, dtype=float).reshape(cells if axes[0] is not None else (1, *cells))
 
 
 def _blend_panel(ax, axes, data: LibraryInput, cells, where, titled) -> None:
     """The blend's theta error per cell of the slice (the larger of the cells on either
-    side of the slice's values), or why there is none."""
+    side of the slice's values; along a duration axis the slice's own), or why there is
+    none.  Cells span grid points; along a duration axis each is centred on its value."""
+    from hopper_fw.compiler.blend import DURATION
+
     if cells is None:
         why = (
             "blend theta error per cell: from a build only\n(hopper-fw plot BUILD_DIR);"
             " this is a plan file"
             if data.blend is None
-            else "no blend in this build\n(a duration axis, tables, or int64 coefficients)"
+            else "no blend in this build\n(tables, or int64 coefficients)"
         )
         ax.text(0.5, 0.5, why, ha="center", va="center", transform=ax.transAxes)
         ax.set_title("blend theta error per cell", fontsize=10)
@@ -287,12 +294,21 @@ def _blend_panel(ax, axes, data: LibraryInput, cells, where, titled) -> None:
         ax.set_yticks([])
         return
     block = cells
-    for j in where:
+    for a, j in zip(axes[2:], where, strict=True):
+        if a.key == DURATION:
+            block = block.take(j, axis=2)
+            continue
         n = block.shape[2] + 1
         pair = block.take([max(j - 1, 0), min(j, n - 2)], axis=2)
         block = np.fmax(pair[:, :, 0], pair[:, :, 1])
     x, y = _xy(axes)
-    edges = (x[1], y[1] if axes[0] is not None else np.array([-0.5, 0.5]))
+
+    def spans(a, v):  # a cell's edges: grid points, or around each duration value
+        if a is None:
+            return np.array([-0.5, 0.5])
+        return _edges(v) if a.key == DURATION else v
+
+    edges = (spans(axes[1], x[1]), spans(axes[0], y[1]))
     title = titled("blend: largest |theta(T) - blended goal| per cell")
     _heat(ax, edges, (x[0], y[0]), block, title, "inferno", "rad")
     ax.set_xlim(_edges(x[1])[[0, -1]])

@@ -21,14 +21,25 @@ blend reproduces everything else.  Such a sum is largest in magnitude where ever
 sits at 0, 1/2 or 1, which is where :func:`blend_error` measures it (every cell's centre
 and the centres of its edges and faces); the rest, third order in the cell's size, is
 covered by the factor :data:`SAFETY`, and tests check the bound at random points.
+
+**A duration axis.**  It is not blended: maneuvers of different durations have different
+tick counts N.  The goal's duration picks the nearest grid step (halves up, clamped; as
+``index_of``) with fraction 0, so every corner across the duration axis gets weight
+exactly 0 and is never read, and the other axes blend within that duration's slice as
+above; the blend plays that duration's N (its ticks, s and w).  Its theta bound is
+measured per slice: the cells over the other axes, once per duration value
+(:func:`cell_shape`: ``cell_errors`` has, along the duration axis, one entry per value,
+not per step between values), each with its own duration.
 """
 
 from __future__ import annotations
 
 import itertools
+from dataclasses import replace
 
 import numpy as np
 
+from hopper_fw.library import nearest_index
 from hopper_fw.model import STATE_NAMES
 
 Q = 16
@@ -42,17 +53,38 @@ LEVELS = {1: 5, 2: 5, 3: 5}
 3 (0, 1/2, 1) for more axes."""
 BATCH = 20_000
 """Blended maneuvers evaluated at once."""
+DURATION = "duration"
+"""The grid axis' key the blend does not interpolate."""
+
+
+def blended_axes(grid) -> list[int]:
+    """The positions of the grid axes the blend interpolates (every axis but the duration);
+    ``grid`` the axes (anything with ``key``: a LibrarySpec's axes or GridConstants)."""
+    return [i for i, g in enumerate(grid) if g.key != DURATION]
+
+
+def has_duration(grid) -> bool:
+    """Whether a grid axis is the duration (the blend then plays its nearest value)."""
+    return any(g.key == DURATION for g in grid)
+
+
+def cell_shape(grid) -> tuple[int, ...]:
+    """The shape of the blend's cells, row-major as ``cell_errors`` lists them: per grid
+    axis ``steps - 1`` cells, and along the duration axis one entry per value (``steps``):
+    the blend stays in one duration's slice."""
+    return tuple(g.steps if g.key == DURATION else g.steps - 1 for g in grid)
 
 
 def theta_final(
     robot,
-    duration: float,
+    duration,
     start_l: np.ndarray,
     start_theta: np.ndarray,
     psi_poly: np.ndarray,
     l_poly: np.ndarray,
 ) -> np.ndarray:
-    """theta(T) of S maneuvers: poly_tau arrays (S, D) of u1 and u2 (SI); (S,) rad.
+    """theta(T) of S maneuvers: poly_tau arrays (S, D) of u1 and u2 (SI), ``duration`` (s)
+    one for all or (S,); (S,) rad.
 
     theta(T) = theta(0) - T * int_0^1 k(l(tau)) u1(tau) dtau, l(tau) = l(0) + T int u2.
     Elementwise Horner sums and numpy's own reductions, no BLAS product: the same bits on
@@ -65,8 +97,9 @@ def theta_final(
     integ = np.zeros((len(l_poly), SAMPLES))  # int_0^tau u2, Horner over c_k tau^(k+1) / (k+1)
     for k in range(l_poly.shape[1] - 1, -1, -1):
         integ = (integ + (l_poly[:, k] / (k + 1))[:, None]) * tau
-    l_nodes = start_l[:, None] + duration * integ
-    return start_theta - duration * (robot.k(l_nodes) * u1 * (0.5 * w)).sum(axis=1)
+    t = np.asarray(duration, dtype=float)
+    l_nodes = start_l[:, None] + t[..., None] * integ
+    return start_theta - t * (robot.k(l_nodes) * u1 * (0.5 * w)).sum(axis=1)
 
 
 def _arrays(lib) -> tuple[np.ndarray, int]:
@@ -85,13 +118,22 @@ def _arrays(lib) -> tuple[np.ndarray, int]:
 def theta_errors(lib, cells: np.ndarray, offsets: np.ndarray) -> np.ndarray:
     """|theta(T) - blended goal theta| (rad) of the blend (exact multilinear weights, the
     plan's polynomials) at P points of the grid: ``cells`` (P, d) int, the lower corner's
-    step per axis, ``offsets`` (P, d) the position in the cell (0 to 1).  Every corner of
-    each cell must be planned."""
+    step per axis (along a duration axis the duration step), ``offsets`` (P, d) the
+    position in the cell (0 to 1; 0 along a duration axis).  theta(T) with each point's
+    duration.  Every corner of each cell (within its duration's slice) must be planned."""
     spec = lib.grid
     arrays, wpsi = _arrays(lib)
     cells, offsets = np.asarray(cells), np.asarray(offsets, dtype=float)
+    d, blend = len(spec.shape), blended_axes(spec.axes)
+    durations = np.zeros(lib.count)
+    for e in lib.planned:
+        durations[e.index] = e.maneuver.duration
+    duration = durations[np.ravel_multi_index(tuple(cells.T), spec.shape)]
     blended = np.zeros((len(cells), arrays.shape[1]))
-    for k in itertools.product((0, 1), repeat=len(spec.shape)):
+    for bits in itertools.product((0, 1), repeat=len(blend)):
+        k = [0] * d
+        for a, bit in zip(blend, bits, strict=True):
+            k[a] = bit
         index = np.ravel_multi_index(tuple((cells + np.array(k)).T), spec.shape)
         weight = np.prod(np.where(np.array(k, dtype=bool), offsets, 1.0 - offsets), axis=1)
         blended += weight[:, None] * arrays[index]
@@ -101,12 +143,18 @@ def theta_errors(lib, cells: np.ndarray, offsets: np.ndarray) -> np.ndarray:
         blended[:, -6:-3],
         blended[:, -3:],
     )
-    theta = theta_final(lib.robot, lib.base.duration, starts[:, 1], starts[:, 2], psi, lp)
+    theta = theta_final(lib.robot, duration, starts[:, 1], starts[:, 2], psi, lp)
     return np.abs(theta - goals[:, STATE_NAMES.index("theta")])
 
 
 def method(axes: int) -> str:
-    """How the theta bound of a library of ``axes`` grid axes is found, in words."""
+    """How the theta bound of a library of ``axes`` blended grid axes (the duration is not
+    blended) is found, in words."""
+    if axes == 0:
+        return (
+            f"at the grid points themselves (only the duration varies, nothing is blended),"
+            f" stated as {SAFETY} x the largest"
+        )
     n = LEVELS.get(axes, 3)
     return (
         f"sampled at {n} positions per axis in every cell (the corners are exact; the"
@@ -115,16 +163,12 @@ def method(axes: int) -> str:
     )
 
 
-def can_blend(lib) -> bool:
-    """A library blends when no grid axis is the duration."""
-    return not any(a.key == "duration" for a in lib.grid.axes)
-
-
 def blend_error(lib) -> dict:
     """The blend's theta(T) error over the library's cells: the largest measured (rad) and
     where, the stated ``theta_bound`` (:data:`SAFETY` times it), the method, and per cell
-    (row-major over the cells) its largest measured error, None for a cell with a gap at a
-    corner.  None entries when the library cannot blend (duration varied, or gaps)."""
+    (row-major over :func:`cell_shape`: along a duration axis one per value) its largest
+    measured error, None for a cell with a gap at a corner; None entries when no cell has
+    all its corners planned."""
     none = {
         "max_theta_error": None,
         "theta_bound": None,
@@ -133,18 +177,20 @@ def blend_error(lib) -> dict:
         "worst_at": None,
         "cell_errors": None,
     }
-    if not can_blend(lib):
-        return none
-    shape = lib.grid.shape
-    d = len(shape)
-    levels = np.linspace(0.0, 1.0, LEVELS.get(d, 3)).tolist()
-    offsets = [o for o in itertools.product(levels, repeat=d) if any(0 < v < 1 for v in o)]
-    all_cells = list(itertools.product(*[range(n - 1) for n in shape]))
+    d, blend = len(lib.grid.shape), blended_axes(lib.grid.axes)
+    levels = np.linspace(0.0, 1.0, LEVELS.get(len(blend), 3)).tolist()
+    offsets = [
+        _embed(o, blend, d)
+        for o in itertools.product(levels, repeat=len(blend))
+        if not blend or any(0 < v < 1 for v in o)
+    ]  # without a blended axis, the grid points themselves
+    corner_steps = [_embed(k, blend, d) for k in itertools.product((0, 1), repeat=len(blend))]
+    all_cells = list(itertools.product(*[range(n) for n in cell_shape(lib.grid.axes)]))
     full = [
         all(
             lib.entries[lib.grid.index(tuple(p + c for p, c in zip(cell, k, strict=True)))]
             is not None
-            for k in itertools.product((0, 1), repeat=d)
+            for k in corner_steps
         )
         for cell in all_cells
     ]
@@ -169,7 +215,7 @@ def blend_error(lib) -> dict:
         "max_theta_error": worst,
         "theta_bound": SAFETY * worst,
         "safety": SAFETY,
-        "method": method(d),
+        "method": method(len(blend)),
         "cells": len(cells),
         "samples": int(err.size),
         "worst_at": {
@@ -178,6 +224,14 @@ def blend_error(lib) -> dict:
         },
         "cell_errors": [next(per_cell) if ok else None for ok in full],
     }
+
+
+def _embed(values, blend: list[int], d: int) -> tuple:
+    """``values`` of the blended axes ``blend`` as a d-vector, 0 along the others."""
+    out = [0] * d
+    for a, v in zip(blend, values, strict=True):
+        out[a] = v
+    return tuple(out)
 
 
 def slack_lsb(axis) -> float:
@@ -205,6 +259,21 @@ def cell_of(g, x: int) -> tuple[int, int]:
     return step, frac
 
 
+def duration_step(g, x: int) -> int:
+    """The step of value ``x`` (micro-units) on the duration axis ``g`` the blend plays, as
+    the C does: the nearest (halves up), clamped to the axis."""
+    return nearest_index([replace(g, stride=1)], [x])
+
+
+def blend_step(grid, goal_u) -> int:
+    """The duration step (the index of its N, s and w) a blend of ``goal_u`` plays: 0
+    without a duration axis."""
+    for g, x in zip(grid, goal_u, strict=True):
+        if g.key == DURATION:
+            return duration_step(g, x)
+    return 0
+
+
 def weights(fracs) -> list[int]:
     """The 2^d corners' weights (Q16) for the fractions ``fracs`` (Q16, one per axis; bit a
     of a corner's number is the upper end of axis a), as the C computes them: 2^16 split
@@ -220,10 +289,12 @@ def weights(fracs) -> list[int]:
 
 def corners(grid, goal_u) -> list[tuple[int, int]]:
     """(index, weight Q16) of the 2^d corners of the goal's cell (micro-units per grid
-    axis, ``grid`` its GridConstants), as the C blends them; the weights sum to 2^16."""
+    axis, ``grid`` its GridConstants), as the C blends them; the weights sum to 2^16.
+    Along a duration axis the nearest step, fraction 0: a corner across it has weight 0
+    (and its index may be past the grid: it is never read)."""
     base, fracs = 0, []
     for g, x in zip(grid, goal_u, strict=True):
-        step, frac = cell_of(g, x)
+        step, frac = (duration_step(g, x), 0) if g.key == DURATION else cell_of(g, x)
         base += step * g.stride
         fracs.append(frac)
     index = [

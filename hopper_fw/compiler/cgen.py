@@ -472,7 +472,7 @@ BLEND_DECL = """
 {comment}
 typedef struct {{
     uint32_t ok;
-    int32_t psi[{PREFIX}_PSI_COEFFICIENTS];
+{members}    int32_t psi[{PREFIX}_PSI_COEFFICIENTS];
     int32_t l[{PREFIX}_L_COEFFICIENTS];
 }} {prefix}_blend_t;
 int32_t {prefix}_blend(const int32_t goal_u[{PREFIX}_GRID_AXES], {prefix}_blend_t *out);
@@ -488,7 +488,7 @@ static const uint32_t {prefix}_grid_stride_[{PREFIX}_GRID_AXES] = {{{stride}}};
 int32_t {prefix}_blend(const int32_t goal_u[{PREFIX}_GRID_AXES], {prefix}_blend_t *out)
 {{
     uint32_t base = 0u;
-    uint64_t frac[{PREFIX}_GRID_AXES];
+{locals}    uint64_t frac[{PREFIX}_GRID_AXES];
     uint64_t weight[1u << {PREFIX}_GRID_AXES];
     int64_t psi[{PREFIX}_PSI_COEFFICIENTS];
     int64_t l[{PREFIX}_L_COEFFICIENTS];
@@ -496,7 +496,7 @@ int32_t {prefix}_blend(const int32_t goal_u[{PREFIX}_GRID_AXES], {prefix}_blend_
     uint32_t c;
     unsigned i;
     out->ok = 0u;
-    for (i = 0u; i < {PREFIX}_PSI_COEFFICIENTS; i++) {{
+{reset}    for (i = 0u; i < {PREFIX}_PSI_COEFFICIENTS; i++) {{
         psi[i] = 0;
         out->psi[i] = 0;
     }}
@@ -517,7 +517,7 @@ int32_t {prefix}_blend(const int32_t goal_u[{PREFIX}_GRID_AXES], {prefix}_blend_
             step = {prefix}_grid_steps_[a] - 2u;
             frac[a] = 65536u;
         }}
-        base += (uint32_t)step * {prefix}_grid_stride_[a];
+{duration_case}        base += (uint32_t)step * {prefix}_grid_stride_[a];
     }}
     /* the corners' weights (Q16), exactly 2^16 in all: split one axis at a time, the
      * upper share rounded to the nearest, the lower share the rest */
@@ -556,7 +556,7 @@ int32_t {prefix}_blend(const int32_t goal_u[{PREFIX}_GRID_AXES], {prefix}_blend_
     for (i = 0u; i < {PREFIX}_L_COEFFICIENTS; i++) {{
         out->l[i] = (int32_t){prefix}_rshift_round_(l[i], 16u);
     }}
-    out->ok = 1u;
+{record}    out->ok = 1u;
     return 0;
 }}
 
@@ -564,10 +564,10 @@ int32_t {prefix}_blend_vel_at(const {prefix}_blend_t *b, uint32_t axis, uint32_t
 {{
     int64_t s;
     int64_t w;
-    if (b->ok == 0u || tick > {prefix}_ticks_[0]) {{
+    if (b->ok == 0u{guard} || tick > {prefix}_ticks_[{dindex}]) {{
         return 0;
     }}
-    {prefix}_sw_(0u, tick, &s, &w);
+    {prefix}_sw_({dstep}, tick, &s, &w);
     switch (axis) {{
     case {PREFIX}_AXIS_PSI:
         return {prefix}_psi_eval_(b->psi, s, w);
@@ -577,6 +577,22 @@ int32_t {prefix}_blend_vel_at(const {prefix}_blend_t *b, uint32_t axis, uint32_t
         return 0;
     }}
 }}
+"""
+
+BLEND_MEMBERS = """\
+    uint32_t dstep; /* the duration step played: the goal's nearest duration */
+    uint32_t ticks; /* its N: setpoints at ticks 0..N (0 when not ok) */
+"""
+
+BLEND_DURATION = """\
+        if (a == {PREFIX}_GRID_DURATION) {{
+            /* the duration is not blended (N differs between durations): its nearest
+             * step, halves up, clamped; fraction 0, so no corner across it is read */
+            step = {prefix}_grid_step_(goal_u[a], {prefix}_grid_lo_[a], {prefix}_grid_hi_[a],
+                                       {prefix}_grid_steps_[a]);
+            frac[a] = 0u;
+            dstep = (uint32_t)step;
+        }}
 """
 
 INDEX_LINE = """\
@@ -1065,27 +1081,55 @@ BLEND_COMMENT = (
     " is a gap; {prefix}_blend_vel_at() then gives its setpoints (LSB)."
 )
 
+BLEND_DURATION_COMMENT = (
+    "  The duration axis is not blended (N differs between durations): the goal's duration"
+    " picks the nearest grid step (halves up, clamped), the cell is blended within that"
+    " duration's slice (the corners across the duration axis have weight 0 and are never"
+    " read), and the blend plays that duration's N: `out->dstep` and `out->ticks`."
+)
+
 
 def _generate_blend_decl(b: Build) -> str:
-    from hopper_fw.compiler.blend import method, slack_lsb
+    from hopper_fw.compiler.blend import blended_axes, method, slack_lsb
 
     blend = b.blend
     if blend["max_theta_error"] is None:
         theta = "no cell has all its corners planned, no bound was measured."
     else:
+        how = method(len(blended_axes(b.grid)))
         theta = (
             f"|theta(T) - blended goal theta| <= {blend['theta_bound']:.3e} rad,"
-            f" {method(len(b.grid))} ({blend['cells']} cells, {blend['samples']} points;"
+            f" {how} ({blend['cells']} cells, {blend['samples']} points;"
             f" largest {blend['max_theta_error']:.3e} rad, in cell {blend['worst_at']['cell']})."
         )
     slack = " and ".join(f"{slack_lsb(b.axes[a]):.2g} ({a})" for a in AXES)
     text = BLEND_COMMENT.format(prefix=b.name, slack=slack, theta=theta)
-    return BLEND_DECL.format(**_names(b), comment=_comment_lines(text, "/* ", " * ") + " */")
+    if _has_duration(b):
+        text += BLEND_DURATION_COMMENT
+    members = BLEND_MEMBERS if _has_duration(b) else ""
+    return BLEND_DECL.format(
+        **_names(b), comment=_comment_lines(text, "/* ", " * ") + " */", members=members
+    )
+
+
+def _has_duration(b: Build) -> bool:
+    """Whether a grid axis is the duration (the blend then picks its nearest step)."""
+    from hopper_fw.compiler.blend import has_duration
+
+    return has_duration(b.grid)
 
 
 def _generate_blend(b: Build) -> str:
+    p, d = b.name, _has_duration(b)
     return "\n" + BLEND.format(
         **_names(b),
+        locals="    uint32_t dstep = 0u;\n" if d else "",
+        reset="    out->dstep = 0u;\n    out->ticks = 0u;\n" if d else "",
+        duration_case=BLEND_DURATION.format(**_names(b)) if d else "",
+        record=f"    out->dstep = dstep;\n    out->ticks = {p}_ticks_[dstep];\n" if d else "",
+        guard=f" || b->dstep >= {len(b.ticks)}u" if d else "",
+        dstep="b->dstep" if d else "0u",
+        dindex="b->dstep" if d else "0",
         lo=", ".join(f"INT32_C({g.start_u})" for g in b.grid),
         hi=", ".join(f"INT32_C({g.stop_u})" for g in b.grid),
         steps=", ".join(f"{g.steps}u" for g in b.grid),

@@ -210,7 +210,7 @@ BLEND = """\
         for (index = 0u; index < {count}u; index++) {{
             {prefix}_blend_t b;
             put({prefix}_blend(points[index], &b));
-            for (i = 0u; i < {PREFIX}_PSI_COEFFICIENTS; i++) {{
+{blend_ticks}            for (i = 0u; i < {PREFIX}_PSI_COEFFICIENTS; i++) {{
                 put(b.psi[i]);
             }}
             for (i = 0u; i < {PREFIX}_L_COEFFICIENTS; i++) {{
@@ -218,7 +218,7 @@ BLEND = """\
             }}
             if (index < {full}u) {{
                 for (j = 0u; j < 2u; j++) {{
-                    for (tick = 0u; tick <= {PREFIX}_TICKS + 1u; tick++) {{
+                    for (tick = 0u; tick <= {PREFIX}_TICKS_MAX + 1u; tick++) {{
                         put({prefix}_blend_vel_at(&b, j, tick));
                     }}
                 }}
@@ -256,18 +256,23 @@ class HarnessOutput:
 
 def blend_points(man) -> list[list[int]]:
     """Where verify checks the blend (micro-units): :data:`BLEND_RANDOM` random goals
-    inside the grid (fixed seed), every cell's centre, then one point below and one above
-    the grid (clamped)."""
+    inside the grid (fixed seed; over every axis, a duration too: the blend takes its
+    nearest value), every cell's centre (along a duration axis: at each value), then one
+    point below and one above the grid (clamped)."""
     import itertools
+
+    from hopper_fw.compiler.blend import DURATION, cell_shape
 
     rng = np.random.default_rng(19)
     out = [
         [int(rng.integers(g.start_u, g.stop_u + 1)) for g in man.grid] for _ in range(BLEND_RANDOM)
     ]
-    for cell in itertools.product(*[range(g.steps - 1) for g in man.grid]):
+    for cell in itertools.product(*[range(n) for n in cell_shape(man.grid)]):
         out.append(
             [
-                g.start_u + ((2 * c + 1) * (g.stop_u - g.start_u)) // (2 * (g.steps - 1))
+                g.start_u + c * (g.stop_u - g.start_u) // (g.steps - 1)
+                if g.key == DURATION
+                else g.start_u + ((2 * c + 1) * (g.stop_u - g.start_u)) // (2 * (g.steps - 1))
                 for g, c in zip(man.grid, cell, strict=True)
             ]
         )
@@ -278,6 +283,7 @@ def blend_points(man) -> list[list[int]]:
 
 def harness_source(man) -> str:
     """The harness' C source for the build ``man`` (a BuildManifest)."""
+    from hopper_fw.compiler.blend import has_duration
     from hopper_fw.compiler.cgen import macro_key
 
     # the harness includes the .c (not links it): its static coefficient arrays are visible
@@ -300,7 +306,8 @@ def harness_source(man) -> str:
             "            {" + ", ".join(f"INT32_C({v})" for v in p) + "}" for p in pts
         )
         full = min(BLEND_RANDOM + BLEND_FULL, len(pts))
-        blend = BLEND.format(**fields, count=len(pts), full=full, points=rows)
+        ticks = "            put((int32_t)b.ticks);\n" if has_duration(man.grid) else ""
+        blend = BLEND.format(**fields, count=len(pts), full=full, points=rows, blend_ticks=ticks)
     extras = LIBRARY_EXTRAS.format(**fields, grid_point=points, blend=blend)
     stored = man.storage == "coefficients"
     coefficients = LIBRARY_COEFFICIENTS.format(**fields) if stored else ""

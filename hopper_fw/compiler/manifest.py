@@ -20,6 +20,7 @@ import numpy as np
 from hopper_fw import __version__
 from hopper_fw.axes import AXES, VELOCITY_UNIT
 from hopper_fw.checks import c_name, whole
+from hopper_fw.compiler.blend import cell_shape
 from hopper_fw.compiler.config import COEF_RANGE, INT_TYPES, LSB_RANGE, MAX_TICKS
 from hopper_fw.compiler.view import Build, BuildLayout
 from hopper_fw.errors import InputError, ManifestError
@@ -629,7 +630,7 @@ def _library(doc: dict) -> dict:
     blend = doc["blend"]
     if not isinstance(blend, dict) or not isinstance(blend.get("available"), bool):
         raise ManifestError("blend: expected a record")
-    can_blend = storage == "coefficients" and len(ticks) == 1
+    can_blend = storage == "coefficients"  # with a duration axis too: within its nearest value
     if blend["available"] != (can_blend and all(a.coef_type == "int32" for a in axes.values())):
         raise ManifestError("blend.available: not what the build's storage and types make")
     _blend_record(blend, grid)
@@ -640,8 +641,9 @@ def _library(doc: dict) -> dict:
 
 def _blend_record(blend: dict, grid) -> None:
     """Checks what the plot and verify read of a library's blend record: its errors and
-    bound (rad, >= 0 or null) and one largest error per cell (null for a cell with a gap),
-    where recorded (a manifest of an earlier version has neither)."""
+    bound (rad, >= 0 or null) and one largest error per cell (null for a cell with a gap;
+    row-major over :func:`~hopper_fw.compiler.blend.cell_shape`: along a duration axis one
+    per value), where recorded (a manifest of an earlier version has neither)."""
 
     def error(v) -> bool:
         return v is None or (type(v) in (int, float) and 0 <= v < math.inf)
@@ -652,7 +654,7 @@ def _blend_record(blend: dict, grid) -> None:
     cells = blend.get("cell_errors")
     if cells is not None and (
         not isinstance(cells, list)
-        or len(cells) != math.prod(max(g.steps - 1, 1) for g in grid)
+        or len(cells) != math.prod(cell_shape(grid))
         or not all(error(v) for v in cells)
     ):
         raise ManifestError("blend.cell_errors: expected one number >= 0 or null per grid cell")

@@ -464,8 +464,9 @@ def _blend(run: Run) -> None:
     coefficients bit for bit, and (the random goals, the first centres) every setpoint,
     exactly 0 at tick 0 and N; at the random goals, every tick within 1 LSB (+ the
     evaluator's slack) of the weighted corners as the C plays them, and theta(T) as played
-    within the stated bound."""
-    from hopper_fw.compiler.blend import blend_coefficients
+    within the stated bound.  With a duration axis, each blend at its nearest duration's N
+    (which the C records), 0 past it up to the library's largest N."""
+    from hopper_fw.compiler.blend import blend_coefficients, blend_step, has_duration
     from hopper_fw.compiler.harness import BLEND_FULL, BLEND_RANDOM, blend_points
 
     man, words = run.man, run.out.blend
@@ -473,56 +474,62 @@ def _blend(run: Run) -> None:
     mask = man.planned_mask
     coefs = {a: full_rows(man.axes[a].coefficients, mask) for a in AXES}
     k = {a: coefs[a].shape[1] for a in AXES}
-    n = man.ticks[0]
+    n_max, head = max(man.ticks), 2 if has_duration(man.grid) else 1  # result (and N)
     full = min(BLEND_RANDOM + BLEND_FULL, len(pts))
     pos, wrong, random = 0, [], []
     for i, p in enumerate(pts):
         ok, want = blend_coefficients(man.grid, mask, coefs, p)
-        got = {"psi": words[pos + 1 : pos + 1 + k["psi"]]}
-        got["l"] = words[pos + 1 + k["psi"] : pos + 1 + k["psi"] + k["l"]]
+        d = blend_step(man.grid, p)
+        n = man.ticks[d]
+        got = {"psi": words[pos + head : pos + head + k["psi"]]}
+        got["l"] = words[pos + head + k["psi"] : pos + head + k["psi"] + k["l"]]
         if (int(words[pos]) == 0) != ok or any(not np.array_equal(got[a], want[a]) for a in AXES):
             wrong.append(i)
-        pos += 1 + k["psi"] + k["l"]
+        if head == 2 and int(words[pos + 1]) != (n if ok else 0):
+            wrong.append(i)
+        pos += head + k["psi"] + k["l"]
         if i >= full:
             continue
         played = {}
         for j, a in enumerate(AXES):
-            v = words[pos + j * (n + 2) : pos + (j + 1) * (n + 2)]
-            mirror = _mirror(man, a, want[a]) if ok else np.zeros(n + 1, dtype=np.int64)
-            if not np.array_equal(v[: n + 1], mirror) or v[n + 1] != 0 or v[0] != 0 or v[n] != 0:
+            v = words[pos + j * (n_max + 2) : pos + (j + 1) * (n_max + 2)]
+            mirror = _mirror(man, a, want[a], d) if ok else np.zeros(n + 1, dtype=np.int64)
+            if not np.array_equal(v[: n + 1], mirror) or np.any(v[n + 1 :]) or v[0] or v[n]:
                 wrong.append(i)
             played[a] = v[: n + 1]
-        pos += 2 * (n + 2)
+        pos += 2 * (n_max + 2)
         if ok and i < BLEND_RANDOM:
-            random.append(_against_corners(run, p, played))
+            random.append(_against_corners(run, p, played, d))
     run.report.add(
         "blend: C equals the mirror, ends exactly zero",
         not wrong and pos == len(words),
-        f"{len(pts)} points ({min(BLEND_RANDOM, len(pts))} random goals, every cell's centre,"
-        f" two outside the grid), setpoints at every tick for {full}",
+        f"{len(pts)} points ({min(BLEND_RANDOM, len(pts))} random goals, every cell's centre"
+        + (" at every duration" if head == 2 else "")
+        + f", two outside the grid), setpoints at every tick for {full}",
     )
     _blend_figures(run, random)
 
 
-def _mirror(man: BuildManifest, a: str, coefficients: np.ndarray) -> np.ndarray:
-    """The setpoints (N + 1,) of one axis' blended ``coefficients``, through the mirror."""
+def _mirror(man: BuildManifest, a: str, coefficients: np.ndarray, d: int) -> np.ndarray:
+    """The setpoints (N + 1,) of one axis' blended ``coefficients`` at duration step ``d``,
+    through the mirror."""
     from hopper_fw.compiler.form import eval_form
 
     r = man.axes[a]
     return eval_form(
-        coefficients[None, :], r.frac_bits, man.ticks[0], man.s_mul[0], man.w_mul[0],
+        coefficients[None, :], r.frac_bits, man.ticks[d], man.s_mul[d], man.w_mul[d],
         man.smooth_ends, r.cap,
     )[0]  # fmt: skip
 
 
-def _against_corners(run: Run, goal_u, played: dict) -> dict:
-    """One blend as the C played it (``played``: axis -> (N + 1,) LSB) against its corners
-    as the C plays them: the largest deviation per axis (LSB) from the weighted corners'
-    setpoints, and the played psi(T), l(T), theta(T) (zero-order hold) less the weighted
-    corners' goals (rad, m)."""
+def _against_corners(run: Run, goal_u, played: dict, d: int) -> dict:
+    """One blend as the C played it (``played``: axis -> (N + 1,) LSB, N of duration step
+    ``d``) against its corners as the C plays them (all of that duration): the largest
+    deviation per axis (LSB) from the weighted corners' setpoints, and the played psi(T),
+    l(T), theta(T) (zero-order hold) less the weighted corners' goals (rad, m)."""
     from hopper_fw.compiler.blend import Q, corners
 
-    man, n = run.man, run.man.ticks[0]
+    man, n = run.man, run.man.ticks[d]
     cs = [(index, w) for index, w in corners(man.grid, goal_u) if w]
     stream = streams(man).index("form")
     out = {}

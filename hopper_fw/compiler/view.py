@@ -73,9 +73,8 @@ class Build(BuildLayout):
 
     @property
     def can_blend(self) -> bool:
-        """Blending is generated for coefficient storage, one duration, int32 coefficients."""
-        return (
-            self.storage == "coefficients"
-            and len(self.ticks) == 1
-            and all(a.coef_type == "int32" for a in self.axes.values())
+        """Blending is generated for coefficient storage and int32 coefficients (with a
+        duration axis: within the goal's nearest duration)."""
+        return self.storage == "coefficients" and all(
+            a.coef_type == "int32" for a in self.axes.values()
         )

@@ -21,6 +21,12 @@ from .conftest import LIBRARY_PROFILE, ROOT
 
 SMALL = os.path.join(ROOT, "tests", "data", "small_library.yaml")
 GOLDEN_LIB = os.path.join(ROOT, "tests", "golden_lib")
+BLEND_CHECKS = (
+    "blend: C equals the mirror, ends exactly zero",
+    "blend: within 1 LSB of the weighted corners",
+    "blend: theta(T) within the stated bound",
+)
+"""verify's checks of a library's blend."""
 
 
 def require(*tools: str) -> None:
@@ -96,13 +102,7 @@ def test_the_blend_bound_is_measured_and_stated(example_build):
     assert max(blend["cell_errors"]) == blend["max_theta_error"]
     header = " ".join((example_build / "hop_library.h").read_text().replace(" * ", " ").split())
     assert f"<= {blend['theta_bound']:.3e} rad, {blend['method']}" in header
-    record = man.document["verification"]
-    for check in (
-        "blend: C equals the mirror, ends exactly zero",
-        "blend: within 1 LSB of the weighted corners",
-        "blend: theta(T) within the stated bound",
-    ):
-        assert check in record["checks"]
+    assert all(c in man.document["verification"]["checks"] for c in BLEND_CHECKS)
 
 
 def _random_goals(man, count: int, seed: int) -> list[list[int]]:
@@ -271,8 +271,11 @@ def test_small_library_sources_are_golden_and_reproducible(tmp_path):
         ["arm-none-eabi-gcc", "-mcpu=cortex-m4", "-mthumb", "-std=c99", "-Os"],
     ],
 )
-def test_library_sources_compile_warning_free(small_build, tmp_path, compiler):
+@pytest.mark.parametrize("build", ["small_build", "duration_build"])
+def test_library_sources_compile_warning_free(build, tmp_path, compiler, request):
+    """The small library and its variant with a duration axis (and its blend)."""
     require(compiler[0])
+    small_build = request.getfixturevalue(build)
     flags = ["-Wall", "-Wextra", "-Werror", "-Wconversion", "-Wsign-conversion"]
     res = subprocess.run(
         [
@@ -469,6 +472,18 @@ def test_the_numpy_mirror_equals_python_integers_bit_for_bit(ticks, smooth, frac
         assert values.tolist() == [at(row, t) for t in range(ticks + 1)]
 
 
+def _goals_program(src, goals, body: str):
+    """Writes ``src``, a C program over small_lib.h with the table ``goals`` (micro-units
+    per grid axis) and ``body`` as main's; returns its path."""
+    rows = ",\n".join("{" + ", ".join(f"INT32_C({int(v)})" for v in p) + "}" for p in goals)
+    src.write_text(
+        '#include <stdio.h>\n#include "small_lib.h"\n'
+        f"static const int32_t goals[{len(goals)}][SMALL_LIB_GRID_AXES] = {{{rows}}};\n"
+        f"int main(void) {{ {body} }}\n"
+    )
+    return src
+
+
 def test_index_of_in_c_equals_the_python_nearest_at_any_goal(small_build, tmp_path):
     """Midpoints, values off the grid and random goals: the C index_of and the manifest's
     nearest() (what stream --goal uses) pick the same maneuver."""
@@ -487,13 +502,11 @@ def test_index_of_in_c_equals_the_python_nearest_at_any_goal(small_build, tmp_pa
             [lo - 10**6, lo, hi, hi + 10**6, *mids, *rng.integers(lo - 1000, hi + 1000, 12)]
         )
     points = list(itertools.product(*goals))  # every combination of the values per axis
-    rows = ",\n".join("{" + ", ".join(f"INT32_C({int(v)})" for v in p) + "}" for p in points)
-    src = tmp_path / "t.c"
-    src.write_text(
-        '#include <stdio.h>\n#include "small_lib.h"\n'
-        f"static const int32_t goals[{len(points)}][SMALL_LIB_GRID_AXES] = {{{rows}}};\n"
-        "int main(void) { unsigned i; for (i = 0; i < sizeof goals / sizeof goals[0]; i++)"
-        ' printf("%lu\\n", (unsigned long)small_lib_index_of(goals[i])); return 0; }\n'
+    src = _goals_program(
+        tmp_path / "t.c",
+        points,
+        "unsigned i; for (i = 0; i < sizeof goals / sizeof goals[0]; i++)"
+        ' printf("%lu\\n", (unsigned long)small_lib_index_of(goals[i])); return 0;',
     )
     exe = tmp_path / "t"
     subprocess.run(
@@ -678,3 +691,189 @@ def test_explain_plans_one_grid_point_alone_with_its_full_evidence(tmp_path):
          "touchdown_prep.yaml"), "--explain", "0"], capture_output=True, text=True, cwd=tmp_path,
     )  # fmt: skip
     assert single.returncode == 2 and "takes a library profile" in single.stderr
+
+
+# --- the blend with a duration axis -----------------------------------------------------
+
+DURATION_AXIS = {
+    "goal.theta: {from: 1 deg, to: 3 deg, steps: 2}": "duration:   {from: 0.8, to: 1.2, steps: 2}"
+}
+"""The small library with goal.psi x duration (3 x 2): N 400 and 600 at 500 Hz."""
+
+
+@pytest.fixture(scope="module")
+def duration_build(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("dblend")
+    out = tmp / "lib"
+    assert main(["library", _variant(tmp, DURATION_AXIS, "duration.yaml"), "-o", str(out)]) == 0
+    return out
+
+
+def _blend_in_c(build, tmp_path, goals) -> list[dict]:
+    """The C blend of each goal (micro-units) through a program of the public API: its
+    result, dstep, ticks, coefficients and setpoints at ticks 0..TICKS_MAX + 1."""
+    src = _goals_program(
+        tmp_path / "b.c",
+        goals,
+        "unsigned i, k; uint32_t t; for (i = 0; i < sizeof goals / sizeof"
+        " goals[0]; i++) { small_lib_blend_t b; int32_t r = small_lib_blend(goals[i], &b);"
+        ' printf("%ld %lu %lu", (long)r, (unsigned long)b.dstep, (unsigned long)b.ticks);'
+        ' for (k = 0; k < SMALL_LIB_PSI_COEFFICIENTS; k++) printf(" %ld", (long)b.psi[k]);'
+        ' for (k = 0; k < SMALL_LIB_L_COEFFICIENTS; k++) printf(" %ld", (long)b.l[k]);'
+        " for (k = 0; k < 2u; k++) for (t = 0; t <= SMALL_LIB_TICKS_MAX + 1u; t++)"
+        ' printf(" %ld", (long)small_lib_blend_vel_at(&b, k, t)); printf("\\n"); }'
+        " return 0;",
+    )
+    exe = tmp_path / "b"
+    flags = ["-Wall", "-Wextra", "-Werror", "-Wconversion", "-Wsign-conversion"]
+    subprocess.run(["gcc", "-std=c99", "-pedantic", *flags, "-I", str(build), str(src),
+                    str(build / "small_lib.c"), "-o", str(exe)], check=True)  # fmt: skip
+    man = read_build(build)
+    k = {a: man.axes[a].coefficients.shape[1] for a in ("psi", "l")}
+    n = max(man.ticks) + 2
+    out = []
+    for line in subprocess.run([str(exe)], capture_output=True, text=True,
+                               check=True).stdout.splitlines():  # fmt: skip
+        v = np.array(line.split(), dtype=np.int64)
+        c = 3 + k["psi"] + k["l"]
+        out.append({
+            "ok": v[0] == 0, "dstep": int(v[1]), "ticks": int(v[2]),
+            "psi": v[3 : 3 + k["psi"]], "l": v[3 + k["psi"] : c],
+            "vel": {"psi": v[c : c + n], "l": v[c + n : c + 2 * n]},
+        })  # fmt: skip
+    return out
+
+
+def _mirror_blend(man, goal):
+    """The Python mirror of one blend: (ok, duration step, coefficients, setpoints (N + 1,)
+    per axis)."""
+    from hopper_fw.compiler.blend import blend_coefficients, blend_step
+    from hopper_fw.compiler.form import eval_form
+    from hopper_fw.compiler.manifest import full_rows
+
+    mask = man.planned_mask
+    coefs = {a: full_rows(man.axes[a].coefficients, mask) for a in ("psi", "l")}
+    ok, blended = blend_coefficients(man.grid, mask, coefs, goal)
+    d = blend_step(man.grid, goal)
+    n = man.ticks[d]
+    vel = {
+        a: eval_form(blended[a][None, :], man.axes[a].frac_bits, n, man.s_mul[d],
+                     man.w_mul[d], man.smooth_ends, man.axes[a].cap)[0]
+        for a in coefs
+    }  # fmt: skip
+    return ok, d, blended, vel
+
+
+def _duration_goals(man, count: int, seed: int) -> list[list[int]]:
+    """Random goals over every axis, the duration's halfway point (halves go up) and both
+    ends, and values off the grid."""
+    goals = _random_goals(man, count, seed)
+    psi, dur = man.grid
+    mid = (dur.start_u + dur.stop_u) // 2
+    for p in (psi.start_u, (psi.start_u + psi.stop_u) // 2 + 7, psi.stop_u + 10**5):
+        goals += [[p, v] for v in (mid - 1, mid, dur.start_u - 10**5, dur.stop_u, dur.stop_u + 1)]
+    return goals
+
+
+def test_a_duration_axis_blends_within_the_nearest_duration(duration_build):
+    """The blend is available with a duration axis: the bound per slice, one cell_errors
+    entry per psi cell and duration value, verify's blend checks through the C."""
+    man = read_build(duration_build)
+    blend = man.document["blend"]
+    assert man.ticks == (400, 600) and blend["available"]
+    assert blend["cells"] == 2 * 2 and len(blend["cell_errors"]) == 4  # (3 - 1) psi x 2 durations
+    assert (
+        0 < blend["max_theta_error"] < 5e-3
+        and max(blend["cell_errors"]) == blend["max_theta_error"]
+    )
+    assert blend["worst_at"]["offset"][1] == 0  # never between durations
+    header = (duration_build / "small_lib.h").read_text()
+    assert "uint32_t dstep;" in header and "uint32_t ticks;" in header
+    assert all(c in man.document["verification"]["checks"] for c in BLEND_CHECKS)
+
+
+def test_the_duration_blend_in_c_equals_the_mirror_bit_for_bit(duration_build, tmp_path):
+    """At random goals (durations off the grid snap to the nearest, halves up) the C and
+    the mirror agree on result, duration step, N, coefficients and every setpoint (0 past
+    N); psi(T) as played is the blend of the corners' goals at the duration played."""
+    from hopper_fw.compiler.blend import corners, duration_step
+
+    man = read_build(duration_build)
+    goals = _duration_goals(man, 60, seed=11)
+    dur = man.grid[1]
+    got = _blend_in_c(duration_build, tmp_path, goals)
+    mid = (dur.start_u + dur.stop_u) // 2
+    assert duration_step(dur, mid) == 1 and duration_step(dur, mid - 1) == 0  # halves up
+    steps = set()
+    for goal, c in zip(goals, got, strict=True):
+        ok, d, blended, vel = _mirror_blend(man, goal)
+        n = man.ticks[d]
+        assert c["ok"] == ok and c["dstep"] == (d if ok else 0) and c["ticks"] == (n if ok else 0)
+        for a in ("psi", "l"):
+            assert np.array_equal(c[a], blended[a])
+            assert np.array_equal(c["vel"][a][: n + 1], vel[a]) and not np.any(c["vel"][a][n + 1 :])
+        assert c["vel"]["psi"][0] == 0 and c["vel"]["psi"][n] == 0
+        cs = [(i, w) for i, w in corners(man.grid, goal) if w]
+        assert all((i // man.duration_stride) % 2 == d for i, _ in cs)  # one duration's slice
+        want = sum(w * man.maneuvers[man.planned.index(i)].goal.psi for i, w in cs) / 2**16
+        played = vel["psi"][:n].sum() * man.axes["psi"].lsb / man.rate_hz
+        assert abs(played - want) < 5e-6  # rad: psi(T) is the blend of the corners' goals
+        steps.add(d)
+    assert steps == {0, 1}
+
+
+def test_a_gap_corner_in_the_duration_slice_gives_minus_one(duration_build, tmp_path):
+    """Grid point 0 (psi step 0, the 0.8 s duration) a gap: a goal of the first psi cell
+    at 0.8 s gives -1 and plays 0; the same cell at 1.2 s blends (the gap is across the
+    duration axis, weight 0, never read); verify passes on the build."""
+    from hopper_fw.fileio import content_checksum
+
+    doc = json.loads((duration_build / "small_lib.plan.json").read_text())
+    point = doc["maneuvers"][0]
+    doc["maneuvers"][0] = None
+    doc["unreachable"] = [{
+        "index": 0, "point": {"goal.psi": point["goal"]["psi"], "duration": point["duration"]},
+        "kind": "unreachable", "reason": "goal unreachable", "binding": [], "closest": None,
+    }]  # fmt: skip
+    doc["gaps_allowed"] = True
+    doc["checksum"] = content_checksum(doc)
+    plan = tmp_path / "small_lib.plan.json"
+    plan.write_text(json.dumps(doc, indent=2))
+    profile = _variant(
+        tmp_path,
+        {**DURATION_AXIS, "steps: 2}\n": "steps: 2}\n  gaps: allow\n"},
+        "gaps.yaml",
+    )
+    out = tmp_path / "build"
+    assert main(["compile", str(plan), "--profile", profile, "-o", str(out)]) == 0
+    man = read_build(out)
+    assert man.blend["available"] and man.blend["cell_errors"][0] is None
+    psi, dur = man.grid
+    inside = psi.start_u + (psi.stop_u - psi.start_u) // 4
+    goals = [[inside, dur.start_u], [inside, dur.stop_u], [psi.start_u, dur.start_u + 1]]
+    got = _blend_in_c(out, tmp_path, goals)
+    assert [c["ok"] for c in got] == [False, True, False]
+    assert not np.any(got[0]["vel"]["psi"]) and got[0]["ticks"] == 0
+    assert got[1]["ticks"] == 600 and got[1]["dstep"] == 1
+    assert [_mirror_blend(man, g)[0] for g in goals] == [False, True, False]
+    assert main(["verify", str(out), "--plan", str(plan)]) == 0
+
+
+def test_the_duration_theta_bound_uses_each_slices_duration(duration_build):
+    """theta_errors at a cell's corners is the grid point's own terminal error (tiny) in
+    both slices, which only each point's duration gives; at random points of each slice
+    within the bound and each cell's 1.5 x its sampled largest."""
+    from hopper_fw.compiler.blend import SAFETY, cell_shape, theta_errors
+
+    blend = read_build(duration_build).document["blend"]
+    lib = read_plan(duration_build / "small_lib.plan.json")
+    shape = cell_shape(lib.grid.axes)
+    corner = theta_errors(lib, [[0, 0], [0, 1], [1, 1]], [[0, 0], [0, 0], [1, 0]])
+    assert np.max(corner) < 1e-6
+    rng = np.random.default_rng(3)
+    cells = np.stack([rng.integers(0, n, 500) for n in shape], axis=1)
+    offsets = np.stack([rng.random(500), np.zeros(500)], axis=1)
+    err = theta_errors(lib, cells, offsets)
+    per_cell = np.array(blend["cell_errors"]).reshape(shape)[tuple(cells.T)]
+    assert np.max(err) <= blend["theta_bound"]
+    assert np.max(err / (SAFETY * per_cell)) < 1.0

@@ -178,3 +178,26 @@ def test_a_build_without_its_plan_or_with_another_is_refused(tmp_path, golden_do
     assert "not the plan small_lib was compiled from" in capsys.readouterr().err
     assert main(["plot", str(tmp_path / "nowhere"), "-o", str(tmp_path / "x.png")]) == 2
     assert not (tmp_path / "x.png").exists()
+
+
+def test_a_duration_axis_draws_one_cell_per_duration_value(tmp_path):
+    """goal.psi x duration (3 x 2): the blend's cells are the psi cells at each duration
+    value (2 x 2), drawn centred on the durations, as the manifest lists them."""
+    from hopper_fw.compiler.manifest import read_build
+    from hopper_fw.plot import library_figure, load_input
+
+    profile = tmp_path / "duration.yaml"
+    with open(SMALL) as f:
+        text = f.read()
+    old = "goal.theta: {from: 1 deg, to: 3 deg, steps: 2}"
+    profile.write_text(text.replace(old, "duration:   {from: 0.8, to: 1.2, steps: 2}"))
+    out = tmp_path / "build"
+    assert main(["library", str(profile), "-o", str(out)]) == 0
+    blend = read_build(out).blend
+    assert blend["available"] and len(blend["cell_errors"]) == 4
+    fig = library_figure(load_input(str(out)))
+    (ax,) = [ax for ax in fig.axes if "per cell" in ax.get_title()]
+    cells = ax.collections[0].get_array()
+    assert cells.shape == (2, 2) and np.allclose(cells.ravel(), blend["cell_errors"])
+    assert np.allclose(ax.get_xlim(), (0.6, 1.4))  # one column around each duration
+    assert not any("no blend" in t for t in _texts(fig))

@@ -20,7 +20,6 @@ import numpy as np
 from hopper_fw import __version__
 from hopper_fw.axes import AXES, VELOCITY_UNIT
 from hopper_fw.checks import c_name, whole
-from hopper_fw.compiler.blend import cell_shape
 from hopper_fw.compiler.config import COEF_RANGE, INT_TYPES, LSB_RANGE, MAX_TICKS
 from hopper_fw.compiler.view import Build, BuildLayout
 from hopper_fw.errors import InputError, ManifestError
@@ -644,6 +643,7 @@ def _blend_record(blend: dict, grid) -> None:
     bound (rad, >= 0 or null) and one largest error per cell (null for a cell with a gap;
     row-major over :func:`~hopper_fw.compiler.blend.cell_shape`: along a duration axis one
     per value), where recorded (a manifest of an earlier version has neither)."""
+    from hopper_fw.compiler.blend import cell_shape  # not at import: the streamer reads manifests
 
     def error(v) -> bool:
         return v is None or (type(v) in (int, float) and 0 <= v < math.inf)

@@ -239,25 +239,43 @@ def _point_heat(ax, axes, values: np.ndarray, title: str, cmap: str) -> None:
     _heat(ax, (_edges(x[1]), _edges(y[1])), (x[0], y[0]), values, title, cmap)
 
 
+BINDING_COLOURS = ("crimson", "royalblue", "darkviolet", "teal", "saddlebrown", "deeppink",
+                   "olive", "black")  # fmt: skip
+"""Colours of the unreachable gaps' binding sets, in order of first appearance in the
+library (one colour per set in every slice)."""
+
+
+def _binding(gap) -> tuple[str, ...]:
+    """A gap's binding limits as a set, in report order (psi_rate, l_rate, l_max, l_min):
+    the record lists them by multiplier, largest first."""
+    from hopper_fw.planner.result import LIMIT_NAMES
+
+    names = tuple(gap.binding or ())
+    return tuple(sorted(names, key=lambda n: (LIMIT_NAMES.index(n) if n in LIMIT_NAMES else 9, n)))
+
+
 def _mark_gaps(ax, axes, shape, where, gaps: dict) -> None:
-    """Each gap of the slice: a marker by kind, labelled with the limits binding there."""
+    """Each gap of the slice: a marker by kind, unreachable ones coloured by the set of
+    limits binding there, named in the legend (a label per point would not fit)."""
     (_, x), (_, y) = _xy(axes)
+    sets = list(dict.fromkeys(_binding(g) for _, g in sorted(gaps.items())))
     seen = set()
     for index, g in sorted(gaps.items()):
         pos = np.unravel_index(index, shape)
         if tuple(pos[2:]) != tuple(where):
             continue
         marker, colour = KINDS.get(g.kind, UNKNOWN)
-        kind = g.kind or "gap (kind not recorded)"
-        ax.plot(x[pos[1]], y[pos[0]], marker, color=colour, ms=9, mec="white",
-                label=None if kind in seen else kind)  # fmt: skip
-        seen.add(kind)
-        if g.binding:
-            ax.annotate("+".join(g.binding), (x[pos[1]], y[pos[0]]), fontsize=7,
-                        xytext=(0, 7), textcoords="offset points", ha="center")  # fmt: skip
+        label = g.kind or "gap (kind not recorded)"
+        if g.kind == "unreachable":
+            binding = _binding(g)
+            colour = BINDING_COLOURS[sets.index(binding) % len(BINDING_COLOURS)]
+            label += f": {'+'.join(binding) or 'no limit binding'}"
+        ax.plot(x[pos[1]], y[pos[0]], marker, color=colour, ms=8, mec="white",
+                label=None if label in seen else label)  # fmt: skip
+        seen.add(label)
     if seen:
-        ax.legend(loc="upper right", fontsize=8, title="gaps (labels: binding limits)",
-                  title_fontsize=8)  # fmt: skip
+        ax.legend(loc="upper left", bbox_to_anchor=(1.25, 1.0), fontsize=7,
+                  title="gaps (kind: binding limits)", title_fontsize=7)  # fmt: skip
 
 
 def _cell_errors(data: LibraryInput, shape, axes) -> np.ndarray | None:

@@ -31,7 +31,7 @@ def _gapped(doc: dict) -> dict:
         {"index": 0, "point": {"goal.psi": points[0]["goal"]["psi"],
                                "goal.theta": points[0]["goal"]["theta"]},
          "kind": "unreachable", "reason": "goal unreachable: closest 0.116",
-         "binding": ["psi_rate", "l_max"], "closest": 0.116},
+         "binding": ["l_max", "psi_rate"], "closest": 0.116},
         {"index": 1, "point": {"goal.psi": points[1]["goal"]["psi"],
                                "goal.theta": points[1]["goal"]["theta"]},
          "kind": "planner failed", "reason": "no start converged", "binding": [],
@@ -81,10 +81,10 @@ def test_a_library_plan_with_gaps_is_drawn_with_its_gaps_named(tmp_path, golden_
     titles = _titles(fig)
     assert len(titles) == 3 and "energy" in titles[0] and "terminal error" in titles[1]
     assert "blend theta error per cell" in titles[2]
-    assert "psi_rate+l_max" in _texts(fig)  # the binding limits at the unreachable point
     assert any("from a build only" in t for t in _texts(fig))  # and says so
     (legend,) = [ax.get_legend() for ax in fig.axes if ax.get_legend()]
-    assert sorted(t.get_text() for t in legend.get_texts()) == ["planner failed", "unreachable"]
+    texts = sorted(t.get_text() for t in legend.get_texts())
+    assert texts == ["planner failed", "unreachable: psi_rate+l_max"]  # kind, binding set
     assert "4 of 6 grid points planned, 1 planner failed, 1 unreachable" in fig._suptitle.get_text()
     energy = _panel(fig, "energy")
     assert energy.mask.sum() == 2 and energy.count() == 4  # the gaps are blank

@@ -68,10 +68,11 @@ def profile_of(size: int):
     return replace(prof, library=replace(prof.library, axes=axes))
 
 
-def run(size: int, baseline: int) -> dict:
-    prof = profile_of(size)
+def pipeline(prof, progress=None):
+    """Plans, compiles and verifies a library profile as `hopper-fw library` does:
+    (results, stats, verify report, (plan, compile, verify) seconds)."""
     t0 = time.perf_counter()
-    results, stats, text = plan_library_profile(prof)
+    results, stats, text = plan_library_profile(prof, progress)
     t_plan = time.perf_counter() - t0
     lib = loads_plan(text)
     t0 = time.perf_counter()
@@ -83,6 +84,12 @@ def run(size: int, baseline: int) -> dict:
         t0 = time.perf_counter()
         report = verify_build(read_build(tmp), lib)
         t_verify = time.perf_counter() - t0
+    return results, stats, report, (t_plan, t_compile, t_verify)
+
+
+def run(size: int, baseline: int) -> dict:
+    prof = profile_of(size)
+    results, stats, report, (t_plan, t_compile, t_verify) = pipeline(prof)
     # the unbatched path on maneuvers spread over the grid, in this run
     maneuvers = prof.library.maneuvers(prof.maneuver)
     picks = np.unique(np.linspace(0, size - 1, min(baseline, size)).round().astype(int))
@@ -143,19 +150,7 @@ def run_gait(baseline: int) -> int:
     """hop_gait: stages, gaps per second, compile, verify, flash, blend, batched vs alone."""
     prof = load_profile(ROOT / "profiles" / "hop_gait.yaml")
     stages = Stages()
-    t0 = time.perf_counter()
-    results, stats, text = plan_library_profile(prof, stages)
-    t_plan = time.perf_counter() - t0
-    lib = loads_plan(text)
-    t0 = time.perf_counter()
-    build = compile_set(lib, prof.firmware, prof.sha256)
-    t_compile = time.perf_counter() - t0
-    with tempfile.TemporaryDirectory(prefix="bench-gait-") as tmp:
-        for name, body in {**build.files, f"{prof.name}.plan.json": text}.items():
-            Path(tmp, name).write_text(body)
-        t0 = time.perf_counter()
-        report = verify_build(read_build(tmp), lib)
-        t_verify = time.perf_counter() - t0
+    results, stats, report, (t_plan, t_compile, t_verify) = pipeline(prof, stages)
     count = len(results)
     gaps = [k for k, r in enumerate(results) if not _solved(r)]
     certified = sum(results[k].failure.evidence.certificate.how == KKT for k in gaps)

@@ -222,3 +222,15 @@ def simulate(
         atol=atol,
         max_step=max_step,
     )
+
+
+def zoh_final_state(robot, start, u1: np.ndarray, u2: np.ndarray, dt: float) -> np.ndarray:
+    """q(T) when u1, u2 (SI, shape (N,)) are each held for dt (exact per tick up to ~1e-16)."""
+    l_start = start[1] + np.concatenate([[0.0], np.cumsum(u2 * dt)])[:-1]
+    x, w = np.polynomial.legendre.leggauss(4)
+    frac = 0.5 * (x + 1.0) * dt  # nodes inside a tick
+    l_nodes = l_start[:, None] + u2[:, None] * frac[None, :]
+    k_int = (robot.k(l_nodes) @ (0.5 * w)) * dt  # integral of k(l) over each tick
+    return np.array(
+        [start[0] + np.sum(u1) * dt, start[1] + np.sum(u2) * dt, start[2] - np.sum(k_int * u1)]
+    )

@@ -82,11 +82,10 @@ def load_input(path: str) -> LibraryInput:
     if not p.is_dir():
         try:
             return LibraryInput(read_plan(p), None, "plan file")
-        except PlanFileError as exc:
+        except PlanFileError:
             if not _is_manifest(p):
                 raise
-            p = p.parent
-            del exc
+            p = p.parent  # a manifest: its build directory
     man = read_build(p)
     beside = man.directory / f"{man.name}.plan.json"
     if not beside.is_file():
@@ -98,6 +97,7 @@ def load_input(path: str) -> LibraryInput:
 
 
 def _is_manifest(p) -> bool:
+    """Whether ``p`` is a JSON document in a build manifest's format."""
     import json
 
     try:

@@ -302,9 +302,7 @@ def parse_profile(text: str, source: str = "<profile>") -> Profile:
     try:  # a build this long could not be compiled: say so now, not after planning
         check_ticks(maneuver.duration, firmware.rate_hz)
     except InputError as exc:
-        fw = top.get("firmware")
-        rate = fw.value if isinstance(fw, yaml.MappingNode) else []
-        node = next((v for k, v in rate if getattr(k, "value", None) == "rate_hz"), None)
+        node = _node_at(top.get("firmware"), ["rate_hz"])
         r.fail(node or mv["duration"], "firmware.rate_hz", exc.detail)
     bus = _bus(r, top.get("bus"))
     library = _library(r, top.get("library"), maneuver, firmware)

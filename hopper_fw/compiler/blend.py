@@ -131,9 +131,7 @@ def theta_errors(lib, cells: np.ndarray, offsets: np.ndarray) -> np.ndarray:
     duration = durations[np.ravel_multi_index(tuple(cells.T), spec.shape)]
     blended = np.zeros((len(cells), arrays.shape[1]))
     for bits in itertools.product((0, 1), repeat=len(blend)):
-        k = [0] * d
-        for a, bit in zip(blend, bits, strict=True):
-            k[a] = bit
+        k = _embed(bits, blend, d)
         index = np.ravel_multi_index(tuple((cells + np.array(k)).T), spec.shape)
         weight = np.prod(np.where(np.array(k, dtype=bool), offsets, 1.0 - offsets), axis=1)
         blended += weight[:, None] * arrays[index]

@@ -29,6 +29,7 @@ from hopper_fw.compiler.quantize import (
 from hopper_fw.compiler.view import Build
 from hopper_fw.errors import CompileError, InputError
 from hopper_fw.library import grid_constants
+from hopper_fw.model import zoh_final_state
 from hopper_fw.planner.planfile import PlanSet
 
 MAX_TABLE_BYTES = 1 << 20
@@ -154,16 +155,13 @@ def _check_theta(plan: PlanSet, entries, axes: dict[str, Quantized], rate: int, 
     """theta(T) of every stored stream through the zero-order hold, as verify re-simulates
     it: a miss past THETA_TOLERANCE is refused now (CompileError naming the rate that
     would do, from the error's 1 / rate^2), not by verify."""
-    from hopper_fw.compiler.verify import zoh_final_state
-
+    library_tables = plan.is_library and plan.grid.storage == "tables"
+    kinds = [k for k in ("tables", "values") if getattr(axes["psi"], k) is not None]
+    kinds = [k for k in kinds if not (k == "values" and library_tables)]  # not stored there
     worst, at = 0.0, None
     for i, e in enumerate(entries):
         n, m = int(axes["psi"].ticks[i]), e.maneuver
-        for kind in ("tables", "values"):
-            if getattr(axes["psi"], kind) is None or (
-                kind == "values" and plan.is_library and plan.grid.storage == "tables"
-            ):
-                continue  # fmt: skip
+        for kind in kinds:
             u = [getattr(axes[a], kind)[i, :n].astype(float) * axes[a].lsb for a in AXES]
             final = zoh_final_state(plan.robot, m.start.as_array(), *u, m.duration / n)
             err = float(final[2] - m.goal.theta)

@@ -173,27 +173,27 @@ def check_formats(maneuvers, firmware: FirmwareConfig, form_stored: bool = True)
         fmt = firmware.axis(axis)
         if fmt.lsb is None:
             continue
-        worst, need = "", 0.0
+        worst, need, type_bound = "", 0.0, False
         for m in maneuvers:
             mean = abs(getattr(m.goal, axis) - getattr(m.start, axis)) / m.duration
             n = m.duration * rate
-            limits = {
-                f"the mean rate {mean:.3g} {VELOCITY_UNIT[axis]} would pass {fmt.type}": mean
-                / fmt.range[1],
-                "the held samples would miss the planned displacement by over"
-                f" {LOAD_ZOH_SHARE} LSB per tick ({n:.0f} ticks)": mean / (LOAD_ZOH_SHARE * n * n),
-            }
+            limits = [  # (why, the least LSB it allows, whether the type is what bounds it)
+                (f"the mean rate {mean:.3g} {VELOCITY_UNIT[axis]} would pass {fmt.type}",
+                 mean / fmt.range[1], True),
+                ("the held samples would miss the planned displacement by over"
+                 f" {LOAD_ZOH_SHARE} LSB per tick ({n:.0f} ticks)",
+                 mean / (LOAD_ZOH_SHARE * n * n), False),
+            ]  # fmt: skip
             if form_stored:
-                limits[
+                limits.append((
                     f"the mean rate would be 2^{LOAD_FORM_BITS} LSB or more, past the"
-                    " coefficient form's precision"
-                ] = mean * 2.0**-LOAD_FORM_BITS
-            why, least = max(limits.items(), key=lambda kv: kv[1])
+                    " coefficient form's precision", mean * 2.0**-LOAD_FORM_BITS, False,
+                ))  # fmt: skip
+            why, least, by_type = max(limits, key=lambda row: row[1])
             if least > need:
-                worst, need = why, least
+                worst, need, type_bound = why, least, by_type
         if fmt.lsb < need:
-            wider = fmt.type == "int16" and "pass int16" in worst
-            fix = "lsb: auto, int32" if wider else "lsb: auto"
+            fix = "lsb: auto, int32" if type_bound and fmt.type == "int16" else "lsb: auto"
             raise InputError(
                 f"{fmt.lsb:g} {VELOCITY_UNIT[axis]} per LSB is too fine: {worst}; use {fix}, or"
                 f" an lsb above {need:.3g} (more where the plan's peak is higher)",

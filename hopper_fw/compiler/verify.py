@@ -31,6 +31,7 @@ from hopper_fw.compiler.harness import (
 from hopper_fw.compiler.manifest import BuildManifest, full_rows, read_build, source_mismatches
 from hopper_fw.compiler.toolchain import cortex_m4_sizes
 from hopper_fw.errors import InputError
+from hopper_fw.model import zoh_final_state
 from hopper_fw.planner.planfile import PlanSet, read_plan
 
 L_RANGE_SLACK = 1e-5
@@ -381,18 +382,6 @@ def _report_axis(run: Run, a: str, names, bad: dict, worst_plan: float, worst_di
         line("rate limit", bad["rate"], f"every setpoint within {rate:g} {VELOCITY_UNIT[a]}")
     run.report.figures[f"{a}_max_error_lsb"] = worst_plan
     run.report.figures[f"{a}_displacement_error_lsb_dt"] = worst_disp
-
-
-def zoh_final_state(robot, start, u1: np.ndarray, u2: np.ndarray, dt: float) -> np.ndarray:
-    """q(T) when u1, u2 (SI, shape (N,)) are each held for dt (exact per tick up to ~1e-16)."""
-    l_start = start[1] + np.concatenate([[0.0], np.cumsum(u2 * dt)])[:-1]
-    x, w = np.polynomial.legendre.leggauss(4)
-    frac = 0.5 * (x + 1.0) * dt  # nodes inside a tick
-    l_nodes = l_start[:, None] + u2[:, None] * frac[None, :]
-    k_int = (robot.k(l_nodes) @ (0.5 * w)) * dt  # integral of k(l) over each tick
-    return np.array(
-        [start[0] + np.sum(u1) * dt, start[1] + np.sum(u2) * dt, start[2] - np.sum(k_int * u1)]
-    )
 
 
 def _dynamics(run: Run):

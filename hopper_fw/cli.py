@@ -341,6 +341,7 @@ def _cmd_stream(args) -> int:
         max_bus_load=args.max_bus_load / 100,
         spin=args.spin / 1e6,
         cpu_latency_us=args.cpu_latency,
+        stop_deadline=args.stop_deadline,
     )
     load = preflight(playback, config, options)
     if args.dry_run and not args.log:

@@ -289,6 +289,14 @@ def _stream_command(sub) -> None:
         help="abort when a tick starts later than this (default 20 ms)",
     )
     p.add_argument(
+        "--stop-deadline",
+        type=_positive,
+        default=2.0,
+        metavar="S",
+        help="how long the safe stop retries a bus that takes no frames (down) before it"
+        " says it could not deliver (default 2 s)",
+    )
+    p.add_argument(
         "--max-bus-load",
         type=_percent,
         default=70.0,

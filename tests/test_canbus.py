@@ -83,6 +83,7 @@ class Rig:
         self._rec = threading.Thread(target=self._record, daemon=True)
         self._rec.start()
         self.threads = {}
+        self.drivers = {}
         self.sent = {}  # node: the frames its driver put on the bus, in order
         self._wires = {}  # node: the lock each of its sends holds
         self._cut = set()  # nodes cut off the bus
@@ -98,6 +99,7 @@ class Rig:
                 fault_after_ticks=fault_after if node == 1 else None,
                 **kw.get("driver", {}),
             )
+            self.drivers[node] = drv
             t = threading.Thread(target=self._run, args=(node, drv, bus), daemon=True)
             self.threads[node] = (t, threading.Event())
             t.start()
@@ -384,7 +386,7 @@ def test_any_failure_once_armed_ends_in_the_safe_stop(short_build, tmp_path, mon
         commands = (p.COMMAND_BASE + 1, p.COMMAND_BASE + 2)
         assert not [m for m in rig.frames if m.arbitration_id in commands]
         return
-    assert "zero setpoints sent to every axis" in msg
+    assert "zero setpoints delivered to every axis" in msg
     last = _last_setpoints(rig)
     assert all(sp.value == 0 and sp.flags & p.FLAG_ABORT for sp in last.values()), last
     assert all(r["state"] == "aborted" for r in rig.results.values()), rig.results

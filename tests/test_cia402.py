@@ -266,13 +266,13 @@ def test_a_drive_that_does_not_answer_sdo_aborts_the_setup_safely(short_build):
     stop = threading.Event()
     t = threading.Thread(target=lambda: drv.run(stop=stop, timeout=20))
     t.start()
-    with pytest.raises(StreamError, match=r"cia402 setup of l \(node 2\): SDO: "):
+    # every drive's statusword is read before any is changed: node 2's silence stops the
+    # setup before node 1 is enabled, and nothing was armed, so nothing more is sent
+    with pytest.raises(
+        StreamError,
+        match=r"stopped before arming: cia402 setup of l \(node 2\): SDO: .*; nothing was armed",
+    ):
         Streamer(bus, short_build, CFG, StreamOptions()).run()
-    # node 1 had been enabled: the safe stop's zero and quick stop reach it (progress,
-    # not time: until it has left Operation enabled)
-    end = time.monotonic() + 10
-    while drv.state == "operation enabled" and time.monotonic() < end:
-        time.sleep(0.001)
     stop.set()
     t.join(timeout=10)
     frames = []
@@ -280,11 +280,11 @@ def test_a_drive_that_does_not_answer_sdo_aborts_the_setup_safely(short_build):
         frames.append(m)
     for b in (bus, rec, drv_bus):
         b.shutdown()
-    assert drv.position_units == 0  # nothing moved: at most the safe stop's zero applied
-    assert drv.state == "switch on disabled" and drv.accepted <= 1
-    # the safe stop still went out: zero, then quick stop, to both
-    stops = [m for m in frames if m.arbitration_id in (0x201, 0x202) and m.data[0] == 0x02]
-    assert sorted(m.arbitration_id for m in stops) == [0x201, 0x202]
+    assert drv.position_units == 0 and drv.accepted == 0
+    assert drv.state == "switch on disabled"
+    # no RPDO, no SYNC, no NMT: only the SDO reads of the statuswords
+    sent = {m.arbitration_id for m in frames} - {0x701, 0x581}
+    assert sent <= {0x601, 0x602}, sorted(map(hex, sent))
 
 
 def test_the_interpolation_period_is_written_exactly_or_refused():

@@ -282,7 +282,7 @@ def test_an_odrive_that_leaves_closed_loop_aborts_the_stream(short_build):
 
     def leave_closed_loop():  # in the streamer's thread at tick 150; it waits for the drive
         since = len(rig.sent[2])
-        rig.recorder.send(p.odrive_set_axis_state(2, p.ODRIVE_IDLE))
+        rig.drivers[2]._idle()  # the drive's own doing (a command from elsewhere is a master)
         rig.wait_sent(2, idle, "an idle heartbeat", since)
 
     rig.at_tick(150, leave_closed_loop)

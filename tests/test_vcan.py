@@ -343,7 +343,7 @@ def test_any_failure_after_arming_ends_with_zero_setpoints_on_the_bus(
     results = bench.finish()
     assert status == 5, err
     assert err.count("\n") == 1 and "Traceback" not in err, err
-    assert "zero setpoints sent to every axis" in err
+    assert "zero setpoints delivered to every axis" in err
     words = {"send": "injected", "log write": "No space left", "SIGTERM": "SIGTERM"}[where]
     assert words in err, err
     _assert_safe_stop_recorded(bench, results, build, 1 if where == "SIGTERM" else 500)

@@ -18,8 +18,10 @@ is a fault.
 from __future__ import annotations
 
 import struct
+import time
 
 import can
+import numpy as np
 
 from hopper_fw.axes import AXES
 from hopper_fw.canbus.cia402 import (
@@ -28,8 +30,10 @@ from hopper_fw.canbus.cia402 import (
     ENABLE_OPERATION,
     FAULT_RESET,
     HEARTBEAT,
+    NMT,
     QUICK_STOP,
     RPDO1,
+    SDO_RX,
     SDO_TX,
     SHUTDOWN,
     STATUS_FAULT,
@@ -95,6 +99,38 @@ class Cia402Link(DriverLink):
             self._map_pdos(node)
         self.enabled: set[str] = set()
         self._finishing = False
+        self._answers: dict[str, int] = {}  # axis: SDO answers to the probe, before arming
+        self._vmax = {a: self._increments_per_s(a) for a in AXES}
+
+    def _increments_per_s(self, axis: str) -> float:
+        """The fastest the drive's position actual moves in this stream (increments/s)."""
+        v = float(np.abs(np.asarray(self.velocity.get(axis, [0]), dtype=np.float64)).max())
+        ax = self.config.axis(axis)
+        return v / 60.0 * ax.increments_per_rev if ax.velocity_unit == "rpm" else v
+
+    @property
+    def listen_period(self) -> float:
+        return 2.0 * self.co.heartbeat_ms / 1e3 + 0.02
+
+    def sent_ids(self) -> dict[int, str]:
+        ids = {NMT: "NMT", self.network.sync.cob_id: "SYNC"}
+        for a, node in self.remote.items():
+            ids[RPDO1 + node.id] = f"{a}'s RPDO1"
+            ids[SDO_RX + node.id] = f"{a}'s SDO request"
+        return ids
+
+    def probe(self) -> list[can.Message]:
+        """An SDO upload of the device type 0x1000 to every drive (a read: nothing
+        changes): two drives on one node id both answer it."""
+        self._answers = {a: 0 for a in AXES}
+        return [
+            can.Message(
+                arbitration_id=SDO_RX + node.id,
+                is_extended_id=False,
+                data=bytes([0x40, 0x00, 0x10, 0x00, 0, 0, 0, 0]),
+            )
+            for node in self.remote.values()
+        ]
 
     def _map_pdos(self, node) -> None:
         """The PDO mapping the drives get (saved to them by SDO in :meth:`configure`)."""
@@ -174,22 +210,32 @@ class Cia402Link(DriverLink):
         self.network.bus = bus
         self.network.notifier = can.Notifier(bus, self.network.listeners, 0.05)
         try:
-            for a in AXES:
-                node = self.remote[a]
-                where = f"{a} (node {node.id})"
-                try:
-                    self._configure_one(node)
-                except (canopen.SdoCommunicationError, canopen.SdoAbortedError) as exc:
-                    raise LinkError(f"cia402 setup of {where}: SDO: {exc}") from None
-                except LinkError as exc:
-                    raise LinkError(f"cia402 setup of {where}: {exc}") from None
-                self.enabled.add(a)
+            for step in (self._not_running, self._configure_one):
+                for a in AXES:
+                    node = self.remote[a]
+                    where = f"{a} (node {node.id})"
+                    try:
+                        step(node)
+                    except (canopen.SdoCommunicationError, canopen.SdoAbortedError) as exc:
+                        raise LinkError(f"cia402 setup of {where}: SDO: {exc}") from None
+                    except LinkError as exc:
+                        raise LinkError(f"cia402 setup of {where}: {exc}") from None
+                    if step == self._configure_one:
+                        self.enabled.add(a)
         finally:
             self.network.notifier.stop()
             self.network.notifier = None
 
-    def _configure_one(self, node) -> None:
+    @staticmethod
+    def _not_running(node) -> None:
+        """LinkError when the drive is already in Operation enabled (read before this run
+        changes anything on any drive): another master is running it."""
         node.sdo.RESPONSE_TIMEOUT = 0.5
+        state = state_of(node.sdo[0x6041].raw)
+        if state == "operation enabled":
+            raise LinkError(f"the drive is already in {state}: another master is running it")
+
+    def _configure_one(self, node) -> None:
         node.nmt.state = "PRE-OPERATIONAL"
         node.sdo[0x1017].raw = self.co.heartbeat_ms
         # the SYNC cycle the drive's cyclic modes interpolate over: 0x1006 (us) and the
@@ -208,6 +254,7 @@ class Cia402Link(DriverLink):
         node.rpdo.save()
         node.tpdo.save()
         node.nmt.state = "OPERATIONAL"
+        self.commanded = True  # the state machine: from here a drive may be enabled
         if node.sdo[0x6041].raw & STATUS_FAULT:
             self._step(node, 0x00, None)
             self._step(node, FAULT_RESET, "switch on disabled")  # a rising edge of bit 7
@@ -244,6 +291,15 @@ class Cia402Link(DriverLink):
         if msg.is_extended_id:
             return None
         for a, node in self.remote.items():
+            if cid == SDO_TX + node.id and not self.commanded and a in self._answers:
+                self._answers[a] += 1
+                if self._answers[a] > 1:
+                    return (
+                        a,
+                        "conflict",
+                        (f"two drives answer SDO requests to node {node.id}: a duplicate node id"),
+                    )
+                return None
             if cid == HEARTBEAT + node.id and len(msg.data) >= 1:
                 node.nmt.on_heartbeat(cid, bytes(msg.data), msg.timestamp)
                 return self._nmt_status(a, node.nmt.state)
@@ -274,5 +330,9 @@ class Cia402Link(DriverLink):
         for a, node in self.remote.items():
             if msg.arbitration_id == TPDO1 + node.id and len(msg.data) == 6:
                 node.tpdo[1].on_message(msg.arbitration_id, bytes(msg.data), msg.timestamp)
-                return a, int(node.tpdo[1]["Position actual value"].raw)
+                pos = int(node.tpdo[1]["Position actual value"].raw)
+                at = msg.timestamp or time.time()
+                # the drive follows the stream within 20 ms, its position within 2 increments
+                slack = 2.0 * self._vmax[a] * 0.02 + 2
+                return a, pos, self._jump(a, at, pos, self._vmax[a], slack, "increments in s")
         return None

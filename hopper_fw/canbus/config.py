@@ -61,10 +61,13 @@ class OdriveConfig(ProtocolSettings):
     """ODrive specifics (the profile's ``bus.odrive``): the input mode selected with
     velocity control ("passthrough", or "vel_ramp"), and for vel_ramp the ramp rate
     configured on the drive (``controller.config.vel_ramp_rate``, motor rev/s^2), which
-    the pre-flight checks every step of the table against (CANSimple cannot set it)."""
+    the pre-flight checks every step of the table against (CANSimple cannot set it); the
+    drive's heartbeat period (``axis.config.can.heartbeat_msg_rate_ms``, ms; ODrive's
+    default 100), against which the streamer tells two drives on one node apart."""
 
     input_mode: str = field(default="passthrough", metadata={"choices": ODRIVE_INPUT_MODES})
     vel_ramp_rate: float | None = None
+    heartbeat_ms: int = 100
 
     def __post_init__(self) -> None:
         if self.input_mode not in ODRIVE_INPUT_MODES:
@@ -80,6 +83,12 @@ class OdriveConfig(ProtocolSettings):
             real("vel_ramp_rate", self.vel_ramp_rate, 0.0, 1e9, open_low=True)
         elif self.vel_ramp_rate is not None:
             raise InputError("only with input_mode: vel_ramp", "vel_ramp_rate")
+        whole("heartbeat_ms", self.heartbeat_ms, 1, 65535)
+
+    def check_bus(self, bus: BusConfig) -> None:
+        """The drives' heartbeat (``heartbeat_ms``) must come within the streamer's
+        ``heartbeat_timeout`` (s)."""
+        _heartbeat_within(self.heartbeat_ms, bus)
 
 
 @dataclass(frozen=True)
@@ -102,12 +111,18 @@ class Cia402Config(ProtocolSettings):
     def check_bus(self, bus: BusConfig) -> None:
         """The drives' heartbeat (``heartbeat_ms``) must come within the streamer's
         ``heartbeat_timeout`` (s)."""
-        if self.heartbeat_ms / 1e3 >= bus.heartbeat_timeout:
-            raise InputError(
-                f"the drives' heartbeat every {self.heartbeat_ms} ms must come"
-                f" within heartbeat_timeout {bus.heartbeat_timeout} s",
-                "heartbeat_timeout",
-            )
+        _heartbeat_within(self.heartbeat_ms, bus)
+
+
+def _heartbeat_within(heartbeat_ms: int, bus: BusConfig) -> None:
+    """InputError when drives that send a heartbeat every ``heartbeat_ms`` would miss
+    ``bus.heartbeat_timeout``."""
+    if heartbeat_ms / 1e3 >= bus.heartbeat_timeout:
+        raise InputError(
+            f"the drives' heartbeat every {heartbeat_ms} ms must come"
+            f" within heartbeat_timeout {bus.heartbeat_timeout} s",
+            "heartbeat_timeout",
+        )
 
 
 HEARTBEAT_TIMEOUT_MAX = 10.0
@@ -183,7 +198,9 @@ class StreamOptions:
     ``spin``: the streamer sleeps until this long (s) before each deadline and
     polls the clock for the rest (capped at a quarter of the period; 0: sleep only);
     ``cpu_latency_us``: CPU wake-up latency requested from the kernel's PM QoS
-    (/dev/cpu_dma_latency, needs root) for the run, None to leave it alone.
+    (/dev/cpu_dma_latency, needs root) for the run, None to leave it alone;
+    ``stop_deadline``: how long (s) the safe stop keeps trying to put its frames on a
+    bus that does not take them (down, full) before it says it could not.
     """
 
     late_abort: float = 0.02
@@ -193,9 +210,11 @@ class StreamOptions:
     start_delay: float = 0.02
     spin: float = 100e-6
     cpu_latency_us: int | None = 0
+    stop_deadline: float = 2.0
 
     def __post_init__(self) -> None:
-        for name in ("late_abort", "late_threshold", "max_bus_load", "arm_timeout", "start_delay"):
+        names = ("late_abort", "late_threshold", "max_bus_load", "arm_timeout", "start_delay")
+        for name in (*names, "stop_deadline"):
             if not getattr(self, name) > 0:
                 raise InputError(f"must be > 0, got {getattr(self, name)}", name)
         if not self.max_bus_load <= 1.0:

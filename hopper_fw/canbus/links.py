@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import math
 import struct
+import time
 from abc import ABC, abstractmethod
 
 import can
@@ -22,10 +24,41 @@ class LinkError(Exception):
 class DriverLink(ABC):
     """Frames of one protocol, and how to read the drivers' heartbeats."""
 
+    heartbeat_interval: float | None = None
+    """How often (s) one drive sends its heartbeat, for the duplicate check before arming
+    (:meth:`~hopper_fw.canbus.watch.BusWatch.interval_problem`); None: not checked so."""
+    heartbeat_interval_setting = ""
+    """The setting that states :attr:`heartbeat_interval`, for the error."""
+
     def __init__(self, config: BusConfig, manifest: Playback) -> None:
         self.config = config
         self.manifest = manifest
         self.nodes = {a: config.axis(a).node for a in AXES}
+        self.commanded = False  # whether this run has sent anything that arms a drive
+        self._reports: dict[str, tuple[float, float]] = {}  # axis: (at, value) of the last
+
+    def begin_arming(self) -> None:
+        """This run starts commanding the drives: from now on an armed state is its own,
+        and a state or position that contradicts its commands is a second sender's."""
+        self.commanded = True
+        self._reports.clear()
+
+    @abstractmethod
+    def sent_ids(self) -> dict[int, str]:
+        """{frame ID: what it is} of every frame this link sends: one received from the
+        bus is another master's (the streamer's socket does not get its own)."""
+
+    def probe(self) -> list[can.Message]:
+        """Frames sent when the streamer starts listening, before anything else: requests
+        every drive answers, so that two drives on one node show (none by default)."""
+        return []
+
+    @property
+    def listen_period(self) -> float:
+        """How long (s) the streamer listens before it arms: enough for two heartbeats of
+        every sender, so that two of one node interleave (two heartbeat periods)."""
+        period = self.heartbeat_interval or lookup(self.config.protocol).heartbeat_period
+        return 2.0 * (period or 0.1) + 0.02
 
     @abstractmethod
     def setpoint(self, axis: str, tick: int, value: int, last: bool) -> can.Message:
@@ -61,18 +94,43 @@ class DriverLink(ABC):
 
     @abstractmethod
     def heartbeat(self, msg: can.Message) -> tuple[str, str, str] | None:
-        """(axis, 'ready' | 'armed' | 'fault' | 'other', detail) for a heartbeat, else None."""
+        """(axis, kind, detail) for a heartbeat (or another report of the drive's state),
+        else None.  kind: 'ready', 'armed', 'fault', 'other'; 'busy': armed or running
+        before this run armed it (another master's); 'conflict': two senders."""
 
-    def position(self, msg: can.Message) -> tuple[str, float | int] | None:
+    def position(self, msg: can.Message) -> tuple[str, float | int, str | None] | None:
+        """(axis, position, why it cannot be this drive's) for a position report, else None."""
+        return None
+
+    def _jump(
+        self, axis: str, at: float, value: float, rate: float, slack: float, units: str
+    ) -> str | None:
+        """Why a report of ``value`` at ``at`` cannot follow the last one of ``axis`` (None:
+        it can): once this run commands the drives, it moves at most ``rate`` per unit of
+        ``at`` (with a margin of 2), plus ``slack``; ``units``: "<value's> in <at's>"."""
+        last = self._reports.get(axis)
+        if not self.commanded:
+            return None
+        if not math.isfinite(value):
+            return f"position report {value}: not a position"
+        self._reports[axis] = (at, value)
+        if last is None:
+            return None
+        step, span = abs(value - last[1]), abs(at - last[0])
+        if step > 2.0 * rate * span + slack:
+            unit, per = units.split(" in ")
+            return (
+                f"position report jumped by {step:.6g} {unit} in {span:.6g} {per} (this stream"
+                f" moves it at most {2.0 * rate * span + slack:.6g}): two senders of its reports"
+            )
         return None
 
     def receive_filters(self) -> list[dict]:
-        """python-can filters for the frames the streamer reads (heartbeats, positions)."""
-        return [
-            {"can_id": cid, "can_mask": 0x7FF, "extended": False}
-            for n in self.nodes.values()
-            for cid in self._watched_ids(n)
-        ]
+        """python-can filters for the frames the streamer reads: heartbeats, positions,
+        and its own IDs (another master's frames on them)."""
+        ids = [cid for n in self.nodes.values() for cid in self._watched_ids(n)]
+        ids += sorted(set(self.sent_ids()) - set(ids))
+        return [{"can_id": cid, "can_mask": 0x7FF, "extended": False} for cid in ids]
 
     def _watched_ids(self, node: int) -> list[int]:
         return []
@@ -95,12 +153,61 @@ class DriverLink(ABC):
         return None
 
 
+HOPPER_STEPS = frozenset(
+    {
+        ("idle", "armed"),
+        ("done", "armed"),
+        ("aborted", "armed"),
+        ("armed", "running"),
+        ("armed", "aborted"),
+        ("running", "done"),
+        ("running", "aborted"),
+    }
+)
+"""The hopper driver's state changes a streamer that armed it may see in its heartbeats
+(into fault from anywhere besides): any other change, e.g. running back to armed, is a
+second sender on the heartbeat's ID."""
+
+
+def _alive_conflict(last: int | None, alive: int) -> bool:
+    """Whether a 4-bit alive counter ``alive`` cannot follow ``last`` from one sender: a
+    repeat, or a step back (by 8 or more mod 16).  A step forward of 2 to 7 is lost
+    frames; two interleaved counters always show a repeat or a step back."""
+    return last is not None and (alive - last) & 0x0F in (0, *range(8, 16))
+
+
 class HopperLink(DriverLink):
     """The hopper protocol: setpoints in table LSB with tick, alive counter, flags, CRC-8."""
 
     # The alive counter of an axis' setpoints is its tick mod 16: frame k carries k & 0xF,
     # so every frame can be built before the run, and the abort frame that follows tick k
     # carries (k + 1) & 0xF like any next frame.
+
+    def __init__(self, config: BusConfig, manifest: Playback) -> None:
+        super().__init__(config, manifest)
+        self._alive: dict[tuple[int, str], int] = {}  # (frame base, axis): last alive counter
+        self._state: dict[str, str] = {}
+        self._tick: dict[str, int] = {}  # axis: the last position report's tick, unwrapped
+        self._vmax = {a: int(np.abs(manifest.axes[a].table).max()) for a in AXES}
+
+    def sent_ids(self) -> dict[int, str]:
+        ids = {}
+        for a, n in self.nodes.items():
+            ids[p.SETPOINT_BASE + n] = f"{a}'s setpoint"
+            ids[p.COMMAND_BASE + n] = f"{a}'s command"
+        return ids
+
+    def _counter(self, base: int, axis: str, msg: can.Message) -> str | None:
+        """Why the alive counter of ``msg`` (a frame of ``base``) cannot be one sender's."""
+        alive, key = msg.data[6] & 0x0F, (base, axis)
+        last = self._alive.get(key)
+        self._alive[key] = alive
+        if _alive_conflict(last, alive):
+            return (
+                f"alive counter {alive} after {last} on 0x{msg.arbitration_id:03X}: two"
+                f" senders (two drivers on node {self.nodes[axis]}, or a forger)"
+            )
+        return None
 
     def preflight_problem(self) -> str | None:
         """The drivers report the integer sum of the setpoints they applied in the position
@@ -128,6 +235,10 @@ class HopperLink(DriverLink):
     def arm(self) -> list[can.Message]:
         return [p.encode_command(self.nodes[a], p.CMD_ARM) for a in AXES]
 
+    def begin_arming(self) -> None:
+        super().begin_arming()
+        self._tick.clear()
+
     def _watched_ids(self, node: int) -> list[int]:
         return [p.HEARTBEAT_BASE + node, p.POSITION_BASE + node]
 
@@ -137,13 +248,29 @@ class HopperLink(DriverLink):
             return None
         if not p.crc_ok(msg):
             return axis, "other", "heartbeat with a bad CRC"
+        conflict = self._counter(p.HEARTBEAT_BASE, axis, msg)
+        if conflict:
+            return axis, "conflict", f"heartbeat {conflict}"
         state, fault, rejected, _acc = p.decode_heartbeat(msg)
         name = p.STATES.get(state, str(state))
+        last, self._state[axis] = self._state.get(axis), name
         if name == "fault" or fault:
             return (
                 axis,
                 "fault",
                 f"state {name}, fault {p.FAULTS.get(fault, fault)}, {rejected} frames rejected",
+            )
+        if not self.commanded:
+            if name in ("armed", "running"):
+                return axis, "busy", f"{name} before this run armed it"
+        elif last not in (None, name) and (last, name) not in HOPPER_STEPS:
+            return (
+                axis,
+                "conflict",
+                (
+                    f"heartbeat state went from {last} to {name}: two senders on"
+                    f" 0x{msg.arbitration_id:03X} (two drivers on node {self.nodes[axis]}, or a forger)"
+                ),
             )
         if name in ("armed", "running"):
             return axis, "armed", name
@@ -153,7 +280,18 @@ class HopperLink(DriverLink):
         axis = self._axis_of_node(msg.arbitration_id - p.POSITION_BASE)
         if axis is None or msg.is_extended_id or not p.crc_ok(msg):
             return None
-        return axis, p.decode_position(msg)[0]
+        value, tick = p.decode_position(msg)
+        problem = self._counter(p.POSITION_BASE, axis, msg)
+        if problem is not None:
+            return axis, value, f"position {problem}"
+        if not self.commanded:
+            return axis, value, None
+        last = self._tick.get(axis)  # the tick, unwrapped near the last report's
+        at = tick if last is None else last + ((tick - last + 0x8000) & 0xFFFF) - 0x8000
+        self._tick[axis] = at
+        # a driver that follows the stream moves at most max|table| LSB per tick
+        vmax = self._vmax[axis]
+        return axis, value, self._jump(axis, at, value, vmax, 2 * vmax, "LSB ticks in ticks")
 
 
 class OdriveLink(DriverLink):
@@ -177,6 +315,25 @@ class OdriveLink(DriverLink):
         self._input_mode = p.ODRIVE_INPUT_MODE[config.odrive.input_mode]
         self._armed: set[str] = set()
         self._finishing = False
+        self.heartbeat_interval = config.odrive.heartbeat_ms / 1e3
+        self.heartbeat_interval_setting = "bus.odrive.heartbeat_ms"
+        self._vmax = {  # motor rev/s
+            a: float(np.abs(manifest.axes[a].table).max()) * abs(self._scale[a]) for a in AXES
+        }
+
+    def sent_ids(self) -> dict[int, str]:
+        names = {
+            p.ODRIVE_ESTOP: "Estop",
+            p.ODRIVE_SET_AXIS_STATE: "Set_Axis_State",
+            p.ODRIVE_SET_CONTROLLER_MODE: "Set_Controller_Mode",
+            p.ODRIVE_SET_INPUT_VEL: "Set_Input_Vel",
+            p.ODRIVE_CLEAR_ERRORS: "Clear_Errors",
+        }
+        return {
+            p.odrive_id(n, cmd): f"{a}'s {name}"
+            for a, n in self.nodes.items()
+            for cmd, name in names.items()
+        }
 
     def rev_per_s(self, axis: str, value: int) -> float:
         return value * self._scale[axis]
@@ -250,6 +407,8 @@ class OdriveLink(DriverLink):
                 return axis, "fault", error
             return axis, "other", error
         if hb.axis_state == p.ODRIVE_CLOSED_LOOP:
+            if not self.commanded:
+                return axis, "busy", "in closed loop before this run armed it"
             self._armed.add(axis)
             return axis, "armed", "closed loop"
         if axis in self._armed and not self._finishing:
@@ -261,7 +420,13 @@ class OdriveLink(DriverLink):
         if cmd != p.ODRIVE_ENCODER_ESTIMATES or len(msg.data) != 8:
             return None
         axis = self._axis_of_node(node)
-        return None if axis is None else (axis, struct.unpack("<ff", bytes(msg.data))[0])
+        if axis is None:
+            return None
+        pos = struct.unpack("<ff", bytes(msg.data))[0]
+        at = msg.timestamp or time.time()
+        # the drive follows the stream within 20 ms, and its estimate within 1e-3 rev
+        slack = 2.0 * self._vmax[axis] * 0.02 + 1e-3
+        return axis, pos, self._jump(axis, at, pos, self._vmax[axis], slack, "rev in s")
 
 
 def make_link(config: BusConfig, manifest: Playback) -> DriverLink:

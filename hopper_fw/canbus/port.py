@@ -42,8 +42,30 @@ class BusPort:
         """A received frame, or None after ``timeout`` seconds (0: do not wait)."""
         return self.bus.recv(timeout=timeout)
 
+    def hide_own_frames(self) -> str | None:
+        """Makes sure the bus does not hand this port its own frames back, for the run
+        (python-can's ``receive_own_messages``), so that a frame received on one of the
+        streamer's own IDs is another master's; returns why not when it cannot."""
+        bus = self.bus
+        if getattr(bus, "receive_own_messages", False):
+            try:
+                bus.receive_own_messages = False  # the virtual bus reads it at each send
+            except AttributeError:
+                pass
+            self._restore = lambda: setattr(bus, "receive_own_messages", True)
+        if getattr(bus, "receive_own_messages", False):
+            return (
+                "the bus hands the streamer its own frames back (receive_own_messages):"
+                " another master could not be told from it; open the bus without it"
+            )
+        return None
+
+    _restore = None
+
     def close(self) -> None:
         """Gives the bus back as it was."""
+        if self._restore is not None:
+            self._restore()
 
 
 class DryRunPort(BusPort):
@@ -102,6 +124,22 @@ class SocketcanPort(BusPort):
             except OSError:
                 continue
 
+    def hide_own_frames(self) -> str | None:
+        """CAN_RAW_RECV_OWN_MSGS off on the bus' socket while the port is open."""
+        level, opt = (
+            getattr(socket, "SOL_CAN_RAW", 101),
+            getattr(socket, "CAN_RAW_RECV_OWN_MSGS", 4),
+        )
+        try:
+            if self._sock.getsockopt(level, opt):
+                self._sock.setsockopt(level, opt, 0)
+                self._saved_own = 1
+        except OSError as exc:
+            return f"cannot read the socket's CAN_RAW_RECV_OWN_MSGS: {exc}"
+        return None
+
+    _saved_own = None
+
     def prepare(self, msg: can.Message):
         return self._build(msg)
 
@@ -129,6 +167,12 @@ class SocketcanPort(BusPort):
             self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, rcvtimeo)
             if self._saved_rcvbuf is not None:
                 self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, self._saved_rcvbuf)
+            if self._saved_own is not None:
+                self._sock.setsockopt(
+                    getattr(socket, "SOL_CAN_RAW", 101),
+                    getattr(socket, "CAN_RAW_RECV_OWN_MSGS", 4),
+                    self._saved_own,
+                )
         except OSError:
             pass  # the bus has been shut down meanwhile
 

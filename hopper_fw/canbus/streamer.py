@@ -29,6 +29,7 @@ from hopper_fw.canbus.port import BusPort, open_port
 from hopper_fw.canbus.protocol import worst_case_load
 from hopper_fw.canbus.realtime import CpuLatencyRequest, DeadlineSleeper, tight_timer_slack
 from hopper_fw.canbus.registry import lookup
+from hopper_fw.canbus.watch import BusWatch
 from hopper_fw.compiler.manifest import (
     NEVER_VERIFIED,
     Playback,
@@ -89,52 +90,6 @@ class _AbortError(Exception):
         super().__init__(reason)
         self.reason = reason
         self.interrupted = interrupted
-
-
-class _Watch:
-    """Collects heartbeats and position reports, drained from the bus between ticks.
-
-    The streamer polls in its own thread rather than running python-can's
-    Notifier: a second Python thread would compete for the GIL right when a
-    tick's deadline comes.
-    """
-
-    def __init__(self, link: DriverLink, log=None) -> None:
-        self.link = link
-        self.log = log
-        self.last: dict[str, float] = {}
-        self.status: dict[str, tuple[str, str]] = {}
-        self.positions: dict[str, float | int] = {}
-        self.errors: list[str] = []
-
-    def on_message_received(self, msg: can.Message) -> None:
-        if self.log is not None:
-            self.log(msg)
-        hb = self.link.heartbeat(msg)
-        if hb is not None:
-            axis, kind, detail = hb
-            self.last[axis] = time.monotonic()
-            if self.status.get(axis, ("",))[0] != "fault":  # the first fault is the cause
-                self.status[axis] = (kind, detail)
-            return
-        pos = self.link.position(msg)
-        if pos is not None:
-            self.positions[pos[0]] = pos[1]
-
-    def on_error(self, exc: Exception) -> None:
-        self.errors.append(str(exc))
-
-    def drain(self, port: BusPort, limit: int = 32) -> None:
-        """Reads what the bus has already received, without waiting."""
-        for _ in range(limit):
-            try:
-                msg = port.recv(0)
-            except (can.CanError, OSError) as exc:
-                self.on_error(exc)
-                return
-            if msg is None:
-                return
-            self.on_message_received(msg)
 
 
 class _TickClock:
@@ -295,6 +250,7 @@ class Streamer:
         self.frames_sent = 0
         self.retries = 0
         self.next_tick = 0
+        self._streaming = False  # tick 0 has gone out
         self._port: BusPort = open_port(None)  # until run() opens the bus
         channel = getattr(bus, "channel", None) if bus is not None else "dryrun"
         self._channel = channel if isinstance(channel, str) and " " not in channel else "can0"
@@ -348,26 +304,59 @@ class Streamer:
                     raise _AbortError("transmit buffer full for a whole tick") from None
                 raise _AbortError(f"bus error: {exc}") from None
 
-    def _safe_stop(self, reason: str) -> None:
-        """Zero setpoints (abort flag) to every axis while the bus takes frames; Estop if asked.
+    def _deliver(self, msg: can.Message) -> None:
+        """Sends ``msg`` once (no retry); logs it once it is on the bus, and gives the log
+        up when that fails (it must not keep the safe stop off the bus)."""
+        msg.is_rx = False
+        self._port.send(self._port.prepare(msg))
+        self.frames_sent += 1
+        if self._logger is not None:
+            msg.timestamp = time.time()
+            try:
+                self._log(msg)
+            except Exception:  # the log failed: the frames go on without it
+                self._close_log()
 
-        Nothing here may raise: a bus that no longer takes frames or a log that can
-        no longer be written ends the attempt for that frame (a failed log is dropped,
-        so that it cannot keep the frames off the bus)."""
+    def _safe_stop(self) -> str:
+        """Delivers the safe stop (each axis' zero setpoint with the abort flag, or the
+        protocol's stop sequence; Estop if asked) in order, retrying a frame the bus does
+        not take (down, full) until ``options.stop_deadline`` has passed; returns the
+        words for the final line: delivered, or not.  Nothing here raises."""
         frames = self.link.safe_stop_frames(self.next_tick & 0xFFFF)
         if self.config.estop_on_abort:
             frames += self.link.estop()
+        start = time.monotonic()
+        deadline = start + self.options.stop_deadline
+        sent, failure = 0, None
         for m in frames:
-            try:
-                self._send(m, time.monotonic() + 0.01)
-            except _AbortError:
-                pass  # the bus no longer takes frames: nothing more can be sent
-            except Exception:  # the log failed: send without it
-                self._close_log()
+            while True:
                 try:
-                    self._send(m, time.monotonic() + 0.01)
-                except Exception:  # nothing more can be done for this frame
-                    pass
+                    self._deliver(m)
+                    sent += 1
+                    break
+                except Exception as exc:  # the bus does not take it (yet)
+                    failure = exc
+                    if time.monotonic() >= deadline:
+                        break
+                    time.sleep(0.005)
+        if sent == len(frames):
+            waited = time.monotonic() - start
+            late = (
+                f", {waited:.2f} s later, once the bus took frames again"
+                if failure is not None and waited > 0.05
+                else ""
+            )
+            return f"zero setpoints delivered to every axis{late}"
+        down = (
+            getattr(failure, "errno", None) == errno.ENETDOWN
+            or getattr(failure, "error_code", None) == errno.ENETDOWN
+            or "Network is down" in str(failure)
+        )
+        why = "the bus is down" if down else f"the bus takes no frames ({failure})"
+        return (
+            f"could not deliver the safe stop ({sent} of {len(frames)} frames went out within"
+            f" {self.options.stop_deadline:g} s): {why}; the drivers' watchdogs must stop them"
+        )
 
     def _close_log(self) -> None:
         """Stops the log writer; a log that cannot be flushed (full disk) is given up
@@ -380,14 +369,20 @@ class Streamer:
                 pass
 
     # --- the run ------------------------------------------------------------
-    def _check(self, watch: _Watch, now: float, running: bool) -> None:
+    def _check(self, watch: BusWatch, now: float, running: bool) -> None:
         if self._stop is not None:
             raise _AbortError(*self._stop)
         if watch.errors:
             raise _AbortError(f"bus error: {watch.errors[0]}")
+        if watch.master is not None:
+            raise _AbortError(watch.master)
         for axis in AXES:
-            kind, detail = watch.status.get(axis, ("", ""))
             node = self.link.nodes[axis]
+            if axis in watch.conflict:
+                raise _AbortError(f"two senders for {axis} (node {node}): {watch.conflict[axis]}")
+            kind, detail = watch.status.get(axis, ("", ""))
+            if kind == "busy":
+                raise _AbortError(f"{axis} (node {node}) is {detail}: another master is running it")
             if kind == "fault":
                 raise _AbortError(f"driver fault on {axis} (node {node}): {detail}")
             last = watch.last.get(axis)
@@ -397,7 +392,7 @@ class Streamer:
                     f"{now - last:.2f} s (timeout {self.config.heartbeat_timeout} s)"
                 )
 
-    def _wait_for(self, watch: _Watch, kind: str, what: str) -> None:
+    def _wait_for(self, watch: BusWatch, kind: str, what: str) -> None:
         deadline = time.monotonic() + self.options.arm_timeout
         while True:
             watch.drain(self._port)
@@ -440,12 +435,14 @@ class Streamer:
                     f"cannot build the setpoint frames ({exc}); nothing was sent"
                 ) from None
             try:
-                watch = _Watch(self.link, self._log if self._logger else None)
+                watch = BusWatch(self.link, self._log if self._logger else None)
                 if live:
                     tight_timer_slack()
                     if opts.cpu_latency_us is not None:
                         qos.acquire()
                     self._arm(watch)
+                else:  # a dry run arms nothing, but logs what a run would send
+                    self.link.begin_arming()
                 self._stream(watch, clock, frames)
                 for m in self.link.finish():
                     self._send(m, time.monotonic() + 0.01)
@@ -470,27 +467,59 @@ class Streamer:
         )
 
     def _abort(self, reason: str, interrupted: bool):
-        """The safe stop, then the error (exit 5, or 130 when interrupted)."""
-        self._safe_stop(reason)
+        """The safe stop once anything was armed, then the error (exit 5, or 130 when
+        interrupted).  Before that nothing is sent: not even abort frames, to drives that
+        may be another master's."""
         cls = StreamInterruptedError if interrupted else StreamError
-        raise cls(
-            f"aborted at tick {self.next_tick}: {reason}; zero setpoints sent to every axis"
-        ) from None
+        if not self.link.commanded:
+            raise cls(
+                f"stopped before arming: {reason}; nothing was armed; no setpoint was sent"
+            ) from None
+        outcome = self._safe_stop()
+        where = f"at tick {self.next_tick}" if self._streaming else "while arming"
+        raise cls(f"aborted {where}: {reason}; {outcome}") from None
 
-    def _arm(self, watch: _Watch) -> None:
-        """Filters the bus, waits for every driver's heartbeat, arms them and waits
-        until each reports armed."""
+    def _arm(self, watch: BusWatch) -> None:
+        """Filters the bus; listens (:meth:`_listen`) and refuses a shared bus; configures
+        the drives; waits for every driver's heartbeat, arms them and waits until each
+        reports armed after this run's arm command."""
         self.bus.set_filters(self.link.receive_filters())
+        problem = self._port.hide_own_frames()
+        if problem is not None:
+            raise _AbortError(problem)
+        self._listen(watch)
         try:
             self.link.configure(self.bus)
         except LinkError as exc:
             raise _AbortError(str(exc)) from None
         self._wait_for(watch, "ready", "heartbeat")
+        watch.arming()
+        self.link.begin_arming()
         for m in self.link.arm():
             self._send(m, time.monotonic() + 0.01)
         self._wait_for(watch, "armed", "armed heartbeat")
 
-    def _stream(self, watch: _Watch, clock: _TickClock, frames: list) -> None:
+    def _listen(self, watch: BusWatch) -> None:
+        """Before anything that arms: sends the link's probes, then reads the bus for the
+        link's listen period (two heartbeats of every drive) and refuses (raises
+        :class:`_AbortError`) a bus on which another master sends, a driver already runs,
+        or two drivers answer to one node."""
+        watch.listen()
+        for m in self.link.probe():
+            self._send(m, time.monotonic() + 0.01)
+        end = time.monotonic() + self.link.listen_period
+        while (now := time.monotonic()) < end:
+            watch.drain(self._port)
+            self._check(watch, now, running=False)
+            time.sleep(0.005)
+        watch.drain(self._port)
+        self._check(watch, time.monotonic(), running=False)
+        duplicate = watch.interval_problem()
+        if duplicate is not None:
+            axis, why = duplicate
+            raise _AbortError(f"two senders for {axis} (node {self.link.nodes[axis]}): {why}")
+
+    def _stream(self, watch: BusWatch, clock: _TickClock, frames: list) -> None:
         """The tick loop: each tick's frames at its deadline; heartbeats and faults are
         read every ~5 ms, after the frames (never delaying a tick)."""
         rate = self.manifest.rate_hz
@@ -502,6 +531,7 @@ class Streamer:
             deadline = t0 + k * dt
             now = clock.wait(k, deadline)
             until, stamp = max(deadline, now) + dt, clock.stamp(now)
+            self._streaming = True
             for msg, prepared in row:
                 self._send(msg, until, prepared, stamp)
             if k % drain_every == 0:
@@ -528,7 +558,7 @@ class Streamer:
             frames.append(row)
         return frames
 
-    def _final_positions(self, watch: _Watch) -> dict:
+    def _final_positions(self, watch: BusWatch) -> dict:
         """Waits briefly for the drivers' final position reports; a fault reported after
         the last setpoint still fails the run (through the safe stop)."""
         deadline = time.monotonic() + 0.5

@@ -3,7 +3,6 @@ canopen's LocalNode, on python-can's virtual bus (the production path)."""
 
 import struct
 import sys
-import time
 from dataclasses import replace
 
 import can

@@ -269,7 +269,8 @@ class HopperLink(DriverLink):
                 "conflict",
                 (
                     f"heartbeat state went from {last} to {name}: two senders on"
-                    f" 0x{msg.arbitration_id:03X} (two drivers on node {self.nodes[axis]}, or a forger)"
+                    f" 0x{msg.arbitration_id:03X} (two drivers on node {self.nodes[axis]},"
+                    f" or a forger)"
                 ),
             )
         if name in ("armed", "running"):

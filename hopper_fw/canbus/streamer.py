@@ -24,7 +24,7 @@ import numpy as np
 
 from hopper_fw.axes import AXES
 from hopper_fw.canbus.config import LOG_FORMATS, BusConfig, StreamOptions
-from hopper_fw.canbus.links import DriverLink, LinkError, make_link
+from hopper_fw.canbus.links import LinkError, make_link
 from hopper_fw.canbus.port import BusPort, open_port
 from hopper_fw.canbus.protocol import worst_case_load
 from hopper_fw.canbus.realtime import CpuLatencyRequest, DeadlineSleeper, tight_timer_slack

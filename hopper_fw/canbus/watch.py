@@ -135,7 +135,7 @@ class BusWatch:
             beats = sorted(self.beats[axis])
             close = [
                 b[0] - a[0]
-                for a, b in zip(beats, beats[1:])
+                for a, b in zip(beats, beats[1:], strict=False)
                 if a[1] == b[1] and b[0] - a[0] < INTERVAL_FRACTION * period
             ]
             if close:
@@ -145,7 +145,7 @@ class BusWatch:
                     + node.format(self.link.nodes[axis])
                 )
             states = [data for _t, data in beats]
-            changes = [b for a, b in zip(states, states[1:]) if a != b]
+            changes = [b for a, b in zip(states, states[1:], strict=False) if a != b]
             seen = states[:1] + changes
             if len(seen) != len(set(seen)):
                 return axis, (

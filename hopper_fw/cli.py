@@ -342,6 +342,7 @@ def _cmd_stream(args) -> int:
         spin=args.spin / 1e6,
         cpu_latency_us=args.cpu_latency,
         stop_deadline=args.stop_deadline,
+        listen=args.listen,
     )
     load = preflight(playback, config, options)
     if args.dry_run and not args.log:

@@ -289,6 +289,14 @@ def _stream_command(sub) -> None:
         help="abort when a tick starts later than this (default 20 ms)",
     )
     p.add_argument(
+        "--listen",
+        type=_positive,
+        default=None,
+        metavar="S",
+        help="listen to the bus this long before arming, at least two of the drives'"
+        " heartbeat periods (the default); another master heard stops it at once",
+    )
+    p.add_argument(
         "--stop-deadline",
         type=_positive,
         default=2.0,

@@ -51,6 +51,18 @@ def compiled_build(tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
+def short_build(tmp_path_factory):
+    """A 0.45 s build (900 ticks at 2 kHz, profiles/touchdown_prep.yaml) for the quicker
+    runs, as its manifest's playback (read only)."""
+    from hopper_fw.cli import main
+    from hopper_fw.compiler.manifest import read_manifest
+
+    out = tmp_path_factory.mktemp("short")
+    assert main(["build", os.path.join(PROFILES, "touchdown_prep.yaml"), "-o", str(out)]) == 0
+    return read_manifest(out)
+
+
+@pytest.fixture(scope="session")
 def golden_build(compiled_build, tmp_path_factory):
     """``compiled_build`` verified: its manifest holds the verification record, so it
     can be streamed (read only: copy it before changing anything)."""

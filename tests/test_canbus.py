@@ -29,15 +29,6 @@ def build(golden_build):
     return read_manifest(golden_build)
 
 
-@pytest.fixture(scope="module")
-def short_build(tmp_path_factory):
-    """A 0.45 s build (900 ticks at 2 kHz) for the quicker runs."""
-    out = tmp_path_factory.mktemp("short")
-    prof = "profiles/touchdown_prep.yaml"
-    assert main(["build", prof, "-o", str(out)]) == 0
-    return read_manifest(out)
-
-
 SETPOINT_IDS = (
     {p.SETPOINT_BASE + n for n in (1, 2)}
     | {p.odrive_id(n, p.ODRIVE_SET_INPUT_VEL) for n in (1, 2)}
@@ -84,24 +75,26 @@ class Rig:
         self._rec.start()
         self.threads = {}
         self.drivers = {}
-        self.sent = {}  # node: the frames its driver put on the bus, in order
+        self.sent = {}  # node (key): the frames its driver put on the bus, in order
         self._wires = {}  # node: the lock each of its sends holds
         self._cut = set()  # nodes cut off the bus
-        for node in NODES:
+        # key: the node, or 100 + node for a second driver on it (``duplicates``)
+        keyed = [(n, n) for n in NODES] + [(100 + n, n) for n in kw.get("duplicates", ())]
+        for key, node in keyed:
             bus = can.Bus(interface="virtual", channel=self.channel)
-            self._wire(node, bus)  # before the driver exists: canopen sends from __init__
+            self._wire(key, bus)  # before the driver exists: canopen sends from __init__
             drv = make_driver(
                 protocol,
                 bus,
                 node,
                 rate_hz=manifest.rate_hz,
                 watchdog_timeout=kw.get("watchdog"),
-                fault_after_ticks=fault_after if node == 1 else None,
+                fault_after_ticks=fault_after if key == 1 else None,
                 **kw.get("driver", {}),
             )
-            self.drivers[node] = drv
-            t = threading.Thread(target=self._run, args=(node, drv, bus), daemon=True)
-            self.threads[node] = (t, threading.Event())
+            self.drivers[key] = drv
+            t = threading.Thread(target=self._run, args=(key, drv, bus), daemon=True)
+            self.threads[key] = (t, threading.Event())
             t.start()
 
     def _wire(self, node, bus):

@@ -17,23 +17,15 @@ from hopper_fw.canbus import cia402_link as link
 from hopper_fw.canbus.cia402_drive import Cia402Driver
 from hopper_fw.canbus.config import AxisBus, Cia402Config
 from hopper_fw.canbus.dbc import generate_dbc
-from hopper_fw.cli import main
 from hopper_fw.compiler.manifest import read_manifest
 from hopper_fw.errors import InputError, StreamError, StreamInterruptedError
 
-from .conftest import PROFILES, cia301_kind
+from .conftest import cia301_kind
 from .test_canbus import Rig
 
 CFG = BusConfig(protocol="cia402")
 HOST_SERVICES = {"NMT", "SYNC", "RPDO1", "SDO_RX"}
 """What the streamer sends (the drives send the rest)."""
-
-
-@pytest.fixture(scope="module")
-def short_build(tmp_path_factory):
-    out = tmp_path_factory.mktemp("short")
-    assert main(["build", PROFILES + "/touchdown_prep.yaml", "-o", str(out)]) == 0
-    return read_manifest(out)
 
 
 def test_the_shipped_eds_has_every_object_the_protocol_uses():

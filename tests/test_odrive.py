@@ -15,24 +15,15 @@ from hopper_fw.canbus import BusConfig, Streamer, StreamOptions, make_driver
 from hopper_fw.canbus import protocol as p
 from hopper_fw.canbus.config import OdriveConfig
 from hopper_fw.canbus.dbc import generate_dbc
-from hopper_fw.cli import main
-from hopper_fw.compiler.manifest import read_manifest
 from hopper_fw.errors import InputError, StreamError
 
-from .conftest import PROFILES, odrive_dbc_path
+from .conftest import odrive_dbc_path
 from .test_canbus import Rig, _channel
 
 
 @pytest.fixture(scope="module")
 def odrive_db():
     return cantools.database.load_file(odrive_dbc_path())
-
-
-@pytest.fixture(scope="module")
-def short_build(tmp_path_factory):
-    out = tmp_path_factory.mktemp("short")
-    assert main(["build", str(PROFILES + "/touchdown_prep.yaml"), "-o", str(out)]) == 0
-    return read_manifest(out)
 
 
 def _by_dbc(db, msg: can.Message) -> dict:

@@ -25,7 +25,8 @@ from .conftest import PAPER_PROFILE, PROFILES, ROOT, cia301_kind, odrive_dbc_pat
 pytestmark = pytest.mark.vcan
 CLI = [sys.executable, "-m", "hopper_fw.cli"]
 BUS = ["-i", "socketcan", "-c", "vcan0"]
-CANDUMP = ["candump", "-L", "-r", str(4 << 20)]  # the recorder must not drop frames
+# the recorder must not drop frames, nor stop when the interface goes down (-D)
+CANDUMP = ["candump", "-L", "-D", "-r", str(4 << 20)]
 
 
 def _spawn(args, **kw):
@@ -37,15 +38,20 @@ def _spawn(args, **kw):
 class Bench:
     """candump -L and two sim-drivers on vcan0, started before the streamer."""
 
-    def __init__(self, tmp_path, protocol="hopper", rate=1000, sim_args=None):
+    def __init__(
+        self, tmp_path, protocol="hopper", rate=1000, sim_args=None, nodes=(1, 2), duplicates=()
+    ):
+        """``nodes``: the drivers started; ``duplicates``: nodes that get a second driver
+        (its key in ``sims``: 100 + node)."""
         self.log = tmp_path / "candump.log"
         self.dump = subprocess.Popen(
             CANDUMP + ["vcan0"], stdout=open(self.log, "w"), stderr=subprocess.PIPE
         )
         self.sims = {}
-        for node in (1, 2):
-            extra = (sim_args or {}).get(node, [])
-            self.sims[node] = _spawn(
+        for key in (*nodes, *(100 + n for n in duplicates)):
+            node = key % 100
+            extra = (sim_args or {}).get(key, [])
+            self.sims[key] = _spawn(
                 CLI
                 + [
                     "sim-driver",
@@ -67,6 +73,12 @@ class Bench:
                 ]
             )
         time.sleep(1.0)  # imports and first heartbeats
+
+    def stop_drivers(self):
+        """Ends the drivers of a run that never streamed (``--once`` drivers wait for one)."""
+        for sim in self.sims.values():
+            if sim.poll() is None:
+                sim.send_signal(signal.SIGINT)
 
     def finish(self):
         results = {}
@@ -154,29 +166,6 @@ def test_paper_profile_end_to_end_decoded_with_cantools(build, tmp_path):
         assert results[node]["position"] == int(table.sum())  # exact
         assert results[node]["rejected"] == 0
     assert "period error" in out and "late ticks" in out
-
-
-def test_interface_down_aborts_with_one_line(build, tmp_path):
-    bench = Bench(tmp_path)
-    s = _stream(build)
-    bench.wait_streaming()
-    time.sleep(0.5)
-    flags = "/sys/class/net/vcan0/flags"
-    ip = subprocess.Popen(["ip", "link", "set", "vcan0", "down"])
-    try:
-        while int(open(flags).read(), 16) & 0x1:  # IFF_UP: the moment the kernel takes it down
-            time.sleep(0.0002)
-        t_down = time.monotonic()
-        s.wait(timeout=5)
-        elapsed = time.monotonic() - t_down
-    finally:
-        ip.wait()
-        subprocess.run(["ip", "link", "set", "vcan0", "up"], check=True)
-    _, err = s.communicate()
-    bench.finish()
-    assert s.returncode == 5, err
-    assert err.count("\n") == 1 and "bus error" in err and "Network is down" in err
-    print(f"link down -> streamer exit: {elapsed * 1e3:.1f} ms")  # measured, not asserted
 
 
 @pytest.mark.parametrize("how", ["fault", "killed"])

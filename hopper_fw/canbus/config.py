@@ -200,7 +200,10 @@ class StreamOptions:
     ``cpu_latency_us``: CPU wake-up latency requested from the kernel's PM QoS
     (/dev/cpu_dma_latency, needs root) for the run, None to leave it alone;
     ``stop_deadline``: how long (s) the safe stop keeps trying to put its frames on a
-    bus that does not take them (down, full) before it says it could not.
+    bus that does not take them (down, full) before it says it could not;
+    ``listen``: how long (s) the streamer listens to the bus before it arms, at least
+    two of the drives' heartbeat periods (None: that), refusing it at once when it hears
+    another master (longer: a master that sends rarely is heard too).
     """
 
     late_abort: float = 0.02
@@ -211,8 +214,11 @@ class StreamOptions:
     spin: float = 100e-6
     cpu_latency_us: int | None = 0
     stop_deadline: float = 2.0
+    listen: float | None = None
 
     def __post_init__(self) -> None:
+        if self.listen is not None and not self.listen > 0:
+            raise InputError(f"must be > 0 or None, got {self.listen}", "listen")
         names = ("late_abort", "late_threshold", "max_bus_load", "arm_timeout", "start_delay")
         for name in (*names, "stop_deadline"):
             if not getattr(self, name) > 0:

@@ -39,6 +39,9 @@ from hopper_fw.compiler.manifest import (
 )
 from hopper_fw.errors import InputError, StreamError, StreamInterruptedError, VerifyError
 
+PROBE_WAIT = 0.1
+"""How long (s) the streamer waits for the drives' answers to the link's probes."""
+
 
 @dataclass(frozen=True)
 class StreamStats:
@@ -505,19 +508,26 @@ class Streamer:
         :class:`_AbortError`) a bus on which another master sends, a driver already runs,
         or two drivers answer to one node."""
         watch.listen()
-        for m in self.link.probe():
+        self._read_for(watch, max(self.link.listen_period, self.options.listen or 0.0))
+        probes = self.link.probe()  # only on a bus no other master was heard on
+        for m in probes:
             self._send(m, time.monotonic() + 0.01)
-        end = time.monotonic() + self.link.listen_period
+        if probes:
+            self._read_for(watch, PROBE_WAIT)
+        duplicate = watch.interval_problem()
+        if duplicate is not None:
+            axis, why = duplicate
+            raise _AbortError(f"two senders for {axis} (node {self.link.nodes[axis]}): {why}")
+
+    def _read_for(self, watch: BusWatch, seconds: float) -> None:
+        """Reads the bus for ``seconds``, checking as before arming."""
+        end = time.monotonic() + seconds
         while (now := time.monotonic()) < end:
             watch.drain(self._port)
             self._check(watch, now, running=False)
             time.sleep(0.005)
         watch.drain(self._port)
         self._check(watch, time.monotonic(), running=False)
-        duplicate = watch.interval_problem()
-        if duplicate is not None:
-            axis, why = duplicate
-            raise _AbortError(f"two senders for {axis} (node {self.link.nodes[axis]}): {why}")
 
     def _stream(self, watch: BusWatch, clock: _TickClock, frames: list) -> None:
         """The tick loop: each tick's frames at its deadline; heartbeats and faults are

@@ -672,6 +672,9 @@ def test_tick_clock_sleeps_to_the_spin_window_then_polls_to_the_deadline(monkeyp
         ("--spin", "fast", "--spin: expected microseconds >= 0, got 'fast'"),
         ("--cpu-latency", "bogus", "--cpu-latency: expected microseconds >= 0 or 'off'"),
         ("--cpu-latency", "-1", "--cpu-latency: expected microseconds >= 0 or 'off'"),
+        ("--stop-deadline", "0", "--stop-deadline: expected a finite number > 0, got '0'"),
+        ("--listen", "-1", "--listen: expected a finite number > 0, got '-1'"),
+        ("--listen", "inf", "--listen: expected a finite number > 0, got 'inf'"),
     ],
 )
 def test_bad_timing_options_are_exit_2(build, capsys, flag, value, words):
@@ -707,12 +710,17 @@ def test_timing_options_reach_the_streamer(build, tmp_path, capsys, monkeypatch)
                 "40",
                 "--cpu-latency",
                 "off",
+                "--stop-deadline",
+                "0.7",
+                "--listen",
+                "1.5",
             ]
         )
         == 0
     )
     assert seen["options"].spin == pytest.approx(40e-6)
     assert seen["options"].cpu_latency_us is None
+    assert seen["options"].stop_deadline == 0.7 and seen["options"].listen == 1.5
 
 
 def test_every_protocol_of_the_registry_has_its_parts(build):

@@ -291,9 +291,18 @@ def test_odrive_options_are_checked():
         ({"input_mode": "vel_ramp"}, "needs the drive's vel_ramp_rate"),
         ({"vel_ramp_rate": 5.0}, "only with input_mode: vel_ramp"),
         ({"input_mode": "vel_ramp", "vel_ramp_rate": -1.0}, "must be"),
+        ({"heartbeat_ms": 0}, "must be"),
+        ({"heartbeat_ms": 1.5}, "whole"),
     ):
         with pytest.raises(InputError, match=words):
             OdriveConfig(**kw)
+    # the streamer tells two drives on one node by the heartbeat period: it must come
+    # within the heartbeat timeout
+    with pytest.raises(InputError, match="heartbeat every 400 ms must come within"):
+        BusConfig(protocol="odrive", odrive=OdriveConfig(heartbeat_ms=400))
+    assert BusConfig(
+        protocol="odrive", heartbeat_timeout=0.5, odrive=OdriveConfig(heartbeat_ms=400)
+    )
 
 
 def test_preflight_refuses_a_vel_ramp_slower_than_the_table(short_build):

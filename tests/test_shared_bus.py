@@ -374,3 +374,82 @@ def test_a_bus_that_echoes_the_streamer_s_frames_is_told_not_to(rig_for):
     assert rig.bus.receive_own_messages is True
     rig.close()
     assert stats.ticks == rig.manifest.ticks + 1
+
+
+# --- a driver already running -----------------------------------------------------------
+
+
+def test_an_odrive_already_in_closed_loop_is_refused(rig_for):
+    rig = rig_for("odrive")
+    drive = rig.drivers[1]
+    drive.control_mode, drive.axis_state = p.ODRIVE_VELOCITY_CONTROL, p.ODRIVE_CLOSED_LOOP
+    _refused(rig, "odrive", "psi (node 1) is in closed loop before this run armed it: another")
+    assert _streamer_frames(rig, "odrive") == []
+
+
+def test_a_cia402_drive_already_enabled_is_refused_before_any_is_changed(rig_for):
+    rig = rig_for("cia402")
+    rig.drivers[2].state = "operation enabled"  # node 2: node 1's statusword is read first
+    msg = _refused(rig, "cia402", "cia402 setup of l (node 2): the drive is already in")
+    assert "operation enabled: another master is running it" in msg
+    sent = _streamer_frames(rig, "cia402")  # SDO reads only: the probe and the statuswords
+    assert {m.arbitration_id for m in sent} == {0x601, 0x602}
+    assert all(m.data[0] == 0x40 for m in sent)  # every one an upload request: a read
+    assert rig.drivers[1].state == "switch on disabled"
+
+
+# --- positions that jump ---------------------------------------------------------------
+
+
+def _at(msg, t):
+    return can.Message(
+        arbitration_id=msg.arbitration_id, data=msg.data, is_extended_id=False, timestamp=t
+    )
+
+
+def test_odrive_and_cia402_position_reports_that_jump_are_two_senders(short_build):
+    from hopper_fw.canbus.cia402_link import Cia402Link
+
+    odrive = OdriveLink(BusConfig(protocol="odrive"), short_build)
+    vmax = odrive._vmax["psi"]  # rev/s
+    assert odrive.position(_at(p.odrive_encoder_estimates(1, 5.0, 0.0), 100.0))[2] is None
+    odrive.begin_arming()  # only what follows this run's commands is judged
+    assert odrive.position(_at(p.odrive_encoder_estimates(1, 0.0, 0.0), 100.0))[2] is None
+    step = vmax * 0.1  # as fast as the stream moves it, for 0.1 s
+    assert odrive.position(_at(p.odrive_encoder_estimates(1, step, 0.0), 100.1))[2] is None
+    jump = odrive.position(_at(p.odrive_encoder_estimates(1, step + 1.0, 0.0), 100.11))[2]
+    assert "position report jumped by 1 rev in 0.01 s" in jump
+    nan = odrive.position(_at(p.odrive_encoder_estimates(1, float("nan"), 0.0), 100.2))[2]
+    assert "not a position" in nan
+
+    cia = Cia402Link(BusConfig(protocol="cia402"), short_build)
+    cia.begin_arming()
+
+    def tpdo1(position, t):
+        data = (0x0027).to_bytes(2, "little") + position.to_bytes(4, "little", signed=True)
+        return _at(can.Message(arbitration_id=0x181, data=data, is_extended_id=False), t)
+
+    assert cia.position(tpdo1(1000, 10.0))[2] is None
+    assert cia.position(tpdo1(1000 + int(cia._vmax["psi"] * 0.01), 10.01))[2] is None
+    assert "increments in 0.01 s" in cia.position(tpdo1(10**8, 10.02))[2]
+
+
+# --- the port ---------------------------------------------------------------------------
+
+
+def test_a_read_that_does_not_wait_passes_over_frames_the_filters_drop():
+    """python-can's recv(0) returns None at the first frame its software filters drop,
+    with more queued behind it: the port reads past them."""
+    ch = f"t{next(_channel)}"
+    bus = can.Bus(interface="virtual", channel=ch)
+    tx = can.Bus(interface="virtual", channel=ch)
+    bus.set_filters([{"can_id": 0x101, "can_mask": 0x7FF, "extended": False}])
+    for _ in range(100):
+        tx.send(can.Message(arbitration_id=0x000, data=b"\x01\x00", is_extended_id=False))
+    tx.send(can.Message(arbitration_id=0x101, data=b"\x07", is_extended_id=False))
+    assert bus.recv(0) is None  # python-can's own: stops at the first
+    got = BusPort(bus).recv(0)
+    assert got is not None and got.arbitration_id == 0x101
+    assert BusPort(bus).recv(0) is None
+    bus.shutdown()
+    tx.shutdown()

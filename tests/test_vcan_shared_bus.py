@@ -304,8 +304,11 @@ def test_a_link_down_and_up_gets_the_safe_stop_delivered(build, tmp_path, protoc
     results = bench.finish()
     assert s.returncode == 5, err
     assert "Network is down" in err and err.count("\n") == 1, err
-    assert "zero setpoints delivered to every axis, " in err, err
-    assert "s later, once the bus took frames again" in err, err
+    # (", 0.31 s later, once the bus took frames again" when the streamer met the link
+    # down; a streamer the rig did not run until the link was back finds it at its next
+    # read of the bus, and delivers at once)
+    assert "zero setpoints delivered to every axis" in err, err
+    print(err.strip())
     after = _host_frames(bench, protocol, t_up - 0.05)
     assert after and all(_is_stop(protocol, c, d) for _t, c, d in after), after
     before = _host_frames(bench, protocol)
@@ -358,3 +361,27 @@ def test_a_link_that_stays_down_is_reported_as_such(build, tmp_path):
     ) in err, err
     for node in (1, 2):
         assert results[node]["fault"] == "watchdog", results[node]
+
+
+def test_the_port_hides_the_socket_s_own_frames_for_the_run_and_gives_them_back():
+    """A bus opened with receive_own_messages (CAN_RAW_RECV_OWN_MSGS) would hand the
+    streamer its own setpoints: the port turns it off while open, and back on after."""
+    import socket
+
+    from hopper_fw.canbus.port import open_port
+
+    bus = can.Bus(interface="socketcan", channel="vcan0", receive_own_messages=True)
+    level, opt = socket.SOL_CAN_RAW, socket.CAN_RAW_RECV_OWN_MSGS
+    try:
+        bus.send(can.Message(arbitration_id=0x123, data=b"\x01", is_extended_id=False))
+        assert bus.recv(1.0).arbitration_id == 0x123  # echoed, as asked
+        port = open_port(bus)
+        assert port.hide_own_frames() is None
+        assert bus.socket.getsockopt(level, opt) == 0
+        port.send(port.prepare(can.Message(arbitration_id=0x124, data=b"", is_extended_id=False)))
+        time.sleep(0.05)
+        assert port.recv(0) is None  # not echoed: a frame received is another sender's
+        port.close()
+        assert bus.socket.getsockopt(level, opt) == 1
+    finally:
+        bus.shutdown()

@@ -18,6 +18,8 @@ import can
 
 _TIMEVAL = struct.Struct("@ll")
 RECEIVE_BUFFER = 4 << 20  # bytes
+SKIPPED_PER_READ = 256
+"""Frames a non-waiting read of a software-filtered bus passes over at most."""
 
 
 class BusPort:
@@ -39,8 +41,19 @@ class BusPort:
         self.bus.send(prepared)
 
     def recv(self, timeout: float) -> can.Message | None:
-        """A received frame, or None after ``timeout`` seconds (0: do not wait)."""
-        return self.bus.recv(timeout=timeout)
+        """A received frame, or None after ``timeout`` seconds (0: do not wait, and read
+        past frames the bus' software filters drop, which python-can's ``recv(0)`` stops
+        at: a flood of frames nobody reads must not hide the next one)."""
+        if timeout:
+            return self.bus.recv(timeout=timeout)
+        bus = self.bus
+        for _ in range(SKIPPED_PER_READ):
+            msg, filtered = bus._recv_internal(timeout=0)
+            if msg is None:
+                return None
+            if filtered or bus._matches_filters(msg):
+                return msg
+        return None
 
     def hide_own_frames(self) -> str | None:
         """Makes sure the bus does not hand this port its own frames back, for the run

@@ -5,11 +5,16 @@ so the run does not drift: the streamer sleeps (``clock_nanosleep`` to an
 absolute time) until ``spin`` before each deadline and polls the clock for
 the rest, which takes the kernel's wake-up jitter out of the tick at the
 cost of at most a quarter of each period; never a busy-wait that would
-starve the drivers on a shared CPU.  Whatever ends a run early
-(SIGINT/SIGTERM through :meth:`Streamer.request_stop`, a driver fault, a
-lost heartbeat, a bus error, a late tick), :meth:`Streamer.run` sends a
-zero setpoint to every axis (with the abort flag, and Estop when asked)
-while the bus still takes frames, then raises :class:`StreamError`.
+starve the drivers on a shared CPU.
+
+Before it arms anything the streamer listens (:mod:`~hopper_fw.canbus.watch`) and
+refuses a bus that is not its own: another master, a driver already running, two
+drivers on one node.  Whatever ends a run early once something is armed
+(SIGINT/SIGTERM through :meth:`Streamer.request_stop`, a driver fault, a lost
+heartbeat, another master, a bus error, a late tick), :meth:`Streamer.run` delivers
+the safe stop, a zero setpoint to every axis (with the abort flag, and Estop when
+asked), retrying a bus that is down until ``options.stop_deadline``, then raises
+:class:`StreamError` saying whether it was delivered; before, it sends nothing.
 """
 
 from __future__ import annotations
@@ -59,6 +64,7 @@ class StreamStats:
     send_retries: int
     positions: dict = field(default_factory=dict)
     cpu_latency_held: bool = False
+    listened: float = 0.0
 
     def timing_lines(self, cpu_latency_us: int | None) -> list[str]:
         """The run's timing (and the drivers' last positions) as lines of text, for the
@@ -84,6 +90,11 @@ class StreamStats:
         if self.positions:
             lines.append(
                 "  driver position " + ", ".join(f"{a} {v}" for a, v in self.positions.items())
+            )
+        if self.listened:
+            lines.append(
+                f"  shared bus      listened {self.listened:.2f} s before arming: no other"
+                f" master, one driver per node"
             )
         return lines
 
@@ -254,6 +265,7 @@ class Streamer:
         self.retries = 0
         self.next_tick = 0
         self._streaming = False  # tick 0 has gone out
+        self._listened = 0.0  # how long (s) it listened before arming
         self._port: BusPort = open_port(None)  # until run() opens the bus
         channel = getattr(bus, "channel", None) if bus is not None else "dryrun"
         self._channel = channel if isinstance(channel, str) and " " not in channel else "can0"
@@ -466,6 +478,7 @@ class Streamer:
             send_retries=self.retries,
             positions=positions,
             cpu_latency_held=qos.took,
+            listened=self._listened,
             **clock.record(1.0 / man.rate_hz),
         )
 
@@ -508,6 +521,7 @@ class Streamer:
         :class:`_AbortError`) a bus on which another master sends, a driver already runs,
         or two drivers answer to one node."""
         watch.listen()
+        start = time.monotonic()
         self._read_for(watch, max(self.link.listen_period, self.options.listen or 0.0))
         probes = self.link.probe()  # only on a bus no other master was heard on
         for m in probes:
@@ -518,6 +532,7 @@ class Streamer:
         if duplicate is not None:
             axis, why = duplicate
             raise _AbortError(f"two senders for {axis} (node {self.link.nodes[axis]}): {why}")
+        self._listened = time.monotonic() - start
 
     def _read_for(self, watch: BusWatch, seconds: float) -> None:
         """Reads the bus for ``seconds``, checking as before arming."""

@@ -337,9 +337,15 @@ class Streamer:
         protocol's stop sequence; Estop if asked) in order, retrying a frame the bus does
         not take (down, full) until ``options.stop_deadline`` has passed; returns the
         words for the final line: delivered, or not.  Nothing here raises."""
-        frames = self.link.safe_stop_frames(self.next_tick & 0xFFFF)
-        if self.config.estop_on_abort:
-            frames += self.link.estop()
+        try:
+            frames = self.link.safe_stop_frames(self.next_tick & 0xFFFF)
+            if self.config.estop_on_abort:
+                frames += self.link.estop()
+        except Exception as exc:  # a bug: say so, the drivers' watchdogs must act
+            return (
+                f"could not build the safe stop ({type(exc).__name__}: {exc}); the drivers'"
+                f" watchdogs must stop them"
+            )
         start = time.monotonic()
         deadline = start + self.options.stop_deadline
         sent, failure = 0, None

@@ -351,11 +351,11 @@ def test_any_failure_once_armed_ends_in_the_safe_stop(short_build, tmp_path, mon
     elif where in ("send", "KeyboardInterrupt"):
         port_send = BusPort.send
 
-        def send(self, prepared):
+        def send(self, prepared, timeout=None):
             calls["n"] += 1
             if calls["n"] == 400:  # once, in the middle of the stream
                 raise _InjectedError("injected") if where == "send" else KeyboardInterrupt
-            port_send(self, prepared)
+            port_send(self, prepared, timeout)
 
         monkeypatch.setattr(BusPort, "send", send)
     else:  # the log's disk fills up 150 ticks in

@@ -257,11 +257,12 @@ def test_a_drive_that_does_not_answer_sdo_aborts_the_setup_safely(short_build):
     stop = threading.Event()
     t = threading.Thread(target=lambda: drv.run(stop=stop, timeout=20))
     t.start()
-    # every drive's statusword is read before any is changed: node 2's silence stops the
-    # setup before node 1 is enabled, and nothing was armed, so nothing more is sent
+    # node 2 does not answer the probe (an SDO read of 0x1000) the streamer sends before
+    # it changes anything: it stops there, and nothing was armed, so nothing more is sent
     with pytest.raises(
         StreamError,
-        match=r"stopped before arming: cia402 setup of l \(node 2\): SDO: .*; nothing was armed",
+        match=r"stopped before arming: no answer from l \(node 2\) to an SDO read within"
+        r" 2.0 s; nothing was armed; no setpoint was sent",
     ):
         Streamer(bus, short_build, CFG, StreamOptions()).run()
     stop.set()
@@ -273,7 +274,7 @@ def test_a_drive_that_does_not_answer_sdo_aborts_the_setup_safely(short_build):
         b.shutdown()
     assert drv.position_units == 0 and drv.accepted == 0
     assert drv.state == "switch on disabled"
-    # no RPDO, no SYNC, no NMT: only the SDO reads of the statuswords
+    # no RPDO, no SYNC, no NMT: only the probe's SDO reads
     sent = {m.arbitration_id for m in frames} - {0x701, 0x581}
     assert sent <= {0x601, 0x602}, sorted(map(hex, sent))
 

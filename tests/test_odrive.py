@@ -341,3 +341,14 @@ def test_a_vel_ramp_stream_ends_where_the_plan_goes(short_build):
         scale = p.motor_rev_per_s(axis, short_build.axes[axis].lsb, ax.gear_ratio, ax.lead)
         want = float(short_build.axes[axis].table.sum()) * scale / short_build.rate_hz
         assert rig.results[node]["position_rev"] == pytest.approx(want, rel=1e-6, abs=1e-9)
+
+
+def test_the_host_commands_are_those_odrive_s_dbc_has_only_the_master_send(odrive_db):
+    """Another master's command to a drive: every message of ODrive's DBC whose only
+    sender is Master (Address, sent by both, is left out)."""
+    master = {
+        m.frame_id & 0x1F: m.name.split("_", 1)[1]
+        for m in odrive_db.messages
+        if m.name.startswith("Axis0_") and m.senders == ["Master"]
+    }
+    assert master == p.ODRIVE_HOST_COMMANDS

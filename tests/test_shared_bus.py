@@ -14,7 +14,7 @@ from hopper_fw.axes import AXES
 from hopper_fw.canbus import BusConfig, Streamer, StreamOptions
 from hopper_fw.canbus import protocol as p
 from hopper_fw.canbus.links import HopperLink, OdriveLink
-from hopper_fw.canbus.port import BusPort
+from hopper_fw.canbus.port import BusPort, DryRunPort
 from hopper_fw.canbus.watch import BusWatch
 from hopper_fw.errors import StreamError
 
@@ -248,6 +248,7 @@ def test_the_hopper_link_s_rules_on_counters_states_and_positions(short_build):
     assert kind == "conflict" and "went from running to armed" in detail
     assert hb("running", 10)[1] == "armed"
     assert hb("done", 11)[1] == "ready"
+    assert hb("idle", 12)[1] == "ready"  # a driver that disarms itself after its stream
 
     def pos(value, tick, alive):
         return link.position(p.encode_position(1, value, tick, alive))
@@ -262,7 +263,7 @@ def test_the_hopper_link_s_rules_on_counters_states_and_positions(short_build):
 def test_odrive_heartbeats_closer_than_one_drive_sends_them_are_two_drives(short_build):
     link = OdriveLink(BusConfig(protocol="odrive"), short_build)
     watch = BusWatch(link)
-    watch.listen()
+    watch.listen(DryRunPort())
     t0 = watch.listening
     idle = p.odrive_heartbeat(1, 0, p.ODRIVE_IDLE)
     error = p.odrive_heartbeat(1, 0x02000000, p.ODRIVE_IDLE)
@@ -285,11 +286,50 @@ def test_odrive_heartbeats_closer_than_one_drive_sends_them_are_two_drives(short
     assert "bus.odrive.heartbeat_ms" in why and "two drives answer to node 1" in why
 
     flip = BusWatch(OdriveLink(BusConfig(protocol="odrive"), short_build))
-    flip.listen()
+    flip.listen(DryRunPort())
     for i, msg in enumerate((idle, error, idle)):
         at(flip, msg, flip.listening + 0.1 * i)
     assert "flip between states" in flip.interval_problem()[1]
     assert all(flip.beats[a] == [] for a in AXES if a != "psi")
+
+    # one drive whose own change of state is sent at once, 30 ms after a periodic one,
+    # and whose next periodic heartbeat follows the change 70 ms later: one drive
+    alone = BusWatch(OdriveLink(BusConfig(protocol="odrive"), short_build))
+    alone.listen(DryRunPort())
+    for msg, t in ((idle, 0.0), (idle, 0.1), (error, 0.13), (error, 0.2), (error, 0.3)):
+        at(alone, msg, alone.listening + t)
+    assert alone.interval_problem() is None
+
+
+def test_heartbeats_stamped_on_another_clock_are_timed_when_read(short_build):
+    """An adapter that stamps frames with its own clock (or 0) is timed by the host's
+    clock at reading; frames that waited before the listen are read first, not timed."""
+    from hopper_fw.canbus.watch import _arrival
+
+    assert _arrival(can.Message(timestamp=0.0)) == pytest.approx(time.time(), abs=0.5)
+    assert _arrival(can.Message(timestamp=12.5)) == pytest.approx(time.time(), abs=0.5)
+    now = time.time()
+    assert _arrival(can.Message(timestamp=now - 0.2)) == now - 0.2
+
+    ch = f"t{next(_channel)}"
+    bus = can.Bus(interface="virtual", channel=ch, preserve_timestamps=True)
+    tx = can.Bus(interface="virtual", channel=ch, preserve_timestamps=True)
+    beat = p.odrive_heartbeat(1, 0, p.ODRIVE_IDLE)
+    for _ in range(5):  # five heartbeats that waited, each stamped 0
+        tx.send(
+            can.Message(
+                arbitration_id=beat.arbitration_id,
+                data=beat.data,
+                is_extended_id=False,
+                timestamp=0.0,
+            )
+        )
+    watch = BusWatch(OdriveLink(BusConfig(protocol="odrive"), short_build))
+    watch.listen(BusPort(bus))
+    assert watch.beats["psi"] == [] and watch.status["psi"][0] == "ready"
+    assert watch.interval_problem() is None
+    bus.shutdown()
+    tx.shutdown()
 
 
 # --- stops before arming ----------------------------------------------------------------
@@ -319,12 +359,12 @@ def _bus_down(monkeypatch, rig, tick, attempts):
     state = {"down": False, "left": attempts}
     send = BusPort.send
 
-    def failing(self, prepared):
+    def failing(self, prepared, timeout=None):
         if state["down"] and (state["left"] is None or state["left"] > 0):
             if state["left"] is not None:
                 state["left"] -= 1
             raise can.CanOperationError("Network is down", error_code=errno.ENETDOWN)
-        send(self, prepared)
+        send(self, prepared, timeout)
 
     monkeypatch.setattr(BusPort, "send", failing)
     rig.at_tick(tick, lambda: state.update(down=True))
@@ -453,3 +493,86 @@ def test_a_read_that_does_not_wait_passes_over_frames_the_filters_drop():
     assert BusPort(bus).recv(0) is None
     bus.shutdown()
     tx.shutdown()
+
+
+# --- what the review found ------------------------------------------------------------------
+
+
+def test_a_send_that_would_block_cannot_hold_the_safe_stop_past_its_deadline(short_build):
+    """A bus whose peer stops reading (python-can's virtual bus, a full queue) blocks a
+    send for as long as it is asked to: the safe stop asks for at most its deadline."""
+    from hopper_fw.canbus.port import open_port
+
+    ch = f"t{next(_channel)}"
+    bus = can.Bus(interface="virtual", channel=ch)
+    peer = can.Bus(interface="virtual", channel=ch, rx_queue_size=1)  # never read
+    bus.send(can.Message(arbitration_id=0x7FF, is_extended_id=False))  # its queue is full
+    streamer = Streamer(bus, short_build, BusConfig(), StreamOptions(stop_deadline=0.2))
+    streamer._port = open_port(bus)
+    streamer.link.begin_arming()
+    out = []
+    t = threading.Thread(target=lambda: out.append(streamer._safe_stop()), daemon=True)
+    t.start()
+    t.join(timeout=30)  # a bound for a stop that never returns, not a margin
+    assert not t.is_alive(), "the safe stop blocked in a send"
+    assert out[0].startswith("could not deliver the safe stop (0 of 2 frames went out within")
+    assert "the bus takes no frames (Could not send message" in out[0]
+    bus.shutdown()
+    peer.shutdown()
+
+
+def test_a_streamer_that_runs_again_starts_from_nothing(rig_for):
+    """One Streamer, two runs: the second knows nothing of the first (armed, counters,
+    states), so with its drivers gone it stops before arming and sends nothing."""
+    rig = rig_for("hopper")
+    options = StreamOptions(late_abort=5.0, arm_timeout=0.3)
+    streamer = Streamer(rig.bus, rig.manifest, BusConfig(), options)
+    first = streamer.run()
+    for thread, _ in rig.threads.values():  # the drivers end with the first stream
+        thread.join(timeout=30)
+    with pytest.raises(StreamError) as info:
+        streamer.run()
+    rig.close()
+    assert str(info.value).startswith("stopped before arming: no heartbeat from psi (node 1)")
+    assert first.ticks == rig.manifest.ticks + 1
+    sps = rig.setpoints(1)  # the first run's, and nothing after: not even a zero
+    assert len(sps) == rig.manifest.ticks + 1 and sps[-1].flags & p.FLAG_LAST
+
+
+def test_another_host_s_command_or_request_to_an_odrive_is_another_master(short_build):
+    link = OdriveLink(BusConfig(protocol="odrive"), short_build)
+    for msg, words in (
+        (
+            can.Message(arbitration_id=p.odrive_id(1, 0x0F), data=bytes(8), is_extended_id=False),
+            "a frame on 0x02F (psi's Set_Limits, data 0000000000000000)",
+        ),
+        (
+            can.Message(
+                arbitration_id=p.odrive_id(2, 0x09),
+                is_remote_frame=True,
+                dlc=8,
+                is_extended_id=False,
+            ),
+            "a frame on 0x049 (a remote request)",
+        ),
+    ):
+        watch = BusWatch(link)
+        watch.on_message_received(msg)
+        assert watch.master == f"another master on the bus: {words} that this streamer did not send"
+
+
+def test_an_echo_the_adapter_marks_as_the_streamer_s_own_is_not_another_master(short_build):
+    """gs_usb, kvaser, pcan and python-can's virtual bus hand a bus' own frames back with
+    is_rx False when asked to: those are the streamer's, not another master's."""
+    ch = f"t{next(_channel)}"
+    bus = can.Bus(interface="virtual", channel=ch, receive_own_messages=True)
+    other = can.Bus(interface="virtual", channel=ch)
+    bus.send(p.encode_setpoint(1, 5, 0, 0, p.FLAG_FIRST))  # its own, echoed
+    watch = BusWatch(HopperLink(BusConfig(), short_build))
+    watch.drain(BusPort(bus))
+    assert watch.master is None
+    other.send(p.encode_setpoint(1, 5, 0, 0, p.FLAG_FIRST))  # someone else's
+    watch.drain(BusPort(bus))
+    assert watch.master.startswith("another master on the bus: a frame on 0x101 (psi's setpoint")
+    bus.shutdown()
+    other.shutdown()

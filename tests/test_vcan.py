@@ -307,11 +307,11 @@ def test_any_failure_after_arming_ends_with_zero_setpoints_on_the_bus(
         if where == "send":
             real_send = SocketcanPort.send
 
-            def send(self, prepared):
+            def send(self, prepared, timeout=None):
                 calls["n"] += 1
                 if calls["n"] == 1500:  # a setpoint some 700 ticks in
                     raise RuntimeError("injected: the driver library raised")
-                real_send(self, prepared)
+                real_send(self, prepared, timeout)
 
             monkeypatch.setattr(SocketcanPort, "send", send)
             extra = []

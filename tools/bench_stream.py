@@ -4,7 +4,7 @@
     .venv/bin/python tools/bench_stream.py [--quick] [--repeat N] [--protocol P|all]
 
 Runs itself inside tools/vcan-run when this machine has no vcan0.  For the
-paper profile (5 s, both axes) at 1, 2 and 5 kHz: the streamer (`hopper-fw
+paper profile (5 s, both axes) at 1 and 2 kHz: the streamer (`hopper-fw
 stream`, absolute deadlines) against two simulated drivers, with `candump`
 recording the psi setpoints with the kernel's receive time; and, in the
 same run, a plain `time.sleep(period)` loop sending the same frames.
@@ -132,12 +132,14 @@ def run_streamer(rate: int, tmp: Path, protocol: str = "hopper") -> dict:
             "--late-abort",
             "500",
             "--max-bus-load",
-            "200",
+            "100",  # cia402 at 2 kHz: 92 % of a 1 Mbit/s bus, past the default 70 %
         ],
         capture_output=True,
         text=True,
     )
     for s in sims:
+        if res.returncode != 0:  # no stream for the --once drivers to end on
+            s.send_signal(signal.SIGINT)
         s.wait(timeout=30)
     time.sleep(0.2)
     dump.send_signal(signal.SIGINT)
@@ -195,7 +197,9 @@ def main() -> int:
         os.execv(
             str(ROOT / "tools/vcan-run"), [str(ROOT / "tools/vcan-run"), sys.executable, *sys.argv]
         )
-    rates = [1000] if args.quick else [1000, 2000, 5000]
+    # 5 kHz on two axes needs 135 % of a 1 Mbit/s classic CAN bus: the pre-flight refuses
+    # it, and --max-bus-load stops at 100 %
+    rates = [1000] if args.quick else [1000, 2000]
     protocols = list(PROTOCOLS) if args.protocol == "all" else [args.protocol]
     print("hopper-fw streaming benchmark on vcan0 (candump kernel timestamps, one run)")
     print(f"{'what':<40}{'lost':>6}{'duration err':>15}{'p50':>9}{'p99':>9}{'max':>9}")
@@ -244,12 +248,6 @@ def main() -> int:
                 f"{' (median run)' if len(runs) > 1 else ''}: duration error"
                 f" {abs(b['duration_error']) / max(dur, 1e-9):.0f}x, p99"
                 f" {b['p99'] / max(p99, 1e-9):.2f}x"
-            )
-        if 5000 in rates:
-            print(
-                "(5 kHz x 2 axes is 135 % of a 1 Mbit/s bus at worst-case stuffing, more with"
-                " cia402's SYNC: the pre-flight refuses it by default; run here with"
-                " --max-bus-load 200 on vcan)"
             )
     return 0
 

@@ -29,6 +29,8 @@ from hopper_fw.errors import InputError
 
 NMT, SYNC, EMCY, TPDO1, TPDO2, RPDO1 = 0x000, 0x080, 0x080, 0x180, 0x280, 0x200
 SDO_RX, SDO_TX, HEARTBEAT = 0x600, 0x580, 0x700
+TIME = 0x100
+RPDOS = (0x200, 0x300, 0x400, 0x500)  # RPDO1..4 + n: what a master sends a drive
 
 # controlword 0x6040 values the streamer writes
 SHUTDOWN, SWITCH_ON, ENABLE_OPERATION, QUICK_STOP, FAULT_RESET = 0x06, 0x07, 0x0F, 0x02, 0x80

@@ -33,11 +33,13 @@ from hopper_fw.canbus.cia402 import (
     NMT,
     QUICK_STOP,
     RPDO1,
+    RPDOS,
     SDO_RX,
     SDO_TX,
     SHUTDOWN,
     STATUS_FAULT,
     SWITCH_ON,
+    TIME,
     TPDO1,
     TPDO2,
     drive_velocities,
@@ -97,10 +99,13 @@ class Cia402Link(DriverLink):
                     + (f"gear_ratio {ax.gear_ratio!r})" if a == "psi" else f"lead {ax.lead!r})")
                 )
             self._map_pdos(node)
+        self._vmax = {a: self._increments_per_s(a) for a in AXES}
+
+    def reset(self) -> None:
+        super().reset()
         self.enabled: set[str] = set()
         self._finishing = False
         self._answers: dict[str, int] = {}  # axis: SDO answers to the probe, before arming
-        self._vmax = {a: self._increments_per_s(a) for a in AXES}
 
     def _increments_per_s(self, axis: str) -> float:
         """The fastest the drive's position actual moves in this stream (increments/s)."""
@@ -112,12 +117,19 @@ class Cia402Link(DriverLink):
     def listen_period(self) -> float:
         return 2.0 * self.co.heartbeat_ms / 1e3 + 0.02
 
-    def sent_ids(self) -> dict[int, str]:
-        ids = {NMT: "NMT", self.network.sync.cob_id: "SYNC"}
+    def master_ids(self) -> dict[int, str]:
+        """NMT, SYNC, TIME and, per drive, its four RPDOs and SDO requests (CiA 301's
+        pre-defined connection set): what a master sends."""
+        ids = {NMT: "NMT", self.network.sync.cob_id: "SYNC", TIME: "TIME"}
         for a, node in self.remote.items():
-            ids[RPDO1 + node.id] = f"{a}'s RPDO1"
+            for k, base in enumerate(RPDOS, start=1):
+                ids[base + node.id] = f"{a}'s RPDO{k}"
             ids[SDO_RX + node.id] = f"{a}'s SDO request"
         return ids
+
+    def probe_pending(self) -> list[str]:
+        """The axes whose drive has not answered the probe yet."""
+        return [a for a, n in self._answers.items() if n == 0]
 
     def probe(self) -> list[can.Message]:
         """An SDO upload of the device type 0x1000 to every drive (a read: nothing
@@ -332,7 +344,8 @@ class Cia402Link(DriverLink):
                 node.tpdo[1].on_message(msg.arbitration_id, bytes(msg.data), msg.timestamp)
                 pos = int(node.tpdo[1]["Position actual value"].raw)
                 at = msg.timestamp or time.time()
-                # the drive follows the stream within 20 ms, its position within 2 increments
-                slack = 2.0 * self._vmax[a] * 0.02 + 2
+                # the drive follows the stream within 20 ms, a held motor within 0.05 turn
+                turn = self.config.axis(a).increments_per_rev
+                slack = 2.0 * self._vmax[a] * 0.02 + max(2.0, 0.05 * turn)
                 return a, pos, self._jump(a, at, pos, self._vmax[a], slack, "increments in s")
         return None

@@ -34,6 +34,10 @@ class DriverLink(ABC):
         self.config = config
         self.manifest = manifest
         self.nodes = {a: config.axis(a).node for a in AXES}
+        self.reset()
+
+    def reset(self) -> None:
+        """Forgets everything of an earlier run: a link's state is per run."""
         self.commanded = False  # whether this run has sent anything that arms a drive
         self._reports: dict[str, tuple[float, float]] = {}  # axis: (at, value) of the last
 
@@ -44,13 +48,18 @@ class DriverLink(ABC):
         self._reports.clear()
 
     @abstractmethod
-    def sent_ids(self) -> dict[int, str]:
-        """{frame ID: what it is} of every frame this link sends: one received from the
-        bus is another master's (the streamer's socket does not get its own)."""
+    def master_ids(self) -> dict[int, str]:
+        """{frame ID: what it is} of every frame only a master sends: this link's own
+        and the protocol's other host commands to these nodes.  One received from the bus
+        is another master's (the streamer's socket does not get its own)."""
 
     def probe(self) -> list[can.Message]:
-        """Frames sent when the streamer starts listening, before anything else: requests
+        """Frames sent once the streamer has listened and heard no other master: requests
         every drive answers, so that two drives on one node show (none by default)."""
+        return []
+
+    def probe_pending(self) -> list[str]:
+        """The axes whose drive has not answered :meth:`probe` yet."""
         return []
 
     @property
@@ -129,7 +138,7 @@ class DriverLink(ABC):
         """python-can filters for the frames the streamer reads: heartbeats, positions,
         and its own IDs (another master's frames on them)."""
         ids = [cid for n in self.nodes.values() for cid in self._watched_ids(n)]
-        ids += sorted(set(self.sent_ids()) - set(ids))
+        ids += sorted(set(self.master_ids()) - set(ids))
         return [{"can_id": cid, "can_mask": 0x7FF, "extended": False} for cid in ids]
 
     def _watched_ids(self, node: int) -> list[int]:
@@ -162,6 +171,8 @@ HOPPER_STEPS = frozenset(
         ("armed", "aborted"),
         ("running", "done"),
         ("running", "aborted"),
+        ("done", "idle"),  # a driver that disarms itself once its stream has ended
+        ("aborted", "idle"),
     }
 )
 """The hopper driver's state changes a streamer that armed it may see in its heartbeats
@@ -184,13 +195,16 @@ class HopperLink(DriverLink):
     # carries (k + 1) & 0xF like any next frame.
 
     def __init__(self, config: BusConfig, manifest: Playback) -> None:
+        self._vmax = {a: int(np.abs(manifest.axes[a].table).max()) for a in AXES}
         super().__init__(config, manifest)
+
+    def reset(self) -> None:
+        super().reset()
         self._alive: dict[tuple[int, str], int] = {}  # (frame base, axis): last alive counter
         self._state: dict[str, str] = {}
         self._tick: dict[str, int] = {}  # axis: the last position report's tick, unwrapped
-        self._vmax = {a: int(np.abs(manifest.axes[a].table).max()) for a in AXES}
 
-    def sent_ids(self) -> dict[int, str]:
+    def master_ids(self) -> dict[int, str]:
         ids = {}
         for a, n in self.nodes.items():
             ids[p.SETPOINT_BASE + n] = f"{a}'s setpoint"
@@ -205,7 +219,8 @@ class HopperLink(DriverLink):
         if _alive_conflict(last, alive):
             return (
                 f"alive counter {alive} after {last} on 0x{msg.arbitration_id:03X}: two"
-                f" senders (two drivers on node {self.nodes[axis]}, or a forger)"
+                f" senders (two drivers on node {self.nodes[axis]}, or a forger), or the"
+                f" driver restarted"
             )
         return None
 
@@ -314,26 +329,24 @@ class OdriveLink(DriverLink):
             ax = config.axis(a)
             self._scale[a] = p.motor_rev_per_s(a, manifest.axes[a].lsb, ax.gear_ratio, ax.lead)
         self._input_mode = p.ODRIVE_INPUT_MODE[config.odrive.input_mode]
-        self._armed: set[str] = set()
-        self._finishing = False
         self.heartbeat_interval = config.odrive.heartbeat_ms / 1e3
         self.heartbeat_interval_setting = "bus.odrive.heartbeat_ms"
         self._vmax = {  # motor rev/s
             a: float(np.abs(manifest.axes[a].table).max()) * abs(self._scale[a]) for a in AXES
         }
 
-    def sent_ids(self) -> dict[int, str]:
-        names = {
-            p.ODRIVE_ESTOP: "Estop",
-            p.ODRIVE_SET_AXIS_STATE: "Set_Axis_State",
-            p.ODRIVE_SET_CONTROLLER_MODE: "Set_Controller_Mode",
-            p.ODRIVE_SET_INPUT_VEL: "Set_Input_Vel",
-            p.ODRIVE_CLEAR_ERRORS: "Clear_Errors",
-        }
+    def reset(self) -> None:
+        super().reset()
+        self._armed: set[str] = set()
+        self._finishing = False
+
+    def master_ids(self) -> dict[int, str]:
+        """Every CANSimple command a host sends (ODrive's DBC: the messages the drive
+        receives), for both nodes; remote requests are watched by the streamer besides."""
         return {
             p.odrive_id(n, cmd): f"{a}'s {name}"
             for a, n in self.nodes.items()
-            for cmd, name in names.items()
+            for cmd, name in p.ODRIVE_HOST_COMMANDS.items()
         }
 
     def rev_per_s(self, axis: str, value: int) -> float:
@@ -425,8 +438,8 @@ class OdriveLink(DriverLink):
             return None
         pos = struct.unpack("<ff", bytes(msg.data))[0]
         at = msg.timestamp or time.time()
-        # the drive follows the stream within 20 ms, and its estimate within 1e-3 rev
-        slack = 2.0 * self._vmax[axis] * 0.02 + 1e-3
+        # the drive follows the stream within 20 ms, and a held motor within 0.05 rev
+        slack = 2.0 * self._vmax[axis] * 0.02 + 0.05
         return axis, pos, self._jump(axis, at, pos, self._vmax[axis], slack, "rev in s")
 
 

@@ -29,6 +29,10 @@ class BusPort:
     """
 
     live = True
+    marks_echo = True
+    """Whether a frame this port sent and the bus hands back reads ``is_rx`` False (python-
+    can's virtual bus, gs_usb, kvaser, pcan); SocketCAN marks every frame from this host
+    so, its other sockets' too (a second streamer's)."""
 
     def __init__(self, bus: can.BusABC | None) -> None:
         self.bus = bus
@@ -37,8 +41,9 @@ class BusPort:
         """The frame in the form :meth:`send` takes (built once, before the run)."""
         return msg
 
-    def send(self, prepared) -> None:
-        self.bus.send(prepared)
+    def send(self, prepared, timeout: float | None = None) -> None:
+        """Sends, waiting at most ``timeout`` s for room (None: as the bus does)."""
+        self.bus.send(prepared, timeout=timeout)
 
     def recv(self, timeout: float) -> can.Message | None:
         """A received frame, or None after ``timeout`` seconds (0: do not wait, and read
@@ -90,7 +95,7 @@ class DryRunPort(BusPort):
     def __init__(self) -> None:
         super().__init__(None)
 
-    def send(self, prepared) -> None:
+    def send(self, prepared, timeout: float | None = None) -> None:
         pass
 
     def recv(self, timeout: float) -> can.Message | None:
@@ -104,6 +109,8 @@ class SocketcanPort(BusPort):
     port is open); otherwise :meth:`recv` waits up to ``wait`` seconds (SO_RCVTIMEO,
     set once) whatever its ``timeout``.  A frame the bus' filters reject reads as None.
     """
+
+    marks_echo = False
 
     def __init__(self, bus: can.BusABC, wait: float | None = None) -> None:
         from can.interfaces.socketcan.socketcan import build_can_frame, capture_message
@@ -156,7 +163,8 @@ class SocketcanPort(BusPort):
     def prepare(self, msg: can.Message):
         return self._build(msg)
 
-    def send(self, prepared) -> None:
+    def send(self, prepared, timeout: float | None = None) -> None:
+        """One send() on the non-blocking socket (``timeout`` has nothing to wait for)."""
         if self._sock.send(prepared) != len(prepared):
             raise OSError(errno.ENOBUFS, "short write")
 

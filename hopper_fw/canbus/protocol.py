@@ -81,6 +81,29 @@ ODRIVE_LENGTH = {
     ODRIVE_CLEAR_ERRORS: 1,
 }
 """Data length of each CANSimple frame used here, as ODrive's DBC (0.6.10) has it."""
+ODRIVE_HOST_COMMANDS = {
+    0x02: "Estop",
+    0x04: "RxSdo",
+    0x07: "Set_Axis_State",
+    0x0B: "Set_Controller_Mode",
+    0x0C: "Set_Input_Pos",
+    0x0D: "Set_Input_Vel",
+    0x0E: "Set_Input_Torque",
+    0x0F: "Set_Limits",
+    0x11: "Set_Traj_Vel_Limit",
+    0x12: "Set_Traj_Accel_Limits",
+    0x13: "Set_Traj_Inertia",
+    0x16: "Reboot",
+    0x18: "Clear_Errors",
+    0x19: "Set_Absolute_Position",
+    0x1A: "Set_Pos_Gain",
+    0x1B: "Set_Vel_Gains",
+    0x1F: "Enter_DFU_Mode",
+}
+"""The CANSimple commands (firmware 0.6.x) a host sends to a drive with data, as ODrive's
+DBC names them (its messages whose only sender is ``Master``; the ``Get_*`` messages a
+host asks for with a remote request); a drive sends none of them.  0x06 (Address) is
+left out: a drive sends it too, when asked."""
 ODRIVE_IDLE = 1
 ODRIVE_CLOSED_LOOP = 8
 ODRIVE_VELOCITY_CONTROL = 2

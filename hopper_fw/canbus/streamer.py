@@ -266,6 +266,7 @@ class Streamer:
         self.next_tick = 0
         self._streaming = False  # tick 0 has gone out
         self._listened = 0.0  # how long (s) it listened before arming
+        self._tick_timeout = 1.0 / manifest.rate_hz  # a send that waits longer: the bus
         self._port: BusPort = open_port(None)  # until run() opens the bus
         channel = getattr(bus, "channel", None) if bus is not None else "dryrun"
         self._channel = channel if isinstance(channel, str) and " " not in channel else "can0"
@@ -303,7 +304,7 @@ class Streamer:
         first = True
         while True:
             try:
-                self._port.send(prepared)
+                self._port.send(prepared, self._tick_timeout)
                 self.frames_sent += 1
                 if self._logger is not None:
                     msg.timestamp = time.time() if stamp is None else stamp
@@ -319,11 +320,12 @@ class Streamer:
                     raise _AbortError("transmit buffer full for a whole tick") from None
                 raise _AbortError(f"bus error: {exc}") from None
 
-    def _deliver(self, msg: can.Message) -> None:
-        """Sends ``msg`` once (no retry); logs it once it is on the bus, and gives the log
-        up when that fails (it must not keep the safe stop off the bus)."""
+    def _deliver(self, msg: can.Message, timeout: float) -> None:
+        """Sends ``msg`` once, waiting at most ``timeout`` s for room (no retry); logs it
+        once it is on the bus, and gives the log up when that fails (it must not keep the
+        safe stop off the bus)."""
         msg.is_rx = False
-        self._port.send(self._port.prepare(msg))
+        self._port.send(self._port.prepare(msg), timeout)
         self.frames_sent += 1
         if self._logger is not None:
             msg.timestamp = time.time()
@@ -352,7 +354,7 @@ class Streamer:
         for m in frames:
             while True:
                 try:
-                    self._deliver(m)
+                    self._deliver(m, max(0.001, min(0.05, deadline - time.monotonic())))
                     sent += 1
                     break
                 except Exception as exc:  # the bus does not take it (yet)
@@ -403,7 +405,10 @@ class Streamer:
                 raise _AbortError(f"two senders for {axis} (node {node}): {watch.conflict[axis]}")
             kind, detail = watch.status.get(axis, ("", ""))
             if kind == "busy":
-                raise _AbortError(f"{axis} (node {node}) is {detail}: another master is running it")
+                raise _AbortError(
+                    f"{axis} (node {node}) is {detail}: another master is running it (or"
+                    f" a run that was killed left it so: reset the drive)"
+                )
             if kind == "fault":
                 raise _AbortError(f"driver fault on {axis} (node {node}): {detail}")
             last = watch.last.get(axis)
@@ -442,6 +447,9 @@ class Streamer:
         man = self.manifest
         n = man.ticks
         opts = self.options
+        self.link.reset()  # a run's state is its own: a Streamer may run again
+        self.frames_sent = self.retries = self.next_tick = 0
+        self._streaming, self._listened = False, 0.0
         if self.log_path:
             self._logger = open_log(self.log_path, self.log_format)
         self._port = open_port(self.bus)
@@ -478,6 +486,7 @@ class Streamer:
             qos.release()
             self._port.close()
             self._close_log()
+            self._stop = None  # asked of this run (one asked before it started stops it)
         return StreamStats(
             frames_sent=self.frames_sent,
             expected_duration=n / man.rate_hz,
@@ -526,13 +535,21 @@ class Streamer:
         link's listen period (two heartbeats of every drive) and refuses (raises
         :class:`_AbortError`) a bus on which another master sends, a driver already runs,
         or two drivers answer to one node."""
-        watch.listen()
+        watch.listen(self._port)
         start = time.monotonic()
         self._read_for(watch, max(self.link.listen_period, self.options.listen or 0.0))
         probes = self.link.probe()  # only on a bus no other master was heard on
         for m in probes:
             self._send(m, time.monotonic() + 0.01)
-        if probes:
+        if probes:  # every drive's answer, then PROBE_WAIT more for a second one
+            end = time.monotonic() + self.options.arm_timeout
+            while (pending := self.link.probe_pending()) and time.monotonic() < end:
+                self._read_for(watch, 0.005)
+            if pending:
+                nodes = ", ".join(f"{a} (node {self.link.nodes[a]})" for a in pending)
+                raise _AbortError(
+                    f"no answer from {nodes} to an SDO read within {self.options.arm_timeout} s"
+                )
             self._read_for(watch, PROBE_WAIT)
         duplicate = watch.interval_problem()
         if duplicate is not None:

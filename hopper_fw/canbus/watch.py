@@ -50,7 +50,7 @@ class BusWatch:
     def __init__(self, link: DriverLink, log=None) -> None:
         self.link = link
         self.log = log
-        self.sent_ids = link.sent_ids()
+        self.master_ids = link.master_ids()
         self.last: dict[str, float] = {}
         self.status: dict[str, tuple[str, str]] = {}
         self.positions: dict[str, float | int] = {}
@@ -63,15 +63,16 @@ class BusWatch:
     def on_message_received(self, msg: can.Message) -> None:
         if self.log is not None:
             self.log(msg)
-        name = None if msg.is_extended_id else self.sent_ids.get(msg.arbitration_id)
-        if name is not None:
+        name = None if msg.is_extended_id else self.master_ids.get(msg.arbitration_id)
+        if name is not None or msg.is_remote_frame:  # drivers answer requests, never ask
             if self.master is None:
                 what = (
                     "a remote request" if msg.is_remote_frame else f"data {bytes(msg.data).hex()}"
                 )
+                name = f" ({name}, {what})" if name else f" ({what})"
                 self.master = (
-                    f"another master on the bus: a frame on 0x{msg.arbitration_id:03X} ({name},"
-                    f" {what}) that this streamer did not send"
+                    f"another master on the bus: a frame on 0x{msg.arbitration_id:03X}{name}"
+                    f" that this streamer did not send"
                 )
             return
         hb = self.link.heartbeat(msg)
@@ -82,9 +83,7 @@ class BusWatch:
                 self.conflict.setdefault(axis, detail)
                 return
             if self.listening is not None and not self.link.commanded:
-                at = msg.timestamp or time.time()
-                if at >= self.listening:
-                    self.beats[axis].append((at, bytes(msg.data)))
+                self.beats[axis].append((_arrival(msg), bytes(msg.data)))
             if self.status.get(axis, ("",))[0] != "fault":  # the first fault is the cause
                 self.status[axis] = (kind, detail)
             return
@@ -98,9 +97,13 @@ class BusWatch:
     def on_error(self, exc: Exception) -> None:
         self.errors.append(str(exc))
 
-    def drain(self, port, limit: int = 32) -> None:
-        """Reads what the bus has already received, without waiting."""
-        for _ in range(limit):
+    def drain(self, port, limit: int | None = 32) -> None:
+        """Reads what the bus has already received, without waiting: at most ``limit``
+        frames (None: all).  On a port whose bus marks the echo of its own frames
+        (``port.marks_echo``: ``is_rx`` False), those are passed over."""
+        n = 0
+        while limit is None or n < limit:
+            n += 1
             try:
                 msg = port.recv(0)
             except (can.CanError, OSError) as exc:
@@ -108,6 +111,8 @@ class BusWatch:
                 return
             if msg is None:
                 return
+            if port.marks_echo and not msg.is_rx:
+                continue  # this streamer's own frame, handed back by the adapter
             self.on_message_received(msg)
 
     def arming(self) -> None:
@@ -117,26 +122,30 @@ class BusWatch:
             if self.status.get(axis, ("",))[0] != "fault":
                 self.status.pop(axis, None)
 
-    def listen(self) -> None:
-        """Keeps every heartbeat's time and data from now until arming."""
+    def listen(self, port) -> None:
+        """Reads what waits on the bus, then keeps every heartbeat's arrival time and
+        data from now until arming (frames that waited would all arrive at once)."""
+        self.drain(port, None)
         self.listening = time.time()
 
     def interval_problem(self) -> tuple[str, str] | None:
         """(axis, why) when a node's heartbeats since :meth:`listen` cannot be one
         drive's (None otherwise): two alike closer together than the drive sends them
         (the link's ``heartbeat_interval``, s), or a state that flips back (A, B, A) while
-        nothing commands it.  A drive's own change of state may send one at once: that
-        heartbeat differs from the one before it."""
+        nothing commands it.  A drive's own change of state may send one at once: a gap
+        counts only between two heartbeats alike to the one before them."""
         period = self.link.heartbeat_interval
         if period is None:
             return None
         node = "two drives answer to node {}"
         for axis in AXES:
             beats = sorted(self.beats[axis])
+            # a pair of alike heartbeats counts only after one alike too: the first after a
+            # change may be the drive's at-once report of it, and the next periodic one close
             close = [
                 b[0] - a[0]
-                for a, b in zip(beats, beats[1:], strict=False)
-                if a[1] == b[1] and b[0] - a[0] < INTERVAL_FRACTION * period
+                for before, a, b in zip(beats, beats[1:], beats[2:], strict=False)
+                if before[1] == a[1] == b[1] and b[0] - a[0] < INTERVAL_FRACTION * period
             ]
             if close:
                 return axis, (
@@ -154,3 +163,12 @@ class BusWatch:
                     + node.format(self.link.nodes[axis])
                 )
         return None
+
+
+def _arrival(msg: can.Message) -> float:
+    """When ``msg`` arrived (wall clock, s): its receive stamp when that is on this
+    host's wall clock (SocketCAN's kernel stamp, the virtual bus'), else now (an
+    adapter that stamps frames with its own clock, or not at all)."""
+    now = time.time()
+    stamp = msg.timestamp
+    return stamp if stamp and abs(stamp - now) < 1.0 else now

@@ -321,7 +321,7 @@ def test_request_stop_is_an_interrupt_with_zero_setpoints(short_build):
     rig = Rig(short_build)
     streamer = Streamer(rig.bus, short_build, BusConfig(), StreamOptions(late_abort=5.0))
     rig.at_tick(100, lambda: streamer.request_stop("SIGINT", True))
-    with pytest.raises(StreamInterruptedError, match="aborted at tick 100: SIGINT") as info:
+    with pytest.raises(StreamInterruptedError, match="aborted at tick 101: SIGINT") as info:
         streamer.run()
     assert info.value.exit_code == 130
     rig.close()

@@ -134,7 +134,7 @@ def test_faults_end_with_zero_then_quick_stop(short_build, how):
     expected, words = {
         "emcy": (StreamError, r"driver fault on psi \(node 1\): EMCY 0x5000"),
         "lost heartbeat": (StreamError, "lost heartbeat of l"),
-        "interrupt": (StreamInterruptedError, "aborted at tick 150: SIGINT"),
+        "interrupt": (StreamInterruptedError, "aborted at tick 151: SIGINT"),
     }[how]
     with pytest.raises(expected, match=words):
         streamer.run()

@@ -91,7 +91,8 @@ def test_a_foreign_frame_on_the_streamer_s_own_id_is_a_safe_stop(rig_for, protoc
     name = {"hopper": "psi's setpoint", "odrive": "psi's Set_Input_Vel", "cia402": "SYNC"}
     assert f"another master on the bus: a frame on 0x{forged.arbitration_id:03X}" in msg
     assert name[protocol] in msg and "that this streamer did not send" in msg
-    assert msg.startswith(f"aborted at tick {tick}: ") and "zero setpoints delivered" in msg
+    assert msg.startswith(f"aborted at tick {tick + 1}: ")  # ticks 0 .. 100 went out
+    assert "zero setpoints delivered" in msg
     # the streamer read the bus at tick 100 (every 10 ticks at 2 kHz): tick 100's frames
     # had gone out, none after; then the safe stop
     drain_every = max(1, rig.manifest.rate_hz // 200)
@@ -576,3 +577,30 @@ def test_an_echo_the_adapter_marks_as_the_streamer_s_own_is_not_another_master(s
     assert watch.master.startswith("another master on the bus: a frame on 0x101 (psi's setpoint")
     bus.shutdown()
     other.shutdown()
+
+
+def test_another_master_during_the_cia402_setup_is_seen_too(rig_for, monkeypatch):
+    """canopen's notifier reads the bus while it sets the drives up; it hands the
+    streamer every frame as well, so a SYNC from elsewhere then stops the run (the drives
+    may have been enabled by then: the safe stop)."""
+    from hopper_fw.canbus.cia402_link import Cia402Link
+
+    rig = rig_for("cia402")
+    real = Cia402Link._configure_one
+    sent = []
+
+    def configure_one(self, node):
+        if not sent:
+            sync = can.Message(arbitration_id=0x080, is_extended_id=False, data=b"")
+            rig.recorder.send(sync)
+            sent.append(sync)
+        real(self, node)
+
+    monkeypatch.setattr(Cia402Link, "_configure_one", configure_one)
+    with pytest.raises(StreamError) as info:
+        Streamer(rig.bus, rig.manifest, BusConfig(protocol="cia402"), OPTIONS).run()
+    rig.stop.set()
+    rig.close()
+    msg = str(info.value)
+    assert msg.startswith("aborted while arming: another master on the bus: a frame on 0x080 (SYNC")
+    assert "zero setpoints delivered" in msg

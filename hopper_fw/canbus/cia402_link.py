@@ -10,9 +10,9 @@ per CiA 301 by canopen; NMT operational; then the state machine through the
 controlword (Shutdown 0x06, Switch on 0x07, Enable operation 0x0F), each state
 confirmed in the statusword (:func:`~hopper_fw.canbus.cia402.state_of`).  Each tick:
 every drive's RPDO1, then the SYNC that applies it.  End: target velocity 0 and Disable
-operation (0x07); abort: target velocity 0, then Quick stop (0x02).  An EMCY, a
-statusword fault, an NMT state other than operational or a lost heartbeat once enabled
-is a fault.
+operation (0x07); abort: target velocity 0, then Quick stop (0x02).  An EMCY (at any
+time, before arming too), a statusword fault, an NMT state other than operational or
+a lost heartbeat once enabled is a fault.
 """
 
 from __future__ import annotations
@@ -51,6 +51,16 @@ from hopper_fw.canbus.cia402 import (
 from hopper_fw.canbus.config import CIA402_MODES, BusConfig
 from hopper_fw.canbus.links import DriverLink, LinkError
 from hopper_fw.compiler.manifest import Playback
+
+
+class _Listener(can.Listener):
+    """A python-can listener that hands every frame to a callable."""
+
+    def __init__(self, call) -> None:
+        self.call = call
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self.call(msg)
 
 
 def interpolation_period(rate_hz: int) -> tuple[int, int]:
@@ -106,6 +116,7 @@ class Cia402Link(DriverLink):
         self.enabled: set[str] = set()
         self._finishing = False
         self._answers: dict[str, int] = {}  # axis: SDO answers to the probe, before arming
+        self._probing = False  # from the probe until the setup's own SDO begins
 
     def _increments_per_s(self, axis: str) -> float:
         """The fastest the drive's position actual moves in this stream (increments/s)."""
@@ -135,6 +146,7 @@ class Cia402Link(DriverLink):
         """An SDO upload of the device type 0x1000 to every drive (a read: nothing
         changes): two drives on one node id both answer it."""
         self._answers = {a: 0 for a in AXES}
+        self._probing = True
         return [
             can.Message(
                 arbitration_id=SDO_RX + node.id,
@@ -215,12 +227,17 @@ class Cia402Link(DriverLink):
         return [HEARTBEAT + node, EMCY + node, TPDO1 + node, TPDO2 + node, SDO_TX + node]
 
     # --- setup --------------------------------------------------------------------
-    def configure(self, bus: can.BusABC) -> None:
+    def configure(self, bus: can.BusABC, listener=None) -> None:
         """NMT, SDO configuration, PDO mapping and the state machine, drive by drive,
-        with canopen's notifier reading the bus (stopped again before the stream)."""
+        with canopen's notifier reading the bus (stopped again before the stream), and
+        handing ``listener`` every frame too (another master's among them)."""
         canopen = self._canopen
+        self._probing = False  # the SDO answers from here are canopen's
         self.network.bus = bus
-        self.network.notifier = can.Notifier(bus, self.network.listeners, 0.05)
+        listeners = list(self.network.listeners)
+        if listener is not None:
+            listeners.append(_Listener(listener))
+        self.network.notifier = can.Notifier(bus, listeners, 0.05)
         try:
             for step in (self._not_running, self._configure_one):
                 for a in AXES:
@@ -245,7 +262,10 @@ class Cia402Link(DriverLink):
         node.sdo.RESPONSE_TIMEOUT = 0.5
         state = state_of(node.sdo[0x6041].raw)
         if state == "operation enabled":
-            raise LinkError(f"the drive is already in {state}: another master is running it")
+            raise LinkError(
+                f"the drive is already in {state}: another master is running it (or a run"
+                f" that was killed left it so: disable it)"
+            )
 
     def _configure_one(self, node) -> None:
         node.nmt.state = "PRE-OPERATIONAL"
@@ -303,7 +323,7 @@ class Cia402Link(DriverLink):
         if msg.is_extended_id:
             return None
         for a, node in self.remote.items():
-            if cid == SDO_TX + node.id and not self.commanded and a in self._answers:
+            if cid == SDO_TX + node.id and self._probing and a in self._answers:
                 self._answers[a] += 1
                 if self._answers[a] > 1:
                     return (

@@ -92,10 +92,11 @@ class DriverLink(ABC):
         """The safe stop, for every axis (without Estop): each axis' abort frames."""
         return [m for a in AXES for m in self.abort(a, tick)]
 
-    def configure(self, bus: can.BusABC) -> None:
+    def configure(self, bus: can.BusABC, listener=None) -> None:
         """Configures the drives before arming, with the bus to itself (cia402: NMT, SDO,
-        PDO mapping and the drive state machine); raises LinkError when one refuses.
-        Nothing to do by default."""
+        PDO mapping and the drive state machine), handing ``listener`` (a callable of
+        ``can.Message``) every frame it reads meanwhile; raises LinkError when one
+        refuses.  Nothing to do by default."""
         return None
 
     def estop(self) -> list[can.Message]:
@@ -219,8 +220,7 @@ class HopperLink(DriverLink):
         if _alive_conflict(last, alive):
             return (
                 f"alive counter {alive} after {last} on 0x{msg.arbitration_id:03X}: two"
-                f" senders (two drivers on node {self.nodes[axis]}, or a forger), or the"
-                f" driver restarted"
+                f" drivers on node {self.nodes[axis]}, a forger, or a driver that restarted"
             )
         return None
 

@@ -45,7 +45,8 @@ from hopper_fw.compiler.manifest import (
 from hopper_fw.errors import InputError, StreamError, StreamInterruptedError, VerifyError
 
 PROBE_WAIT = 0.1
-"""How long (s) the streamer waits for the drives' answers to the link's probes."""
+"""How long (s) the streamer waits for a second answer to a probe, once every drive has
+answered (for the first it waits up to ``options.arm_timeout``)."""
 
 
 @dataclass(frozen=True)
@@ -507,7 +508,12 @@ class Streamer:
                 f"stopped before arming: {reason}; nothing was armed; no setpoint was sent"
             ) from None
         outcome = self._safe_stop()
-        where = f"at tick {self.next_tick}" if self._streaming else "while arming"
+        if not self._streaming:
+            where = "while arming"
+        elif self.next_tick > self.manifest.ticks:
+            where = "after the last setpoint"
+        else:  # ticks 0 .. next_tick - 1 went out
+            where = f"at tick {self.next_tick}"
         raise cls(f"aborted {where}: {reason}; {outcome}") from None
 
     def _arm(self, watch: BusWatch) -> None:
@@ -519,8 +525,8 @@ class Streamer:
         if problem is not None:
             raise _AbortError(problem)
         self._listen(watch)
-        try:
-            self.link.configure(self.bus)
+        try:  # (cia402: canopen reads the bus meanwhile, and hands the watch every frame)
+            self.link.configure(self.bus, watch.on_message_received)
         except LinkError as exc:
             raise _AbortError(str(exc)) from None
         self._wait_for(watch, "ready", "heartbeat")
@@ -531,10 +537,11 @@ class Streamer:
         self._wait_for(watch, "armed", "armed heartbeat")
 
     def _listen(self, watch: BusWatch) -> None:
-        """Before anything that arms: sends the link's probes, then reads the bus for the
-        link's listen period (two heartbeats of every drive) and refuses (raises
-        :class:`_AbortError`) a bus on which another master sends, a driver already runs,
-        or two drivers answer to one node."""
+        """Before anything that arms: reads the bus for the link's listen period (two
+        heartbeats of every drive, or ``options.listen``), then sends the link's probes
+        and waits for their answers, and refuses (raises :class:`_AbortError`) a bus on
+        which another master sends, a driver already runs, or two drivers answer to one
+        node."""
         watch.listen(self._port)
         start = time.monotonic()
         self._read_for(watch, max(self.link.listen_period, self.options.listen or 0.0))
@@ -582,12 +589,12 @@ class Streamer:
             self._streaming = True
             for msg, prepared in row:
                 self._send(msg, until, prepared, stamp)
+            self.next_tick = k + 1  # tick k is out: a stop from here is the next frame
             if k % drain_every == 0:
                 watch.drain(self._port)
                 self._check(watch, now, running=True)
             elif self._stop is not None:
                 raise _AbortError(*self._stop)
-        self.next_tick = len(frames)
         watch.drain(self._port)  # a fault in the last ticks, since the last drain
         self._check(watch, time.monotonic(), running=True)
 
@@ -612,12 +619,7 @@ class Streamer:
         deadline = time.monotonic() + 0.5
         while time.monotonic() < deadline:
             watch.drain(self._port)
-            try:
-                self._check(watch, time.monotonic(), running=False)
-            except _AbortError as abort:
-                raise _AbortError(
-                    f"after the last setpoint: {abort.reason}", abort.interrupted
-                ) from None
+            self._check(watch, time.monotonic(), running=False)
             if all(watch.status.get(a, ("",))[0] == "ready" for a in AXES):
                 break
             time.sleep(0.005)

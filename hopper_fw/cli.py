@@ -384,6 +384,7 @@ def _cmd_sim_driver(args) -> int:
     import threading
 
     from hopper_fw.canbus.config import BusConfig
+    from hopper_fw.canbus.loop import LoopSettings
     from hopper_fw.canbus.registry import PROTOCOLS, lookup
     from hopper_fw.canbus.simulator import driver_filters, make_driver
 
@@ -395,6 +396,16 @@ def _cmd_sim_driver(args) -> int:
         given = [o.flag for o in other.sim_options if getattr(args, o.keyword) is not None]
         if other is not entry and given:
             raise InputError(f"{given[0]}: only with --protocol {other.name}")
+    if args.encoder_counts is not None and args.protocol == "hopper":
+        raise InputError("--encoder-counts: the hopper driver reports whole LSB ticks")
+    if args.loop != "first-order" and args.loop_bandwidth is None:
+        raise InputError("--loop: only with --loop-bandwidth")
+    loop = LoopSettings(
+        bandwidth_hz=args.loop_bandwidth,
+        max_accel=args.max_accel,
+        encoder_counts=args.encoder_counts,
+        kind=args.loop,
+    )
     bus = _open_bus(args, BusConfig())
     bus.set_filters(driver_filters(args.protocol, args.node))
     stop, got = threading.Event(), []
@@ -415,7 +426,8 @@ def _cmd_sim_driver(args) -> int:
     }
     driver = make_driver(
         args.protocol, bus, args.node, rate_hz=args.rate, heartbeat_period=args.heartbeat_period,
-        watchdog_timeout=args.watchdog_timeout, fault_after_ticks=args.fault_after_ticks, **own,
+        watchdog_timeout=args.watchdog_timeout, fault_after_ticks=args.fault_after_ticks,
+        loop=loop, **own,
     )  # fmt: skip
     try:
         state = driver.run(stop=stop, once=args.once, timeout=args.timeout)

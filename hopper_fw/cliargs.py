@@ -369,6 +369,32 @@ def _sim_driver_command(sub) -> None:
             metavar=o.metavar,
             **kw,  # None: not given
         )
+    p.add_argument(
+        "--loop-bandwidth",
+        type=_positive,
+        metavar="HZ",
+        help="run a velocity loop of this bandwidth instead of following each setpoint at"
+        " once (default: ideal); its position reports are what the loop did",
+    )
+    p.add_argument(
+        "--loop",
+        choices=("first-order", "pi"),
+        default="first-order",
+        help="the loop: first-order, or PI on a motor inertia (default first-order)",
+    )
+    p.add_argument(
+        "--max-accel",
+        type=_positive,
+        metavar="A",
+        help="saturate the acceleration at A, in the drive's velocity unit per second"
+        " (hopper: table LSB/s; odrive: rev/s^2; cia402: its velocity unit per s)",
+    )
+    p.add_argument(
+        "--encoder-counts",
+        type=_whole_at_least_one,
+        metavar="N",
+        help="odrive, cia402: report positions in whole counts of an N-count-per-turn encoder",
+    )
     p.add_argument("--fault-after-ticks", type=_index, metavar="K", help="inject a fault")
     p.add_argument(
         "--once",

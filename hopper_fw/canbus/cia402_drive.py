@@ -112,11 +112,18 @@ class Cia402Driver(SimulatedDriver):
             self.target = struct.unpack("<i", data)[0]
 
     def position_increments(self) -> int:
-        """Position actual (increments) of the velocities applied so far."""
+        """Position actual (increments) of the velocities applied so far (with an encoder
+        of ``loop.encoder_counts`` per turn: in its steps of increments)."""
         ticks_per_s = 1.0 / self.period
         if self.unit == "inc/s":
-            return int(round(self.position_units / ticks_per_s))
-        return int(round(self.position_units / 60.0 * self.increments_per_rev / ticks_per_s))
+            inc = self.position_units / ticks_per_s
+        else:
+            inc = self.position_units / 60.0 * self.increments_per_rev / ticks_per_s
+        counts = None if self.loop is None else self.loop.settings.encoder_counts
+        if counts is not None:  # whole encoder counts, each increments_per_rev / counts
+            step = self.increments_per_rev / counts
+            inc = round(inc / step) * step
+        return int(round(inc))
 
     def _controlword(self, cw: int) -> None:
         """A controlword written: the transition its command makes (a fault resets only on
@@ -198,8 +205,13 @@ class Cia402Driver(SimulatedDriver):
             self.velocity = 0
         if self.state == "operation enabled":
             self.last_setpoint_at = now
-            self.velocity = self.target
-            self.position_units += self.target  # held for one SYNC period
+            if self.loop is None:
+                self.velocity = self.target
+                self.position_units += self.target  # held for one SYNC period
+            else:  # what the velocity loop did with it (velocity actual: whole units)
+                self.loop.step(self.target, self.period)
+                self.velocity = round(self.loop.v)
+                self.position_units = self.loop.x / self.period
             self.accepted += 1
             self.was_running = True
             if self.fault_after_ticks is not None and self.accepted >= self.fault_after_ticks:

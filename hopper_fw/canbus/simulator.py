@@ -25,6 +25,7 @@ from abc import ABC, abstractmethod
 import can
 
 from hopper_fw.canbus import protocol as p
+from hopper_fw.canbus.loop import LoopSettings, VelocityLoop
 from hopper_fw.canbus.port import open_port
 from hopper_fw.canbus.registry import lookup
 
@@ -37,7 +38,9 @@ PROTOCOL_DEFAULT = "default"
 
 class SimulatedDriver(ABC):
     """One simulated driver on ``bus`` at ``node``; ``rate_hz``: the setpoint rate (each
-    accepted setpoint is held for 1 / rate_hz s); ``watchdog_timeout`` (s, None: off)."""
+    accepted setpoint is held for 1 / rate_hz s); ``watchdog_timeout`` (s, None: off);
+    ``loop``: how its motor follows the setpoint (:class:`~hopper_fw.canbus.loop.
+    LoopSettings`; None or ideal: at once, the position the integral of the commands)."""
 
     protocol = ""
     default_watchdog: float | None = None
@@ -51,8 +54,11 @@ class SimulatedDriver(ABC):
         watchdog_timeout: float | None | str = PROTOCOL_DEFAULT,
         fault_after_ticks: int | None = None,
         position_every: int = 100,
+        loop: LoopSettings | None = None,
     ) -> None:
         self.bus = bus
+        settings = loop or LoopSettings()
+        self.loop = None if settings.ideal else VelocityLoop(settings)
         self.node = node
         self.period = 1.0 / rate_hz
         self.heartbeat_period = heartbeat_period
@@ -255,7 +261,11 @@ class HopperDriver(SimulatedDriver):
                 return
         self.tick, self.alive = sp.tick, sp.alive
         self.value = sp.value
-        self.position += sp.value  # zero-order hold: the value is applied for one tick
+        if self.loop is None:
+            self.position += sp.value  # zero-order hold: the value is applied for one tick
+        else:  # what the loop did with it, in whole LSB ticks
+            self.loop.step(sp.value, self.period)
+            self.position = round(self.loop.x / self.period)
         self.accepted += 1
         self.last_setpoint_at = now
         if self.fault_after_ticks is not None and self.accepted >= self.fault_after_ticks:
@@ -316,6 +326,7 @@ class OdriveDriver(SimulatedDriver):
         self.position = 0.0
         self.input_vel = 0.0
         self.vel = 0.0
+        self._ramped = 0.0  # Input_Vel after vel_ramp
         self.ignored = 0
         self.errors: list[str] = []
         self.was_running = False
@@ -342,7 +353,7 @@ class OdriveDriver(SimulatedDriver):
 
     def _idle(self) -> None:
         self.axis_state = p.ODRIVE_IDLE
-        self.vel = self.input_vel = 0.0
+        self.vel = self.input_vel = self._ramped = 0.0
         self.finished = self.was_running
         self.send_position()
         self.send_heartbeat()
@@ -400,10 +411,15 @@ class OdriveDriver(SimulatedDriver):
             return
         if self.input_mode == p.ODRIVE_VEL_RAMP:
             step = self.vel_ramp_rate * self.period
-            self.vel += min(max(vel - self.vel, -step), step)
+            self._ramped += min(max(vel - self._ramped, -step), step)
         else:
-            self.vel = vel
-        self.position += self.vel * self.period  # zero-order hold over one tick
+            self._ramped = vel
+        if self.loop is None:
+            self.vel = self._ramped
+            self.position += self.vel * self.period  # zero-order hold over one tick
+        else:  # the velocity loop's estimate, in whole counts if the encoder has them
+            self.loop.step(self._ramped, self.period)
+            self.vel, self.position = self.loop.v, self.loop.reported()
         self.accepted += 1
         self.was_running = True
         self.last_setpoint_at = self.last_frame_at

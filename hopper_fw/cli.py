@@ -77,6 +77,8 @@ def _planned(work, profile, *args):
 
 
 def _print_plan(planned) -> None:
+    from hopper_fw.planner.sensitivity import sensitivity
+
     profile = planned.profile
     if planned.result is None:
         done = [r for r in planned.results if not isinstance(r, PlanningError)]
@@ -94,6 +96,8 @@ def _print_plan(planned) -> None:
     print(f"  terminal error  {r.terminal_error:.3g}  (max |q(T) - qf|, rad or m)")
     print(f"  peak |u|        psi {peak[0]:.6g} rad/s, l {peak[1]:.6g} m/s")
     print(f"  l range         [{lo:.6g}, {hi:.6g}] m")
+    for line in sensitivity(traj).lines():
+        print(line)
     print(f"  time            {planned.seconds * 1e3:.0f} ms ({r.nfev} evaluations)")
 
 

@@ -174,6 +174,7 @@ def _history_summary(history: np.ndarray) -> dict:
 
 def plan_document(result: PlanResult, name: str, profile_sha256: str = "") -> dict:
     """The plan file's content as a JSON-ready dict (no timestamps: same input, same bytes)."""
+    from hopper_fw.planner.sensitivity import sensitivity
 
     m = result.maneuver
     cfg = result.config
@@ -205,6 +206,7 @@ def plan_document(result: PlanResult, name: str, profile_sha256: str = "") -> di
             "l_range": [l_lo, l_hi],
             "message": result.message,
             "local_optima": list(result.optima),
+            "sensitivity": sensitivity(traj).as_dict(),
         },
         "planner": {
             "method": cfg.method,
@@ -398,6 +400,14 @@ RESULT_RECORD = {
     "l_range": [NUMBER],
     "message": TEXT,
     "local_optima": [NUMBER],
+    "sensitivity": {
+        "inertia_ratio": NUMBER,
+        "upper_leg_length": NUMBER,
+        "late_touchdown": NUMBER,
+        "early_touchdown": NUMBER,
+        "relative_error": NUMBER,
+        "miss": {"inertia_ratio": NUMBER, "upper_leg_length": NUMBER, "both": NUMBER},
+    },
 }
 """A single plan's figures beyond energy, final state and terminal error (checked only)."""
 

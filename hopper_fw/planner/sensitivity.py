@@ -1,0 +1,115 @@
+"""How far theta(T) moves when the robot is not the model (issue 22): the first-order
+sensitivity of a planned maneuver's final body angle.
+
+theta(T) = theta0 - integral_0^T k(l(t)) u1(t) dt with k = s^2 / (r + s^2), s = l + d and
+r = I / m, so the robot enters only through the inertia ratio r (m^2) and the upper
+leg length d (m)::
+
+    d theta / d r =  T integral_0^1 s^2 / (r + s^2)^2 u1 dtau          (rad per m^2)
+    d theta / d d = -T integral_0^1 2 r s / (r + s^2)^2 u1 dtau        (rad per m)
+
+A touchdown later than T changes nothing to first order: the motors have stopped,
+d theta / d T = -k(l(T)) u1(T) = 0 exactly for a plan with zero ends.  One that comes
+delta s early cuts the end off: theta moves by ``early_touchdown * delta^2`` rad,
+early_touchdown = -k(l(T)) du1/dt(T) / 2 (rad/s^2).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.polynomial import polynomial as npoly
+
+from hopper_fw.planner.physics import composite_gauss_01
+from hopper_fw.planner.poly import horner
+from hopper_fw.planner.trajectory import Trajectory
+
+DEFAULT_RELATIVE = 0.10
+"""The relative error of I/m and d that the reported miss is for."""
+
+
+@dataclass(frozen=True)
+class Sensitivity:
+    """The first-order sensitivity of theta(T) (rad per unit) and the parameters it is
+    taken at: ``inertia_ratio`` d theta/d(I/m) (rad/m^2), ``upper_leg_length`` d theta/dd
+    (rad/m), ``late_touchdown`` d theta/dT of a longer flight (rad/s), ``early_touchdown``
+    the coefficient of delta^2 of a flight delta s short (rad/s^2); ``ratio`` I/m (m^2)
+    and ``d`` (m)."""
+
+    inertia_ratio: float
+    upper_leg_length: float
+    late_touchdown: float
+    early_touchdown: float
+    ratio: float
+    d: float
+
+    def miss(self, relative: float = DEFAULT_RELATIVE) -> dict[str, float]:
+        """First-order |theta(T) error| (rad) for I/m, and for d, each off by ``relative``
+        of its value, and for both at once at the worst corner of that box."""
+        r = abs(self.inertia_ratio) * relative * self.ratio
+        d = abs(self.upper_leg_length) * relative * self.d
+        return {"inertia_ratio": r, "upper_leg_length": d, "both": r + d}
+
+    def as_dict(self, relative: float = DEFAULT_RELATIVE) -> dict:
+        """The plan file's ``result.sensitivity``: the derivatives (rad per unit) and the
+        first-order miss (rad) for ``relative`` errors."""
+        return {
+            "inertia_ratio": self.inertia_ratio,
+            "upper_leg_length": self.upper_leg_length,
+            "late_touchdown": self.late_touchdown,
+            "early_touchdown": self.early_touchdown,
+            "relative_error": relative,
+            "miss": self.miss(relative),
+        }
+
+    def lines(self, relative: float = DEFAULT_RELATIVE) -> list[str]:
+        """Three lines of text for the CLI."""
+        m = {k: math.degrees(v) for k, v in self.miss(relative).items()}
+        return [
+            f"  sensitivity     dtheta/d(I/m) {self.inertia_ratio:.6g} rad/m^2, dtheta/dd"
+            f" {self.upper_leg_length:.6g} rad/m",
+            f"  touchdown       late: {self.late_touchdown:.3g} rad/s; delta s early:"
+            f" {self.early_touchdown:.6g} rad/s^2 x delta^2",
+            f"  miss at {relative:.0%}     I/m {m['inertia_ratio']:.3f} deg, d"
+            f" {m['upper_leg_length']:.3f} deg, both {m['both']:.3f} deg (first order)",
+        ]
+
+
+def sensitivity(traj: Trajectory, tol: float = 1e-15) -> Sensitivity:
+    """The sensitivity of ``traj``'s theta(T): Gauss-Legendre over [0, 1] in tau, the
+    node count doubled until both integrals settle to ``tol`` (relative)."""
+    robot = traj.robot
+    r = robot.body_inertia / robot.leg_mass
+    d = robot.upper_leg_length
+    c1 = np.asarray(traj.psi_poly, dtype=float)
+    lpoly = npoly.polyint(np.asarray(traj.l_poly, dtype=float) * traj.duration, k=[traj.start.l])
+
+    def integrals(nodes: int) -> np.ndarray:
+        x, w = composite_gauss_01(nodes)
+        s = npoly.polyval(x, lpoly) + d
+        den = (r + s * s) ** 2
+        u1 = horner(c1, x)
+        return traj.duration * np.array([(s * s / den * u1) @ w, -(2.0 * r * s / den * u1) @ w])
+
+    nodes, value = 64, integrals(64)
+    while nodes < 4096:
+        nodes *= 2
+        finer = integrals(nodes)
+        settled = np.all(np.abs(finer - value) <= tol * np.maximum(np.abs(finer), 1e-300))
+        value = finer
+        if settled:
+            break
+    l_end = float(npoly.polyval(1.0, lpoly))
+    k_end = float(robot.k(l_end))
+    u1_end = float(horner(c1, 1.0))
+    du1_end = float(horner(npoly.polyder(c1), 1.0)) / traj.duration  # rad/s^2
+    return Sensitivity(
+        inertia_ratio=float(value[0]),
+        upper_leg_length=float(value[1]),
+        late_touchdown=-k_end * u1_end + 0.0,  # + 0.0: 0, not -0, for a zero end
+        early_touchdown=-0.5 * k_end * du1_end,
+        ratio=r,
+        d=d,
+    )

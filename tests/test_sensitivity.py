@@ -129,3 +129,53 @@ def test_plan_writes_and_prints_the_sensitivity_and_readers_check_it(tmp_path, c
     assert main(["compile", str(bad), "--profile", PAPER_PROFILE, "-o", str(tmp_path / "b")]) == 2
     err = capsys.readouterr().err
     assert "result.sensitivity.miss.both" in err and err.count("\n") == 1, err
+
+
+def test_the_manifest_and_verify_report_the_sensitivity(golden_build, small_build):
+    """The manifest records the plan's sensitivity (a single build's, and each library
+    maneuver's, as the library plan file does); verify reports the sensitivity of what the
+    table plays (zero-order hold), which is the plan's within 1e-4, and records it."""
+    import json
+
+    from hopper_fw.planner.sensitivity import DEFAULT_RELATIVE
+
+    paper = read_plan(GOLDEN_PLAN).entry.trajectory
+    man = json.loads((golden_build / "paper_example.json").read_text())
+    want = json.loads(json.dumps(sensitivity(paper).as_dict()))
+    assert man["sensitivity"] == want
+    played = man["verification"]["sensitivity"]
+    for key in ("inertia_ratio", "upper_leg_length"):
+        assert played[key] == pytest.approx(want[key], rel=1e-4)
+        assert played[key] != want[key]  # computed from the table, not copied
+    assert played["relative_error"] == DEFAULT_RELATIVE and played["maneuver"] == 0
+
+    lib = json.loads((small_build / "small_lib.json").read_text())
+    plan = read_plan(small_build / "small_lib.plan.json")
+    doc = json.loads((small_build / "small_lib.plan.json").read_text())
+    for e, m, entry in zip(plan.planned, lib["maneuvers"], doc["maneuvers"], strict=True):
+        s = json.loads(json.dumps(sensitivity(e.trajectory).as_dict()))
+        assert m["sensitivity"] == s == entry["sensitivity"]
+    worst = max(lib["maneuvers"], key=lambda m: m["sensitivity"]["miss"]["both"])
+    rec = lib["verification"]["sensitivity"]
+    assert rec["maneuver"] == worst["index"]
+    assert rec["miss"]["both"] == pytest.approx(worst["sensitivity"]["miss"]["both"], rel=1e-4)
+
+
+def test_a_malformed_manifest_sensitivity_is_refused(golden_build, tmp_path, capsys):
+    import json
+    import shutil
+
+    from hopper_fw.cli import main
+    from hopper_fw.fileio import content_checksum
+
+    build = tmp_path / "b"
+    shutil.copytree(golden_build, build)
+    path = build / "paper_example.json"
+    doc = json.loads(path.read_text())
+    doc["sensitivity"]["inertia_ratio"] = None
+    del doc["checksum"]
+    doc["checksum"] = content_checksum(doc)
+    path.write_text(json.dumps(doc))
+    assert main(["verify", str(build), "--no-record"]) == 2
+    err = capsys.readouterr().err
+    assert "sensitivity.inertia_ratio" in err and err.count("\n") == 1, err

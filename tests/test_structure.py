@@ -58,7 +58,8 @@ def test_the_streamer_loads_neither_the_planner_nor_scipy():
         "hopper_fw.canbus.simulator",
     )
     assert not {m for m in loaded if m.startswith("hopper_fw.planner.")} - {
-        "hopper_fw.planner.config"
+        "hopper_fw.planner.config",
+        "hopper_fw.planner.sensitivity",  # numpy only: the record a manifest holds
     }
     assert "scipy" not in loaded
     assert not {m for m in loaded if m.startswith("hopper_fw.compiler.")} - {

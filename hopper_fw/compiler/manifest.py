@@ -58,6 +58,8 @@ from hopper_fw.library import (
     to_micro,
 )
 from hopper_fw.model import DURATION, Limits, Maneuver, Robot, State
+from hopper_fw.planner.sensitivity import RECORD as SENSITIVITY_RECORD
+from hopper_fw.planner.sensitivity import sensitivity
 
 FORMAT = "hopper-build/1"
 LIBRARY_FORMAT = "hopper-library-build/1"
@@ -135,6 +137,7 @@ def _single_document(build: Build, hashes: dict) -> dict:
         "crc32": build.crc32,
         "crc32_hex": f"0x{build.crc32:08x}",
         "axes": {a: _single_axis(build, build.axes[a]) for a in AXES},
+        "sensitivity": sensitivity(entry.trajectory).as_dict(),
         "files": hashes,
         "verification": None,  # hopper-fw verify records its checks here
     }
@@ -265,6 +268,7 @@ def _maneuver_doc(build: Build, i: int, e, errors: dict) -> dict:
         a: int((axes[a].tables if axes[a].tables is not None else axes[a].values)[i].sum())
         for a in AXES
     }
+    doc["sensitivity"] = sensitivity(e.trajectory).as_dict()
     return doc
 
 
@@ -543,6 +547,10 @@ VERIFICATION_RECORD = {
                "total": NUMBER, "per_maneuver": NUMBER}, None),
     "target": ({"machine": TEXT, "qemu": TEXT, "instructions_per_vel_at": (NUMBER, None)}, None),
     "blend": {},
+    "sensitivity": ({"maneuver": WHOLE, "inertia_ratio": NUMBER, "upper_leg_length": NUMBER,
+                     "relative_error": NUMBER,
+                     "miss": {"inertia_ratio": NUMBER, "upper_leg_length": NUMBER,
+                              "both": NUMBER}}, None),
 }  # fmt: skip
 """What a passed verify recorded (read by no stage but its subject: checked only)."""
 AXIS_FIGURES = {
@@ -556,7 +564,8 @@ BLEND_RECORD = {
     "worst_at": ({"cell": [WHOLE], "offset": [NUMBER]}, None),
 }  # fmt: skip
 ENTRY_FIGURES = {"displacement_error": {a: NUMBER for a in AXES},
-                 "played_sum": {a: WHOLE for a in AXES}}  # fmt: skip
+                 "played_sum": {a: WHOLE for a in AXES},
+                 "sensitivity": SENSITIVITY_RECORD}  # fmt: skip
 """The figures a manifest records beside the values (read by no stage: checked only)."""
 
 
@@ -650,6 +659,7 @@ def _single(doc: dict, base: ManeuverRecord, rate_hz: int) -> dict:
     plan = record("plan", at(doc, "plan"))
     checksum = one_line("plan.checksum", at(plan, "checksum", "plan"))
     shaped("plan", plan, {"method": TEXT, "energy": NUMBER})
+    shaped("sensitivity", doc.get("sensitivity", {}), SENSITIVITY_RECORD)
     return _layout((n,), s_mul, w_mul, 1, "tables and coefficients", header_only, 1, (0,),
                    (record_,), (), (), axes, checksum, None)  # fmt: skip
 

@@ -11,6 +11,7 @@ on an emulated Cortex-M4.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from fractions import Fraction
@@ -33,6 +34,7 @@ from hopper_fw.compiler.toolchain import cortex_m4_sizes
 from hopper_fw.errors import InputError
 from hopper_fw.model import zoh_final_state
 from hopper_fw.planner.planfile import PlanSet, read_plan
+from hopper_fw.planner.sensitivity import DEFAULT_RELATIVE, zoh_sensitivity
 
 L_RANGE_SLACK = 1e-5
 """How far (m) the zero-order-hold path of l may pass l_range (its polynomial keeps it):
@@ -86,6 +88,7 @@ class VerifyReport:
             "flash": self.figures.get("flash"),
             "target": self.figures.get("target"),
             "blend": {k[6:]: v for k, v in self.figures.items() if k.startswith("blend_")},
+            "sensitivity": self.figures.get("sensitivity"),
         }
 
 
@@ -384,18 +387,45 @@ def _report_axis(run: Run, a: str, names, bad: dict, worst_plan: float, worst_di
     run.report.figures[f"{a}_displacement_error_lsb_dt"] = worst_disp
 
 
+def _sensitivity_note(run: Run, sens: list[tuple[int, tuple[float, float]]]) -> None:
+    """The sensitivity of theta(T) as played (issue 22), of the maneuver that misses most
+    at a 10 % error of I/m and d: a note and ``figures["sensitivity"]``."""
+    if not sens:
+        return
+    robot = run.man.robot
+    ratio, d = robot.body_inertia / robot.leg_mass, robot.upper_leg_length
+    k, (dr, dd) = max(sens, key=lambda s: abs(s[1][0]) * ratio + abs(s[1][1]) * d)
+    rel = DEFAULT_RELATIVE
+    miss = {"inertia_ratio": abs(dr) * rel * ratio, "upper_leg_length": abs(dd) * rel * d}
+    miss["both"] = miss["inertia_ratio"] + miss["upper_leg_length"]
+    run.report.figures["sensitivity"] = {"maneuver": k, "inertia_ratio": dr,
+                                         "upper_leg_length": dd, "relative_error": rel,
+                                         "miss": miss}  # fmt: skip
+    which = f" (the most sensitive: maneuver {k})" if run.man.is_library else ""
+    deg = {key: math.degrees(v) for key, v in miss.items()}
+    run.report.notes.append(
+        f"sensitivity as played{which}: dtheta/d(I/m) {dr:.6g} rad/m^2, dtheta/dd {dd:.6g}"
+        f" rad/m; first-order miss at {rel:.0%}: I/m {deg['inertia_ratio']:.3f} deg,"
+        f" d {deg['upper_leg_length']:.3f} deg, both {deg['both']:.3f} deg"
+    )
+
+
 def _dynamics(run: Run):
     """theta(T) of every stream as played (zero-order hold), and l within l_range."""
     man = run.man
     lsb = {a: man.axes[a].lsb for a in AXES}
     worst, theta_bad, l_bad, past = 0.0, [], [], 0.0
     l_range = man.limits.l_range
+    sens = []
     for k in run.expected:
         n, ref = man.ticks_of(k), run.reference[k]
         for j, stream in enumerate(streams(man)):
             played = {
                 a: run.out.values[k, j, i, :n].astype(float) * lsb[a] for i, a in enumerate(AXES)
             }
+            if j == 0:
+                sens.append((k, zoh_sensitivity(man.robot, ref.start, played["psi"],
+                                                played["l"], man.dt)))  # fmt: skip
             final = zoh_final_state(man.robot, ref.start, played["psi"], played["l"], man.dt)
             err = float(final[2] - ref.goal[2])
             if abs(err) > abs(worst):
@@ -410,6 +440,7 @@ def _dynamics(run: Run):
                     l_bad.append((k, stream))
     first = f"; first: maneuver {theta_bad[0][0]} ({theta_bad[0][1]})" if theta_bad else ""
     run.report.figures["theta_error"] = worst
+    _sensitivity_note(run, sens)
     run.report.add(
         "theta(T), zero-order-hold re-simulation",
         not theta_bad,

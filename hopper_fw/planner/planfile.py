@@ -57,6 +57,7 @@ from hopper_fw.planner.result import (
     GapRegion,
     Reach,
 )
+from hopper_fw.planner.sensitivity import RECORD as SENSITIVITY_RECORD
 
 if TYPE_CHECKING:  # the reader (compiler, streamer) must not load the planner's solvers
     from hopper_fw.planner.batch import BatchStats
@@ -357,6 +358,8 @@ def library_document(
 
 
 def _entry_doc(k: int, r: PlanResult) -> dict:
+    from hopper_fw.planner.sensitivity import sensitivity
+
     traj = r.trajectory
     return {
         "index": k,
@@ -368,6 +371,7 @@ def _entry_doc(k: int, r: PlanResult) -> dict:
         "energy": r.energy,
         "terminal_error": r.terminal_error,
         "source": _SOURCE.get(r.origin.how, "swarm and multi-start"),
+        "sensitivity": sensitivity(traj).as_dict(),
     }
 
 
@@ -400,14 +404,7 @@ RESULT_RECORD = {
     "l_range": [NUMBER],
     "message": TEXT,
     "local_optima": [NUMBER],
-    "sensitivity": {
-        "inertia_ratio": NUMBER,
-        "upper_leg_length": NUMBER,
-        "late_touchdown": NUMBER,
-        "early_touchdown": NUMBER,
-        "relative_error": NUMBER,
-        "miss": {"inertia_ratio": NUMBER, "upper_leg_length": NUMBER, "both": NUMBER},
-    },
+    "sensitivity": SENSITIVITY_RECORD,
 }
 """A single plan's figures beyond energy, final state and terminal error (checked only)."""
 
@@ -684,6 +681,7 @@ def _entry(e, k: int, spec: LibrarySpec, base: Maneuver, smooth: bool) -> PlanEn
         terminal = _number(e, "terminal_error", 0.0)
         if "source" in e:
             one_line("source", e["source"])
+        shaped("sensitivity", e.get("sensitivity", {}), SENSITIVITY_RECORD)
     except InputError as exc:
         raise InputError(exc.detail, f"{where}.{exc.key}") from None
     return PlanEntry(k, m, *polys, energy, terminal)

@@ -18,16 +18,28 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.polynomial import polynomial as npoly
 
-from hopper_fw.planner.physics import composite_gauss_01
-from hopper_fw.planner.poly import horner
-from hopper_fw.planner.trajectory import Trajectory
+from hopper_fw.checks import NUMBER
+
+if TYPE_CHECKING:
+    from hopper_fw.planner.trajectory import Trajectory
 
 DEFAULT_RELATIVE = 0.10
 """The relative error of I/m and d that the reported miss is for."""
+RECORD = {
+    "inertia_ratio": NUMBER,
+    "upper_leg_length": NUMBER,
+    "late_touchdown": NUMBER,
+    "early_touchdown": NUMBER,
+    "relative_error": NUMBER,
+    "miss": {"inertia_ratio": NUMBER, "upper_leg_length": NUMBER, "both": NUMBER},
+}
+"""The shape of :meth:`Sensitivity.as_dict` as plan files and manifests record it (this
+module loads no solver: the readers use it)."""
 
 
 @dataclass(frozen=True)
@@ -80,6 +92,9 @@ class Sensitivity:
 def sensitivity(traj: Trajectory, tol: float = 1e-15) -> Sensitivity:
     """The sensitivity of ``traj``'s theta(T): Gauss-Legendre over [0, 1] in tau, the
     node count doubled until both integrals settle to ``tol`` (relative)."""
+    from hopper_fw.planner.physics import composite_gauss_01
+    from hopper_fw.planner.poly import horner
+
     robot = traj.robot
     r = robot.body_inertia / robot.leg_mass
     d = robot.upper_leg_length
@@ -112,4 +127,20 @@ def sensitivity(traj: Trajectory, tol: float = 1e-15) -> Sensitivity:
         early_touchdown=-0.5 * k_end * du1_end,
         ratio=r,
         d=d,
+    )
+
+
+def zoh_sensitivity(robot, start, u1: np.ndarray, u2: np.ndarray, dt: float) -> tuple[float, float]:
+    """d theta(T)/d(I/m) (rad/m^2) and d theta(T)/dd (rad/m) of setpoints ``u1`` (rad/s),
+    ``u2`` (m/s) (shape (N,)) each held for ``dt`` s from ``start`` (psi, l, theta):
+    what a table plays, by 4-point Gauss-Legendre per tick (l is linear within one)."""
+    r = robot.body_inertia / robot.leg_mass
+    l_start = start[1] + np.concatenate([[0.0], np.cumsum(u2 * dt)])[:-1]
+    x, w = np.polynomial.legendre.leggauss(4)
+    s = l_start[:, None] + u2[:, None] * (0.5 * (x + 1.0) * dt)[None, :] + robot.upper_leg_length
+    den = (r + s * s) ** 2
+    per_tick = 0.5 * dt * w  # the weights of one tick
+    return (
+        float(((s * s / den) @ per_tick) @ u1),
+        float(-((2.0 * r * s / den) @ per_tick) @ u1),
     )

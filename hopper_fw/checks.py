@@ -1,6 +1,8 @@
 """Range checks for configuration fields, stated once where each dataclass is made.
 
-Each raises :class:`~hopper_fw.errors.InputError` with the field as its ``key``.
+Each raises :class:`~hopper_fw.errors.InputError` with the field as its ``key``.  Also
+the named checks a verification runs (:class:`Check`, :class:`CheckList`: verify's
+report and check-log's).
 """
 
 from __future__ import annotations
@@ -8,6 +10,7 @@ from __future__ import annotations
 import math
 import re
 import unicodedata
+from dataclasses import dataclass
 
 from hopper_fw.errors import InputError
 
@@ -245,3 +248,30 @@ def keyed(path: str, make, rename: dict | None = None):
     except InputError as exc:
         key = (rename or {}).get(exc.key) or ".".join(k for k in (path, exc.key) if k)
         raise InputError(exc.detail, key or None) from None
+
+
+@dataclass(frozen=True)
+class Check:
+    """One named check of a verification (verify, check-log): passed or not, and what
+    it found."""
+
+    name: str
+    passed: bool
+    detail: str
+
+
+class CheckList:
+    """The checks a report ran, in order (``self.checks``, a list of :class:`Check`)."""
+
+    checks: list[Check]
+
+    def add(self, name: str, passed: bool, detail: str) -> None:
+        self.checks.append(Check(name, bool(passed), detail))
+
+    @property
+    def ok(self) -> bool:
+        return all(c.passed for c in self.checks)
+
+    @property
+    def failed(self) -> list[str]:
+        return [c.name for c in self.checks if not c.passed]

@@ -224,6 +224,56 @@ def _cmd_verify(args) -> int:
     return 0
 
 
+def _print_log_report(report) -> None:
+    width = max(len(c.name) for c in report.checks)
+    which = f", maneuver {report.maneuver}" if report.figures.get("library") else ""
+    print(f"check-log {report.log} ({report.protocol}, build {report.build}{which}):")
+    for c in report.checks:
+        print(f"  {'PASS' if c.passed else 'FAIL'}  {c.name:<{width}}  {c.detail}")
+    for note in report.notes:
+        print(f"  note  {note}")
+
+
+def _cmd_check_log(args) -> int:
+    from hopper_fw.canbus.logcheck import LogTolerances, check_log
+    from hopper_fw.compiler.manifest import read_build
+    from hopper_fw.fileio import check_output, inputs, write_atomic
+
+    man = read_build(args.build)
+    profile = _matching_profile(man, args.profile)
+    config = _bus_config(args, profile)
+    tol = LogTolerances(args.late / 1e3, args.final_tol, args.theta_tol, args.tracking_tol)
+    given = inputs(build=args.build, profile=args.profile)
+    if args.plot:
+        check_output(args.plot, given)
+        try:
+            from hopper_fw.plot import plot_log
+        except ImportError:
+            raise InputError("--plot needs matplotlib: pip install 'hopper-fw[plot]'") from None
+    try:
+        report = check_log(args.log, man, config, tol, args.maneuver)
+    except VerifyError as exc:
+        report = getattr(exc, "report", None)
+        if report is not None:
+            _print_log_report(report)
+            if args.plot:
+                write_atomic(args.plot, plot_log(report, _suffix(args.plot)), given)
+        raise
+    _print_log_report(report)
+    if args.plot:
+        write_atomic(args.plot, plot_log(report, _suffix(args.plot)), given)
+        print(f"plot written to {args.plot}")
+    print(f"all {len(report.checks)} checks passed")
+    return 0
+
+
+def _suffix(path: str) -> str:
+    from pathlib import Path
+
+    name = Path(path).name
+    return name.rsplit(".", 1)[-1].lower() if "." in name else "png"
+
+
 def _cmd_build(args) -> int:
     from hopper_fw.compiler.workflow import build_into
     from hopper_fw.profile import load_profile
@@ -479,6 +529,7 @@ COMMANDS = {
     "stream": _cmd_stream,
     "sim-driver": _cmd_sim_driver,
     "dbc": _cmd_dbc,
+    "check-log": _cmd_check_log,
 }
 
 

@@ -230,6 +230,7 @@ def _commands(sub) -> None:
     p.add_argument("profile", type=_path, help="library profile YAML file (with a library section)")
     p.add_argument("-o", "--output", **OUTDIR)
     p.add_argument("--seed", **SEED)
+    _check_log_command(sub)
     p = sub.add_parser("dbc", help="write a DBC file of the bus with the build's scales")
     p.add_argument("--profile", required=True, type=_path)
     p.add_argument(
@@ -239,6 +240,55 @@ def _commands(sub) -> None:
         help="build whose LSBs to use (needed for lsb: auto)",
     )
     p.add_argument("-o", "--output", required=True, type=_path, metavar="FILE.dbc")
+
+
+def _pair(text: str) -> tuple[float, float]:
+    """'PSI,L': two positive numbers (rad, m)."""
+    parts = text.split(",")
+    if len(parts) != 2:
+        raise argparse.ArgumentTypeError(f"expected PSI,L (rad,m), got {text!r}")
+    return (_positive(parts[0]), _positive(parts[1]))
+
+
+def _check_log_command(sub) -> None:
+    p = sub.add_parser(
+        "check-log",
+        help="check a bus log of a run (candump -L, asc, blf, csv, trc) against its build"
+        " (exit 4 naming the failed checks)",
+    )
+    p.add_argument("log", type=_path, metavar="LOG", help="the log (its suffix names the format;"
+                   " candump -L for any other)")  # fmt: skip
+    p.add_argument("--build", required=True, type=_path, metavar="DIR", help="the build played")
+    p.add_argument(
+        "--profile", type=_path, help="profile with the bus section the run used (protocol, nodes)"
+    )
+    p.add_argument(
+        "--maneuver",
+        type=_index,
+        metavar="INDEX",
+        help="a library build: the maneuver played (default: found from the setpoints)",
+    )
+    p.add_argument(
+        "--late", type=_positive, default=20.0, metavar="MS",
+        help="a tick that starts later than this after its time fails the timing (20 ms)",
+    )  # fmt: skip
+    p.add_argument(
+        "--final-tol", type=_pair, default=(1e-3, 1e-4), metavar="PSI,L",
+        help="largest accepted final position error, rad and m (1e-3,1e-4)",
+    )  # fmt: skip
+    p.add_argument(
+        "--theta-tol", type=_positive, default=1e-3, metavar="RAD",
+        help="largest accepted theta(T) miss predicted from the reported positions (1e-3)",
+    )  # fmt: skip
+    p.add_argument(
+        "--tracking-tol", type=_pair, default=None, metavar="PSI,L",
+        help="also check the largest |reported - commanded| position, rad and m (default:"
+        " reported only)",
+    )  # fmt: skip
+    p.add_argument(
+        "--plot", type=_path, metavar="OUT.png",
+        help="draw the planned and reported positions and the tracking error",
+    )  # fmt: skip
 
 
 def _stream_command(sub) -> None:

@@ -332,3 +332,42 @@ def _blend_panel(ax, axes, data: LibraryInput, cells, where, titled) -> None:
     _heat(ax, edges, (x[0], y[0]), block, title, "inferno", "rad")
     ax.set_xlim(_edges(x[1])[[0, -1]])
     ax.set_ylim(_edges(y[1])[[0, -1]])
+
+
+def plot_log(report, fmt: str = "png") -> bytes:
+    """The positions a bus log's drivers reported against the commanded path (psi, l),
+    and the tracking error (bottom), of a :class:`~hopper_fw.canbus.logcheck.LogReport`;
+    image bytes in ``fmt``."""
+    _formats(fmt)
+    fig, axes = plt.subplots(3, 1, figsize=(8, 9), sharex=True)
+    dt = report.dt
+    units = {"psi": ("rad", 1.0, "mrad", 1e3), "l": ("m", 1.0, "mm", 1e3)}
+    for ax, (name, colour) in zip(axes[:2], (("psi", "C0"), ("l", "C1")), strict=True):
+        s = report.series.get(name)
+        unit = units[name][0]
+        if s is None:
+            ax.text(0.5, 0.5, f"no position report of {name}", ha="center", transform=ax.transAxes)
+            continue
+        t = np.arange(-1, len(s.commanded) - 1) * dt + dt  # the end of each tick (s)
+        ax.plot(t, s.commanded, color=colour, lw=1.2, label=f"{name} commanded")
+        ax.plot((s.ticks + 1) * dt, s.reported, ".", color="k", ms=3, label=f"{name} reported")
+        ax.set_ylabel(f"{name} ({unit})")
+        ax.legend(loc="best")
+        ax.grid(alpha=0.3)
+    for name, colour in (("psi", "C0"), ("l", "C1")):
+        s = report.series.get(name)
+        if s is not None:
+            _u, _one, small, scale = units[name]
+            axes[2].plot((s.ticks + 1) * dt, s.error * scale, ".-", color=colour, ms=3, lw=0.8,
+                         label=f"{name} reported - commanded ({small})")  # fmt: skip
+    axes[2].axhline(0.0, color="k", lw=0.6)
+    axes[2].set_xlabel("t since tick 0 (s)")
+    axes[2].set_ylabel("tracking error")
+    axes[2].legend(loc="best")
+    axes[2].grid(alpha=0.3)
+    verdict = "all checks passed" if report.ok else "failed: " + ", ".join(report.failed)
+    miss = report.figures.get("theta_miss")
+    extra = f"; predicted theta(T) - goal {miss:+.3g} rad" if miss is not None else ""
+    axes[0].set_title(f"{report.log} ({report.protocol}): {verdict}{extra}", fontsize=9)
+    fig.tight_layout()
+    return _save(fig, fmt)

@@ -63,6 +63,21 @@ class _Listener(can.Listener):
         self.call(msg)
 
 
+class _Sending:
+    """The bus canopen sends on: ``bus``, handing ``sent`` each frame once it is sent."""
+
+    def __init__(self, bus: can.BusABC, sent) -> None:
+        self._bus, self._sent = bus, sent
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self._bus.send(msg, timeout)
+        msg.is_rx = False
+        self._sent(msg)
+
+    def __getattr__(self, name: str):
+        return getattr(self._bus, name)
+
+
 def interpolation_period(rate_hz: int) -> tuple[int, int]:
     """(value, index) of 0x60C2 for one tick, 1 / rate_hz = value * 10^index s exactly,
     with value <= 255; LinkError when no such pair exists (e.g. 3 kHz)."""
@@ -227,13 +242,14 @@ class Cia402Link(DriverLink):
         return [HEARTBEAT + node, EMCY + node, TPDO1 + node, TPDO2 + node, SDO_TX + node]
 
     # --- setup --------------------------------------------------------------------
-    def configure(self, bus: can.BusABC, listener=None) -> None:
+    def configure(self, bus: can.BusABC, listener=None, sent=None) -> None:
         """NMT, SDO configuration, PDO mapping and the state machine, drive by drive,
         with canopen's notifier reading the bus (stopped again before the stream), and
-        handing ``listener`` every frame too (another master's among them)."""
+        handing ``listener`` every frame too (another master's among them) and ``sent``
+        every frame canopen sends."""
         canopen = self._canopen
         self._probing = False  # the SDO answers from here are canopen's
-        self.network.bus = bus
+        self.network.bus = bus if sent is None else _Sending(bus, sent)
         listeners = list(self.network.listeners)
         if listener is not None:
             listeners.append(_Listener(listener))

@@ -92,11 +92,12 @@ class DriverLink(ABC):
         """The safe stop, for every axis (without Estop): each axis' abort frames."""
         return [m for a in AXES for m in self.abort(a, tick)]
 
-    def configure(self, bus: can.BusABC, listener=None) -> None:
+    def configure(self, bus: can.BusABC, listener=None, sent=None) -> None:
         """Configures the drives before arming, with the bus to itself (cia402: NMT, SDO,
         PDO mapping and the drive state machine), handing ``listener`` (a callable of
-        ``can.Message``) every frame it reads meanwhile; raises LinkError when one
-        refuses.  Nothing to do by default."""
+        ``can.Message``) every frame it reads meanwhile and ``sent`` every frame it
+        sends (the run's log); raises LinkError when one refuses.  Nothing to do by
+        default."""
         return None
 
     def estop(self) -> list[can.Message]:

@@ -43,6 +43,8 @@ class Protocol:
     ``bus_load``: ``(config, rate_hz) -> frames/s`` on the bus while streaming, worst case;
     ``dbc_writer``: ``(config, lsb, rate_hz) -> (nodes, messages, tail)`` of the DBC;
     ``driver_filters``: ``(node) -> python-can filters`` of the frames a driver reads;
+    ``log_reader``: the :class:`~hopper_fw.canbus.logcheck.ProtocolLog` that reads a bus
+    log of its stream (``check-log``);
     ``settings``: the dataclass of the profile's ``bus.<name>`` section (the
     :class:`~hopper_fw.canbus.config.BusConfig` field of that name), None without one;
     ``sim_options``: the simulator's own command-line options;
@@ -60,6 +62,7 @@ class Protocol:
     bus_load: str
     dbc_writer: str
     driver_filters: str
+    log_reader: str
     settings: str | None = None
     sim_options: tuple[SimOption, ...] = ()
     nodes: tuple[int, int] = (1, 127)
@@ -92,7 +95,8 @@ def resolve(target: str):
 def _protocol(name, ids, link, driver, dbc_writer, settings=None, *sim_options) -> Protocol:
     """An entry of parts in ``hopper_fw.canbus`` ("module:attr" below it): its bus-load
     model is the link's ``frames_per_second``, its driver filters the driver's
-    ``receive_filters``; ``ids``: its node ids, heartbeat period and Estop."""
+    ``receive_filters``, its log reader ``logcheck:<Name>Log``; ``ids``: its node ids,
+    heartbeat period and Estop."""
     link, driver, here = f"{_CANBUS}.{link}", f"{_CANBUS}.{driver}", f"{_CANBUS}."
     return Protocol(
         name,
@@ -101,6 +105,7 @@ def _protocol(name, ids, link, driver, dbc_writer, settings=None, *sim_options) 
         bus_load=f"{link}.frames_per_second",
         dbc_writer=here + dbc_writer,
         driver_filters=f"{driver}.receive_filters",
+        log_reader=f"{here}logcheck:{name.capitalize()}Log",
         settings=None if settings is None else here + settings,
         sim_options=sim_options,
         **ids,

@@ -526,7 +526,8 @@ class Streamer:
             raise _AbortError(problem)
         self._listen(watch)
         try:  # (cia402: canopen reads the bus meanwhile, and hands the watch every frame)
-            self.link.configure(self.bus, watch.on_message_received)
+            self.link.configure(self.bus, watch.on_message_received,
+                                self._log if self._logger else None)  # fmt: skip
         except LinkError as exc:
             raise _AbortError(str(exc)) from None
         self._wait_for(watch, "ready", "heartbeat")

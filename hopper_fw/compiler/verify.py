@@ -21,6 +21,7 @@ import numpy as np
 
 from hopper_fw import __version__
 from hopper_fw.axes import AXES, VELOCITY_UNIT
+from hopper_fw.checks import Check, CheckList
 from hopper_fw.compiler.config import THETA_TOLERANCE
 from hopper_fw.compiler.harness import (
     GCC_FLAGS,
@@ -43,15 +44,8 @@ ticks, moves the played path by about a micrometre (1.03e-6 m on hop_gait at 2 k
 10 um is far below a leg's mechanical tolerance."""
 
 
-@dataclass(frozen=True)
-class Check:
-    name: str
-    passed: bool
-    detail: str
-
-
 @dataclass
-class VerifyReport:
+class VerifyReport(CheckList):
     """The checks run on a build, in order; ``figures`` holds the measured numbers."""
 
     build: str
@@ -62,17 +56,6 @@ class VerifyReport:
     compiler: str = ""
     """The host compiler's identification (``gcc --version``, first line)."""
     theta_tolerance: float = THETA_TOLERANCE
-
-    def add(self, name: str, passed: bool, detail: str) -> None:
-        self.checks.append(Check(name, bool(passed), detail))
-
-    @property
-    def ok(self) -> bool:
-        return all(c.passed for c in self.checks)
-
-    @property
-    def failed(self) -> list[str]:
-        return [c.name for c in self.checks if not c.passed]
 
     def record(self) -> dict:
         """What the manifest keeps of a passed verification (no dates: reproducible)."""

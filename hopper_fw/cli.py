@@ -450,6 +450,9 @@ def _cmd_sim_driver(args) -> int:
         given = [o.flag for o in other.sim_options if getattr(args, o.keyword) is not None]
         if other is not entry and given:
             raise InputError(f"{given[0]}: only with --protocol {other.name}")
+    if args.position_every is not None and args.protocol == "cia402":
+        raise InputError("--position-every: a cia402 drive reports as its TPDO mapping says")
+    own_every = {} if args.position_every is None else {"position_every": args.position_every}
     if args.encoder_counts is not None and args.protocol == "hopper":
         raise InputError("--encoder-counts: the hopper driver reports whole LSB ticks")
     if args.loop != "first-order" and args.loop_bandwidth is None:
@@ -481,7 +484,7 @@ def _cmd_sim_driver(args) -> int:
     driver = make_driver(
         args.protocol, bus, args.node, rate_hz=args.rate, heartbeat_period=args.heartbeat_period,
         watchdog_timeout=args.watchdog_timeout, fault_after_ticks=args.fault_after_ticks,
-        loop=loop, **own,
+        loop=loop, **own, **own_every,
     )  # fmt: skip
     try:
         state = driver.run(stop=stop, once=args.once, timeout=args.timeout)

@@ -420,6 +420,13 @@ def _sim_driver_command(sub) -> None:
             **kw,  # None: not given
         )
     p.add_argument(
+        "--position-every",
+        type=_whole_at_least_one,
+        metavar="N",
+        help="hopper, odrive: report the position after every N setpoints (100); cia402"
+        " reports after every bus.cia402.tpdo_every SYNCs, as the streamer maps its TPDOs",
+    )
+    p.add_argument(
         "--loop-bandwidth",
         type=_positive,
         metavar="HZ",

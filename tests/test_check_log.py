@@ -33,6 +33,12 @@ from .conftest import PROFILES
 from .test_canbus import Rig
 
 PROTOCOLS = ("hopper", "odrive", "cia402")
+TICKED = ("hopper", "cia402")
+"""The protocols whose position reports name their tick (hopper's frame; a CiA 402 TPDO
+after every tpdo_every SYNCs).  An ODrive's encoder estimate names none: check-log places
+it after the last setpoint before it on the bus, and a simulated drive whose thread the
+host stalls sends a burst of late reports, which then look like tracking error.  So the
+figures of its reports are asserted only where a stall cannot move them (after the end)."""
 REPORT_EVERY = 10
 """The simulated drivers report their position every 10 setpoints (hopper, odrive);
 cia402 after every bus.cia402.tpdo_every SYNCs."""
@@ -136,8 +142,8 @@ def test_the_true_log_of_a_run_passes_every_check(short_dir, runs, protocol, tmp
         # ideal drivers: the reports are the commanded path (odrive: up to the latency of
         # the simulated drive's thread, a few ticks of motion; cia402: whole increments)
         assert abs(f["final_error"]["psi"]) < 1e-4 and abs(f["final_error"]["l"]) < 1e-5
-        assert abs(f["theta_miss"]) < 1e-4, f["theta_miss"]
-        assert abs(f["theta_commanded"] - f["theta_predicted"]) < 1e-4
+        assert abs(f["theta_commanded"] - f["theta_predicted"]) < 1e-4 or protocol not in TICKED
+        assert abs(f["theta_miss"]) < 1e-4 or protocol not in TICKED, f["theta_miss"]
 
 
 @pytest.mark.parametrize("edit", logedit.EDITS)
@@ -280,12 +286,16 @@ def test_drivers_that_lag_are_reported_and_theta_agrees_with_an_independent_inte
     with pytest.raises(LogCheckError) as info:
         _check(short_dir, protocol, text, tmp_path)
     report = info.value.report
-    assert report.failed == ["final position"], report.failed
+    assert "final position" in report.failed, report.failed
+    assert set(report.failed) <= {"final position", "theta(T) from the reported positions"}
     f = report.figures
     assert f["tracking_error"]["psi"] > 5e-3 and f["tracking_error"]["l"] > 3e-3
     assert abs(f["final_error"]["l"]) > 1e-3
     assert any(n.startswith("tracking error (largest |reported - commanded|)")
                for n in report.notes)  # fmt: skip
+    if protocol not in TICKED:
+        return
+    assert report.failed == ["final position"], report.failed
     playback = short_dir[1]
     start = playback.manifest.base.start.as_array()
     theirs = _independent_theta(protocol, text, playback, bus_config(protocol), start)

@@ -74,18 +74,18 @@ def _candump(frames) -> str:
     return text
 
 
-def record(playback, protocol, tmp_path, loop=None, fault_after=None):
+def record(playback, protocol, tmp_path, loop=None, fault_after=None, fmt="candump"):
     """Streams ``playback`` to two simulated drivers; (the recorder's log text, the
-    streamer's own --log path, the stream's error or None)."""
+    streamer's own --log path (in ``fmt``), the stream's error or None)."""
     driver = {"position_every": REPORT_EVERY}
     if loop is not None:
         driver["loop"] = loop
     rig = Rig(playback, protocol, fault_after=fault_after, driver=driver)
-    own = tmp_path / f"{protocol}-own.log"
+    own = tmp_path / f"{protocol}-own.{'log' if fmt == 'candump' else fmt}"
     error = None
     try:
         Streamer(rig.bus, playback, bus_config(protocol), StreamOptions(late_abort=LATE),
-                 str(own), "candump").run()  # fmt: skip
+                 str(own), fmt).run()  # fmt: skip
     except StreamError as exc:
         error = str(exc)
     time.sleep(0.05)
@@ -324,3 +324,13 @@ def test_a_library_run_is_checked_against_the_maneuver_it_played(small_build, tm
     other = next(i for i in man.planned if i != index)
     with pytest.raises(InputError, match="not this build's"):
         check_log(path, man, BusConfig(), TOLERANCES, maneuver=other)
+
+
+@pytest.mark.parametrize("fmt", ["asc", "blf", "csv", "trc"])
+def test_the_streamer_s_own_log_in_each_of_python_can_s_formats(short_dir, fmt, tmp_path):
+    """check-log reads the log by its suffix with python-can's reader: the streamer's own
+    --log in asc, blf, csv or trc passes as its candump form does."""
+    _text, own, error = record(short_dir[1], "hopper", tmp_path, fmt=fmt)
+    assert error is None, error
+    report = check_log(own, read_build(short_dir[0]), bus_config("hopper"), TOLERANCES)
+    assert report.ok and report.figures["ticks"] == 900, report.failed

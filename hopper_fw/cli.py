@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import math
 import sys
 
 from hopper_fw.checks import escaped
@@ -89,6 +90,14 @@ def _print_plan(planned) -> None:
             f" ({s.seeds} swarm seeds, {s.continued} continued from neighbours,"
             f" {s.fallbacks} planned alone, {s.gaps} gaps); worst terminal error {worst:.2g}"
         )
+        held = [r.robust for r in done if r.robust is not None]
+        if held:
+            ratios = [h.energy_ratio for h in held]
+            print(
+                f"  robust          worst miss at the box's corners"
+                f" {math.degrees(max(h.worst_corner for h in held)):.4f} deg (re-simulated);"
+                f" energy {min(ratios):.3f}x to {max(ratios):.3f}x the nominal"
+            )
         return
     r, traj = planned.result, planned.result.trajectory
     peak, (lo, hi) = traj.peak_rates(), traj.l_range()
@@ -96,7 +105,7 @@ def _print_plan(planned) -> None:
     print(f"  terminal error  {r.terminal_error:.3g}  (max |q(T) - qf|, rad or m)")
     print(f"  peak |u|        psi {peak[0]:.6g} rad/s, l {peak[1]:.6g} m/s")
     print(f"  l range         [{lo:.6g}, {hi:.6g}] m")
-    for line in sensitivity(traj).lines():
+    for line in sensitivity(traj).lines() + (r.robust.lines() if r.robust else []):
         print(line)
     print(f"  time            {planned.seconds * 1e3:.0f} ms ({r.nfev} evaluations)")
 
@@ -241,6 +250,8 @@ def _cmd_build(args) -> int:
             f"{profile.name}: planned (energy {r.energy:.10g}, terminal error"
             f" {r.terminal_error:.2g}), plan {out}/{profile.name}.plan.json"
         )
+        if r.robust is not None:
+            print(r.robust.lines()[1])
     else:
         _print_plan(planned)
     _print_build(built.compiled, out)

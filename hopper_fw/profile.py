@@ -43,6 +43,7 @@ from hopper_fw.planner.config import (
     PlannerConfig,
     PSOOptions,
     RefineOptions,
+    RobustOptions,
 )
 
 _NUMBER = r"(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"  # unsigned: one sign, in front
@@ -301,7 +302,7 @@ def parse_profile(text: str, source: str = "<profile>") -> Profile:
         where[f"{which}.l"] = (st["l"], f"maneuver.{which}.l")
     limits, limit_nodes = _limits(r, top.get("limits"))
     where["l_range"] = (limit_nodes.get("l_range", top.get("limits")), "limits.l_range")
-    planner = _planner(r, top.get("planner"))
+    planner = _planner(r, top.get("planner"), robot)
     duration = r.number(mv["duration"], "maneuver.duration")
     try:
         maneuver = Maneuver(
@@ -510,10 +511,11 @@ def _limits(r: _Reader, node) -> tuple[Limits, dict]:
     return r.make(Limits, kw, lm, node, "limits"), lm
 
 
-def _planner(r: _Reader, node) -> PlannerConfig:
+def _planner(r: _Reader, node, robot: Robot) -> PlannerConfig:
     if node is None or r.is_null(node):
         return PlannerConfig()
-    pl = r.mapping(node, "planner", (), ("method", "parametrization", "pso", "penalty", "refine"))
+    keys = ("method", "parametrization", "pso", "penalty", "refine", "robust")
+    pl = r.mapping(node, "planner", (), keys)
     kw: dict[str, object] = {}
     if "method" in pl:
         kw["method"] = r.choice(pl["method"], "planner.method", METHODS)
@@ -529,7 +531,45 @@ def _planner(r: _Reader, node) -> PlannerConfig:
             {"starts": r.integer(rf["starts"], "planner.refine.starts")} if "starts" in rf else {}
         )
         kw["refine"] = r.make(RefineOptions, args, rf, pl["refine"], "planner.refine")
+    if "robust" in pl and not r.is_null(pl["robust"]):
+        kw["robust"] = _robust(r, pl["robust"], robot)
     return r.make(PlannerConfig, kw, pl, node, "planner")
+
+
+def _robust(r: _Reader, node, robot: Robot) -> RobustOptions:
+    """``planner.robust``: the box (each half-width absolute, SI, or ``x %`` of the
+    robot's value) and a tolerance (an angle) or a weight; checked against the robot."""
+    path = "planner.robust"
+    rb = r.mapping(node, path, (), ("inertia_ratio", "upper_leg_length", "tolerance", "weight"))
+    kw: dict[str, object] = {}
+    relative = []
+    for key in ("inertia_ratio", "upper_leg_length"):
+        if key in rb:
+            kw[key], share = _spread(r, rb[key], f"{path}.{key}")
+            if share:
+                relative.append(key)
+    kw["relative"] = tuple(relative)
+    if "tolerance" in rb:
+        kw["tolerance"] = r.number(rb["tolerance"], f"{path}.tolerance", units=ANGLE_UNITS)
+    if "weight" in rb:
+        kw["weight"] = r.number(rb["weight"], f"{path}.weight")
+    options = r.make(RobustOptions, kw, rb, node, path)
+    try:
+        options.box(robot.body_inertia / robot.leg_mass, robot.upper_leg_length)
+    except InputError as exc:
+        r.fail(rb.get(exc.key, node), f"{path}.{exc.key}", exc.detail)
+    return options
+
+
+def _spread(r: _Reader, node, path: str) -> tuple[float, bool]:
+    """A half-width: a number (SI) or ``x %`` (a fraction of the value, relative)."""
+    value = r.scalar(node, path)
+    if isinstance(value, str) and value.strip().endswith("%"):
+        text = value.strip()[:-1].strip()
+        if not re.fullmatch(_NUMBER, text):
+            r.fail(node, path, f"expected a number before '%', got {value!r}")
+        return float(text) / 100.0, True
+    return r.number(node, path), False
 
 
 def _parametrization(r: _Reader, node) -> Parametrization:

@@ -11,6 +11,7 @@ planner.  Each bound is stated once, here; a bad value raises
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import TYPE_CHECKING
@@ -204,10 +205,82 @@ class RefineOptions:
         _whole("exact_starts", self.exact_starts, 1, 1000)
 
 
+ROBUST_TOLERANCE = math.radians(0.01)
+"""Default bound on a robust plan's first-order worst-case theta(T) miss (rad): 0.01 deg.
+The second-order term it leaves is about 0.02 deg for the paper's box (I/m 10 %, d 1 cm),
+which then misses by 0.032 deg at worst at its corners (re-simulated), within 0.05 deg."""
+ROBUST_KEYS = ("inertia_ratio", "upper_leg_length")
+"""What a robust plan's box spans: I/m (m^2) and d (m)."""
+
+
+@dataclass(frozen=True)
+class RobustOptions:
+    """A robust plan: the box of robots it must hold for and how it holds.
+
+    ``inertia_ratio``: +-delta of I/m (m^2), or a fraction of I/m where ``relative``
+    names it; ``upper_leg_length``: +-delta of d (m), likewise.  The first-order miss
+    of theta(T) over the box is |dtheta/dr| dr + |dtheta/dd| dd (rad); ``tolerance``
+    bounds it (rad), or instead ``weight`` adds weight * (a^2 + b^2) to the energy,
+    a = dtheta/dr dr, b = dtheta/dd dd (energy units per rad^2).  Neither: the
+    tolerance :data:`ROBUST_TOLERANCE`.
+    """
+
+    inertia_ratio: float = 0.0
+    upper_leg_length: float = 0.0
+    relative: tuple[str, ...] = ()
+    tolerance: float | None = None
+    weight: float | None = None
+
+    def __post_init__(self) -> None:
+        for key in self.relative:
+            if key not in ROBUST_KEYS:
+                raise InputError(f"expected one of {', '.join(ROBUST_KEYS)}, got {key!r}", key)
+        for key in ROBUST_KEYS:
+            high = 0.99 if key in self.relative else math.inf
+            _real(key, getattr(self, key), 0.0, high)
+        if self.inertia_ratio == 0.0 and self.upper_leg_length == 0.0:
+            raise InputError("a box of no width: give inertia_ratio or upper_leg_length > 0")
+        if self.tolerance is not None and self.weight is not None:
+            raise InputError("give tolerance or weight, not both", "weight")
+        if self.weight is not None:
+            _real("weight", self.weight, 0.0, open_low=True)
+        else:
+            if self.tolerance is None:
+                object.__setattr__(self, "tolerance", ROBUST_TOLERANCE)
+            _real("tolerance", self.tolerance, 0.0, 0.1)
+
+    @property
+    def mode(self) -> str:
+        """``"tolerance"`` or ``"weight"``."""
+        return "weight" if self.weight is not None else "tolerance"
+
+    def box(self, ratio: float, d: float) -> tuple[float, float]:
+        """The half-widths (delta I/m in m^2, delta d in m) for a robot of I/m ``ratio``
+        (m^2) and upper leg length ``d`` (m); InputError where the box reaches zero."""
+        out = []
+        for key, value in zip(ROBUST_KEYS, (ratio, d), strict=True):
+            width = getattr(self, key) * (value if key in self.relative else 1.0)
+            if width >= value:
+                raise InputError(f"{width:g} reaches past zero from {value:g}", key)
+            out.append(width)
+        return out[0], out[1]
+
+    def as_dict(self) -> dict:
+        return {
+            "inertia_ratio": self.inertia_ratio,
+            "upper_leg_length": self.upper_leg_length,
+            "relative": list(self.relative),
+            "mode": self.mode,
+            "tolerance": self.tolerance,
+            "weight": self.weight,
+        }
+
+
 @dataclass(frozen=True)
 class PlannerConfig:
     """How to plan: method, parametrisation, swarm, penalty mu of eq. 9, refinement,
-    Gauss-Legendre nodes of the swarm's objective."""
+    Gauss-Legendre nodes of the swarm's objective, and the box a robust plan holds for
+    (None: a nominal plan)."""
 
     method: str = "refined"
     parametrization: Parametrization = field(default_factory=Parametrization)
@@ -215,9 +288,12 @@ class PlannerConfig:
     penalty: float = 1.0e4
     refine: RefineOptions = field(default_factory=RefineOptions)
     nodes: int = 32
+    robust: RobustOptions | None = None
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
             raise InputError(f"expected one of {', '.join(METHODS)}, got {self.method!r}", "method")
+        if self.robust is not None and self.method != "refined":
+            raise InputError("a robust plan needs method: refined", "robust")
         _real("penalty", self.penalty, 0.0, open_low=True)
         _whole("nodes", self.nodes, 4, 1024)

@@ -9,6 +9,7 @@ it, found by loosening the duration and each binding limit up to 4x, with bisect
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import numpy as np
@@ -162,6 +163,21 @@ def missed(residual: np.ndarray) -> Failure:
     ev = Evidence((float(residual[0]), float(residual[1]), float(residual[2])), distance)
     return Failure(
         PLANNER_FAILED, f"goal missed after refinement: |q(T) - qf| = {distance:.3g}", ev
+    )
+
+
+def robust_failed(options) -> Failure:
+    """A nominal optimum from which no robust solve held the tolerance and the limits
+    (``options``: the :class:`~.config.RobustOptions`)."""
+    held = (
+        f"its first-order miss over the box within {math.degrees(options.tolerance):.3g} deg"
+        if options.mode == "tolerance"
+        else f"weight {options.weight:g}"
+    )
+    return Failure(
+        PLANNER_FAILED,
+        f"no robust plan found ({held}) within the limits, from the nominal optimum",
+        Evidence(),
     )
 
 

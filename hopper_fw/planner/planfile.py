@@ -207,6 +207,7 @@ def plan_document(result: PlanResult, name: str, profile_sha256: str = "") -> di
             "message": result.message,
             "local_optima": list(result.optima),
             "sensitivity": sensitivity(traj).as_dict(),
+            **({} if result.robust is None else {"robust": result.robust.as_dict()}),
         },
         "planner": {
             "method": cfg.method,
@@ -217,11 +218,17 @@ def plan_document(result: PlanResult, name: str, profile_sha256: str = "") -> di
             "swarm_history": _history_summary(result.swarm.history),
             "evaluations": result.nfev,
             "refine_iterations": result.refinement.nit if result.refinement else 0,
+            **_robust_options(cfg),
         },
         "provenance": provenance(profile_sha256),
     }
     doc["checksum"] = content_checksum(doc)
     return doc
+
+
+def _robust_options(config: PlannerConfig) -> dict:
+    """The planner record's ``robust`` (the box as given), only for a robust plan."""
+    return {} if config.robust is None else {"robust": config.robust.as_dict()}
 
 
 def provenance(profile_sha256: str) -> dict:
@@ -349,6 +356,7 @@ def library_document(
                 "fallbacks": stats.fallbacks,
                 "local_solves": stats.local_solves,
             },
+            **_robust_options(config),
         },
         "provenance": provenance(profile_sha256),
     }
@@ -368,7 +376,14 @@ def _entry_doc(k: int, r: PlanResult) -> dict:
         "energy": r.energy,
         "terminal_error": r.terminal_error,
         "source": _SOURCE.get(r.origin.how, "swarm and multi-start"),
+        **({} if r.robust is None else {"robust": _robust_entry(r.robust)}),
     }
+
+
+def _robust_entry(robust) -> dict:
+    """A library entry's ``robust``: its misses (rad) and energy ratio."""
+    full = robust.as_dict()
+    return {k: full[k] for k in ROBUST_ENTRY}
 
 
 def dumps_library(doc: dict) -> str:
@@ -393,6 +408,8 @@ PLANNER_RECORD = {
     "evaluations": WHOLE,
     "refine_iterations": WHOLE,
     "batch": {k: WHOLE for k in ("seeds", "continued", "fallbacks", "local_solves")},
+    "robust": {"inertia_ratio": NUMBER, "upper_leg_length": NUMBER, "relative": [TEXT],
+               "mode": TEXT, "tolerance": (NUMBER, None), "weight": (NUMBER, None)},
 }  # fmt: skip
 """The planner's record of how it planned (read by no stage: each field checked only)."""
 RESULT_RECORD = {
@@ -410,6 +427,39 @@ RESULT_RECORD = {
     },
 }
 """A single plan's figures beyond energy, final state and terminal error (checked only)."""
+ROBUST_RECORD = {
+    "box": {"inertia_ratio": NUMBER, "upper_leg_length": NUMBER},
+    "mode": TEXT,
+    "tolerance": (NUMBER, None),
+    "weight": (NUMBER, None),
+    "first_order_miss": NUMBER,
+    "corners": [[NUMBER]],
+    "corner_miss": [NUMBER],
+    "worst_corner_miss": NUMBER,
+    "nominal_energy": NUMBER,
+    "energy_ratio": NUMBER,
+}
+"""A robust plan's ``result.robust`` (:class:`~.robust.Robust`; checked only): every key
+required, the mode one of the two, four corners."""
+ROBUST_ENTRY = ("first_order_miss", "worst_corner_miss", "energy_ratio")
+"""What a library entry records of its robust plan."""
+
+
+def _check_robust(value, key: str, fields) -> None:
+    """A robust record at ``key``: ``fields`` (keys of :data:`ROBUST_RECORD`) all there
+    with their shapes; where recorded, the mode one of the two and four corners."""
+    shape = {k: ROBUST_RECORD[k] for k in fields}
+    shaped(key, value, shape)
+    for name in fields:
+        if name not in value:
+            raise InputError("missing (required in a robust record)", f"{key}.{name}")
+    if "mode" in value:
+        choice(f"{key}.mode", value["mode"], ("tolerance", "weight"))
+    for name in ("corners", "corner_miss"):
+        if name in value and len(value[name]) != 4:
+            raise InputError(
+                f"expected the box's 4 corners, got {len(value[name])}", f"{key}.{name}"
+            )
 
 
 def _number(doc: dict, path: str, low: float = -math.inf, high: float = math.inf) -> float:
@@ -523,6 +573,8 @@ def _single(doc: dict) -> PlanSet:
     )
     _state(doc, "result.final")
     shaped("result", at(doc, "result"), RESULT_RECORD)
+    if "robust" in doc["result"]:
+        _check_robust(doc["result"]["robust"], "result.robust", tuple(ROBUST_RECORD))
     return PlanSet(
         FORMAT, name, "", maneuver, smooth, _method(doc), None, (entry,), (),
         doc["checksum"], _provenance(doc),
@@ -684,6 +736,8 @@ def _entry(e, k: int, spec: LibrarySpec, base: Maneuver, smooth: bool) -> PlanEn
         terminal = _number(e, "terminal_error", 0.0)
         if "source" in e:
             one_line("source", e["source"])
+        if "robust" in e:
+            _check_robust(e["robust"], "robust", ROBUST_ENTRY)
     except InputError as exc:
         raise InputError(exc.detail, f"{where}.{exc.key}") from None
     return PlanEntry(k, m, *polys, energy, terminal)

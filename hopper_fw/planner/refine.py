@@ -425,22 +425,32 @@ class Refiner:
         g, c = np.vstack(G), np.concatenate(h)
         return {"type": "ineq", "fun": lambda z: g @ z + c, "jac": lambda z: g}
 
-    def solve_from(self, z0: np.ndarray, exact: bool = True) -> tuple[np.ndarray, int, int, str]:
+    def solve_from(
+        self, z0: np.ndarray, exact: bool = True, objective=None, extra: tuple = ()
+    ) -> tuple[np.ndarray, int, int, str]:
         """One local solve from z0: (z, iterations, evaluations, message).
 
         ``exact=False`` takes the limits at the grid points only (smooth and several
-        times cheaper: the first phase of :meth:`run`)."""
+        times cheaper: the first phase of :meth:`run`).  ``objective(z)`` -> (value,
+        gradient) replaces energy / (2 T); ``extra``: more SLSQP inequality constraints
+        (a robust plan's, :mod:`.robust`), held to 1e-14 for a point to count as settled."""
 
-        def fun(z):  # energy / (2 T): its Hessian is I, SLSQP's first guess
+        def energy(z):  # energy / (2 T): its Hessian is I, SLSQP's first guess
             return 0.5 * float(z @ z), z
 
+        fun = objective or energy
         cons = [self._equality()]
         if self.limits is not None:
             cons.append(self.limits.as_slsqp() if exact else self._grid)
         if self._ends is not None:
             cons.append(self._ends)
-        feasible = self._feasible if exact else self._goal_met
-        res = self._slsqp(fun, z0, cons, self._settled(lambda z: float(z @ z), feasible))
+        cons += list(extra)
+        held = self._feasible if exact else self._goal_met
+
+        def feasible(x) -> bool:
+            return held(x) and all(float(np.min(c["fun"](x))) >= -1e-14 for c in extra)
+
+        res = self._slsqp(fun, z0, cons, self._settled(lambda z: fun(z)[0], feasible))
         z = res.x if self.limits is not None else self.polish(res.x)
         message = "converged" if "StopIteration" in str(res.message) else str(res.message)
         return z, int(res.nit), int(res.nfev), message

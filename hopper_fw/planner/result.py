@@ -1,7 +1,8 @@
 """What the planner returns: a solver's result, a planned maneuver, a failed one.
 
 :class:`SolverResult` is every solver's outcome (after scipy.optimize);
-:class:`PlanResult` a planned maneuver and how it was made (:class:`Origin`);
+:class:`PlanResult` a planned maneuver and how it was made (:class:`Origin`), a robust
+one's record (:class:`Robust`);
 :class:`Failure` a maneuver that could not be planned, with the evidence as data
 (:class:`Evidence`, :class:`Reach`).  A :class:`~hopper_fw.errors.PlanningError`
 carries its :class:`Failure` as ``.failure``: readers take the fields, never the text.
@@ -9,6 +10,7 @@ carries its :class:`Failure` as ``.failure``: readers take the fields, never the
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -18,7 +20,7 @@ from hopper_fw.errors import PlanningError
 
 if TYPE_CHECKING:
     from hopper_fw.model import Maneuver
-    from hopper_fw.planner.config import PlannerConfig
+    from hopper_fw.planner.config import PlannerConfig, RobustOptions
     from hopper_fw.planner.trajectory import Trajectory
 
 UNREACHABLE = "unreachable"
@@ -31,6 +33,8 @@ LIMIT_NAMES = ("psi_rate", "l_rate", "l_max", "l_min")
 """The limits a closest point can bind (``l_range`` as its two ends), in report order."""
 KKT, RESTARTS = "kkt", "restarts"
 """How a closest point is certified (:attr:`Certificate.how`)."""
+CORNERS = ((1, 1), (1, -1), (-1, 1), (-1, -1))
+"""The box's corners: signs of (delta I/m, delta d)."""
 
 
 @dataclass(frozen=True)
@@ -79,6 +83,62 @@ class Origin:
 
 
 @dataclass(frozen=True)
+class Robust:
+    """A robust plan's record: its ``options``; ``box`` the half-widths (delta I/m m^2,
+    delta d m); ``first_order`` |a| + |b| of the emitted plan (rad); ``corners`` theta(T)
+    - theta_f re-simulated at the corners :data:`CORNERS` (rad, shape (4,));
+    ``nominal_energy`` the nominal optimum's, ``energy`` this plan's."""
+
+    options: RobustOptions
+    box: tuple[float, float]
+    first_order: float
+    corners: tuple[float, float, float, float]
+    nominal_energy: float
+    energy: float
+
+    @property
+    def worst_corner(self) -> float:
+        """max |theta(T) - theta_f| over the corners (rad)."""
+        return max(abs(c) for c in self.corners)
+
+    @property
+    def energy_ratio(self) -> float:
+        """Energy over the nominal optimum's (1 for a maneuver that stands still)."""
+        return self.energy / self.nominal_energy if self.nominal_energy > 0.0 else 1.0
+
+    def as_dict(self) -> dict:
+        """The plan file's ``result.robust``."""
+        o = self.options
+        return {
+            "box": {"inertia_ratio": self.box[0], "upper_leg_length": self.box[1]},
+            "mode": o.mode,
+            "tolerance": o.tolerance,
+            "weight": o.weight,
+            "first_order_miss": self.first_order,
+            "corners": [list(c) for c in CORNERS],
+            "corner_miss": list(self.corners),
+            "worst_corner_miss": self.worst_corner,
+            "nominal_energy": self.nominal_energy,
+            "energy_ratio": self.energy_ratio,
+        }
+
+    def lines(self) -> list[str]:
+        """Two lines of text for the CLI."""
+        o = self.options
+        how = (
+            f"first order <= {math.degrees(o.tolerance):.3g} deg"
+            if o.mode == "tolerance"
+            else f"weight {o.weight:g}"
+        )
+        return [
+            f"  robust          I/m +-{self.box[0]:.4g} m^2, d +-{self.box[1]:.4g} m ({how}):"
+            f" energy {self.energy_ratio:.3f}x the nominal {self.nominal_energy:.6g}",
+            f"  robust miss     first order {math.degrees(self.first_order):.4f} deg, at the"
+            f" corners {math.degrees(self.worst_corner):.4f} deg (re-simulated)",
+        ]
+
+
+@dataclass(frozen=True)
 class PlanResult:
     """A planned maneuver.
 
@@ -88,7 +148,8 @@ class PlanResult:
     from its neighbours (no swarm ran);
     ``refinement``: the SLSQP result, None for the paper method;
     ``optima``: energies of the distinct local optima the refinement found;
-    ``origin``: how the plan was made.
+    ``origin``: how the plan was made;
+    ``robust``: a robust plan's record (:class:`Robust`), None for a nominal plan.
     """
 
     maneuver: Maneuver
@@ -103,6 +164,7 @@ class PlanResult:
     refinement: SolverResult | None = None
     optima: tuple[float, ...] = ()
     origin: Origin = Origin()
+    robust: Robust | None = None
 
     @property
     def terminal_error(self) -> float:

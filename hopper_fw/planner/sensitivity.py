@@ -77,6 +77,17 @@ class Sensitivity:
         ]
 
 
+def kernels(s: np.ndarray, r: float, slopes: bool = False) -> np.ndarray:
+    """The integrands' factors of u1 at s = l + d (m), shape (2,) + s.shape: d theta/d r
+    is T integral of kernels[0] u1 dtau, d theta/d d likewise of kernels[1]; with
+    ``slopes`` their derivatives in s (per m) instead."""
+    s2 = s * s
+    den = r + s2
+    if slopes:
+        return np.stack([2.0 * s * (r - s2) / den**3, -2.0 * r * (r - 3.0 * s2) / den**3])
+    return np.stack([s2 / den**2, -2.0 * r * s / den**2])
+
+
 def sensitivity(traj: Trajectory, tol: float = 1e-15) -> Sensitivity:
     """The sensitivity of ``traj``'s theta(T): Gauss-Legendre over [0, 1] in tau, the
     node count doubled until both integrals settle to ``tol`` (relative)."""
@@ -88,10 +99,8 @@ def sensitivity(traj: Trajectory, tol: float = 1e-15) -> Sensitivity:
 
     def integrals(nodes: int) -> np.ndarray:
         x, w = composite_gauss_01(nodes)
-        s = npoly.polyval(x, lpoly) + d
-        den = (r + s * s) ** 2
-        u1 = horner(c1, x)
-        return traj.duration * np.array([(s * s / den * u1) @ w, -(2.0 * r * s / den * u1) @ w])
+        kernel = kernels(npoly.polyval(x, lpoly) + d, r) * horner(c1, x)
+        return traj.duration * np.array([kernel[0] @ w, kernel[1] @ w])
 
     nodes, value = 64, integrals(64)
     while nodes < 4096:

@@ -22,13 +22,20 @@ from hopper_fw.errors import PlanningError
 from hopper_fw.model import Maneuver
 from hopper_fw.planner.config import Parametrization, PlannerConfig, RefineOptions
 from hopper_fw.planner.emit import trajectory_of
-from hopper_fw.planner.evidence import missed, not_accepted, unreachable, violation
+from hopper_fw.planner.evidence import (
+    missed,
+    not_accepted,
+    robust_failed,
+    unreachable,
+    violation,
+)
 from hopper_fw.planner.feasibility import ClosestSolver, closest
 from hopper_fw.planner.objective import PenaltyObjective
 from hopper_fw.planner.physics import FastPath
 from hopper_fw.planner.pso import SwarmState, minimize_pso
 from hopper_fw.planner.refine import Refiner
 from hopper_fw.planner.result import CONTINUED, Failure, Origin, PlanResult, SolverResult
+from hopper_fw.planner.robust import record, robust_solve
 
 LIMITED_STARTS = 4
 """Multiple of ``refine.starts`` tried on the grid for a limited plan."""
@@ -276,8 +283,16 @@ def _finish(
     origin: Origin | None = None,
 ) -> PlanResult | Failure:
     """The plan of coefficients ``z``, shape (2 size,), emitted and checked: every limit
-    exactly, and for the refined method the goal within GOAL_TOLERANCE."""
+    exactly, and for the refined method the goal within GOAL_TOLERANCE.  With
+    ``config.robust``, ``z`` is the nominal optimum the robust solve starts from."""
     par = config.parametrization
+    nominal = None
+    if config.robust is not None and refiner is not None:
+        nominal = refiner.energy(z)
+        z, nit, nfev = robust_solve(refiner, z, config.robust)
+        if z is None:
+            return robust_failed(config.robust)
+        refinement = replace(refinement, x=z, nit=refinement.nit + nit, nfev=refinement.nfev + nfev)
     traj = trajectory_of(maneuver, par, z, refiner if config.method == "refined" else None)
     final = traj.final_state()
     bad = [b for b in traj.limit_excess(maneuver.limits) if b[2] > 0.0]
@@ -294,8 +309,21 @@ def _finish(
         else f"penalty PSO (mu = {config.penalty:g}); goal not enforced"
     )
     energy, origin = traj.energy(), origin or Origin()
+    held = None if nominal is None else record(traj, maneuver, config.robust, nominal)
     return PlanResult(
-        maneuver, config, traj, z, True, message, energy, final, swarm, refinement, optima, origin
+        maneuver,
+        config,
+        traj,
+        z,
+        True,
+        message,
+        energy,
+        final,
+        swarm,
+        refinement,
+        optima,
+        origin,
+        held,
     )
 
 

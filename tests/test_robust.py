@@ -323,3 +323,45 @@ def test_the_reader_refuses_a_malformed_robust_library_entry(robust_library):
     doc["checksum"] = content_checksum(doc)
     with pytest.raises(PlanFileError, match=r"maneuvers\[2\]\.robust\.energy_ratio: missing"):
         loads_plan(json.dumps(doc), "bad.plan.json")
+
+
+def test_the_box_miss_gradient_is_the_finite_difference_one(robust_paper):
+    """a(z), b(z)'s analytic Jacobian against central differences, at the robust optimum
+    and the nominal one; and a, b themselves against the sensitivity's quadrature."""
+    from hopper_fw.planner.refine import Refiner
+    from hopper_fw.planner.robust import BoxMiss
+
+    profile, r = robust_paper
+    refiner = Refiner(profile.planner.parametrization.zero_end, profile.maneuver, r.config.refine)
+    miss = BoxMiss(refiner, r.robust.box)
+    rng = np.random.default_rng(0)
+    for z in (r.x, r.x + 0.1 * rng.normal(size=r.x.shape)):
+        _, jac = miss.evaluate(z)
+        h = 1e-6
+        fd = np.array(
+            [
+                (miss.evaluate(z + h * e)[0] - miss.evaluate(z - h * e)[0]) / (2 * h)
+                for e in np.eye(len(z))
+            ]
+        ).T
+        assert np.max(np.abs(fd - jac)) <= 1e-7 * np.max(np.abs(jac))
+    sens = sensitivity(r.trajectory)
+    (a, b), _ = miss.evaluate(r.x)
+    assert a == pytest.approx(sens.inertia_ratio * r.robust.box[0], abs=1e-12)
+    assert b == pytest.approx(sens.upper_leg_length * r.robust.box[1], abs=1e-12)
+
+
+def test_a_box_the_limits_cannot_hold_fails_in_one_line_exit_3(tmp_path, capsys):
+    """touchdown_prep's optimum has all three limits active: no plan within them moves its
+    first-order miss (about 0.97 deg) to 0.01 deg; said as a planning failure."""
+    from hopper_fw.cli import main
+
+    text = open(f"{PROFILES}/touchdown_prep.yaml").read()
+    assert "  penalty: 1.0e5\n" in text
+    robust = "  penalty: 1.0e5\n  robust: {inertia_ratio: 10 %, upper_leg_length: 0.01}\n"
+    (tmp_path / "td.yaml").write_text(text.replace("  penalty: 1.0e5\n", robust))
+    assert main(["plan", str(tmp_path / "td.yaml"), "-o", str(tmp_path / "td.json")]) == 3
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "no robust plan (first-order miss over the box within" in err
+    assert "reached a first-order miss of 0.9" in err, err
+    assert not (tmp_path / "td.json").exists()

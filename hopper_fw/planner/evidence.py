@@ -166,17 +166,19 @@ def missed(residual: np.ndarray) -> Failure:
     )
 
 
-def robust_failed(options) -> Failure:
-    """A nominal optimum from which no robust solve held the tolerance and the limits
-    (``options``: the :class:`~.config.RobustOptions`)."""
+def robust_failed(options, reached: float) -> Failure:
+    """A nominal optimum from which no robust solve was accepted (``options``: the
+    :class:`~.config.RobustOptions`; ``reached``: the least first-order miss over the box
+    that the solves reached, rad)."""
     held = (
-        f"its first-order miss over the box within {math.degrees(options.tolerance):.3g} deg"
+        f"first-order miss over the box within {math.degrees(options.tolerance):.3g} deg"
         if options.mode == "tolerance"
         else f"weight {options.weight:g}"
     )
     return Failure(
         PLANNER_FAILED,
-        f"no robust plan found ({held}) within the limits, from the nominal optimum",
+        f"no robust plan ({held}) within the limits: from the nominal optimum the solves"
+        f" reached a first-order miss of {math.degrees(reached):.3g} deg at best",
         Evidence(),
     )
 

@@ -36,6 +36,13 @@ SHRINK = 1e-6
 whose Newton steps on the goal move it by rounding, holds it."""
 
 
+CONTINUATION = 2
+"""Intermediate tolerances a robust solve also passes through, from the nominal optimum's
+miss down to the one asked for: from the paper's nominal optimum a direct solve for
+0.1 deg ended in a local optimum of 3969x the energy, the path through two steps in one
+of 16.3x."""
+
+
 class BoxMiss:
     """a(z), b(z) (rad) and their gradients, by the refiner's Gauss-Legendre nodes."""
 
@@ -118,24 +125,48 @@ def box_of(options: RobustOptions, maneuver: Maneuver) -> tuple[float, float]:
 
 def robust_solve(
     refiner: Refiner, z0: np.ndarray, options: RobustOptions
-) -> tuple[np.ndarray | None, int, int]:
+) -> tuple[np.ndarray | None, int, int, float]:
     """The robust plan's coefficients from the nominal optimum ``z0`` (shape (2 size,)):
-    (z or None where no accepted solve holds the tolerance, iterations, evaluations).
-    Solved once more from where it ended when the first solve is not accepted."""
+    (z, or None where no accepted solve holds the tolerance; iterations; evaluations;
+    the least first-order miss reached, rad).
+
+    A tolerance is solved for directly and along :data:`CONTINUATION` tolerances from
+    the nominal optimum's miss down to it, the lower energy kept; a solve not accepted
+    is solved once more from where it ended."""
     miss = BoxMiss(refiner, box_of(options, refiner.maneuver))
-    if options.mode == "tolerance":
-        kw = {"extra": (miss.constraint(options.tolerance),)}
-    else:
-        kw = {"objective": miss.objective(options.weight)}
-    nit = nfev = 0
-    z = z0
-    for _ in range(2):
+    count = [0, 0]
+
+    def solve(z, **kw) -> np.ndarray:
         z, it, fe, _ = refiner.solve_from(z, exact=True, **kw)
-        nit, nfev = nit + it, nfev + fe
-        held = options.mode == "weight" or miss.worst(z) <= options.tolerance
-        if held and refiner.accepts(z):
-            return z, nit, nfev
-    return None, nit, nfev
+        count[0], count[1] = count[0] + it, count[1] + fe
+        return z
+
+    def final(z, **kw) -> tuple[np.ndarray, bool]:
+        z = solve(z, **kw)
+        if not refiner.accepts(z):  # SLSQP can stall near the kinks: once more from there
+            z = solve(z, **kw)
+        return z, refiner.accepts(z)
+
+    reached = miss.worst(z0)
+    if options.mode == "weight":
+        z, ok = final(z0, objective=miss.objective(options.weight))
+        return (z if ok else None), *count, miss.worst(z)
+    tol = options.tolerance
+    if reached <= tol:  # the nominal optimum holds it already
+        return z0, 0, 0, reached
+    found = []
+    fall = [(1.0 - k / (CONTINUATION + 1)) ** 2 for k in range(1, CONTINUATION + 1)]
+    for path in ([], [tol + (reached - tol) * f for f in fall]):
+        z = z0
+        for step in path:
+            z = solve(z, extra=(miss.constraint(step),))
+        z, ok = final(z, extra=(miss.constraint(tol),))
+        worst = miss.worst(z)
+        reached = min(reached, worst)
+        if ok and worst <= tol + 1e-15:
+            found.append((refiner.energy(z), z))
+    best = min(found, key=lambda f: f[0])[1] if found else None
+    return best, *count, reached
 
 
 def record(

@@ -289,9 +289,9 @@ def _finish(
     nominal = None
     if config.robust is not None and refiner is not None:
         nominal = refiner.energy(z)
-        z, nit, nfev = robust_solve(refiner, z, config.robust)
+        z, nit, nfev, reached = robust_solve(refiner, z, config.robust)
         if z is None:
-            return robust_failed(config.robust)
+            return robust_failed(config.robust, reached)
         refinement = replace(refinement, x=z, nit=refinement.nit + nit, nfev=refinement.nfev + nfev)
     traj = trajectory_of(maneuver, par, z, refiner if config.method == "refined" else None)
     final = traj.final_state()

@@ -124,15 +124,18 @@ def box_of(options: RobustOptions, maneuver: Maneuver) -> tuple[float, float]:
 
 
 def robust_solve(
-    refiner: Refiner, z0: np.ndarray, options: RobustOptions
+    refiner: Refiner, z0: np.ndarray, options: RobustOptions, warm: tuple = ()
 ) -> tuple[np.ndarray | None, int, int, float]:
     """The robust plan's coefficients from the nominal optimum ``z0`` (shape (2 size,)):
     (z, or None where no accepted solve holds the tolerance; iterations; evaluations;
     the least first-order miss reached, rad).
 
-    A tolerance is solved for directly and along :data:`CONTINUATION` tolerances from
-    the nominal optimum's miss down to it, the lower energy kept; a solve not accepted
-    is solved once more from where it ended."""
+    ``warm``: robust optima known nearby (a library's grid neighbours'), each one exact
+    solve; where one is accepted the lowest of them is the plan.  Otherwise a tolerance
+    is solved for from ``z0`` directly and along :data:`CONTINUATION` tolerances from its
+    miss down to it, the lower energy kept; a solve not accepted is solved once more from
+    where it ended.  A weight: one solve from ``z0`` and from each warm start, the lowest
+    objective kept."""
     miss = BoxMiss(refiner, box_of(options, refiner.maneuver))
     count = [0, 0]
 
@@ -149,22 +152,33 @@ def robust_solve(
 
     reached = miss.worst(z0)
     if options.mode == "weight":
-        z, ok = final(z0, objective=miss.objective(options.weight))
-        return (z if ok else None), *count, miss.worst(z)
+        objective = miss.objective(options.weight)
+        found = [final(z, objective=objective) for z in (*warm, z0)]
+        found = [z for z, ok in found if ok]
+        best = min(found, key=lambda z: objective(z)[0]) if found else None
+        return best, *count, min([reached, *map(miss.worst, found)])
     tol = options.tolerance
     if reached <= tol:  # the nominal optimum holds it already
         return z0, 0, 0, reached
+    held = miss.constraint(tol)
     found = []
-    fall = [(1.0 - k / (CONTINUATION + 1)) ** 2 for k in range(1, CONTINUATION + 1)]
-    for path in ([], [tol + (reached - tol) * f for f in fall]):
-        z = z0
-        for step in path:
-            z = solve(z, extra=(miss.constraint(step),))
-        z, ok = final(z, extra=(miss.constraint(tol),))
+
+    def keep(z, ok) -> None:
+        nonlocal reached
         worst = miss.worst(z)
         reached = min(reached, worst)
         if ok and worst <= tol + 1e-15:
             found.append((refiner.energy(z), z))
+
+    for z in warm:
+        keep(*final(z, extra=(held,)))
+    if not found:
+        fall = [(1.0 - k / (CONTINUATION + 1)) ** 2 for k in range(1, CONTINUATION + 1)]
+        for path in ([], [tol + (reached - tol) * f for f in fall]):
+            z = z0
+            for step in path:
+                z = solve(z, extra=(miss.constraint(step),))
+            keep(*final(z, extra=(held,)))
     best = min(found, key=lambda f: f[0])[1] if found else None
     return best, *count, reached
 

@@ -141,7 +141,15 @@ def continue_from(
             return None
         origin = Origin(CONTINUED, tuple(neighbours))
         out = _finish(
-            maneuver, config, refinement.x, None, refiner, refinement, (refinement.fun,), origin
+            maneuver,
+            config,
+            refinement.x,
+            None,
+            refiner,
+            refinement,
+            (refinement.fun,),
+            origin,
+            tuple(starts),
         )
     return out if isinstance(out, PlanResult) else None
 
@@ -281,15 +289,17 @@ def _finish(
     refinement: SolverResult | None = None,
     optima: tuple[float, ...] = (),
     origin: Origin | None = None,
+    warm: tuple[np.ndarray, ...] = (),
 ) -> PlanResult | Failure:
     """The plan of coefficients ``z``, shape (2 size,), emitted and checked: every limit
     exactly, and for the refined method the goal within GOAL_TOLERANCE.  With
-    ``config.robust``, ``z`` is the nominal optimum the robust solve starts from."""
+    ``config.robust``, ``z`` is the nominal optimum the robust solve starts from (and
+    ``warm`` the grid neighbours' robust optima it tries first, :mod:`.robust`)."""
     par = config.parametrization
     nominal = None
     if config.robust is not None and refiner is not None:
         nominal = refiner.energy(z)
-        z, nit, nfev, reached = robust_solve(refiner, z, config.robust)
+        z, nit, nfev, reached = robust_solve(refiner, z, config.robust, warm)
         if z is None:
             return robust_failed(config.robust, reached)
         refinement = replace(refinement, x=z, nit=refinement.nit + nit, nfev=refinement.nfev + nfev)

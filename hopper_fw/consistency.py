@@ -57,13 +57,20 @@ def kind_mismatch(plan, profile, path: str) -> str | None:
 def plan_mismatch(plan, profile) -> str | None:
     """The first field in which ``plan`` (a :class:`~hopper_fw.planner.planfile.PlanSet`)
     was not made from ``profile``: name, base maneuver, smoothness and, for a library, the
-    grid, the gap policy and the storage."""
+    grid, the gap policy and the storage; a robust plan's box."""
+    robust = profile.planner.robust
     mine = {
         "name": profile.name,
         **_maneuver_fields(profile.maneuver),
         "smooth_ends": profile.planner.parametrization.smooth_ends,
+        "robust": None if robust is None else robust.as_dict(),
     }
-    theirs = {"name": plan.name, **_maneuver_fields(plan.base), "smooth_ends": plan.smooth_ends}
+    theirs = {
+        "name": plan.name,
+        **_maneuver_fields(plan.base),
+        "smooth_ends": plan.smooth_ends,
+        "robust": plan.robust,
+    }
     if plan.grid is not None and profile.library is not None:
         for side, spec in ((mine, profile.library), (theirs, plan.grid)):
             side["grid"] = _grid_fields(spec.axes)

@@ -365,3 +365,32 @@ def test_a_box_the_limits_cannot_hold_fails_in_one_line_exit_3(tmp_path, capsys)
     assert err.count("\n") == 1 and "no robust plan (first-order miss over the box within" in err
     assert "reached a first-order miss of 0.9" in err, err
     assert not (tmp_path / "td.json").exists()
+
+
+def test_compile_refuses_a_plan_made_for_another_box(tmp_path, capsys):
+    """A nominal plan with a robust profile, and a robust plan with the nominal profile or
+    another box, are another version of the profile: refused in one line (exit 2)."""
+    from hopper_fw.cli import main
+
+    from .conftest import GOLDEN_PLAN
+
+    robust = tmp_path / "paper_example.yaml"  # the golden plan's name, with a box
+    text = open(ROBUST_PROFILE).read()  # its l LSB fits the robust plan
+    robust.write_text(text.replace("name: paper_robust", "name: paper_example"))
+    assert main(["compile", GOLDEN_PLAN, "--profile", str(robust), "-o", str(tmp_path / "a")]) == 2
+    err = capsys.readouterr().err
+    assert "robust.inertia_ratio: profile 0.1, file None" in err and err.count("\n") == 1, err
+    out = tmp_path / "r.plan.json"
+    assert main(["plan", str(robust), "-o", str(out)]) == 0
+    other = tmp_path / "other.yaml"
+    other.write_text(
+        robust.read_text().replace("upper_leg_length: 0.01 ", "upper_leg_length: 2 % ")
+    )
+    for profile, words in ((PAPER_PROFILE, "robust: profile None"), (other, "upper_leg_length")):
+        capsys.readouterr()
+        assert (
+            main(["compile", str(out), "--profile", str(profile), "-o", str(tmp_path / "b")]) == 2
+        )
+        err = capsys.readouterr().err
+        assert words in err and err.count("\n") == 1, err
+    assert main(["compile", str(out), "--profile", str(robust), "-o", str(tmp_path / "c")]) == 0

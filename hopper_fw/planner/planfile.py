@@ -122,7 +122,8 @@ class PlanSet:
     ``entries[k]`` is grid point k's entry, or None for a gap (listed in ``gaps``; the
     connected regions of unreachable ones, with what would reach each, in ``regions``,
     empty where not recorded); a single plan has one entry and no ``grid``.  ``base`` is
-    the maneuver the grid varies (a single plan's own maneuver).
+    the maneuver the grid varies (a single plan's own maneuver); ``robust``: the box a
+    robust plan was planned for as recorded (``planner.robust``), None for a nominal one.
     """
 
     format: str
@@ -137,6 +138,7 @@ class PlanSet:
     checksum: str
     provenance: dict
     regions: tuple[GapRegion, ...] = ()
+    robust: dict | None = None
 
     @property
     def is_library(self) -> bool:
@@ -558,6 +560,12 @@ def _provenance(doc: dict) -> dict:
     return dict(shaped("provenance", doc.get("provenance"), (PROVENANCE, None)) or {})
 
 
+def _robust_box(doc: dict) -> dict | None:
+    """``planner.robust`` (its shape: :data:`PLANNER_RECORD`), None where not recorded."""
+    return shaped("planner.robust", record("planner", at(doc, "planner")).get("robust"),
+                  (PLANNER_RECORD["robust"], None))  # fmt: skip
+
+
 def _single(doc: dict) -> PlanSet:
     """A ``hopper-plan/1`` document: the set of one maneuver."""
     name, robot = _name(doc), _robot(doc)
@@ -577,7 +585,7 @@ def _single(doc: dict) -> PlanSet:
         _check_robust(doc["result"]["robust"], "result.robust", tuple(ROBUST_RECORD))
     return PlanSet(
         FORMAT, name, "", maneuver, smooth, _method(doc), None, (entry,), (),
-        doc["checksum"], _provenance(doc),
+        doc["checksum"], _provenance(doc), (), _robust_box(doc),
     )  # fmt: skip
 
 
@@ -650,7 +658,7 @@ def _library(doc: dict) -> PlanSet:
         raise PlanFileError("gap_regions: a gap in two regions")
     return PlanSet(
         LIBRARY_FORMAT, name, description, base, smooth, _method(doc), spec, tuple(entries),
-        gaps, doc["checksum"], _provenance(doc), regions,
+        gaps, doc["checksum"], _provenance(doc), regions, _robust_box(doc),
     )  # fmt: skip
 
 

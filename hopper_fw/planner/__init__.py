@@ -20,6 +20,7 @@ __all__ = [
     "read_plan",
     "PSOOptions",
     "RefineOptions",
+    "RobustOptions",
     "SolverResult",
     "Trajectory",
     "plan_profile",
@@ -40,6 +41,7 @@ _WHERE = {
     "read_plan": "planfile",
     "PSOOptions": "config",
     "RefineOptions": "config",
+    "RobustOptions": "config",
     "SolverResult": "result",
     "Trajectory": "trajectory",
 }

@@ -34,8 +34,6 @@ from hopper_fw.planner.trajectory import Trajectory
 SHRINK = 1e-6
 """The tolerance is solved for this much (relative) inside, so that the emitted plan,
 whose Newton steps on the goal move it by rounding, holds it."""
-
-
 CONTINUATION = 2
 """Intermediate tolerances a robust solve also passes through, from the nominal optimum's
 miss down to the one asked for: from the paper's nominal optimum a direct solve for
@@ -130,8 +128,8 @@ def robust_solve(
     (z, or None where no accepted solve holds the tolerance; iterations; evaluations;
     the least first-order miss reached, rad).
 
-    ``warm``: robust optima known nearby (a library's grid neighbours'), each one exact
-    solve; where one is accepted the lowest of them is the plan.  Otherwise a tolerance
+    ``warm``: starts known nearby (a library's grid neighbours' robust optima), each one
+    exact solve; where one is accepted the lowest of them is the plan.  Otherwise a tolerance
     is solved for from ``z0`` directly and along :data:`CONTINUATION` tolerances from its
     miss down to it, the lower energy kept; a solve not accepted is solved once more from
     where it ended.  A weight: one solve from ``z0`` and from each warm start, the lowest

@@ -9,6 +9,7 @@ it, found by loosening the duration and each binding limit up to 4x, with bisect
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import numpy as np
@@ -162,6 +163,23 @@ def missed(residual: np.ndarray) -> Failure:
     ev = Evidence((float(residual[0]), float(residual[1]), float(residual[2])), distance)
     return Failure(
         PLANNER_FAILED, f"goal missed after refinement: |q(T) - qf| = {distance:.3g}", ev
+    )
+
+
+def robust_failed(options, reached: float) -> Failure:
+    """A nominal optimum from which no robust solve was accepted (``options``: the
+    :class:`~.config.RobustOptions`; ``reached``: the least first-order miss over the box
+    that the solves reached, rad)."""
+    held = (
+        f"first-order miss over the box within {math.degrees(options.tolerance):.3g} deg"
+        if options.mode == "tolerance"
+        else f"weight {options.weight:g}"
+    )
+    return Failure(
+        PLANNER_FAILED,
+        f"no robust plan ({held}) within the limits: from the nominal optimum the solves"
+        f" reached a first-order miss of {math.degrees(reached):.3g} deg at best",
+        Evidence(),
     )
 
 

@@ -77,7 +77,7 @@ def _planned(work, profile, *args):
             print("\n".join(lines), file=sys.stderr)
 
 
-def _print_plan(planned) -> None:
+def _print_plan(planned, model_error: float = 0.10) -> None:
     from hopper_fw.planner.sensitivity import sensitivity
 
     profile = planned.profile
@@ -105,7 +105,7 @@ def _print_plan(planned) -> None:
     print(f"  terminal error  {r.terminal_error:.3g}  (max |q(T) - qf|, rad or m)")
     print(f"  peak |u|        psi {peak[0]:.6g} rad/s, l {peak[1]:.6g} m/s")
     print(f"  l range         [{lo:.6g}, {hi:.6g}] m")
-    for line in sensitivity(traj).lines() + (r.robust.lines() if r.robust else []):
+    for line in sensitivity(traj).lines(model_error) + (r.robust.lines() if r.robust else []):
         print(line)
     print(f"  time            {planned.seconds * 1e3:.0f} ms ({r.nfev} evaluations)")
 
@@ -127,7 +127,7 @@ def _cmd_plan(args) -> int:
         print(f"  written to {out} in {planned.seconds:.1f} s")
     else:
         print(f"{profile.name}: {profile.planner.method} plan written to {out}")
-        _print_plan(planned)
+        _print_plan(planned, args.model_error / 100)
     return 0
 
 
@@ -225,7 +225,8 @@ def _reported(call, *args, **kw):
 def _cmd_verify(args) -> int:
     from hopper_fw.compiler.workflow import verify_into
 
-    report = _reported(verify_into, args.build, args.plan, args.theta_tol, args.record)
+    report = _reported(verify_into, args.build, args.plan, args.theta_tol, args.record,
+                       model_error=args.model_error / 100)  # fmt: skip
     _print_report(report)
     print(f"all {len(report.checks)} checks passed")
     if args.record:

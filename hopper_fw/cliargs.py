@@ -172,6 +172,13 @@ def _commands(sub) -> None:
         " evidence in full (an unreachable one: its certified closest point and what would"
         " reach it); writes no file",
     )
+    p.add_argument(
+        "--model-error",
+        type=_percent,
+        default=10.0,
+        metavar="PCT",
+        help="the relative error of I/m and d that the printed theta(T) miss is for (10 %%)",
+    )
     p = sub.add_parser(
         "plot",
         help="plot a plan (configuration and controls over time) or a library's grid"
@@ -212,6 +219,13 @@ def _commands(sub) -> None:
         default=1e-5,
         metavar="RAD",
         help="largest accepted theta(T) error of the ZOH re-simulation (1e-5)",
+    )
+    p.add_argument(
+        "--model-error",
+        type=_percent,
+        default=10.0,
+        metavar="PCT",
+        help="the relative error of I/m and d that the printed theta(T) miss is for (10 %%)",
     )
     p.add_argument(
         "--no-record",

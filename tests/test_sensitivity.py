@@ -179,3 +179,26 @@ def test_a_malformed_manifest_sensitivity_is_refused(golden_build, tmp_path, cap
     assert main(["verify", str(build), "--no-record"]) == 2
     err = capsys.readouterr().err
     assert "sensitivity.inertia_ratio" in err and err.count("\n") == 1, err
+
+
+def test_model_error_states_the_relative_error_of_the_printed_miss(golden_build, tmp_path, capsys):
+    """plan and verify print the first-order miss for --model-error PCT (10 % unless
+    given): linear in it; verify records it; 0 or more than 100 is refused (exit 2)."""
+    import shutil
+
+    from hopper_fw.cli import main
+
+    build = tmp_path / "b"
+    shutil.copytree(golden_build, build)
+    sens = sensitivity(read_plan(GOLDEN_PLAN).entry.trajectory)
+    assert main(["verify", str(build), "--model-error", "20"]) == 0
+    out = capsys.readouterr().out
+    both = math.degrees(sens.miss(0.20)["both"])
+    assert "first-order miss at 20%: " in out and f"both {both:.3f} deg" in out, out
+    import json
+
+    record = json.loads((build / "paper_example.json").read_text())["verification"]
+    assert record["sensitivity"]["relative_error"] == 0.20
+    for bad in ("0", "101", "nan"):
+        assert main(["verify", str(build), "--model-error", bad]) == 2
+        assert capsys.readouterr().err.count("\n") == 1

@@ -56,6 +56,8 @@ class VerifyReport(CheckList):
     compiler: str = ""
     """The host compiler's identification (``gcc --version``, first line)."""
     theta_tolerance: float = THETA_TOLERANCE
+    model_error: float = DEFAULT_RELATIVE
+    """The relative error of I/m and d that the sensitivity note's miss is for."""
 
     def record(self) -> dict:
         """What the manifest keeps of a passed verification (no dates: reproducible)."""
@@ -142,11 +144,14 @@ def verify_build(
     build: str | Path | BuildManifest,
     plan: PlanSet | None = None,
     theta_tolerance: float = THETA_TOLERANCE,
+    model_error: float = DEFAULT_RELATIVE,
 ) -> VerifyReport:
     """Runs every check (:data:`CHECKS`) on a build directory or manifest, a single
-    build's or a library's; bad input raises InputError (exit 2)."""
+    build's or a library's; bad input raises InputError (exit 2).  ``model_error``: the
+    relative error of I/m and d that the reported theta(T) miss is for."""
     man = build if isinstance(build, BuildManifest) else read_build(build)
-    report = VerifyReport(str(man.directory), manifest=man, theta_tolerance=theta_tolerance)
+    report = VerifyReport(str(man.directory), manifest=man, theta_tolerance=theta_tolerance,
+                          model_error=model_error)  # fmt: skip
     for name in [f"{man.name}.h"] + ([] if man.header_only else [f"{man.name}.c"]):
         if not (man.directory / name).is_file():
             raise InputError(f"{man.directory}: {name} is missing")
@@ -378,7 +383,7 @@ def _sensitivity_note(run: Run, sens: list[tuple[int, tuple[float, float]]]) -> 
     robot = run.man.robot
     ratio, d = robot.body_inertia / robot.leg_mass, robot.upper_leg_length
     k, (dr, dd) = max(sens, key=lambda s: abs(s[1][0]) * ratio + abs(s[1][1]) * d)
-    rel = DEFAULT_RELATIVE
+    rel = run.report.model_error
     miss = {"inertia_ratio": abs(dr) * rel * ratio, "upper_leg_length": abs(dd) * rel * d}
     miss["both"] = miss["inertia_ratio"] + miss["upper_leg_length"]
     run.report.figures["sensitivity"] = {"maneuver": k, "inertia_ratio": dr,

@@ -156,14 +156,16 @@ def verify_into(
     plan_path: str | None = None,
     theta_tolerance: float = THETA_TOLERANCE,
     record: bool = True,
+    model_error: float = 0.10,
 ) -> VerifyReport:
     """Verifies a build directory (the plan: ``plan_path``, or its own plan file) and, with
-    ``record``, writes the verification record into its manifest, under the build lock.
+    ``record``, writes the verification record into its manifest, under the build lock;
+    ``model_error``: the relative error of I/m and d its theta(T) miss is stated for.
     A failed check raises VerifyError (exit 4) with the ``report`` attached."""
     man = read_build(build_dir)  # a missing build is refused before anything is locked
     plan = find_plan(man, plan_path)
     with build_lock(build_dir) if record else contextlib.nullcontext():
-        report = verify_build(read_build(build_dir), plan, theta_tolerance)
+        report = verify_build(read_build(build_dir), plan, theta_tolerance, model_error)
         if not report.ok:
             raise _failed(report)
         if record:

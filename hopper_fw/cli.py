@@ -245,6 +245,8 @@ def _print_log_report(report) -> None:
 
 
 def _cmd_check_log(args) -> int:
+    from pathlib import Path
+
     from hopper_fw.canbus.logcheck import LogTolerances, check_log
     from hopper_fw.compiler.manifest import read_build
     from hopper_fw.fileio import check_output, inputs, write_atomic
@@ -253,13 +255,16 @@ def _cmd_check_log(args) -> int:
     profile = _matching_profile(man, args.profile)
     config = _bus_config(args, profile)
     tol = LogTolerances(args.late / 1e3, args.final_tol, args.theta_tol, args.tracking_tol)
-    given = inputs(build=args.build, profile=args.profile)
-    if args.plot:
+    given = inputs(log=args.log, build=args.build, profile=args.profile)
+    if args.plot:  # refused before the check: its verdict is the exit status
         check_output(args.plot, given)
         try:
-            from hopper_fw.plot import plot_log
+            from hopper_fw.plot import check_format, plot_log
         except ImportError:
             raise InputError("--plot needs matplotlib: pip install 'hopper-fw[plot]'") from None
+        check_format(_suffix(args.plot))
+        if not Path(args.plot).resolve().parent.is_dir():
+            raise InputError(f"--plot {args.plot}: no such directory")
     try:
         report = check_log(args.log, man, config, tol, args.maneuver)
     except VerifyError as exc:

@@ -110,6 +110,11 @@ def _is_manifest(p) -> bool:
     return json_format(doc) in (FORMAT, LIBRARY_FORMAT)
 
 
+def check_format(fmt: str) -> None:
+    """InputError unless matplotlib can draw a ``fmt`` file."""
+    _formats(fmt)
+
+
 def _formats(fmt: str) -> None:
     formats = plt.figure().canvas.get_supported_filetypes()
     plt.close("all")

@@ -175,7 +175,9 @@ def test_check_log_on_the_command_line(short_dir, runs, tmp_path, capsys):
     late = ["--late", str(LATE * 1e3)]
     assert main(["check-log", str(good), "--build", str(out), "--plot", str(plot), *late]) == 0
     printed = capsys.readouterr().out
-    assert printed.count("  PASS  ") == len(CHECKS) and "all 10 checks passed" in printed
+    assert (
+        printed.count("  PASS  ") == len(CHECKS) and f"all {len(CHECKS)} checks passed" in printed
+    )
     assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     plot.unlink()
     assert main(["check-log", str(bad), "--build", str(out), "--plot", str(plot), *late]) == 4
@@ -334,3 +336,130 @@ def test_the_streamer_s_own_log_in_each_of_python_can_s_formats(short_dir, fmt, 
     assert error is None, error
     report = check_log(own, read_build(short_dir[0]), bus_config("hopper"), TOLERANCES)
     assert report.ok and report.figures["ticks"] == 900, report.failed
+
+
+# --- hostile logs: forged or broken in ways a true run is not -------------------------
+
+
+def _lines_edit(protocol, text, change):
+    lines = logedit.lines_of(text)
+    change(lines, logedit.setpoint_ticks(protocol, lines))
+    return "\n".join(ln.text() for ln in lines) + "\n"
+
+
+def _quiet_after(tick):
+    """Every position report after ``tick`` deleted: a drive that went quiet."""
+
+    def change(lines, where):
+        cut = min(where[tick, 1], where[tick, 2])
+        report_ids = {0x181, 0x182, (1 << 5) | 0x09, (2 << 5) | 0x09}
+        lines[:] = [ln for i, ln in enumerate(lines) if i < cut or ln.can_id not in report_ids]
+
+    return change
+
+
+def _last_flag_at(tick):
+    def change(lines, where):
+        ln = lines[where[tick, 1]]
+        data7 = ln.data[:6] + bytes([ln.data[6] | 0x20])
+        ln.data = data7 + bytes([logedit.frame_crc(ln.can_id, data7)])
+
+    return change
+
+
+def _inserted(tick, can_id, data):
+    def change(lines, where):
+        at = where[tick, 2] + 1
+        new = logedit.Line(lines[at - 1].text())
+        new.can_id, new.data, new.rest = can_id, data, []
+        lines.insert(at, new)
+
+    return change
+
+
+def _after_end(lines, _where):
+    last = lines[-1]
+    for k in range(20):
+        ln = logedit.Line(last.text())
+        ln.can_id, ln.data, ln.rest = (1 << 5) | 0x0D, struct.pack("<ff", 1.5, 0.0), []
+        ln.t += 0.001 * (k + 1)
+        lines.append(ln)
+
+
+def _l_late(lines, where):
+    for (tick, node), i in where.items():
+        if node == 2 and tick >= 300:
+            lines[i].t += 3.0  # beyond the tests' LATE
+
+
+def _spike(lines, _where):
+    reports = [ln for ln in lines if ln.can_id == 0x181]
+    ln = reports[len(reports) // 2]
+    pos, tick, b6 = struct.unpack_from("<iHB", ln.data)
+    lsb = 4.22e-05  # the build's psi LSB: 1 rad of position is 1 / (lsb dt) LSB ticks
+    data7 = struct.pack("<iHB", pos + round(1.0 / (lsb * 5e-4)), tick, b6)
+    ln.data = data7 + bytes([logedit.frame_crc(ln.can_id, data7)])
+
+
+def _nan_report(lines, _where):
+    ln = next(ln for ln in lines[len(lines) // 2 :] if ln.can_id == (1 << 5) | 0x09)
+    ln.data = struct.pack("<ff", math.nan, 0.0)
+
+
+def _doubled(lines, where):
+    i = where[300, 1]
+    lines.insert(i + 1, logedit.Line(lines[i].text()))
+
+
+HOSTILE = [
+    ("hopper", "quiet drive", _quiet_after(100), "position reports"),
+    ("odrive", "quiet drive", _quiet_after(100), "position reports"),
+    ("cia402", "quiet drive", _quiet_after(100), "position reports"),
+    ("hopper", "last flag at tick 300", _last_flag_at(300), "setpoint framing"),
+    ("cia402", "NMT reset amid the stream", _inserted(300, 0x000, bytes([0x81, 1])),
+     "ticks in order, one setpoint per axis"),
+    ("cia402", "EMCY amid the stream", _inserted(300, 0x081, bytes([0, 0x50, 1, 0, 0, 0, 0, 0])),
+     "drives report no fault"),
+    ("odrive", "axis error amid the stream",
+     _inserted(300, (1 << 5) | 0x01, struct.pack("<IBBBB", 0x2000, 8, 0, 0, 0)),
+     "drives report no fault"),
+    ("odrive", "setpoints after IDLE", _after_end, "ticks in order, one setpoint per axis"),
+    ("hopper", "l 3 s behind psi", _l_late, "timing"),
+    ("hopper", "a report 1 rad off", _spike, "position reports"),
+    ("odrive", "a NaN report", _nan_report, "position reports"),
+    ("odrive", "a setpoint doubled", _doubled, "ticks in order, one setpoint per axis"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "protocol, what, change, check", HOSTILE, ids=[f"{c[0]}: {c[1]}" for c in HOSTILE]
+)
+def test_a_hostile_log_fails_the_check_it_breaks(short_dir, runs, protocol, what, change,
+                                                 check, tmp_path):  # fmt: skip
+    text = _lines_edit(protocol, runs[protocol][0], change)
+    with pytest.raises(LogCheckError) as info:
+        _check(short_dir, protocol, text, tmp_path)
+    assert check in info.value.report.failed, [(c.name, c.detail) for c in info.value.report.checks]
+
+
+def test_what_cannot_be_read_is_refused_in_one_line(short_dir, runs, tmp_path, capsys):
+    """A frame time that is not a number, and a CAN FD setpoint (framing), and --plot over
+    the log itself: one line, the log left as it was."""
+    out = short_dir[0]
+    lines = runs["hopper"][0].splitlines()
+    lines[100] = "(nan)" + lines[100][lines[100].index(")") + 1 :]
+    bad = tmp_path / "nan.log"
+    bad.write_text("\n".join(lines) + "\n")
+    assert main(["check-log", str(bad), "--build", str(out)]) == 2
+    assert "time nan, not a number of seconds" in capsys.readouterr().err
+    fd = runs["hopper"][0].replace(" 101#", " 101##0", 1)
+    with pytest.raises(LogCheckError) as info:
+        _check(short_dir, "hopper", fd, tmp_path)
+    assert info.value.report.failed == ["setpoint framing"]
+    log = tmp_path / "run.png"
+    log.write_text(runs["hopper"][0])
+    assert main(["check-log", str(log), "--build", str(out), "--plot", str(log)]) == 2
+    assert "refusing to write: it is the input log" in capsys.readouterr().err
+    assert log.read_text() == runs["hopper"][0]
+    assert main(["check-log", str(log), "--build", str(out), "--plot", "x.xyz"]) == 2
+    assert capsys.readouterr().out == ""  # refused before the check

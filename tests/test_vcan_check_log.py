@@ -9,7 +9,7 @@ import os
 
 import pytest
 
-from hopper_fw.canbus.logcheck import LogCheckError, LogTolerances, check_log
+from hopper_fw.canbus.logcheck import CHECKS, LogCheckError, LogTolerances, check_log
 from hopper_fw.cli import main
 from hopper_fw.compiler.manifest import read_build
 
@@ -72,7 +72,9 @@ def test_the_true_log_passes_at_stated_tolerances_and_the_lag_is_reported(
         stated += ["--tracking-tol", "2e-2,1e-2"]
         assert main([*args, *stated]) == 0
         printed = capsys.readouterr().out
-        assert "  PASS  tracking " in printed and "all 11 checks passed" in printed, printed
+        assert (
+            "  PASS  tracking " in printed and f"all {len(CHECKS) + 1} checks passed" in printed
+        ), printed
     else:
         main([*args, *stated])
         printed = capsys.readouterr().out

@@ -36,7 +36,9 @@ from hopper_fw.errors import InputError, VerifyError
 
 READERS = {".asc": "ASCReader", ".blf": "BLFReader", ".csv": "CSVReader", ".trc": "TRCReader"}
 """python-can's reader by the log's suffix; any other suffix is candump ``-L`` text."""
-MAX_FRAMES = 20_000_000
+MAX_FRAMES = 2_000_000
+"""The most frames a log may hold (a 2 kHz stream of two axes with its reports: about
+ten minutes)."""
 
 
 @dataclass(frozen=True)
@@ -67,6 +69,7 @@ class Frame:
     data: bytes
     extended: bool
     remote: bool
+    fd: bool = False
 
 
 @dataclass(frozen=True)
@@ -92,6 +95,8 @@ class Report:
     axis: str
     raw: float
     tick: int | None = None
+    status: int | None = None
+    """A CiA 402 TPDO1's statusword."""
 
 
 @dataclass
@@ -115,11 +120,28 @@ class ProtocolLog(ABC):
     """One protocol's reading of a log: which frames are the stream's, what they carry,
     and what the arming and the end must be."""
 
+    reports_name_ticks = False
+    """Whether a position report names the tick it was taken after (hopper's frame); a
+    CiA 402 drive's is counted from the SYNCs, an ODrive's placed after the last setpoint
+    of its node before it."""
+
     def __init__(self, config: BusConfig, manifest: BuildManifest) -> None:
         self.config = config
         self.manifest = manifest
         self.nodes = {a: config.axis(a).node for a in AXES}
         self.by_node = {n: a for a, n in self.nodes.items()}
+        self.max_ticks = max(manifest.ticks_of(i) for i in manifest.planned)
+
+    @abstractmethod
+    def fault_problem(self, stream: Stream) -> str | None:
+        """Why the drives' own frames say a drive faulted (or left the running state)
+        once the stream began (None: none did)."""
+
+    @staticmethod
+    def _window(stream: Stream) -> tuple[int, int]:
+        """(first, last) frame index of the stream's setpoints."""
+        indices = [sp.frame.index for t in stream.ticks for sp in t.values()]
+        return (min(indices), max(indices)) if indices else (0, 0)
 
     @abstractmethod
     def read(self, frames: list[Frame]) -> Stream:
@@ -141,6 +163,10 @@ class ProtocolLog(ABC):
     def to_si(self, axis: str, raw: float, lsb: float, dt: float) -> float:
         """A report's raw position difference in the axis' joint unit (rad or m)."""
 
+    def quantum(self, axis: str, lsb: float, dt: float) -> float:
+        """The step of a report's position (SI): what it cannot resolve."""
+        return abs(self.to_si(axis, 1.0, lsb, dt))
+
     def equal(self, got: float, want: float) -> bool:
         return got == want
 
@@ -160,6 +186,8 @@ class HopperLog(ProtocolLog):
     """The hopper protocol: every frame sealed by its CRC-8; a setpoint names its tick
     (mod 2^16) and carries the tick's low 4 bits as its alive counter."""
 
+    reports_name_ticks = True
+
     def read(self, frames: list[Frame]) -> Stream:
         s = Stream()
         last_tick: dict[str, int] = {}
@@ -178,6 +206,10 @@ class HopperLog(ProtocolLog):
                     problem = "bad CRC"
                 elif alive != tick & 0x0F:
                     problem = f"alive counter {alive}, not tick {tick}'s {tick & 0x0F}"
+                elif flags & ~(p.FLAG_FIRST | p.FLAG_LAST | p.FLAG_ABORT):
+                    problem = f"unknown flag bits 0x{flags & 0x80:02x}"
+                elif f.fd:
+                    problem = "a CAN FD frame (the protocol is classic CAN)"
                 if flags & p.FLAG_ABORT:
                     s.end.append(f)
                     s.ending = "abort"
@@ -193,9 +225,12 @@ class HopperLog(ProtocolLog):
                 sp = Setpoint(f, axis, value, at, problem, bool(flags & p.FLAG_LAST))
                 if prev is not None and at != prev + 1:
                     s.order.append(f"{axis}: tick {at} after tick {prev}")
-                while len(s.ticks) <= max(at, 0):
+                if not 0 <= at <= self.max_ticks:
+                    s.order.append(f"{axis}: tick {at}, outside the build's 0 to {self.max_ticks}")
+                    continue
+                while len(s.ticks) <= at:
                     s.ticks.append({})
-                if at < 0 or axis in s.ticks[at]:
+                if axis in s.ticks[at]:
                     s.order.append(f"{axis}: tick {at} twice")
                     continue
                 s.ticks[at][axis] = sp
@@ -205,9 +240,9 @@ class HopperLog(ProtocolLog):
                 if p.frame_crc(f.can_id, f.data[:7]) == f.data[7]:
                     pos, tick, _ = struct.unpack_from("<iHB", f.data)
                     axis = self.by_node[f.can_id - p.POSITION_BASE]
-                    prev = last_tick.get(axis)
-                    at = None if prev is None else prev + ((tick - prev + 0x8000) & 0xFFFF) - 0x8000
-                    s.reports.append(Report(f, axis, float(pos), at if s.ticks else -1))
+                    prev = last_tick.get(axis)  # unwrapped near its last setpoint's tick
+                    at = -1 if prev is None else prev + ((tick - prev + 0x8000) & 0xFFFF) - 0x8000
+                    s.reports.append(Report(f, axis, float(pos), at))
             elif f.can_id - p.HEARTBEAT_BASE in self.by_node:
                 s.replies.append(f)
         return s
@@ -221,7 +256,9 @@ class HopperLog(ProtocolLog):
             arm = [
                 f
                 for f in stream.arming
-                if f.can_id == p.COMMAND_BASE + node and f.data[:1] == bytes([p.CMD_ARM])
+                if f.can_id == p.COMMAND_BASE + node
+                and f.data[:1] == bytes([p.CMD_ARM])
+                and _sealed(f)
             ]
             if not arm:
                 return f"no ARM command to {axis} (node {node}) before its first setpoint"
@@ -231,7 +268,7 @@ class HopperLog(ProtocolLog):
                 for f in stream.replies
                 if f.can_id == hb
                 and arm[-1].index < f.index < first
-                and len(f.data) == 8
+                and _sealed(f)
                 and f.data[0] == p.STATE["armed"]
             ]
             if not armed:
@@ -248,9 +285,9 @@ class HopperLog(ProtocolLog):
                 f
                 for f in stream.end
                 if f.can_id - p.SETPOINT_BASE in self.by_node
-                and struct.unpack_from("<i", f.data)[0] != 0
+                and (struct.unpack_from("<i", f.data)[0] != 0 or not _sealed(f))
             ]
-            return f"abort frame {bad[0].index} is not zero" if bad else None
+            return f"abort frame {bad[0].index} is not a sealed zero" if bad else None
         last = stream.ticks[-1]
         flagless = [a for a in AXES if a in last and not last[a].last]
         if flagless:
@@ -260,6 +297,25 @@ class HopperLog(ProtocolLog):
 
     def to_si(self, axis: str, raw: float, lsb: float, dt: float) -> float:
         return raw * lsb * dt
+
+    def fault_problem(self, stream: Stream) -> str | None:
+        first, _last = self._window(stream)
+        for f in stream.replies:
+            if f.index > first and _sealed(f):
+                state, fault, rejected, _acc = struct.unpack_from("<BBHH", f.data)
+                if state == p.STATE["fault"] or fault:
+                    axis = self.by_node[f.can_id - p.HEARTBEAT_BASE]
+                    return (
+                        f"{axis} (node {self.nodes[axis]}): heartbeat {f.index} says state"
+                        f" {p.STATES.get(state, state)}, fault {p.FAULTS.get(fault, fault)},"
+                        f" {rejected} frames rejected"
+                    )
+        return None
+
+
+def _sealed(f: Frame) -> bool:
+    """Whether a hopper frame is 8 bytes whose CRC-8 holds."""
+    return len(f.data) == 8 and p.frame_crc(f.can_id, f.data[:7]) == f.data[7]
 
 
 # --- ODrive ----------------------------------------------------------------------------
@@ -299,12 +355,21 @@ class OdriveLog(ProtocolLog):
             ),
             len(host),
         )
-        body, s.end = host[:idle], [f for f, _a, _c in host[idle:]]
+        body, tail = host[:idle], host[idle:]
         if idle < len(host) and idle > 0 and body[-1][2] == p.ODRIVE_SET_INPUT_VEL:
             if body[-1][1] == host[idle][1]:  # zero then IDLE on one node: the safe stop
                 s.ending = "abort"
-                s.end = [body[-1][0], *s.end]
+                tail = [body[-1], *tail]
                 body = body[:-1]
+        s.end = [f for f, _a, _c in tail]
+        stopped: set[str] = set()  # the axes set IDLE
+        for f, axis, cmd in tail:
+            if cmd == p.ODRIVE_SET_AXIS_STATE:
+                stopped.add(axis)
+            elif cmd == p.ODRIVE_SET_INPUT_VEL and (
+                s.ending != "abort" or axis in stopped or f.data != bytes(8)
+            ):
+                s.order.append(f"frame {f.index}: {axis}'s Set_Input_Vel after the stream ended")
         started = False
         for f, axis, cmd in body:
             if cmd != p.ODRIVE_SET_INPUT_VEL:
@@ -322,9 +387,11 @@ class OdriveLog(ProtocolLog):
                 )
                 continue
             vel, torque = struct.unpack("<ff", f.data)
-            problem = None if torque == 0.0 else f"Input_Torque_FF {torque:g} Nm, not 0"
+            problem = None if f.data[4:] == bytes(4) else f"Input_Torque_FF {torque:g} Nm, not 0"
             if problem is None and not math.isfinite(vel):
                 problem = f"Input_Vel {vel}"
+            if problem is None and f.fd:
+                problem = "a CAN FD frame (the protocol is classic CAN)"
             self._group(s, Setpoint(f, axis, vel, None, problem))
         return s
 
@@ -412,6 +479,28 @@ class OdriveLog(ProtocolLog):
         ax = self.axis_cfg[axis]
         return p.joint_from_motor(axis, raw, ax.gear_ratio, ax.lead)
 
+    def quantum(self, axis: str, lsb: float, dt: float) -> float:
+        return 0.0  # a float32 estimate
+
+    def fault_problem(self, stream: Stream) -> str | None:
+        first, last = self._window(stream)
+        for f in stream.replies:
+            if f.index <= first or len(f.data) != 8:
+                continue
+            error, state = struct.unpack_from("<IB", f.data)
+            axis = self.by_node[p.odrive_split(f.can_id)[0]]
+            if error:
+                return (
+                    f"{axis} (node {self.nodes[axis]}): heartbeat {f.index} reports axis"
+                    f" error {p.odrive_error_text(error)}"
+                )
+            if f.index < last and state != p.ODRIVE_CLOSED_LOOP:
+                return (
+                    f"{axis} (node {self.nodes[axis]}) left closed loop during the stream"
+                    f" (heartbeat {f.index}: state {state})"
+                )
+        return None
+
 
 # --- CiA 402 ---------------------------------------------------------------------------
 
@@ -451,6 +540,7 @@ class Cia402Log(ProtocolLog):
         groups: list[tuple[list[tuple[Frame, str, int, int]], Frame]] = []
         current: list[tuple[Frame, str, int, int]] = []
         setup: list[Frame] = []
+        later: list[Frame] = []  # NMT and SDO once the SYNCs began
         sent: dict[str, int] = {}  # axis: TPDO1s since the first SYNC
         every = self.config.cia402.tpdo_every
         rpdo_ids = {c4.RPDO1 + n: a for a, n in self.nodes.items()}
@@ -476,11 +566,11 @@ class Cia402Log(ProtocolLog):
                 # transmission type n: after every n-th SYNC since operational (CiA 301),
                 # so the m-th names its tick whatever the log's order
                 axis = tpdo_ids[f.can_id]
-                _sw, pos = self._decode(self.tpdo[axis], f, ("Statusword", "Position actual value"))
+                sw, pos = self._decode(self.tpdo[axis], f, ("Statusword", "Position actual value"))
                 sent[axis] = sent.get(axis, 0) + 1
-                s.reports.append(Report(f, axis, float(pos), sent[axis] * every - 1))
+                s.reports.append(Report(f, axis, float(pos), sent[axis] * every - 1, sw))
             elif f.can_id in host:
-                (setup if not groups else s.end).append(f)
+                (setup if not groups else later).append(f)
             elif f.can_id in replies:
                 s.replies.append(f)
         if current:
@@ -494,23 +584,35 @@ class Cia402Log(ProtocolLog):
             ),
             len(groups),
         )
-        body = groups[:stop]
+        body, tail = groups[:stop], groups[stop:]
         if stop < len(groups):
             cws = {cw for _f, _a, cw, _v in groups[stop][0]}
             if cws == {c4.QUICK_STOP} and stop > 0:  # the safe stop: zero, SYNC, Quick stop, SYNC
-                s.ending, body = "abort", groups[: stop - 1]
-                tail = groups[stop - 1 :]
+                s.ending, body, tail = "abort", groups[: stop - 1], groups[stop - 1 :]
             else:
                 s.ending = "finish" if cws == {c4.DISABLE_OPERATION} else "other"
-                tail = groups[stop:]
-            s.end = [f for g, sync in tail for f in (*(x[0] for x in g), sync)] + s.end
+        want = 2 if s.ending == "abort" else 1
+        for g, sync in tail[want:]:  # a SYNC after the end moves nothing: an RPDO may
+            if g:
+                s.order.append(f"{len(g)} RPDO(s) after the stream ended (SYNC {sync.index})")
+        self._tail = tail[:want]
+        s.end = [f for g, sync in tail for f in (*(x[0] for x in g), sync)]
+        end_sync = body[-1][1].index if body else -1
+        for f in later:
+            if f.index < end_sync:
+                s.order.append(
+                    f"frame {f.index}: {'NMT' if f.can_id == c4.NMT else 'SDO'} amid the setpoints"
+                )
+            else:
+                s.end.append(f)
         for k, (g, _sync) in enumerate(body):
             tick: dict[str, Setpoint] = {}
             for f, axis, _cw, vel in g:
                 if axis in tick:
                     s.order.append(f"tick {k}: two RPDOs of {axis} before its SYNC")
                     continue
-                tick[axis] = Setpoint(f, axis, vel, None, None)
+                fd = "a CAN FD frame (the protocol is classic CAN)" if f.fd else None
+                tick[axis] = Setpoint(f, axis, vel, None, fd)
             s.ticks.append(tick)
         return s
 
@@ -557,38 +659,82 @@ class Cia402Log(ProtocolLog):
             return "the frames after the last tick are neither Disable operation nor the safe stop"
         if not stream.ending:
             return "no Disable operation or Quick stop after the last tick"
+        steps = {"finish": [c4.DISABLE_OPERATION], "abort": [c4.ENABLE_OPERATION, c4.QUICK_STOP]}[
+            stream.ending
+        ]
+        for (g, sync), cw in zip(self._tail, steps, strict=False):
+            got = {a: (c, v) for _f, a, c, v in g}
+            for a in AXES:
+                if got.get(a) != (cw, 0):
+                    return (
+                        f"{a}: before SYNC {sync.index} {got.get(a, 'no RPDO')}, not"
+                        f" controlword 0x{cw:02x} with target velocity 0"
+                    )
+        if len(self._tail) < len(steps):
+            return "the safe stop's Quick stop never came"
         return None
 
     def to_si(self, axis: str, raw: float, lsb: float, dt: float) -> float:
         ax = self.axis_cfg[axis]
         return raw / (ax.increments_per_rev * p.motor_rev_per_s(axis, 1.0, ax.gear_ratio, ax.lead))
 
+    def fault_problem(self, stream: Stream) -> str | None:
+        from hopper_fw.canbus.cia402 import state_of
+
+        first, last = self._window(stream)
+        for f in stream.replies:
+            if f.index > first and f.can_id - c4.EMCY in self.by_node and len(f.data) == 8:
+                code, register = struct.unpack_from("<HB", f.data)
+                if code:
+                    axis = self.by_node[f.can_id - c4.EMCY]
+                    return (
+                        f"{axis} (node {self.nodes[axis]}): EMCY 0x{code:04x} (error"
+                        f" register 0x{register:02x}) at frame {f.index}"
+                    )
+        for r in stream.reports:
+            if first < r.frame.index < last and state_of(r.status) != "operation enabled":
+                return (
+                    f"{r.axis} (node {self.nodes[r.axis]}): statusword 0x{r.status:04x}"
+                    f" ({state_of(r.status)}) during the stream, at frame {r.frame.index}"
+                )
+        return None
+
 
 # --- reading the log -------------------------------------------------------------------
 
 
-def read_frames(path: str | Path) -> list[Frame]:
+def read_frames(path: str | Path) -> tuple[list[Frame], int]:
     """Every frame of the log at ``path`` (its reader by suffix: :data:`READERS`, else
-    candump ``-L``); InputError when it cannot be read or holds no frame."""
+    candump ``-L``) and the count of error frames in it; InputError when it cannot be
+    read, holds no frame, or a frame's time is not a finite number."""
+    import logging
+
     import can
 
+    logging.getLogger("can").addHandler(logging.NullHandler())  # its readers' warnings
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no such log file")
     reader_name = READERS.get(path.suffix.lower(), "CanutilsLogReader")
     frames: list[Frame] = []
+    errors = 0
     try:
         for msg in getattr(can, reader_name)(str(path)):
             if msg.is_error_frame:
+                errors += 1
                 continue
+            t = float(msg.timestamp)
+            if not math.isfinite(t):
+                raise InputError(f"{path}: frame {len(frames)}: time {t}, not a number of seconds")
             frames.append(
                 Frame(
                     len(frames),
-                    float(msg.timestamp),
+                    t,
                     msg.arbitration_id,
                     bytes(msg.data),
                     bool(msg.is_extended_id),
                     bool(msg.is_remote_frame),
+                    bool(msg.is_fd),
                 )
             )
             if len(frames) > MAX_FRAMES:
@@ -600,7 +746,7 @@ def read_frames(path: str | Path) -> list[Frame]:
         raise InputError(f"{path}: not a {reader_name[:-6]} log{where}: {exc}") from None
     if not frames:
         raise InputError(f"{path}: no CAN frame in it")
-    return frames
+    return frames, errors
 
 
 # --- the checks ------------------------------------------------------------------------
@@ -653,7 +799,9 @@ CHECKS = (
     "whole maneuver played",
     "arming sequence",
     "end of stream",
+    "drives report no fault",
     "timing",
+    "position reports",
     "final position",
     "theta(T) from the reported positions",
 )
@@ -672,7 +820,7 @@ def check_log(
     describes; ``maneuver``: the library entry played (None: found from the setpoints).
     Returns the report when every check passed; raises LogCheckError (exit 4) with it
     otherwise, and InputError (exit 2) for a log that is not one of this build."""
-    frames = read_frames(path)
+    frames, error_frames = read_frames(path)
     reader = lookup(config.protocol).load("log_reader")(config, manifest)
     stream = reader.read(frames)
     if not any(stream.ticks):
@@ -688,8 +836,12 @@ def check_log(
         maneuver=index, ticks=playback.ticks, frames=len(frames), library=man.is_library
     )
     n = playback.ticks
+    if error_frames:
+        report.notes.append(
+            f"{error_frames} error frames in the log (bus errors: the controllers retransmit)"
+        )
     swaps = _swaps(stream, reader, expected)
-    _framing(report, stream)
+    _framing(report, stream, n)
     _order(report, stream, swaps)
     _values(report, stream, reader, expected, swaps)
     _zero_ends(report, stream, reader, n)
@@ -700,6 +852,12 @@ def check_log(
     problem = reader.end_problem(stream)
     ending = {"finish": "finished", "abort": "the safe stop"}.get(stream.ending, stream.ending)
     report.add("end of stream", problem is None, problem or ending)
+    problem = reader.fault_problem(stream)
+    report.add(
+        "drives report no fault",
+        problem is None,
+        problem or "no fault, error or EMCY once the stream began",
+    )
     _timing(report, stream, playback, tolerances)
     _positions(report, stream, reader, manifest, playback, tolerances)
     if not report.ok:
@@ -724,6 +882,12 @@ def _played(path, stream: Stream, reader: ProtocolLog, man: BuildManifest, maneu
             if reader.equal(sp.value, float(exp[a][k]))
         )
         share = hits / sum(len(t) for t in stream.ticks)  # of the setpoints the log holds
+        # a run whose order breaks later (a frame lost or doubled) still starts as this
+        # build's: its first ticks match
+        head = max(20, (pb.ticks + 1) // 20)
+        first = [(k, a, sp) for k, t in enumerate(stream.ticks[:head]) for a, sp in t.items()]
+        begun = sum(reader.equal(sp.value, float(exp[a][k])) for k, a, sp in first)
+        share = max(share, begun / len(first) if len(first) >= 2 * min(head, pb.ticks) else 0)
         if best is None or share > best[0]:
             best = (share, i, pb, exp)
     share, i, pb, exp = best
@@ -761,12 +925,12 @@ def _first(problems: list[str], what: str) -> str:
     return f"{problems[0]}{more}" if problems else what
 
 
-def _framing(report: LogReport, stream: Stream) -> None:
+def _framing(report: LogReport, stream: Stream, n: int) -> None:
     bad = [
-        f"tick {k}: {a}: {sp.problem}"
+        f"tick {k}: {a}: {sp.problem or 'the last flag before tick ' + str(n)}"
         for k, t in enumerate(stream.ticks)
         for a, sp in t.items()
-        if sp.problem
+        if sp.problem or (sp.last and k != n)
     ]
     report.add(
         "setpoint framing",
@@ -839,20 +1003,22 @@ def _whole(report: LogReport, stream: Stream, n: int, complete: bool) -> None:
     report.add("whole maneuver played", False, f"ticks 0 to {got} of {n} ({why})")
 
 
-def _tick_times(stream: Stream) -> tuple[np.ndarray, np.ndarray]:
-    """(ticks, times): each tick present, at its first frame's time."""
+def _tick_times(stream: Stream) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(ticks, first, last): each tick present, the times of its first and last frame."""
     ks = [k for k, t in enumerate(stream.ticks) if t]
-    ts = [min(sp.frame.t for sp in stream.ticks[k].values()) for k in ks]
-    return np.array(ks, dtype=float), np.array(ts)
+    first = [min(sp.frame.t for sp in stream.ticks[k].values()) for k in ks]
+    last = [max(sp.frame.t for sp in stream.ticks[k].values()) for k in ks]
+    return np.array(ks, dtype=float), np.array(first), np.array(last)
 
 
 def _timing(report: LogReport, stream: Stream, playback: Playback, tol: LogTolerances) -> None:
-    """Late ticks against the schedule t0 + k dt (t0: the earliest the ticks allow, as a
-    tick is never sent before its time), period error and duration error."""
+    """Late ticks against the schedule t0 + k dt (t0: the earliest the ticks' first frames
+    allow, as a tick is never sent before its time; a tick is as late as its last frame),
+    period error and duration error."""
     dt = playback.dt
-    ks, ts = _tick_times(stream)
-    late = ts - ks * dt
-    late -= late.min()
+    ks, ts, ends = _tick_times(stream)
+    t0 = float(np.min(ts - ks * dt))
+    late = ends - ks * dt - t0
     over = np.flatnonzero(late > tol.late)
     period = np.diff(ts) / np.maximum(np.diff(ks), 1) - dt if len(ts) > 1 else np.zeros(1)
     us = np.abs(period) * 1e6
@@ -883,9 +1049,12 @@ def _timing(report: LogReport, stream: Stream, playback: Playback, tol: LogToler
     )
 
 
-def _report_ticks(stream: Stream, axis: str, reports: list[Report], n: int) -> np.ndarray:
-    """The tick each report was taken after: the one it names, else the last tick whose
-    setpoint of ``axis`` precedes it in the log (-1: none yet); at most ``n``."""
+def _report_ticks(
+    stream: Stream, axis: str, reports: list[Report], n: int, named: bool
+) -> np.ndarray:
+    """The tick each report was taken after: the one it names (``named``: as it is), or
+    counted (at most ``n``), else the last tick whose setpoint of ``axis`` precedes it in
+    the log (-1: none yet)."""
     present = [(t[axis].frame.index, k) for k, t in enumerate(stream.ticks) if axis in t]
     idx = np.array([i for i, _k in present], dtype=np.int64)
     out = []
@@ -895,18 +1064,59 @@ def _report_ticks(stream: Stream, axis: str, reports: list[Report], n: int) -> n
         else:
             j = int(np.searchsorted(idx, r.frame.index)) - 1
             k = present[j][1] if j >= 0 else -1
-        out.append(min(k, n))
+        out.append(k if named else min(k, n))
     return np.array(out, dtype=np.int64)
 
 
+UNTICKED_LATENCY = 0.1
+"""s: how far behind the setpoints a report that names no tick (ODrive's) may be placed
+for the continuity bound: a drive that reads its frames late sends a burst of them."""
+
+
+def _reports_problem(axis, reps, ticks, reported, n, vmax, slack, dt, placed) -> str | None:
+    """Why the reports of ``axis`` cannot be used: one not a number, one naming a tick
+    outside the run or before the one before it, none near the end (after the last, more
+    ticks than the drive ever left between two), or one that jumps farther than this
+    stream moves it (2 vmax, SI/s, per tick between them, plus ``slack``)."""
+    for r, x in zip(reps, reported, strict=True):
+        if not math.isfinite(x):
+            return f"{axis}: the report at frame {r.frame.index} is {r.raw}, not a position"
+    bad = np.flatnonzero((ticks < -1) | (ticks > n))
+    if len(bad):
+        return f"{axis}: the report at frame {reps[bad[0]].frame.index} names tick {ticks[bad[0]]}"
+    back = np.flatnonzero(np.diff(ticks) < 0)
+    if len(back):
+        j = int(back[0]) + 1
+        at = reps[j].frame.index
+        return f"{axis}: the report at frame {at} names tick {ticks[j]} after {ticks[j - 1]}"
+    gaps = np.diff(np.r_[-1, ticks])
+    if n - ticks[-1] > max(int(gaps.max()), 1):
+        return (
+            f"{axis}: no report after tick {int(ticks[-1])} of {n} (one every"
+            f" {int(gaps.max())} ticks at most until then): the drive went quiet"
+        )
+    for j in range(1, len(reps)):
+        span = (ticks[j] - ticks[j - 1]) * dt
+        if placed:
+            span = max(span, abs(reps[j].frame.t - reps[j - 1].frame.t)) + UNTICKED_LATENCY
+        step = abs(reported[j] - reported[j - 1])
+        if step > 2.0 * vmax * span + slack:
+            return (
+                f"{axis}: the report at frame {reps[j].frame.index} jumped by {step:.4g}"
+                f" (this stream moves it at most {2.0 * vmax * span + slack:.4g} between"
+                " the two)"
+            )
+    return None
+
+
 def _positions(report, stream, reader, man: BuildManifest, playback: Playback, tol) -> None:
-    """The reports against the commanded path: tracking, final error, and theta(T)
-    integrated over the reported path (the commanded path plus the reports' error,
-    interpolated linearly in ticks between reports, held beyond them)."""
+    """The reports against the commanded path: whether they can be used, tracking, final
+    error, and theta(T) integrated over the reported path (the commanded path plus the
+    reports' error, interpolated linearly in ticks between reports, held beyond them)."""
     rec = man.maneuvers[man.planned.index(report.maneuver)] if man.is_library else man.maneuvers[0]
     start, goal = rec.start.as_array(), rec.goal.as_array()
     n, dt = playback.ticks, playback.dt
-    missing, final_bad, finals, tracking = [], [], {}, {}
+    missing, final_bad, finals, tracking, unusable, counts = [], [], {}, {}, [], {}
     units = {"psi": "rad", "l": "m"}
     for i, a in enumerate(AXES):
         lsb = playback.axes[a].lsb
@@ -916,14 +1126,23 @@ def _positions(report, stream, reader, man: BuildManifest, playback: Playback, t
         if not reps:
             missing.append(a)
             continue
-        ticks = _report_ticks(stream, a, reps, n)
+        ticks = _report_ticks(stream, a, reps, n, reader.reports_name_ticks)
         nonzero = np.flatnonzero(table)
         moving = int(nonzero[0]) if len(nonzero) else n + 1
         before = [j for j, k in enumerate(ticks.tolist()) if k < moving]
         base = reps[before[-1]].raw if before else 0.0
         if not before:
             report.notes.append(f"{a}: no report before it moved: its start taken as the drive's 0")
-        reported = start[i] + np.array([reader.to_si(a, r.raw - base, lsb, dt) for r in reps])
+        with np.errstate(invalid="ignore", over="ignore"):
+            reported = start[i] + np.array([reader.to_si(a, r.raw - base, lsb, dt) for r in reps])
+        vmax = float(np.abs(table).max()) * lsb
+        slack = 4.0 * vmax * dt + 2.0 * reader.quantum(a, lsb, dt)
+        placed = not reader.reports_name_ticks and reps[0].tick is None
+        problem = _reports_problem(a, reps, ticks, reported, n, vmax, slack, dt, placed)
+        counts[a] = len(reps)
+        if problem is not None:
+            unusable.append(problem)
+            continue
         error = reported - commanded[ticks + 1]
         report.series[a] = Series(commanded, ticks, reported, error)
         during = (ticks >= 0) & (ticks <= n)
@@ -941,11 +1160,21 @@ def _positions(report, stream, reader, man: BuildManifest, playback: Playback, t
                 f"{a} ends {finals[a]:+.3g} {units[a]} from the goal (limit {tol.final[i]:g})"
             )
     report.figures.update(final_error=finals, tracking_error=tracking)
-    if missing:
-        why = f"no position report of {', '.join(missing)} in the log"
-        report.add("final position", False, why)
-        report.add("theta(T) from the reported positions", False, why)
+    if missing or unusable:
+        why = f"no position report of {', '.join(missing)} in the log" if missing else ""
+        report.add("position reports", False, why or _first(unusable, ""))
+        report.add("final position", False, "not checked: the position reports failed")
+        report.add(
+            "theta(T) from the reported positions",
+            False,
+            "not checked: the position reports failed",
+        )
         return
+    report.add(
+        "position reports",
+        True,
+        ", ".join(f"{counts[a]} of {a}" for a in AXES) + ", up to the end, none jumping",
+    )
     report.add(
         "final position",
         not final_bad,

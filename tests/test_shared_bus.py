@@ -534,7 +534,12 @@ def test_a_streamer_that_runs_again_starts_from_nothing(rig_for):
     with pytest.raises(StreamError) as info:
         streamer.run()
     rig.close()
-    assert str(info.value).startswith("stopped before arming: no heartbeat from psi (node 1)")
+    # the drivers' last heartbeats may reach this run's listen in either order: the one
+    # it names is a driver it did not hear within arm_timeout
+    msg = str(info.value)
+    assert msg.startswith("stopped before arming: no heartbeat from "), msg
+    assert msg.endswith("; nothing was armed; no setpoint was sent"), msg
+    assert "psi (node 1)" in msg or "l (node 2)" in msg, msg
     assert first.ticks == rig.manifest.ticks + 1
     sps = rig.setpoints(1)  # the first run's, and nothing after: not even a zero
     assert len(sps) == rig.manifest.ticks + 1 and sps[-1].flags & p.FLAG_LAST

@@ -83,7 +83,7 @@ def manifest_mismatch(manifest, profile) -> str | None:
     """The first field in which ``manifest`` (a
     :class:`~hopper_fw.compiler.manifest.BuildManifest`) was not made from ``profile``:
     name, base maneuver, rate, each axis' type and (unless ``lsb: auto``) LSB, and a
-    library's grid."""
+    library's grid; a robust build's box (where the build or the profile has one)."""
     if manifest.is_library and profile.library is None:
         return "library: the build is a maneuver library, the profile has no library section"
     base, fw = manifest.base, profile.firmware
@@ -116,4 +116,9 @@ def manifest_mismatch(manifest, profile) -> str | None:
     if manifest.is_library:
         mine["grid"] = _grid_fields(profile.library.axes)
         theirs["grid"] = _grid_fields(manifest.grid)
+    if manifest.robust is not None or profile.planner.robust is not None:
+        # a build that records its box (or a profile that asks for one): the same box
+        robust = profile.planner.robust
+        mine["robust"] = None if robust is None else robust.as_dict()
+        theirs["robust"] = manifest.robust
     return _first_difference(mine, theirs)

@@ -394,3 +394,28 @@ def test_compile_refuses_a_plan_made_for_another_box(tmp_path, capsys):
         err = capsys.readouterr().err
         assert words in err and err.count("\n") == 1, err
     assert main(["compile", str(out), "--profile", str(robust), "-o", str(tmp_path / "c")]) == 0
+
+
+def test_a_robust_build_records_its_box_and_stream_refuses_another(tmp_path, capsys):
+    """The manifest records the box (its plan's planner.robust); stream and dbc refuse a
+    profile without that box (one line, exit 2) and take the one it was built from."""
+    import json
+
+    from hopper_fw.cli import main
+
+    build = tmp_path / "build"
+    assert main(["build", ROBUST_PROFILE, "-o", str(build)]) == 0
+    doc = json.loads((build / "paper_robust.json").read_text())
+    assert doc["robust"]["inertia_ratio"] == 0.1 and doc["robust"]["mode"] == "tolerance"
+    nominal = tmp_path / "nominal.yaml"
+    text = open(ROBUST_PROFILE).read()
+    nominal.write_text(text[: text.index("  robust:")] + text[text.index("firmware:") :])
+    log = tmp_path / "run.log"
+    capsys.readouterr()
+    for profile, code in ((nominal, 2), (ROBUST_PROFILE, 0)):
+        args = ["stream", str(build), "--profile", str(profile), "--dry-run", "--log", str(log)]
+        assert main(args) == code
+        err = capsys.readouterr().err
+        assert ("robust: profile None" in err and err.count("\n") == 1) == (code == 2), err
+    dbc = ["dbc", "--profile", str(nominal), "--build", str(build), "-o", str(tmp_path / "x.dbc")]
+    assert main(dbc) == 2

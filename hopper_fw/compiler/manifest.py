@@ -138,6 +138,7 @@ def _single_document(build: Build, hashes: dict) -> dict:
         "crc32_hex": f"0x{build.crc32:08x}",
         "axes": {a: _single_axis(build, build.axes[a]) for a in AXES},
         "sensitivity": sensitivity(entry.trajectory).as_dict(),
+        **({} if plan.robust is None else {"robust": plan.robust}),
         "files": hashes,
         "verification": None,  # hopper-fw verify records its checks here
     }
@@ -217,6 +218,7 @@ def _library_document(build: Build, hashes: dict) -> dict:
         "blend": {"available": build.can_blend, **build.blend},
         "axes": {a: _library_axis(build.axes[a], errors[a]) for a in AXES},
         "maneuvers": [_maneuver_doc(build, i, e, errors) for i, e in enumerate(plan.planned)],
+        **({} if plan.robust is None else {"robust": plan.robust}),
         "dt": build.dt,
         "files": hashes,
         "verification": None,
@@ -339,6 +341,9 @@ class BuildManifest(BuildLayout):
     """The parsed file, kept to rewrite it with a verification record (read attributes)."""
     directory: Path
     path: Path | None = None
+    robust: dict | None = None
+    """The box of I/m and d the plan was made robust for (``planner.robust`` as given),
+    None for a nominal plan (or a build made before the manifest recorded it)."""
 
     @property
     def is_library(self) -> bool:
@@ -563,6 +568,9 @@ BLEND_RECORD = {
     "safety": NUMBER, "method": TEXT, "cells": WHOLE, "samples": WHOLE,
     "worst_at": ({"cell": [WHOLE], "offset": [NUMBER]}, None),
 }  # fmt: skip
+ROBUST_BOX = {"inertia_ratio": NUMBER, "upper_leg_length": NUMBER, "relative": [TEXT],
+              "mode": TEXT, "tolerance": (NUMBER, None), "weight": (NUMBER, None)}  # fmt: skip
+"""A robust build's ``robust``: the plan's ``planner.robust`` (the box as given)."""
 ENTRY_FIGURES = {"displacement_error": {a: NUMBER for a in AXES},
                  "played_sum": {a: WHOLE for a in AXES},
                  "sensitivity": SENSITIVITY_RECORD}  # fmt: skip
@@ -920,6 +928,7 @@ def _manifest(doc: dict, tag: str, directory: Path | None, path: Path | None) ->
             raise InputError(f"expected 'sha256:' and 64 hex digits, got {shown(digest)}",
                              f"files.{key}")  # fmt: skip
     shaped("", doc, {"generator": TEXT, "profile_sha256": TEXT})
+    robust = shaped("robust", doc.get("robust"), (ROBUST_BOX, None))
     return BuildManifest(
         format=tag,
         name=name,
@@ -935,6 +944,7 @@ def _manifest(doc: dict, tag: str, directory: Path | None, path: Path | None) ->
         document=doc,
         directory=directory or Path("."),
         path=path,
+        robust=None if robust is None else dict(robust),
         **fields,
     )
 

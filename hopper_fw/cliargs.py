@@ -274,7 +274,9 @@ def _check_log_command(sub) -> None:
                    " candump -L for any other)")  # fmt: skip
     p.add_argument("--build", required=True, type=_path, metavar="DIR", help="the build played")
     p.add_argument(
-        "--profile", type=_path, help="profile with the bus section the run used (protocol, nodes)"
+        "--profile",
+        type=_path,
+        help="the profile the run used: its bus section (protocol, nodes, gear ratios)",
     )
     p.add_argument(
         "--maneuver",
@@ -284,7 +286,8 @@ def _check_log_command(sub) -> None:
     )
     p.add_argument(
         "--late", type=_positive, default=20.0, metavar="MS",
-        help="a tick that starts later than this after its time fails the timing (20 ms)",
+        help="a tick whose last frame comes later than this after its slot fails the timing"
+        " (20 ms)",
     )  # fmt: skip
     p.add_argument(
         "--final-tol", type=_pair, default=(1e-3, 1e-4), metavar="PSI,L",
@@ -292,7 +295,8 @@ def _check_log_command(sub) -> None:
     )  # fmt: skip
     p.add_argument(
         "--theta-tol", type=_positive, default=1e-3, metavar="RAD",
-        help="largest accepted theta(T) miss predicted from the reported positions (1e-3)",
+        help="largest accepted theta(T) miss predicted from the reported positions, the"
+        " tracking error in it (1e-3; verify's 1e-5 is the table's alone)",
     )  # fmt: skip
     p.add_argument(
         "--tracking-tol", type=_pair, default=None, metavar="PSI,L",
@@ -301,7 +305,7 @@ def _check_log_command(sub) -> None:
     )  # fmt: skip
     p.add_argument(
         "--plot", type=_path, metavar="OUT.png",
-        help="draw the planned and reported positions and the tracking error",
+        help="draw the commanded and reported positions and the tracking error",
     )  # fmt: skip
 
 

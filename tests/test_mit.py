@@ -128,3 +128,85 @@ def test_velocity_codes_carry_the_error_so_the_drift_stays_within_half_a_code():
     assert q.drift_without_carry > 10 * q.drift  # 22x here
     with pytest.raises(InputError, match="tick 3: v_des 30"):
         mit.velocity_codes([0.0, 1.0, 2.0, 30.0], R, dt)
+
+
+# --- the simulated motor ----------------------------------------------------------------
+
+
+@pytest.fixture
+def motor():
+    """A simulated AK80-6 V1.1 at motor id 1 and a host, on one virtual channel; the
+    motor is driven frame by frame (``handle``), one tick each at 1 kHz."""
+    import itertools
+
+    import can
+
+    from hopper_fw.canbus.mit_motor import MitMotor
+
+    channel = f"mit{next(_channels)}"
+    host = can.Bus(interface="virtual", channel=channel)
+    bus = can.Bus(interface="virtual", channel=channel)
+    m = MitMotor(bus, 1, rate_hz=1000.0)
+    clock = itertools.count()
+
+    def send(data):
+        m.handle(can.Message(arbitration_id=1, is_extended_id=False, data=data), next(clock))
+        reply = host.recv(1.0)
+        assert reply is not None and reply.arbitration_id == 0 and len(reply.data) == 6
+        return peer_reply(reply.data)
+
+    yield m, send
+    host.shutdown()
+    bus.shutdown()
+
+
+_channels = iter(range(10**6))
+
+
+def peer_reply(data):
+    """(position rad, velocity rad/s, torque Nm) of a reply, by the peer's own parser and
+    conversion (its sign convention undone)."""
+    from bitstring import BitArray
+
+    cmc = object.__new__(peer.CanMotorController)
+    cmc._recv_bytes = BitArray(uint=0, length=48)
+    cmc.motorParams = peer.AK80_6_V1p1_PARAMS
+    direction = cmc.motorParams["AXIS_DIRECTION"]
+    assert data[0] == 1  # the motor id
+    return tuple(
+        direction * x
+        for x in cmc.convert_raw_to_physical_rad(*cmc.decode_motor_status(bytes(data)))
+    )
+
+
+def test_the_simulated_motor_answers_every_frame_and_moves_only_in_motor_mode(motor):
+    m, send = motor
+    cmd = mit.command(R, 0.0, 5.0, 0.0, 1.0, 0.0).pack()
+    assert send(cmd)[1] == pytest.approx(0.0, abs=0.006)  # rest mode: it answers, stands
+    assert not m.motor_mode and m.v == 0.0
+    send(mit.ENTER_MOTOR_MODE)
+    for _ in range(200):
+        pos, vel, torque = send(cmd)
+    # kd = 1 on 0.002 kg m^2: a first-order lag of 2 ms, settled after 200 ms at the
+    # velocity where the torque is 0: v_des + t_ff / kd (t_ff too has no code for 0)
+    want = mit.unpack_command(cmd).values(R)
+    settled = want["v"] + want["t"] / want["kd"]
+    assert m.v == pytest.approx(settled, abs=1e-9)
+    assert vel == pytest.approx(settled, abs=0.5 * 45.0 / 4095 + 1e-12)
+    assert pos == pytest.approx(m.p, abs=25.0 / 65535)
+    send(mit.EXIT_MOTOR_MODE)
+    assert send(cmd)[2] == pytest.approx(0.0, abs=12.0 / 4095)  # no torque out of motor mode
+    assert m.accepted == 200
+
+
+def test_a_rest_frame_brings_the_simulated_motor_to_rest_where_it_says(motor):
+    """From 5 rad/s, the rest frame (kp 50, kd 1) for 0.05 rad ahead stops the motor at
+    the position ``rest_position`` states: velocity 0 to 1e-9, position to 1e-9 rad."""
+    m, send = motor
+    send(mit.ENTER_MOTOR_MODE)
+    for _ in range(100):
+        send(mit.command(R, 0.0, 5.0, 0.0, 1.0, 0.0).pack())
+    rest = mit.rest_command(R, m.p + 0.05, 50.0, 1.0)
+    for _ in range(3000):
+        send(rest.pack())
+    assert abs(m.v) < 1e-9 and m.p == pytest.approx(mit.rest_position(R, rest), abs=1e-9)

@@ -402,7 +402,7 @@ def _playback(args):
 def _cmd_stream(args) -> int:
     import signal
 
-    from hopper_fw.canbus import Streamer, StreamOptions, preflight
+    from hopper_fw.canbus import Streamer, StreamOptions, preflight, preflight_notes
     from hopper_fw.fileio import check_output, inputs
 
     man, profile, playback = _playback(args)
@@ -416,6 +416,8 @@ def _cmd_stream(args) -> int:
         listen=args.listen,
     )
     load = preflight(playback, config, options)
+    for line in preflight_notes(playback, config):
+        print(f"  pre-flight      {line}")
     if args.dry_run and not args.log:
         raise InputError("--dry-run needs --log FILE")
     if args.log:
@@ -467,6 +469,17 @@ def _cmd_sim_driver(args) -> int:
         given = [o.flag for o in other.sim_options if getattr(args, o.keyword) is not None]
         if other is not entry and given:
             raise InputError(f"{given[0]}: only with --protocol {other.name}")
+    if args.protocol == "mit":  # the motor runs its own PD law and replies to every frame
+        given = [flag for flag, value in (("--position-every", args.position_every),
+                                          ("--loop-bandwidth", args.loop_bandwidth),
+                                          ("--max-accel", args.max_accel),
+                                          ("--encoder-counts", args.encoder_counts))
+                 if value is not None]  # fmt: skip
+        if given:
+            raise InputError(
+                f"{given[0]}: an MIT motor runs its own PD law (kp, kd from the commands) and"
+                f" replies to every frame"
+            )
     if args.position_every is not None and args.protocol == "cia402":
         raise InputError("--position-every: a cia402 drive reports as its TPDO mapping says")
     own_every = {} if args.position_every is None else {"position_every": args.position_every}

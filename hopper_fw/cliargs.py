@@ -72,6 +72,7 @@ _period = _value(_real(1e-3, strict=False, high=10.0), "seconds in [0.001, 10]")
 _node_id = _value(_whole(0, 127), "a node id in [0, 127]")
 _index = _value(_whole(0, 2**63 - 1), "a whole number >= 0")
 _whole_at_least_one = _value(_whole(1, 2**31 - 1), "a whole number >= 1")
+_can_id = _value(_whole(0, 0x7FF), "an 11-bit CAN ID in [0, 2047]")
 _latency = _value(_whole(0, 2**31 - 1), "microseconds >= 0 or 'off'")
 _bitrate = _value(_whole(1, 2**31 - 1), "a bitrate in bit/s (a whole number >= 1)")
 
@@ -427,7 +428,7 @@ def _sim_driver_command(sub) -> None:
         help="fault when nothing comes for S seconds while running (hopper: 0.1;"
         " odrive: off, as a new ODrive; any valid frame feeds it)",
     )
-    types = {"positive": _positive, "whole": _whole_at_least_one}
+    types = {"positive": _positive, "whole": _whole_at_least_one, "can_id": _can_id}
     for o in (o for entry in PROTOCOLS.values() for o in entry.sim_options):  # from the registry
         kw = {"choices": resolve(o.choices)} if o.kind == "choice" else {"type": types[o.kind]}
         p.add_argument(

@@ -732,7 +732,7 @@ def test_every_protocol_of_the_registry_has_its_parts(build):
     from hopper_fw.canbus.simulator import SimulatedDriver
     from hopper_fw.cliargs import build_parser
 
-    assert tuple(PROTOCOLS) == ("hopper", "odrive", "cia402")
+    assert tuple(PROTOCOLS) == ("hopper", "odrive", "cia402", "mit")
     lsb = {"psi": 1e-4, "l": 1e-5}
     for name, entry in PROTOCOLS.items():
         cfg = BusConfig(protocol=name)
@@ -750,7 +750,7 @@ def test_every_protocol_of_the_registry_has_its_parts(build):
             assert isinstance(settings, ProtocolSettings)
         keywords = inspect.signature(driver.__init__).parameters
         assert all(o.keyword in keywords for o in entry.sim_options)
-    with pytest.raises(InputError, match="expected one of hopper, odrive, cia402, got 'can'"):
+    with pytest.raises(InputError, match="expected one of hopper, odrive, cia402, mit, got 'can'"):
         lookup("can")
     commands = next(a for a in build_parser()._actions if a.dest == "command").choices
     options = {a.dest: a for a in commands["sim-driver"]._actions}
@@ -781,6 +781,8 @@ def _frame_ids(protocol: str, node: int) -> set[int]:
         return {base + node for base in bases}
     if protocol == "odrive":
         return {p.odrive_id(node, cmd) for cmd in p.ODRIVE_LENGTH}
+    if protocol == "mit":  # a command to the motor's id; every reply on the master id
+        return {node}
     bases = (c.EMCY, c.TPDO1, c.TPDO2, c.RPDO1, c.SDO_RX, c.SDO_TX, c.HEARTBEAT)
     return {base + node for base in bases}
 
@@ -791,7 +793,7 @@ def test_each_protocol_s_node_range_is_where_no_two_frame_ids_collide():
     from hopper_fw.canbus import cia402 as c
     from hopper_fw.canbus.registry import PROTOCOLS
 
-    shared = {"hopper": set(), "odrive": set(), "cia402": {c.NMT, c.SYNC}}
+    shared = {"hopper": set(), "odrive": set(), "cia402": {c.NMT, c.SYNC}, "mit": {0}}
     for name, entry in PROTOCOLS.items():
         lo, hi = entry.nodes
         ids = {n: _frame_ids(name, n) for n in range(lo, hi + 1)}
@@ -806,7 +808,7 @@ def test_each_protocol_s_node_range_is_where_no_two_frame_ids_collide():
     assert c.EMCY + 0 == c.SYNC
 
 
-@pytest.mark.parametrize("protocol", ["hopper", "odrive", "cia402"])
+@pytest.mark.parametrize("protocol", ["hopper", "odrive", "cia402", "mit"])
 def test_a_dbc_at_the_ends_of_the_node_range_has_no_id_twice(protocol):
     import re
 

@@ -136,7 +136,7 @@ def test_velocity_codes_carry_the_error_so_the_drift_stays_within_half_a_code():
 @pytest.fixture
 def motor():
     """A simulated AK80-6 V1.1 at motor id 1 and a host, on one virtual channel; the
-    motor is driven frame by frame (``handle``), one tick each at 1 kHz."""
+    motor is driven frame by frame (``handle``), a frame every millisecond."""
     import itertools
 
     import can
@@ -150,7 +150,8 @@ def motor():
     clock = itertools.count()
 
     def send(data):
-        m.handle(can.Message(arbitration_id=1, is_extended_id=False, data=data), next(clock))
+        at = next(clock) / 1000.0
+        m.handle(can.Message(arbitration_id=1, is_extended_id=False, data=data), at)
         reply = host.recv(1.0)
         assert reply is not None and reply.arbitration_id == 0 and len(reply.data) == 6
         return peer_reply(reply.data)

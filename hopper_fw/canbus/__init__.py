@@ -17,6 +17,7 @@ __all__ = [
     "Streamer",
     "StreamStats",
     "preflight",
+    "preflight_notes",
 ]
 
 _WHERE = {
@@ -30,6 +31,7 @@ _WHERE = {
     "Streamer": "streamer",
     "StreamStats": "streamer",
     "preflight": "streamer",
+    "preflight_notes": "streamer",
 }
 
 __getattr__ = lazy_getattr(__name__, _WHERE)

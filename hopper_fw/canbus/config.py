@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from hopper_fw.canbus import mit
 from hopper_fw.canbus.registry import lookup
 from hopper_fw.checks import real, whole
 from hopper_fw.errors import InputError
@@ -114,6 +115,72 @@ class Cia402Config(ProtocolSettings):
         _heartbeat_within(self.heartbeat_ms, bus)
 
 
+MIT_MOTORS = (*mit.PRESETS, "custom")
+"""``bus.mit.motor``: a named preset of the motors' ranges, or custom (the five maxima given)."""
+MIT_MAXIMA = ("p_max", "v_max", "kp_max", "kd_max", "t_max")
+
+
+@dataclass(frozen=True)
+class MitConfig(ProtocolSettings):
+    """MIT-mode specifics (the profile's ``bus.mit``), for both motors:
+
+    ``motor``: the preset whose ranges the firmware maps its fields onto (``custom``: give
+    ``p_max`` rad, ``v_max`` rad/s, ``kp_max`` Nm/rad, ``kd_max`` Nm s/rad and ``t_max``
+    Nm, each range [-max, max], kp and kd [0, max], as Katz's firmware has them);
+    ``kd``: the damping gain of every streamed tick (Nm s/rad, > 0); ``kp``: the position
+    gain of every streamed tick (Nm/rad; 0, the default: velocity only; > 0: position
+    feed-forward, p_des the integrated plan); ``hold_kp``: the position gain of the rest
+    frames at both ends (Nm/rad, > 0); ``master_id``: the ID the motors reply on
+    (Katz's CAN_MASTER, 0 by default).
+    """
+
+    motor: str = field(default="AK80-6 V1.1", metadata={"choices": MIT_MOTORS})
+    kd: float = 1.0
+    kp: float = 0.0
+    hold_kp: float = 20.0
+    master_id: int = 0
+    p_max: float | None = None
+    v_max: float | None = None
+    kp_max: float | None = None
+    kd_max: float | None = None
+    t_max: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.motor not in MIT_MOTORS:
+            raise InputError(f"expected one of {', '.join(MIT_MOTORS)}, got {self.motor!r}",
+                             "motor")  # fmt: skip
+        given = [k for k in MIT_MAXIMA if getattr(self, k) is not None]
+        if self.motor == "custom":
+            missing = [k for k in MIT_MAXIMA if k not in given]
+            if missing:
+                raise InputError(f"motor: custom needs {', '.join(missing)}", missing[0])
+            for k in MIT_MAXIMA:
+                real(k, getattr(self, k), 0.0, 1e6, open_low=True)
+        elif given:
+            raise InputError(f"only with motor: custom (the preset {self.motor!r} has its own)",
+                             given[0])  # fmt: skip
+        whole("master_id", self.master_id, 0, 0x7FF)
+        r = self.ranges()
+        real("kd", self.kd, 0.0, r.kd_max, open_low=True)
+        real("kp", self.kp, 0.0, r.kp_max)
+        real("hold_kp", self.hold_kp, 0.0, r.kp_max, open_low=True)
+
+    def ranges(self) -> mit.MitRanges:
+        if self.motor != "custom":
+            return mit.PRESETS[self.motor]
+        return mit.MitRanges(-self.p_max, self.p_max, -self.v_max, self.v_max, 0.0,
+                             self.kp_max, 0.0, self.kd_max, -self.t_max, self.t_max)  # fmt: skip
+
+    def check_bus(self, bus: BusConfig) -> None:
+        """The motors reply on ``master_id``: no motor may have that id."""
+        for name in ("psi", "l"):
+            if bus.axis(name).node == self.master_id:
+                raise InputError(
+                    f"node {self.master_id} is bus.mit.master_id, the ID the motors reply on",
+                    f"axes.{name}.node",
+                )
+
+
 def _heartbeat_within(heartbeat_ms: int, bus: BusConfig) -> None:
     """InputError when drives that send a heartbeat every ``heartbeat_ms`` would miss
     ``bus.heartbeat_timeout``."""
@@ -148,6 +215,7 @@ class BusConfig:
     channel: str | None = None
     odrive: OdriveConfig = field(default_factory=OdriveConfig)
     cia402: Cia402Config = field(default_factory=Cia402Config)
+    mit: MitConfig = field(default_factory=MitConfig)
 
     def __post_init__(self) -> None:
         entry = lookup(self.protocol)  # InputError naming the protocols

@@ -220,6 +220,61 @@ def cia402_dbc(config: BusConfig, lsb: dict[str, float], rate_hz: int) -> tuple[
     return "HOST PSI L", "\n".join(msgs), comment + "".join(values)
 
 
+MIT_SIGNAL = (
+    ' SG_ {name} : {start}|{length}@0+ ({factor},{offset}) [{lo}|{hi}] "{unit}" {receiver}\n'
+)
+MIT_COMMAND = (("p_des", 7, 16, "p", "rad"), ("v_des", 23, 12, "v", "rad/s"),
+               ("kp", 27, 12, "kp", "Nm/rad"), ("kd", 47, 12, "kd", "Nm s/rad"),
+               ("t_ff", 51, 12, "t", "Nm"))  # fmt: skip
+"""(signal, DBC start bit of its most significant bit (big-endian), bits, range, unit)."""
+MIT_REPLY = (("position", 15, 16, "p", "rad"), ("velocity", 31, 12, "v", "rad/s"),
+             ("torque", 35, 12, "t", "Nm"))  # fmt: skip
+
+
+def _mit_sig(name, start, length, lo, hi, unit, receiver) -> str:
+    return MIT_SIGNAL.format(name=name, start=start, length=length,
+                             factor=_num((hi - lo) / ((1 << length) - 1)), offset=_num(lo),
+                             lo=_num(lo), hi=_num(hi), unit=unit, receiver=receiver)  # fmt: skip
+
+
+def mit_dbc(config: BusConfig, lsb: dict[str, float], rate_hz: int) -> tuple[str, str, str]:
+    """MIT mode's command (to each motor's id) and reply (on the master id) with the
+    motor's ranges as each signal's linear map, in motor units (``lsb`` and ``rate_hz``
+    unused), the joint conversion and the special frames in comments."""
+    r = config.mit.ranges()
+    motors = [f"MOTOR_{axis.upper()}" for axis in AXES]
+    msgs, comments = [], []
+    for axis, ecu in zip(AXES, motors, strict=True):
+        ax = config.axis(axis)
+        text = f"BO_ {ax.node} Command_{axis}: 8 HOST\n"
+        for name, start, length, field, unit in MIT_COMMAND:
+            lo, hi, _bits = r.field(field)
+            text += _mit_sig(name, start, length, lo, hi, unit, ecu)
+        msgs.append(text)
+        joint = (
+            f"psi (rad/s) = v_des / {ax.gear_ratio!r} (gear ratio)"
+            if axis == "psi"
+            else f"l (m/s) = v_des * {ax.lead!r} / (2 pi) (lead, m per motor turn)"
+        )
+        comments.append(
+            f'CM_ BO_ {ax.node} "{axis} axis, motor {ax.node}: {joint}; FF FF FF FF FF FF FF'
+            f' FC enters motor mode, ... FD leaves it, ... FE zeroes the position";\n'
+        )
+    reply = f"BO_ {config.mit.master_id} Reply: 6 {motors[0]}\n" + _mit_sig(
+        "motor_id", 7, 8, 0.0, 255.0, "", "HOST"
+    )
+    for name, start, length, field, unit in MIT_REPLY:
+        lo, hi, _bits = r.field(field)
+        reply += _mit_sig(name, start, length, lo, hi, unit, "HOST")
+    msgs.append(reply)
+    head = (
+        f"CM_ \"MIT mode (Ben Katz's mini-cheetah protocol), motor {config.mit.motor}: each"
+        " field a linear map of its bits onto the range, no code for 0; every motor replies"
+        f' on {config.mit.master_id}, its id in motor_id";\n'
+    )
+    return "HOST " + " ".join(motors), "\n".join(msgs), head + "".join(comments)
+
+
 def generate_dbc(config: BusConfig, lsb: dict[str, float], rate_hz: int) -> str:
     """DBC text of the configured protocol (its writer named by the registry); ``lsb``:
     table LSB per axis (SI units), ``rate_hz``: the tick rate (Hz)."""

@@ -29,6 +29,9 @@ class DriverLink(ABC):
     (:meth:`~hopper_fw.canbus.watch.BusWatch.interval_problem`); None: not checked so."""
     heartbeat_interval_setting = ""
     """The setting that states :attr:`heartbeat_interval`, for the error."""
+    reports_position_in_heartbeat = False
+    """Whether a frame :meth:`heartbeat` reads may carry a position for :meth:`position`
+    too (MIT mode's replies carry both)."""
 
     def __init__(self, config: BusConfig, manifest: Playback) -> None:
         self.config = config
@@ -139,7 +142,7 @@ class DriverLink(ABC):
     def receive_filters(self) -> list[dict]:
         """python-can filters for the frames the streamer reads: heartbeats, positions,
         and its own IDs (another master's frames on them)."""
-        ids = [cid for n in self.nodes.values() for cid in self._watched_ids(n)]
+        ids = list(dict.fromkeys(cid for n in self.nodes.values() for cid in self._watched_ids(n)))
         ids += sorted(set(self.master_ids()) - set(ids))
         return [{"can_id": cid, "can_mask": 0x7FF, "extended": False} for cid in ids]
 
@@ -153,9 +156,19 @@ class DriverLink(ABC):
         reports (100 Hz)."""
         return len(AXES) * rate_hz + len(AXES) * (10.0 + 100.0)
 
+    @classmethod
+    def bits_per_second(cls, config: BusConfig, rate_hz: int) -> float:
+        """The bus load in bits/s at ``rate_hz``, worst case: :meth:`frames_per_second`
+        frames of 8 bytes, worst-case bit stuffing (a protocol of shorter frames says so)."""
+        return cls.frames_per_second(config, rate_hz) * p.frame_bits(8)
+
     def preflight_problem(self) -> str | None:
         """Why the drives as configured could not play the build as it is (None: they can)."""
         return None
+
+    def preflight_notes(self) -> list[str]:
+        """What the protocol does to the build's values (lines of text; none by default)."""
+        return []
 
     def _axis_of_node(self, node: int) -> str | None:
         for a, n in self.nodes.items():

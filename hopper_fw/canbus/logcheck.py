@@ -809,6 +809,15 @@ CHECKS = (
 "final position" when a tolerance is given)."""
 
 
+def MitLog(config: BusConfig, manifest: BuildManifest) -> ProtocolLog:  # noqa: N802 (a reader's slot)
+    """MIT mode's reader, not written yet: check-log refuses such a log (exit 2) before
+    any check, rather than judging it by another protocol's rules."""
+    raise InputError(
+        "check-log does not read MIT-mode logs yet (its rest frames and replies need a reader"
+        " of their own); stream --log still records them"
+    )
+
+
 def check_log(
     path: str | Path,
     manifest: BuildManifest,

@@ -84,6 +84,7 @@ PRESETS = {
 """Named motors and firmware, with the ranges of the PyPI package
 ``mini-cheetah-motor-driver-socketcan`` 0.4.3 (``motor_driver/canmotorlib.py``;
 ``tests/test_mit.py`` checks each against it)."""
+PRESET_NAMES = tuple(PRESETS)
 
 
 def decode_value(code: int, lo: float, hi: float, bits: int) -> float:
@@ -218,19 +219,85 @@ class Quantisation:
     drift_without_carry: float
 
 
-def velocity_codes(velocities, r: MitRanges, dt: float) -> Quantisation:
+def velocity_codes(velocities, r: MitRanges, dt: float, offset: float = 0.0) -> Quantisation:
     """The v_des codes of ``velocities`` (motor rad/s, shape (N + 1,)); InputError for a
-    velocity outside the motor's range."""
+    velocity outside the motor's range.  ``offset`` (rad/s): what the motor adds to each
+    code's velocity (a t_ff code's t / kd under kp = 0), carried like the codes' error."""
     lo, hi = r.v_min, r.v_max
     codes, carry, worst, drift, alone = [], 0.0, 0.0, 0.0, 0.0
     for k, v in enumerate(velocities):
         v = float(v)
-        want = min(max(v + carry, lo), hi) if lo <= v <= hi else v  # the carry never leaves
+        want = min(max(v + carry - offset, lo), hi) if lo <= v <= hi else v  # never leaves
         code = nearest_code(want, lo, hi, V_BITS, f"tick {k}: v_des")
-        sent = decode_value(code, lo, hi, V_BITS)
+        sent = decode_value(code, lo, hi, V_BITS) + offset
         carry = v + carry - sent
         worst = max(worst, abs(sent - v))
         drift = max(drift, abs(carry) * dt)
-        alone += (decode_value(nearest_code(v, lo, hi, V_BITS), lo, hi, V_BITS) - v) * dt
+        near = nearest_code(min(max(v - offset, lo), hi), lo, hi, V_BITS)
+        alone += (decode_value(near, lo, hi, V_BITS) + offset - v) * dt
         codes.append(code)
     return Quantisation(tuple(codes), worst, drift, abs(alone))
+
+
+@dataclass(frozen=True)
+class MitStream:
+    """One axis' command frames for ticks 0..N (``commands``), and what the codes do:
+
+    ``positions``: the plan's motor position at the start of each tick (rad, (N + 1,)),
+    the last the end position; ``rests``: where the rest frames of ticks 0 and N put the
+    motor (rad); ``quantisation``: the v_des codes' (:class:`Quantisation`);
+    ``feed_forward_error``: with kp > 0, the largest distance (rad) between the plan's
+    mid-tick position and the one the PD law pins the motor to at the plan's velocity
+    (the p_des code's rounding and the v_des, t_ff codes' offsets over kp), else None.
+    """
+
+    commands: tuple[Command, ...]
+    positions: tuple[float, ...]
+    rests: tuple[float, float]
+    quantisation: Quantisation
+    feed_forward_error: float | None
+
+
+def stream_commands(
+    velocities, r: MitRanges, dt: float, kd: float, kp: float = 0.0, hold_kp: float = 20.0
+) -> MitStream:
+    """The frames that play ``velocities`` (motor rad/s per tick, shape (N + 1,), exactly 0
+    at both ends) from position 0: ticks 0 and N are rest frames (:func:`rest_command`,
+    ``hold_kp``) at the start and the end position; each tick between carries its
+    velocity's code (the error carried, :func:`velocity_codes`), damping ``kd``, position
+    gain ``kp`` (0: velocity only) with p_des the plan's position at the tick's middle,
+    and t_ff at the code nearest 0.  InputError naming the tick and field of any value
+    outside the motor's ranges (nothing is clipped)."""
+    v = [float(x) for x in velocities]
+    if len(v) < 2 or v[0] != 0.0 or v[-1] != 0.0:
+        raise InputError("a stream starts and ends at exactly 0 rad/s")
+    if not kd > 0:
+        raise InputError(f"velocity streaming needs kd > 0, got {kd!r}", "kd")
+    pos = [0.0]
+    for x in v[:-1]:
+        pos.append(pos[-1] + x * dt)
+    for k, x in enumerate(pos):
+        if not r.p_min <= x <= r.p_max:
+            raise InputError(
+                f"tick {k}: the plan's position {x:.6g} rad is outside the motor's range"
+                f" [{r.p_min:g}, {r.p_max:g}] (counted from the start, where it is zeroed)"
+            )
+    start = rest_command(r, 0.0, hold_kp, kd)
+    end = rest_command(r, pos[-1], hold_kp, kd)
+    middle = command(r, 0.0, 0.0, kp, kd, 0.0)  # the kp, kd and t_ff codes of every tick
+    vals = middle.values(r)
+    offset = vals["t"] / vals["kd"] if vals["kp"] == 0 else 0.0
+    q = velocity_codes(v[1:-1], r, dt, offset)
+    commands, ff = [start], None
+    for k, code in enumerate(q.codes, start=1):
+        mid = pos[k] + 0.5 * v[k] * dt
+        p = nearest_code(mid, r.p_min, r.p_max, P_BITS, f"tick {k}: p_des")
+        c = Command(p, code, middle.kp, middle.kd, middle.t)
+        commands.append(c)
+        if vals["kp"] > 0:
+            got = c.values(r)
+            pinned = got["p"] + (got["kd"] * (got["v"] - v[k]) + got["t"]) / got["kp"]
+            ff = max(ff or 0.0, abs(pinned - mid))
+    commands.append(end)
+    rests = (rest_position(r, start), rest_position(r, end))
+    return MitStream(tuple(commands), tuple(pos), rests, q, ff)

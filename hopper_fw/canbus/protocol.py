@@ -311,6 +311,14 @@ def joint_from_motor(axis: str, rev_s: float, gear_ratio: float, lead: float) ->
     return rev_s * lead
 
 
+def frame_bits(data_bytes: int = 8) -> int:
+    """Bits on the wire of one classic standard-ID data frame of ``data_bytes`` bytes,
+    interframe space and worst-case bit stuffing included (135 for 8 bytes): 47 + 8 n
+    bits, and one stuff bit per 4 of the 34 + 8 n from SOF to the CRC's end."""
+    body = 34 + 8 * data_bytes
+    return 47 + 8 * data_bytes + (body - 1) // 4
+
+
 def worst_case_load(frames_per_second: float, bitrate: int, bits_per_frame: int = 135) -> float:
     """Bus load of classic 8-byte standard frames, worst-case bit stuffing (fraction)."""
     return frames_per_second * bits_per_frame / bitrate

@@ -21,7 +21,8 @@ class SimOption:
     """A ``sim-driver`` option that only this protocol's simulated driver takes.
 
     ``keyword``: the driver's keyword argument (and the option's argparse dest);
-    ``kind``: "positive" (a number > 0), "whole" (a whole number >= 1) or "choice"
+    ``kind``: "positive" (a number > 0), "whole" (a whole number >= 1), "can_id" (an
+    11-bit CAN ID) or "choice"
     (one of the names in ``choices``, a ``"module:attr"`` string).
     """
 
@@ -40,7 +41,7 @@ class Protocol:
 
     ``link``: the streamer's :class:`~hopper_fw.canbus.links.DriverLink` class;
     ``driver``: the simulated driver class (``sim-driver``);
-    ``bus_load``: ``(config, rate_hz) -> frames/s`` on the bus while streaming, worst case;
+    ``bus_load``: ``(config, rate_hz) -> bits/s`` on the bus while streaming, worst case;
     ``dbc_writer``: ``(config, lsb, rate_hz) -> (nodes, messages, tail)`` of the DBC;
     ``driver_filters``: ``(node) -> python-can filters`` of the frames a driver reads;
     ``log_reader``: the :class:`~hopper_fw.canbus.logcheck.ProtocolLog` that reads a bus
@@ -94,7 +95,7 @@ def resolve(target: str):
 
 def _protocol(name, ids, link, driver, dbc_writer, settings=None, *sim_options) -> Protocol:
     """An entry of parts in ``hopper_fw.canbus`` ("module:attr" below it): its bus-load
-    model is the link's ``frames_per_second``, its driver filters the driver's
+    model is the link's ``bits_per_second``, its driver filters the driver's
     ``receive_filters``, its log reader ``logcheck:<Name>Log``; ``ids``: its node ids,
     heartbeat period and Estop."""
     link, driver, here = f"{_CANBUS}.{link}", f"{_CANBUS}.{driver}", f"{_CANBUS}."
@@ -102,7 +103,7 @@ def _protocol(name, ids, link, driver, dbc_writer, settings=None, *sim_options) 
         name,
         link,
         driver,
-        bus_load=f"{link}.frames_per_second",
+        bus_load=f"{link}.bits_per_second",
         dbc_writer=here + dbc_writer,
         driver_filters=f"{driver}.receive_filters",
         log_reader=f"{here}logcheck:{name.capitalize()}Log",
@@ -131,6 +132,9 @@ ODRIVE_IDS = {
 }
 # cia402: CiA 301's node ids; node 0's EMCY would be the SYNC (0x080).
 CIA402_IDS = {"nodes": (1, 127), "node_rule": "CiA 301; node 0's EMCY would be the SYNC"}
+# mit: a command goes to the motor's id, its reply comes on bus.mit.master_id; the motors
+# send nothing unasked (no heartbeat period).
+MIT_IDS = {"nodes": (1, 127), "node_rule": "motor ids; the replies come on bus.mit.master_id"}
 
 PROTOCOLS = MappingProxyType({entry.name: entry for entry in (
     _protocol(
@@ -157,6 +161,29 @@ PROTOCOLS = MappingProxyType({entry.name: entry for entry in (
             "--increments-per-rev", "increments_per_rev", "whole", 4096,
             "cia402: encoder increments per motor turn, for rpm (4096)",
             metavar="N",
+        ),
+    ),
+    _protocol(
+        "mit", MIT_IDS, "mit_link:MitLink", "mit_motor:MitMotor", "dbc:mit_dbc",
+        "config:MitConfig",
+        SimOption(
+            "--motor", "motor", "choice", "AK80-6 V1.1",
+            "mit: the motor preset whose ranges the firmware has (AK80-6 V1.1)",
+            choices=f"{_CANBUS}.mit:PRESET_NAMES",
+        ),
+        SimOption(
+            "--master-id", "master_id", "can_id", 0,
+            "mit: the ID the motor replies on (0)", metavar="ID",
+        ),
+        SimOption(
+            "--inertia", "inertia", "positive", 0.002,
+            "mit: the rotor and load inertia at the output shaft (0.002)", metavar="KG_M2",
+        ),
+        SimOption(
+            "--reply-fault", "reply_fault", "choice", "silent",
+            "mit: what --fault-after-ticks does: silent (no more replies) or range (a"
+            " reply with its position at the end of its range)",
+            choices=f"{_CANBUS}.mit_motor:REPLY_FAULTS",
         ),
     ),
 )})  # fmt: skip

@@ -31,7 +31,6 @@ from hopper_fw.axes import AXES
 from hopper_fw.canbus.config import LOG_FORMATS, BusConfig, StreamOptions
 from hopper_fw.canbus.links import LinkError, make_link
 from hopper_fw.canbus.port import BusPort, open_port
-from hopper_fw.canbus.protocol import worst_case_load
 from hopper_fw.canbus.realtime import CpuLatencyRequest, DeadlineSleeper, tight_timer_slack
 from hopper_fw.canbus.registry import lookup
 from hopper_fw.canbus.watch import BusWatch
@@ -207,15 +206,21 @@ def preflight(manifest: Playback, config: BusConfig, options: StreamOptions) -> 
     problem = make_link(config, manifest).preflight_problem()
     if problem:
         raise VerifyError(f"pre-flight: {problem}")
-    fps = lookup(config.protocol).load("bus_load")(config, manifest.rate_hz)  # frames/s
-    load = worst_case_load(fps, config.bitrate)
+    bits = lookup(config.protocol).load("bus_load")(config, manifest.rate_hz)  # bit/s
+    load = bits / config.bitrate
     if load > options.max_bus_load:
         raise VerifyError(
             f"pre-flight: worst-case bus load {load:.0%} at {config.bitrate} bit/s "
-            f"({fps:.0f} frames/s of 135 bits) exceeds {options.max_bus_load:.0%}; lower "
-            f"rate_hz or raise the bitrate"
+            f"({bits / 1e3:.0f} kbit/s with worst-case bit stuffing) exceeds"
+            f" {options.max_bus_load:.0%}; lower rate_hz or raise the bitrate"
         )
     return load
+
+
+def preflight_notes(manifest: Playback, config: BusConfig) -> list[str]:
+    """What the protocol does to the build's values, for the pre-flight's report (MIT
+    mode: the 12-bit velocity codes' error and drift, the rest frames' positions)."""
+    return make_link(config, manifest).preflight_notes()
 
 
 def open_log(path: str, fmt: str = "candump"):

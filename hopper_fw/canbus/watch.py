@@ -86,7 +86,8 @@ class BusWatch:
                 self.beats[axis].append((_arrival(msg), bytes(msg.data)))
             if self.status.get(axis, ("",))[0] != "fault":  # the first fault is the cause
                 self.status[axis] = (kind, detail)
-            return
+            if not self.link.reports_position_in_heartbeat or kind == "fault":
+                return  # (a fault's report is not a position to judge)
         pos = self.link.position(msg)
         if pos is not None:
             axis, value, problem = pos

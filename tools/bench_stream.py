@@ -10,7 +10,8 @@ recording the psi setpoints with the kernel's receive time; and, in the
 same run, a plain `time.sleep(period)` loop sending the same frames.
 Reports frames lost, total duration error and period error p50/p99/max
 of node 1's setpoint frames (hopper 0x101, odrive Set_Input_Vel 0x02D, cia402
-RPDO1 0x201, each tick's RPDOs then its SYNC), per protocol;
+RPDO1 0x201, each tick's RPDOs then its SYNC; mit the command to motor 1, 0x001, on
+motors with the hip on the output shaft and 0.3 m of leg per turn), per protocol;
 with --repeat N, N streamer runs per rate and the spread of their p99 (on a
 shared machine one run's tail says as much about the neighbours as about
 the streamer).
@@ -38,15 +39,23 @@ BUS = ["-i", "socketcan", "-c", "vcan0"]
 CANDUMP = ["candump", "-L", "-r", str(4 << 20)]  # a 4 MiB socket buffer: it must not drop
 
 
-SETPOINT_ID = {"hopper": 0x101, "odrive": 0x02D, "cia402": 0x201}
+SETPOINT_ID = {"hopper": 0x101, "odrive": 0x02D, "cia402": 0x201, "mit": 0x001}
 """The frame whose kernel receive times are measured: node 1's setpoint."""
+MIT_AXES = {  # the paper's leg on MIT motors: the hip on the output shaft, 0.3 m per turn
+    "psi: {node: 1, gear_ratio: 10.0}": "psi: {node: 1, gear_ratio: 1.0}",
+    "l:   {node: 2, lead: 0.01}": "l:   {node: 2, lead: 0.3}",
+}
 
 
 def _compile(rate: int, out: Path, protocol: str = "hopper") -> Path:
     prof = out / f"paper_{rate}_{protocol}.yaml"
     text = (ROOT / "profiles/paper_example.yaml").read_text()
     text = text.replace("rate_hz: 1000", f"rate_hz: {rate}")
-    prof.write_text(text.replace("protocol: hopper", f"protocol: {protocol}"))
+    text = text.replace("protocol: hopper", f"protocol: {protocol}")
+    for before, after in MIT_AXES.items() if protocol == "mit" else ():
+        assert before in text, before
+        text = text.replace(before, after)
+    prof.write_text(text)
     build = out / f"build_{rate}"
     if build.exists():  # one build per rate: the protocol is the profile's bus section
         return prof, build
@@ -145,8 +154,10 @@ def run_streamer(rate: int, tmp: Path, protocol: str = "hopper") -> dict:
     dump.send_signal(signal.SIGINT)
     dump.wait()
     ticks = int(5.0 * rate)
-    # the stream's N + 1 setpoints (cia402 sends one more RPDO1 after them: the disable)
-    fig = _figures(_stamps(log, cid)[: ticks + 1], ticks, rate)
+    # the stream's N + 1 setpoints (cia402 sends one more RPDO1 after them: the disable;
+    # mit's first three frames to the motor are EXIT, ZERO_POSITION and ENTER)
+    skip = 3 if protocol == "mit" else 0
+    fig = _figures(_stamps(log, cid)[skip : skip + ticks + 1], ticks, rate)
     fig["exit"] = res.returncode
     fig["note"] = "" if res.returncode == 0 else res.stderr.strip()
     fig["load"] = [ln for ln in res.stdout.splitlines() if "bus load" in ln]

@@ -366,6 +366,10 @@ def _open_bus(args, config):
     import can
     import can.cli
 
+    from hopper_fw.canbus.registry import lookup
+
+    if lookup(config.protocol).fd:  # CAN-FD frames: python-can's fd=True
+        args.fd = True
     if getattr(args, "interface", None) is None and config.interface:
         args.interface = config.interface
     if getattr(args, "channel", None) is None and config.channel:
@@ -469,7 +473,7 @@ def _cmd_sim_driver(args) -> int:
         given = [o.flag for o in other.sim_options if getattr(args, o.keyword) is not None]
         if other is not entry and given:
             raise InputError(f"{given[0]}: only with --protocol {other.name}")
-    if args.protocol == "mit":  # the motor runs its own PD law and replies to every frame
+    if args.protocol in ("mit", "moteus"):  # their own control laws; they answer each frame
         given = [flag for flag, value in (("--position-every", args.position_every),
                                           ("--loop-bandwidth", args.loop_bandwidth),
                                           ("--max-accel", args.max_accel),
@@ -477,8 +481,8 @@ def _cmd_sim_driver(args) -> int:
                  if value is not None]  # fmt: skip
         if given:
             raise InputError(
-                f"{given[0]}: an MIT motor runs its own PD law (kp, kd from the commands) and"
-                f" replies to every frame"
+                f"{given[0]}: not with --protocol {args.protocol}: the simulated controller"
+                f" runs its own control law and answers every frame that asks"
             )
     if args.position_every is not None and args.protocol == "cia402":
         raise InputError("--position-every: a cia402 drive reports as its TPDO mapping says")
@@ -493,7 +497,7 @@ def _cmd_sim_driver(args) -> int:
         encoder_counts=args.encoder_counts,
         kind=args.loop,
     )
-    bus = _open_bus(args, BusConfig())
+    bus = _open_bus(args, BusConfig(protocol=args.protocol))
     bus.set_filters(driver_filters(args.protocol, args.node))
     stop, got = threading.Event(), []
 

@@ -427,6 +427,7 @@ def _bus(r: _Reader, node) -> BusConfig:
             "estop_on_abort",
             "interface",
             "channel",
+            "data_bitrate",
             *sections,
         ),
     )
@@ -438,6 +439,8 @@ def _bus(r: _Reader, node) -> BusConfig:
         kw["protocol"] = r.choice(b["protocol"], "bus.protocol", tuple(PROTOCOLS))
     if "bitrate" in b:
         kw["bitrate"] = r.integer(b["bitrate"], "bus.bitrate")
+    if "data_bitrate" in b and not r.is_null(b["data_bitrate"]):
+        kw["data_bitrate"] = r.integer(b["data_bitrate"], "bus.data_bitrate")
     if "heartbeat_timeout" in b:
         kw["heartbeat_timeout"] = r.number(b["heartbeat_timeout"], "bus.heartbeat_timeout")
     if "estop_on_abort" in b:

@@ -87,6 +87,24 @@ def small_build(tmp_path_factory):
     return out
 
 
+@pytest.fixture(scope="session")
+def hop_gait_single(tmp_path_factory):
+    """hop_gait's base maneuver (0.4 s, -10 to 15 deg of swing, 3 cm of extension, limits
+    active) as a single build at 1.5 kHz (at 1 kHz its zero-order hold would miss theta(T)
+    by 1.1e-5 rad, past verify's 1e-5): (its profile without a bus section, the build
+    directory).  A test adds the bus section of its protocol: the build does not depend
+    on it."""
+    from hopper_fw.cli import main
+
+    text = open(os.path.join(PROFILES, "hop_gait.yaml")).read()
+    head = text[: text.index("library:")].replace("rate_hz: 2000", "rate_hz: 1500")
+    assert "rate_hz: 1500" in head
+    out = tmp_path_factory.mktemp("hop-single")
+    (out / "hop_gait.yaml").write_text(head)
+    assert main(["build", str(out / "hop_gait.yaml"), "-o", str(out / "build")]) == 0
+    return head, str(out / "build")
+
+
 def tool(name: str):
     """The module tools/NAME.py (a script, not a package), loaded once: the tools import
     one another by bare name, so it is registered in sys.modules under it."""

@@ -732,16 +732,21 @@ def test_every_protocol_of_the_registry_has_its_parts(build):
     from hopper_fw.canbus.simulator import SimulatedDriver
     from hopper_fw.cliargs import build_parser
 
-    assert tuple(PROTOCOLS) == ("hopper", "odrive", "cia402", "mit")
+    assert tuple(PROTOCOLS) == ("hopper", "odrive", "cia402", "mit", "moteus")
     lsb = {"psi": 1e-4, "l": 1e-5}
     for name, entry in PROTOCOLS.items():
         cfg = BusConfig(protocol=name)
         assert entry.name == name and issubclass(entry.load("link"), DriverLink)
         driver = entry.load("driver")
         assert issubclass(driver, SimulatedDriver) and driver.protocol == name
-        assert entry.load("bus_load")(cfg, 1000) > 2000  # frames/s: a setpoint per axis
-        nodes, body, _tail = entry.load("dbc_writer")(cfg, lsb, build.rate_hz)
-        assert nodes.split() and body.startswith("BO_ ")
+        # a setpoint per axis and tick: over 2000 frames/s, a tenth of the bus at least
+        assert 0.1 < entry.load("bus_load")(cfg, 1000) < 1.0
+        if name == "moteus":  # register subframes: no DBC, its register map instead
+            with pytest.raises(InputError, match="moteus' register map"):
+                entry.load("dbc_writer")(cfg, lsb, build.rate_hz)
+        else:
+            nodes, body, _tail = entry.load("dbc_writer")(cfg, lsb, build.rate_hz)
+            assert nodes.split() and body.startswith("BO_ ")
         assert all(f["can_mask"] for f in entry.load("driver_filters")(1))
         settings = cfg.settings()
         assert (settings is None) == (entry.settings is None)
@@ -750,7 +755,9 @@ def test_every_protocol_of_the_registry_has_its_parts(build):
             assert isinstance(settings, ProtocolSettings)
         keywords = inspect.signature(driver.__init__).parameters
         assert all(o.keyword in keywords for o in entry.sim_options)
-    with pytest.raises(InputError, match="expected one of hopper, odrive, cia402, mit, got 'can'"):
+    with pytest.raises(
+        InputError, match="expected one of hopper, odrive, cia402, mit, moteus, got 'can'"
+    ):
         lookup("can")
     commands = next(a for a in build_parser()._actions if a.dest == "command").choices
     options = {a.dest: a for a in commands["sim-driver"]._actions}
@@ -783,6 +790,8 @@ def _frame_ids(protocol: str, node: int) -> set[int]:
         return {p.odrive_id(node, cmd) for cmd in p.ODRIVE_LENGTH}
     if protocol == "mit":  # a command to the motor's id; every reply on the master id
         return {node}
+    if protocol == "moteus":  # from the host (id 0), a reply asked for or not; the reply
+        return {0x8000 | node, node, node << 8}
     bases = (c.EMCY, c.TPDO1, c.TPDO2, c.RPDO1, c.SDO_RX, c.SDO_TX, c.HEARTBEAT)
     return {base + node for base in bases}
 
@@ -793,12 +802,14 @@ def test_each_protocol_s_node_range_is_where_no_two_frame_ids_collide():
     from hopper_fw.canbus import cia402 as c
     from hopper_fw.canbus.registry import PROTOCOLS
 
-    shared = {"hopper": set(), "odrive": set(), "cia402": {c.NMT, c.SYNC}, "mit": {0}}
+    shared = {"hopper": set(), "odrive": set(), "cia402": {c.NMT, c.SYNC}, "mit": {0},
+              "moteus": {0x7F, 0x807F}}  # fmt: skip
     for name, entry in PROTOCOLS.items():
         lo, hi = entry.nodes
         ids = {n: _frame_ids(name, n) for n in range(lo, hi + 1)}
         for n, mine in ids.items():
-            assert max(mine) <= 0x7FF and not mine & shared[name], (name, n)
+            top = 0x1FFFFFFF if entry.fd else 0x7FF  # CAN-FD's moteus: 29-bit IDs
+            assert max(mine) <= top and not mine & shared[name], (name, n)
             assert all(not mine & ids[m] for m in ids if m != n), (name, n)
         assert entry.check_node(lo) is None and entry.check_node(hi) is None
         assert entry.check_node(lo - 1) and entry.check_node(hi + 1)

@@ -3,9 +3,7 @@ path to two simulated MIT motors, every frame judged by the conversion functions
 peer package mini-cheetah-motor-driver-socketcan, the rest frames at both ends, the
 safe stop (zero torque, then leave motor mode) on each fault."""
 
-import itertools
 import threading
-import time
 from dataclasses import replace
 
 import can
@@ -19,13 +17,14 @@ from hopper_fw.canbus.config import AxisBus, BusConfig, MitConfig
 from hopper_fw.canbus.mit_motor import MitMotor
 from hopper_fw.errors import InputError, StreamError, StreamInterruptedError, VerifyError
 
+from .simrig import SimRig
+
 R = mit.PRESETS["AK80-6 V1.1"]
 HALF_P = 0.5 * 25.0 / 65535  # half a position code of the AK80-6 V1.1, rad
 CONFIG = BusConfig(protocol="mit", psi=AxisBus(1, gear_ratio=1.0), l=AxisBus(2, lead=0.3))
 """psi on the motor's output shaft, l through 0.3 m of travel per motor turn."""
 # two commands and two replies per tick: a 2 kHz build needs the whole of a 1 Mbit/s bus
 OPTIONS = StreamOptions(late_abort=5.0, max_bus_load=1.0)
-_channels = itertools.count()
 
 
 def peer_command(data: bytes) -> dict:
@@ -50,45 +49,9 @@ def motor_velocity(playback, axis: str, config=CONFIG) -> np.ndarray:
     return playback.axes[axis].table * per_lsb
 
 
-class MitRig:
+def MitRig(playback, drivers=None):
     """Two simulated MIT motors (ids 1 and 2) and a recorder on one virtual channel."""
-
-    def __init__(self, playback, motors=None):
-        """``motors``: {id: the MitMotor's own keyword arguments}."""
-        self.channel = f"mit-stream{next(_channels)}"
-        self.recorder = can.Bus(interface="virtual", channel=self.channel)
-        self.bus = can.Bus(interface="virtual", channel=self.channel)
-        self.stop = threading.Event()
-        self.results, self.motors, self.threads, self.buses = {}, {}, [], []
-        for node in (1, 2):
-            bus = can.Bus(interface="virtual", channel=self.channel)
-            self.buses.append(bus)
-            extra = (motors or {}).get(node, {})
-            m = MitMotor(bus, node, rate_hz=playback.rate_hz, watchdog_timeout=None, **extra)
-            self.motors[node] = m
-            t = threading.Thread(target=self._run, args=(node, m, bus), daemon=True)
-            t.start()
-            self.threads.append(t)
-
-    def _run(self, node, m, bus):
-        self.results[node] = m.run(stop=self.stop, timeout=60)
-        bus.shutdown()
-
-    def close(self):
-        """Once every motor has handled each frame sent to it (its queue is empty: not a
-        wall-clock margin), stops them and returns the recorder's frames."""
-        end = time.monotonic() + 30  # a bound for a motor that never reads, not a margin
-        while any(not b.queue.empty() for b in self.buses) and time.monotonic() < end:
-            time.sleep(0.005)
-        self.stop.set()  # a motor reads stop only once it has handled the frame in hand
-        for t in self.threads:
-            t.join(timeout=30)
-        frames = []
-        while (msg := self.recorder.recv(0)) is not None:
-            frames.append(msg)
-        self.recorder.shutdown()
-        self.bus.shutdown()
-        return frames
+    return SimRig(playback, MitMotor, drivers)
 
 
 def commands_to(frames, node):
@@ -190,15 +153,7 @@ def test_a_reply_at_the_end_of_its_range_ends_in_the_safe_stop(short_build):
 def test_an_interrupt_ends_in_the_safe_stop(short_build):
     rig = MitRig(short_build)
     streamer = Streamer(rig.bus, short_build, CONFIG, OPTIONS)
-    sent = rig.bus.send
-    count = itertools.count()
-
-    def send(msg, timeout=None):  # SIGINT's handler, between two ticks
-        if msg.arbitration_id == 2 and next(count) == 200:
-            streamer.request_stop("SIGINT", interrupted=True)
-        sent(msg, timeout)
-
-    rig.bus.send = send
+    rig.interrupt(streamer, 2, 200)
     with pytest.raises(StreamInterruptedError, match="SIGINT"):
         streamer.run()
     _safe_stop_on(rig.close())
@@ -230,7 +185,9 @@ def test_the_pre_flight_refuses_what_the_motor_cannot_be_sent(short_build):
     far = replace(CONFIG, psi=AxisBus(1, gear_ratio=30.0))  # 0.44 rad of psi is 13 rad
     with pytest.raises(VerifyError, match=r"psi \(motor 1\): tick \d+: the plan's position 12.5"):
         preflight(short_build, far, OPTIONS)
-    with pytest.raises(VerifyError, match=r"bus load 100% at 1000000 bit/s \(1000 kbit/s"):
+    with pytest.raises(
+        VerifyError, match=r"bus load 100% at 1000000 bit/s \(worst-case bit stuffing\)"
+    ):
         preflight(short_build, CONFIG, StreamOptions())
     # per tick two 8-byte commands of 135 bits and two 6-byte replies of 115
     assert p.frame_bits(8) == 135 and p.frame_bits(6) == 115

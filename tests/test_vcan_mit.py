@@ -4,7 +4,6 @@ hopping maneuver of profiles/hop_gait.yaml streamed by ``hopper-fw stream`` to t
 frame it recorded decoded by the peer package mini-cheetah-motor-driver-socketcan's own
 conversion functions and reply parser."""
 
-import os
 import signal
 import time
 
@@ -13,10 +12,8 @@ import pytest
 from motor_driver import canmotorlib as peer
 
 from hopper_fw.canbus import mit
-from hopper_fw.cli import main
 from hopper_fw.compiler.manifest import read_manifest
 
-from .conftest import PROFILES
 from .test_mit_stream import HALF_P, peer_command
 from .test_vcan import Bench, _stream
 
@@ -34,18 +31,12 @@ BUS = """bus:
 
 
 @pytest.fixture(scope="module")
-def hop(tmp_path_factory):
-    """hop_gait's base maneuver (0.4 s, -10 to 15 deg of swing, 3 cm of extension, limits
-    active) as a single build at 1.5 kHz for two MIT motors (at 1 kHz its zero-order hold
-    would miss theta(T) by 1.1e-5 rad, past verify's 1e-5): (profile, build directory)."""
-    text = open(os.path.join(PROFILES, "hop_gait.yaml")).read()
-    head = text[: text.index("library:")].replace("rate_hz: 2000", "rate_hz: 1500")
-    assert "rate_hz: 1500" in head
-    out = tmp_path_factory.mktemp("hop-mit")
-    prof = out / "hop_gait.yaml"
+def hop(hop_gait_single, tmp_path_factory):
+    """(profile with the MIT bus, build directory)."""
+    head, build = hop_gait_single
+    prof = tmp_path_factory.mktemp("hop-mit") / "hop_gait.yaml"
     prof.write_text(head + BUS)
-    assert main(["build", str(prof), "-o", str(out / "build")]) == 0
-    return str(prof), str(out / "build")
+    return str(prof), build
 
 
 def _motor_frames(bench):

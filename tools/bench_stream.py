@@ -11,7 +11,8 @@ same run, a plain `time.sleep(period)` loop sending the same frames.
 Reports frames lost, total duration error and period error p50/p99/max
 of node 1's setpoint frames (hopper 0x101, odrive Set_Input_Vel 0x02D, cia402
 RPDO1 0x201, each tick's RPDOs then its SYNC; mit the command to motor 1, 0x001, on
-motors with the hip on the output shaft and 0.3 m of leg per turn), per protocol;
+motors with the hip on the output shaft and 0.3 m of leg per turn; moteus the CAN-FD
+make_position to controller 1, 0x8001), per protocol;
 with --repeat N, N streamer runs per rate and the spread of their p99 (on a
 shared machine one run's tail says as much about the neighbours as about
 the streamer).
@@ -39,7 +40,11 @@ BUS = ["-i", "socketcan", "-c", "vcan0"]
 CANDUMP = ["candump", "-L", "-r", str(4 << 20)]  # a 4 MiB socket buffer: it must not drop
 
 
-SETPOINT_ID = {"hopper": 0x101, "odrive": 0x02D, "cia402": 0x201, "mit": 0x001}
+SETPOINT_ID = {"hopper": 0x101, "odrive": 0x02D, "cia402": 0x201, "mit": 0x001,
+               "moteus": 0x8001}  # fmt: skip
+SKIP = {"mit": 3, "moteus": 2}
+"""Frames to node 1 before its first setpoint: mit's EXIT, ZERO_POSITION and ENTER;
+moteus' query and make_stop."""
 """The frame whose kernel receive times are measured: node 1's setpoint."""
 MIT_AXES = {  # the paper's leg on MIT motors: the hip on the output shaft, 0.3 m per turn
     "psi: {node: 1, gear_ratio: 10.0}": "psi: {node: 1, gear_ratio: 1.0}",
@@ -76,14 +81,20 @@ def _compile(rate: int, out: Path, protocol: str = "hopper") -> Path:
     return prof, build
 
 
+def _id_text(cid: int) -> str:
+    """As candump writes (and reads) an ID: 8 digits for a 29-bit one."""
+    return f"{cid:08X}" if cid > 0x7FF else f"{cid:03X}"
+
+
 def _candump(log: Path, cid: int = 0x101):
-    return subprocess.Popen(CANDUMP + [f"vcan0,{cid:03X}:7FF"], stdout=open(log, "w"))
+    mask = "1FFFFFFF" if cid > 0x7FF else "7FF"
+    return subprocess.Popen(CANDUMP + [f"vcan0,{_id_text(cid)}:{mask}"], stdout=open(log, "w"))
 
 
 def _stamps(log: Path, cid: int = 0x101) -> np.ndarray:
     out = []
     for line in log.read_text().splitlines():
-        if f" {cid:03X}#" in line:
+        if f" {_id_text(cid)}#" in line:
             out.append(float(line.split()[0].strip("()")))
     return np.array(out)
 
@@ -155,8 +166,8 @@ def run_streamer(rate: int, tmp: Path, protocol: str = "hopper") -> dict:
     dump.wait()
     ticks = int(5.0 * rate)
     # the stream's N + 1 setpoints (cia402 sends one more RPDO1 after them: the disable;
-    # mit's first three frames to the motor are EXIT, ZERO_POSITION and ENTER)
-    skip = 3 if protocol == "mit" else 0
+    # moteus one more make_stop; mit and moteus send others before them, SKIP)
+    skip = SKIP.get(protocol, 0)
     fig = _figures(_stamps(log, cid)[skip : skip + ticks + 1], ticks, rate)
     fig["exit"] = res.returncode
     fig["note"] = "" if res.returncode == 0 else res.stderr.strip()

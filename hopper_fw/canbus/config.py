@@ -181,6 +181,20 @@ class MitConfig(ProtocolSettings):
                 )
 
 
+@dataclass(frozen=True)
+class MoteusConfig(ProtocolSettings):
+    """moteus specifics (the profile's ``bus.moteus``): ``accel_limit``, the acceleration
+    limit sent with every command (motor rev/s^2; None: not sent, the controller's own
+    ``servo.default_accel_limit`` applies, unlimited as shipped), against which the
+    pre-flight checks every step of the table."""
+
+    accel_limit: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.accel_limit is not None:
+            real("accel_limit", self.accel_limit, 0.0, 1e9, open_low=True)
+
+
 def _heartbeat_within(heartbeat_ms: int, bus: BusConfig) -> None:
     """InputError when drives that send a heartbeat every ``heartbeat_ms`` would miss
     ``bus.heartbeat_timeout``."""
@@ -196,12 +210,16 @@ HEARTBEAT_TIMEOUT_MAX = 10.0
 """Longest heartbeat timeout (s) a profile may set: beyond it a dead driver would go
 unnoticed for most of a maneuver."""
 BITRATES = (1000, 1_000_000)
-"""Nominal bitrates (bit/s) of classic CAN, whose 8-byte frames every protocol here sends."""
+"""Nominal bitrates (bit/s) of CAN (classic, and CAN-FD's arbitration phase)."""
+DATA_BITRATES = (1_000_000, 8_000_000)
+"""CAN-FD data-phase bitrates (bit/s) this project takes (moteus runs 5 Mbit/s)."""
+DEFAULT_DATA_BITRATE = 5_000_000
 
 
 @dataclass(frozen=True)
 class BusConfig:
     """Protocol, nominal bitrate (for the bus-load check), heartbeat timeout (s), axes;
+    ``data_bitrate``: a CAN-FD protocol's data-phase bitrate (bit/s; None: 5 Mbit/s);
     ``estop_on_abort``: after an abort's zero setpoints, also send Estop (odrive; the
     profile's ``bus.estop_on_abort``, or ``stream --estop``)."""
 
@@ -216,10 +234,19 @@ class BusConfig:
     odrive: OdriveConfig = field(default_factory=OdriveConfig)
     cia402: Cia402Config = field(default_factory=Cia402Config)
     mit: MitConfig = field(default_factory=MitConfig)
+    moteus: MoteusConfig = field(default_factory=MoteusConfig)
+    data_bitrate: int | None = None
 
     def __post_init__(self) -> None:
         entry = lookup(self.protocol)  # InputError naming the protocols
         whole("bitrate", self.bitrate, *BITRATES)
+        if self.data_bitrate is not None:
+            if not entry.fd:
+                raise InputError(
+                    f"only for a CAN-FD protocol (moteus); {self.protocol} sends classic frames",
+                    "data_bitrate",
+                )
+            whole("data_bitrate", self.data_bitrate, *DATA_BITRATES)  # >= any nominal
         # a dead driver must be noticed: at most HEARTBEAT_TIMEOUT_MAX seconds
         real("heartbeat_timeout", self.heartbeat_timeout, 0.0, HEARTBEAT_TIMEOUT_MAX, open_low=True)
         period = entry.heartbeat_period
@@ -248,6 +275,11 @@ class BusConfig:
 
     def axis(self, name: str) -> AxisBus:
         return {"psi": self.psi, "l": self.l}[name]
+
+    @property
+    def fd_data_bitrate(self) -> int:
+        """The CAN-FD data-phase bitrate (bit/s): ``data_bitrate``, or 5 Mbit/s."""
+        return self.data_bitrate or DEFAULT_DATA_BITRATE
 
     def settings(self) -> ProtocolSettings | None:
         """The protocol's own settings (the field named after it), None without any."""

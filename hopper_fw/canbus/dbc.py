@@ -12,6 +12,7 @@ from hopper_fw.axes import AXES, POSITION_UNIT, VELOCITY_UNIT
 from hopper_fw.canbus import protocol as p
 from hopper_fw.canbus.config import BusConfig
 from hopper_fw.canbus.registry import lookup
+from hopper_fw.errors import InputError
 
 HEADER = """\
 VERSION "hopper-fw {version}"
@@ -273,6 +274,16 @@ def mit_dbc(config: BusConfig, lsb: dict[str, float], rate_hz: int) -> tuple[str
         f' on {config.mit.master_id}, its id in motor_id";\n'
     )
     return "HOST " + " ".join(motors), "\n".join(msgs), head + "".join(comments)
+
+
+def moteus_dbc(config: BusConfig, lsb: dict[str, float], rate_hz: int) -> tuple[str, str, str]:
+    """None: a DBC cannot lay out moteus' frames (runs of register subframes of any length
+    and order); InputError naming the reference instead."""
+    raise InputError(
+        "moteus frames are runs of register subframes, which a DBC cannot lay out: the"
+        " reference is moteus' register map (docs/reference.md in github.com/mjbots/moteus,"
+        " section A.2b), and the moteus package decodes a log (moteus.parse_registers)"
+    )
 
 
 def generate_dbc(config: BusConfig, lsb: dict[str, float], rate_hz: int) -> str:

@@ -16,6 +16,15 @@ from hopper_fw.canbus.config import BusConfig
 from hopper_fw.canbus.registry import lookup
 from hopper_fw.compiler.manifest import Playback
 
+EFF = 0x80000000
+"""Marks a 29-bit frame ID among 11-bit ones (SocketCAN's CAN_EFF_FLAG): the keys of
+:meth:`DriverLink.master_ids` and the IDs of :meth:`DriverLink._watched_ids`."""
+
+
+def frame_key(msg: can.Message) -> int:
+    """``msg``'s ID, with :data:`EFF` for a 29-bit one."""
+    return msg.arbitration_id | (EFF if msg.is_extended_id else 0)
+
 
 class LinkError(Exception):
     """A drive refused its configuration (the streamer aborts with the safe stop)."""
@@ -53,8 +62,9 @@ class DriverLink(ABC):
     @abstractmethod
     def master_ids(self) -> dict[int, str]:
         """{frame ID: what it is} of every frame only a master sends: this link's own
-        and the protocol's other host commands to these nodes.  One received from the bus
-        is another master's (the streamer's socket does not get its own)."""
+        and the protocol's other host commands to these nodes (a 29-bit ID with
+        :data:`EFF`).  One received from the bus is another master's (the streamer's
+        socket does not get its own)."""
 
     def probe(self) -> list[can.Message]:
         """Frames sent once the streamer has listened and heard no other master: requests
@@ -144,7 +154,12 @@ class DriverLink(ABC):
         and its own IDs (another master's frames on them)."""
         ids = list(dict.fromkeys(cid for n in self.nodes.values() for cid in self._watched_ids(n)))
         ids += sorted(set(self.master_ids()) - set(ids))
-        return [{"can_id": cid, "can_mask": 0x7FF, "extended": False} for cid in ids]
+        return [
+            {"can_id": cid & ~EFF, "can_mask": 0x1FFFFFFF, "extended": True}
+            if cid & EFF
+            else {"can_id": cid, "can_mask": 0x7FF, "extended": False}
+            for cid in ids
+        ]
 
     def _watched_ids(self, node: int) -> list[int]:
         return []
@@ -158,9 +173,16 @@ class DriverLink(ABC):
 
     @classmethod
     def bits_per_second(cls, config: BusConfig, rate_hz: int) -> float:
-        """The bus load in bits/s at ``rate_hz``, worst case: :meth:`frames_per_second`
+        """Classic CAN's bits/s at ``rate_hz``, worst case: :meth:`frames_per_second`
         frames of 8 bytes, worst-case bit stuffing (a protocol of shorter frames says so)."""
         return cls.frames_per_second(config, rate_hz) * p.frame_bits(8)
+
+    @classmethod
+    def bus_load(cls, config: BusConfig, rate_hz: int) -> float:
+        """The fraction of the bus the stream takes at ``rate_hz``, worst case:
+        :meth:`bits_per_second` at the nominal bitrate (a CAN-FD protocol times its
+        frames' two phases)."""
+        return cls.bits_per_second(config, rate_hz) / config.bitrate
 
     def preflight_problem(self) -> str | None:
         """Why the drives as configured could not play the build as it is (None: they can)."""
@@ -369,19 +391,13 @@ class OdriveLink(DriverLink):
     def preflight_problem(self) -> str | None:
         """With vel_ramp, the drive ramps Input_Vel at its vel_ramp_rate: a table that steps
         faster would not be played as compiled."""
-        rate = self.config.odrive.vel_ramp_rate
         if self.config.odrive.input_mode != "vel_ramp":
             return None
-        for a in AXES:
-            steps = np.abs(np.diff(self.manifest.axes[a].table))
-            need = float(steps.max()) * abs(self._scale[a]) * self.manifest.rate_hz
-            if need > rate:
-                return (
-                    f"{a}: the table steps at up to {need:.6g} rev/s^2, faster than the"
-                    f" drive's vel_ramp_rate {rate:g} rev/s^2: it would not follow (raise"
-                    f" vel_ramp_rate on the drive, or use input_mode: passthrough)"
-                )
-        return None
+        return ramp_problem(
+            self.manifest, self._scale, self.config.odrive.vel_ramp_rate,
+            "the drive's vel_ramp_rate",
+            "raise vel_ramp_rate on the drive, or use input_mode: passthrough",
+        )  # fmt: skip
 
     def setpoint(self, axis: str, tick: int, value: int, last: bool) -> can.Message:
         return p.odrive_set_input_vel(self.nodes[axis], self.rev_per_s(axis, value), 0.0)
@@ -455,6 +471,23 @@ class OdriveLink(DriverLink):
         # the drive follows the stream within 20 ms, and a held motor within 0.05 rev
         slack = 2.0 * self._vmax[axis] * 0.02 + 0.05
         return axis, pos, self._jump(axis, at, pos, self._vmax[axis], slack, "rev in s")
+
+
+def ramp_problem(
+    manifest: Playback, scale: dict[str, float], limit: float, setting: str, advice: str
+) -> str | None:
+    """Why a drive that ramps its velocity at ``limit`` (motor rev/s^2, named ``setting``)
+    would not play the table as compiled (None: it would); ``scale``: motor rev/s per
+    table LSB, per axis."""
+    for a in AXES:
+        steps = np.abs(np.diff(manifest.axes[a].table))
+        need = float(steps.max()) * abs(scale[a]) * manifest.rate_hz
+        if need > limit:
+            return (
+                f"{a}: the table steps at up to {need:.6g} rev/s^2, faster than {setting}"
+                f" {limit:g} rev/s^2: it would not follow ({advice})"
+            )
+    return None
 
 
 def make_link(config: BusConfig, manifest: Playback) -> DriverLink:

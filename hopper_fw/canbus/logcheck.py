@@ -809,13 +809,20 @@ CHECKS = (
 "final position" when a tolerance is given)."""
 
 
-def MitLog(config: BusConfig, manifest: BuildManifest) -> ProtocolLog:  # noqa: N802 (a reader's slot)
-    """MIT mode's reader, not written yet: check-log refuses such a log (exit 2) before
-    any check, rather than judging it by another protocol's rules."""
-    raise InputError(
-        "check-log does not read MIT-mode logs yet (its rest frames and replies need a reader"
-        " of their own); stream --log still records them"
-    )
+def _unread(protocol: str, why: str):
+    """A reader for a protocol check-log does not read yet: it refuses such a log (exit 2)
+    before any check, rather than judging it by another protocol's rules."""
+
+    def reader(config: BusConfig, manifest: BuildManifest) -> ProtocolLog:
+        raise InputError(
+            f"check-log does not read {protocol} logs yet ({why}); stream --log still records them"
+        )
+
+    return reader
+
+
+MitLog = _unread("MIT-mode", "its rest frames and replies need a reader of their own")
+MoteusLog = _unread("moteus", "its register subframes need a reader of their own")
 
 
 def check_log(

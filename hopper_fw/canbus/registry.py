@@ -41,7 +41,8 @@ class Protocol:
 
     ``link``: the streamer's :class:`~hopper_fw.canbus.links.DriverLink` class;
     ``driver``: the simulated driver class (``sim-driver``);
-    ``bus_load``: ``(config, rate_hz) -> bits/s`` on the bus while streaming, worst case;
+    ``bus_load``: ``(config, rate_hz) -> the fraction of the bus`` taken while streaming,
+    worst case;
     ``dbc_writer``: ``(config, lsb, rate_hz) -> (nodes, messages, tail)`` of the DBC;
     ``driver_filters``: ``(node) -> python-can filters`` of the frames a driver reads;
     ``log_reader``: the :class:`~hopper_fw.canbus.logcheck.ProtocolLog` that reads a bus
@@ -54,7 +55,8 @@ class Protocol:
     (for the error);
     ``heartbeat_period``: how often (s) its drivers send a heartbeat as the protocol
     states it (None: a setting of the drive, or of ``bus.<name>``); ``estop``: whether
-    its drives take an Estop after an abort (``bus.estop_on_abort``, ``stream --estop``).
+    its drives take an Estop after an abort (``bus.estop_on_abort``, ``stream --estop``);
+    ``fd``: whether it sends CAN-FD frames (the bus is opened with ``fd=True``).
     """
 
     name: str
@@ -70,6 +72,7 @@ class Protocol:
     node_rule: str = ""
     heartbeat_period: float | None = None
     estop: bool = False
+    fd: bool = False
 
     def check_node(self, node: int) -> str | None:
         """Why ``node`` is no node id of this protocol (None: it is one)."""
@@ -95,7 +98,7 @@ def resolve(target: str):
 
 def _protocol(name, ids, link, driver, dbc_writer, settings=None, *sim_options) -> Protocol:
     """An entry of parts in ``hopper_fw.canbus`` ("module:attr" below it): its bus-load
-    model is the link's ``bits_per_second``, its driver filters the driver's
+    model is the link's ``bus_load``, its driver filters the driver's
     ``receive_filters``, its log reader ``logcheck:<Name>Log``; ``ids``: its node ids,
     heartbeat period and Estop."""
     link, driver, here = f"{_CANBUS}.{link}", f"{_CANBUS}.{driver}", f"{_CANBUS}."
@@ -103,7 +106,7 @@ def _protocol(name, ids, link, driver, dbc_writer, settings=None, *sim_options) 
         name,
         link,
         driver,
-        bus_load=f"{link}.bits_per_second",
+        bus_load=f"{link}.bus_load",
         dbc_writer=here + dbc_writer,
         driver_filters=f"{driver}.receive_filters",
         log_reader=f"{here}logcheck:{name.capitalize()}Log",
@@ -135,6 +138,9 @@ CIA402_IDS = {"nodes": (1, 127), "node_rule": "CiA 301; node 0's EMCY would be t
 # mit: a command goes to the motor's id, its reply comes on bus.mit.master_id; the motors
 # send nothing unasked (no heartbeat period).
 MIT_IDS = {"nodes": (1, 127), "node_rule": "motor ids; the replies come on bus.mit.master_id"}
+# moteus: the host is source 0, and 0x7F is the broadcast destination; CAN-FD.
+MOTEUS_IDS = {"nodes": (1, 126), "node_rule": "0 is the host's id, 127 the broadcast",
+              "fd": True}  # fmt: skip
 
 PROTOCOLS = MappingProxyType({entry.name: entry for entry in (
     _protocol(
@@ -185,6 +191,10 @@ PROTOCOLS = MappingProxyType({entry.name: entry for entry in (
             " reply with its position at the end of its range)",
             choices=f"{_CANBUS}.mit_motor:REPLY_FAULTS",
         ),
+    ),
+    _protocol(
+        "moteus", MOTEUS_IDS, "moteus_link:MoteusLink", "moteus_drive:MoteusDriver",
+        "dbc:moteus_dbc", "config:MoteusConfig",
     ),
 )})  # fmt: skip
 """Protocol name -> :class:`Protocol`, in the order the CLI and the errors list them."""

@@ -206,13 +206,14 @@ def preflight(manifest: Playback, config: BusConfig, options: StreamOptions) -> 
     problem = make_link(config, manifest).preflight_problem()
     if problem:
         raise VerifyError(f"pre-flight: {problem}")
-    bits = lookup(config.protocol).load("bus_load")(config, manifest.rate_hz)  # bit/s
-    load = bits / config.bitrate
+    entry = lookup(config.protocol)
+    load = entry.load("bus_load")(config, manifest.rate_hz)  # fraction of the bus
     if load > options.max_bus_load:
+        data = f", data phase {config.fd_data_bitrate} bit/s" if entry.fd else ""
         raise VerifyError(
-            f"pre-flight: worst-case bus load {load:.0%} at {config.bitrate} bit/s "
-            f"({bits / 1e3:.0f} kbit/s with worst-case bit stuffing) exceeds"
-            f" {options.max_bus_load:.0%}; lower rate_hz or raise the bitrate"
+            f"pre-flight: worst-case bus load {load:.0%} at {config.bitrate} bit/s{data}"
+            f" (worst-case bit stuffing) exceeds {options.max_bus_load:.0%}; lower rate_hz"
+            f" or raise the bitrate"
         )
     return load
 

@@ -29,7 +29,7 @@ import time
 import can
 
 from hopper_fw.axes import AXES
-from hopper_fw.canbus.links import DriverLink
+from hopper_fw.canbus.links import DriverLink, frame_key
 
 INTERVAL_FRACTION = 0.75
 """Before arming, two heartbeats of one node closer than this fraction of the drive's
@@ -63,7 +63,7 @@ class BusWatch:
     def on_message_received(self, msg: can.Message) -> None:
         if self.log is not None:
             self.log(msg)
-        name = None if msg.is_extended_id else self.master_ids.get(msg.arbitration_id)
+        name = self.master_ids.get(frame_key(msg))
         if name is not None or msg.is_remote_frame:  # drivers answer requests, never ask
             if self.master is None:
                 what = (

@@ -211,3 +211,18 @@ def test_a_rest_frame_brings_the_simulated_motor_to_rest_where_it_says(motor):
     for _ in range(3000):
         send(rest.pack())
     assert abs(m.v) < 1e-9 and m.p == pytest.approx(mit.rest_position(R, rest), abs=1e-9)
+
+
+@pytest.mark.parametrize("kp, kd", [(0.0, 1.0), (20.0, 1.0), (500.0, 5.0), (5.0, 0.01)])
+def test_the_simulated_motor_s_exact_step_is_scipy_s_matrix_exponential(kp, kd):
+    """The one-tick map of the unsaturated PD law (pure Python, so that a simulated drive
+    loads no numpy), against scipy.linalg.expm of the same augmented matrix."""
+    import numpy as np
+    from scipy.linalg import expm
+
+    from hopper_fw.canbus.mit_motor import _expm3
+
+    j, dt = 0.002, 1 / 1500
+    m = [[0.0, dt, 0.0], [-kp / j * dt, -kd / j * dt, dt / j], [0.0, 0.0, 0.0]]
+    want = expm(np.array(m))
+    assert np.abs(np.array(_expm3(m)) - want).max() <= 1e-12 * np.abs(want).max()

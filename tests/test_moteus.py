@@ -197,3 +197,21 @@ def test_a_controller_already_moving_is_another_master_s(short_build):
     rig.close()
     late.shutdown()
     other.shutdown()
+
+
+def test_the_bus_moteus_section_of_a_profile(tmp_path):
+    from hopper_fw.profile import load_profile
+
+    from .conftest import PAPER_PROFILE
+
+    text = open(PAPER_PROFILE).read().replace("protocol: hopper", "protocol: moteus")
+    prof = tmp_path / "moteus.yaml"
+    extra = "  data_bitrate: 8000000\n  moteus: {accel_limit: 50}\n  heartbeat_timeout:"
+    prof.write_text(text.replace("  heartbeat_timeout:", extra))
+    bus = load_profile(str(prof)).bus
+    assert bus.protocol == "moteus" and bus.fd_data_bitrate == 8_000_000
+    assert bus.moteus.accel_limit == 50.0
+    prof.write_text(text.replace("protocol: moteus", "protocol: odrive").replace(
+        "  heartbeat_timeout:", "  data_bitrate: 5000000\n  heartbeat_timeout:"))  # fmt: skip
+    with pytest.raises(InputError, match=r"bus\.data_bitrate: only for a CAN-FD protocol"):
+        load_profile(str(prof))

@@ -7,7 +7,8 @@ position 0.  In motor mode each command is decoded with the motor's ranges and h
 one tick, as every simulator here takes each setpoint (ideal delivery, not the frames'
 receive times: the tests on python-can's virtual bus are not paced): the rotor, an
 inertia of ``inertia`` kg m^2, runs t = kp (p_des - p) + kd (v_des - v) + t_ff,
-saturated to [t_min, t_max] (RK4, 16 steps per tick).  Its final state also says where
+saturated to [t_min, t_max] (exact per tick where the torque is within its range at
+both ends of it, RK4 in 16 steps where it is not).  Its final state also says where
 the last command holds it (``settled_position_rad``: SETTLE seconds more of it,
 simulated).  In rest mode it stands (friction holds an unloaded rotor).  Every frame to
 its id gets a reply on ``master_id``, as the firmware's: motor id and the position,
@@ -16,6 +17,8 @@ nothing unasked (no heartbeat).
 """
 
 from __future__ import annotations
+
+import math
 
 import can
 
@@ -30,6 +33,30 @@ REPLY_FAULTS = ("silent", "range")
 brown-out), or its replies report the position at the end of its range."""
 SETTLE = 1.0
 """Seconds of the last command after the stream, simulated for ``settled_position_rad``."""
+
+
+def _matmul3(a: list, b: list) -> list:
+    return [[sum(a[i][k] * b[k][j] for k in range(3)) for j in range(3)] for i in range(3)]
+
+
+def _expm3(m: list) -> list:
+    """The matrix exponential of a 3 x 3 matrix (lists), by scaling and squaring with a
+    Taylor series of 20 terms: to rounding for the small norms of one tick (pure Python:
+    a simulated drive does not load numpy)."""
+    norm = max(sum(abs(x) for x in row) for row in m)
+    squarings = max(0, math.ceil(math.log2(norm / 0.25))) if norm > 0.25 else 0
+    a = [[x / 2.0**squarings for x in row] for row in m]
+    out = [[float(i == j) for j in range(3)] for i in range(3)]
+    term = [row[:] for row in out]
+    for n in range(1, 21):
+        term = [[x / n for x in row] for row in _matmul3(term, a)]
+        out = [
+            [o + t for o, t in zip(orow, trow, strict=True)]
+            for orow, trow in zip(out, term, strict=True)
+        ]
+    for _ in range(squarings):
+        out = _matmul3(out, out)
+    return out
 
 
 class MitMotor(SimulatedDriver):
@@ -63,6 +90,7 @@ class MitMotor(SimulatedDriver):
         self.command: dict[str, float] | None = None
         self.entered = 0
         self.was_running = False
+        self._maps: dict = {}  # (kp, kd): the exact one-tick map
 
     @classmethod
     def receive_filters(cls, node: int) -> list[dict]:
@@ -123,11 +151,34 @@ class MitMotor(SimulatedDriver):
         return min(max(t, self.ranges.t_min), self.ranges.t_max)
 
     def _step(self, c: dict[str, float], ticks: int = 1) -> None:
-        """``ticks`` ticks of the rotor under command ``c``."""
-        h = self.period / SUBSTEPS
-        for _ in range(ticks * SUBSTEPS):
-            self._rk4(c, h)
+        """``ticks`` ticks of the rotor under command ``c``: exact while the torque stays
+        within its range at both ends of a tick (the law is linear there), RK4 otherwise."""
+        phi, gamma = self._discrete(c["kp"], c["kd"])
+        force = c["kp"] * c["p"] + c["kd"] * c["v"] + c["t"]  # Nm: the law's constant part
+        lo, hi = self.ranges.t_min, self.ranges.t_max
+        for _ in range(ticks):
+            p, v = self.p, self.v
+            start = force - c["kp"] * p - c["kd"] * v
+            p1 = phi[0] * p + phi[1] * v + gamma[0] * force
+            v1 = phi[2] * p + phi[3] * v + gamma[1] * force
+            end = force - c["kp"] * p1 - c["kd"] * v1
+            if lo < start < hi and lo < end < hi:
+                self.p, self.v = p1, v1
+            else:
+                h = self.period / SUBSTEPS
+                for _ in range(SUBSTEPS):
+                    self._rk4(c, h)
         self.torque = self._torque(c, self.p, self.v)
+
+    def _discrete(self, kp: float, kd: float) -> tuple[tuple[float, ...], tuple[float, float]]:
+        """The exact one-tick map of the unsaturated law: (p, v) -> phi (p, v) + gamma f,
+        f = kp p_des + kd v_des + t_ff (the matrix exponential, once per gain pair)."""
+        key = (kp, kd)
+        if key not in self._maps:
+            j, dt = self.inertia, self.period
+            e = _expm3([[0.0, dt, 0.0], [-kp / j * dt, -kd / j * dt, dt / j], [0.0, 0.0, 0.0]])
+            self._maps[key] = ((e[0][0], e[0][1], e[1][0], e[1][1]), (e[0][2], e[1][2]))
+        return self._maps[key]
 
     def settled_position(self) -> float:
         """Where the last command holds the rotor: SETTLE s more of it (rad; the rotor
@@ -154,8 +205,9 @@ class MitMotor(SimulatedDriver):
         r = self.ranges
 
         def code(x: float, lo: float, hi: float, bits: int) -> int:
-            # the firmware reports a value past its range at the range's end
-            return mit.nearest_code(min(max(x, lo), hi), lo, hi, bits)
+            # the nearest code; a value past the range reads as the range's end
+            top = (1 << bits) - 1
+            return min(max(round((x - lo) * top / (hi - lo)), 0), top)
 
         p = r.p_max if self.faulted and self.reply_fault == "range" else self.p
         reply = mit.Reply(

@@ -70,6 +70,7 @@ class MoteusLink(DriverLink):
         self._probed = 0
         self._moving: set[str] = set()
         self._finishing = False
+        self._parsed: tuple = (None, None)  # (the frame last read, what it was)
 
     def master_ids(self) -> dict[int, str]:
         ids = {}
@@ -151,13 +152,18 @@ class MoteusLink(DriverLink):
         return len(AXES) * rate_hz * per_tick
 
     def _reply(self, msg: can.Message):
-        if not msg.is_fd or msg.arbitration_id & 0x8000:
-            return None
+        """(axis, the reply's registers by the package's parser) of a reply, else None;
+        parsed once for :meth:`heartbeat` and :meth:`position` both."""
+        if self._parsed[0] is msg:
+            return self._parsed[1]
+        got = None
         source, dest, _ = m.split_id(msg.arbitration_id)
         axis = self._axis_of_node(source)
-        if axis is None or dest != 0 or msg.arbitration_id >> 16:
-            return None
-        return axis, self._moteus.parse_registers(bytes(msg.data)).response
+        fit = msg.is_fd and not msg.arbitration_id & 0x8000 and not msg.arbitration_id >> 16
+        if fit and axis is not None and dest == 0:
+            got = axis, self._moteus.parse_registers(bytes(msg.data)).response
+        self._parsed = (msg, got)
+        return got
 
     def heartbeat(self, msg):
         got = self._reply(msg)

@@ -88,9 +88,11 @@ class SimulatedDriver(ABC):
         call, so on a shared CPU the simulator leaves the sender alone.
         """
         port = open_port(self.bus, wait=min(max(self.watchdog or 0.02, 0.001), 0.02))
+        self._port = port  # its frames go out through it too: one send() each on SocketCAN
         try:
             return self._serve(port, stop, once, timeout)
         finally:
+            self._port = None
             port.close()
 
     def _serve(self, port, stop, once, timeout) -> dict:
@@ -126,9 +128,14 @@ class SimulatedDriver(ABC):
                     self.handle(msg, now)
         return self.final_state()
 
+    _port = None
+
     def _send(self, msg: can.Message) -> None:
         try:
-            self.bus.send(msg)
+            if self._port is not None:
+                self._port.send(self._port.prepare(msg))
+            else:  # not running (a test that drives handle() itself)
+                self.bus.send(msg)
         except (can.CanError, OSError):
             pass  # a driver keeps running when its own frames cannot go out
 

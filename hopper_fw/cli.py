@@ -336,6 +336,23 @@ def _bus_config(args, profile):
             config = replace(config, estop_on_abort=True)
         except InputError as exc:
             raise InputError(f"--estop: {exc.detail}") from None
+    return _fd_options(args, config)
+
+
+def _fd_options(args, config):
+    """``config`` with python-can's --data-bitrate (checked, and used by the pre-flight);
+    --fd and --data-bitrate refused for a protocol of classic frames."""
+    from dataclasses import replace
+
+    from hopper_fw.canbus.registry import lookup
+
+    if getattr(args, "fd", False) and not lookup(config.protocol).fd:
+        raise InputError(f"--fd: protocol {config.protocol} sends classic CAN frames")
+    if getattr(args, "data_bitrate", None) is not None:
+        try:
+            config = replace(config, data_bitrate=args.data_bitrate)
+        except InputError as exc:
+            raise InputError(f"--data-bitrate: {exc.detail}") from None
     return config
 
 
@@ -497,7 +514,12 @@ def _cmd_sim_driver(args) -> int:
         encoder_counts=args.encoder_counts,
         kind=args.loop,
     )
-    bus = _open_bus(args, BusConfig(protocol=args.protocol))
+    quiet = args.protocol in ("mit", "moteus")  # they answer frames, and send nothing else
+    if quiet and args.heartbeat_period is not None:
+        raise InputError(f"--heartbeat-period: a {args.protocol} drive sends no heartbeat")
+    if getattr(args, "master_id", None) is not None and args.master_id == args.node:
+        raise InputError(f"--master-id {args.master_id}: the motor's own id (--node)")
+    bus = _open_bus(args, _fd_options(args, BusConfig(protocol=args.protocol)))
     bus.set_filters(driver_filters(args.protocol, args.node))
     stop, got = threading.Event(), []
 
@@ -516,7 +538,8 @@ def _cmd_sim_driver(args) -> int:
         for o in entry.sim_options
     }
     driver = make_driver(
-        args.protocol, bus, args.node, rate_hz=args.rate, heartbeat_period=args.heartbeat_period,
+        args.protocol, bus, args.node, rate_hz=args.rate,
+        heartbeat_period=0.1 if args.heartbeat_period is None else args.heartbeat_period,
         watchdog_timeout=args.watchdog_timeout, fault_after_ticks=args.fault_after_ticks,
         loop=loop, **own, **own_every,
     )  # fmt: skip

@@ -416,9 +416,10 @@ def _sim_driver_command(sub) -> None:
     p.add_argument(
         "--heartbeat-period",
         type=_period,
-        default=0.1,
+        default=None,
         metavar="S",
-        help="seconds between heartbeats (0.001 to 10; default 0.1, the hopper protocol's)",
+        help="seconds between heartbeats (0.001 to 10; default 0.1, the hopper protocol's;"
+        " not for mit and moteus, which send none)",
     )
     p.add_argument(
         "--watchdog-timeout",

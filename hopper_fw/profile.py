@@ -402,6 +402,8 @@ def _protocol_settings(r: _Reader, node, path: str, cls):
         if f.name not in section:
             continue
         sub, where = section[f.name], f"{path}.{f.name}"
+        if f.default is None and r.is_null(sub):
+            continue  # an optional setting left out (null)
         if "choices" in f.metadata:
             args[f.name] = r.choice(sub, where, f.metadata["choices"])
         elif f.type in ("int", int):  # the annotation, a string under postponed evaluation

@@ -108,7 +108,8 @@ def test_position_feed_forward_pins_the_plan_s_position(short_build):
     frames = rig.close()
     dt = short_build.dt
     notes = preflight_notes(short_build, cfg)
-    assert len(notes) == 2 and all("with kp 5 the PD law pins it within" in x for x in notes)
+    assert notes[0].startswith("gains as the 12-bit codes carry them: kd 1 -> 1, kp 5 -> 5.00611")
+    assert len(notes) == 3 and all("with kp 5 the PD law pins it within" in x for x in notes[1:])
     v = motor_velocity(short_build, "psi")
     plan = np.concatenate([[0.0], np.cumsum(v[:-1]) * dt])
     cmds = [peer_command(d) for d in commands_to(frames, 1)[3:]]
@@ -196,8 +197,8 @@ def test_the_pre_flight_refuses_what_the_motor_cannot_be_sent(short_build):
 
 def test_the_pre_flight_states_the_quantisation(short_build):
     notes = preflight_notes(short_build, CONFIG)
-    assert [x.split(" ")[0] for x in notes] == ["psi", "l"]
-    for line in notes:
+    assert [x.split(" ")[0] for x in notes] == ["gains", "psi", "l"]
+    for line in notes[1:]:
         assert "v_des codes off by at most 0.01" in line and "with the error carried" in line
         assert "rest frames at 0.000151 and" in line and "within 0.00019" in line
 
@@ -274,3 +275,47 @@ def test_check_log_refuses_an_mit_log_in_one_line(short_build, tmp_path, capsys)
     err = capsys.readouterr().err
     assert code == 2 and "check-log does not read MIT-mode logs yet" in err
     assert err.count("\n") == 1
+
+
+def test_gains_the_codes_would_send_as_zero_are_refused_and_the_notes_say_what_is_sent(
+    short_build,
+):
+    """Nothing is rounded away: a gain below half its 12-bit step would go out as 0; the
+    pre-flight states each gain as its code carries it."""
+    for key, value in (("hold_kp", 0.05), ("kd", 0.0001), ("kp", 0.01)):
+        with pytest.raises(InputError, match=f"{key}: .* it would be sent as 0"):
+            MitConfig(**{key: value})
+    notes = preflight_notes(short_build, replace(CONFIG, mit=MitConfig(kd=0.7)))
+    assert notes[0] == (
+        "gains as the 12-bit codes carry them: kd 0.7 -> 0.699634, kp 0 -> 0, hold_kp 20 -> 20.0244"
+    )
+
+
+def test_a_heartbeat_timeout_within_two_ticks_is_refused(short_build):
+    fast = replace(CONFIG, heartbeat_timeout=0.0009)  # 2 kHz: a reply every 0.5 ms
+    with pytest.raises(VerifyError, match=r"heartbeat_timeout 0.0009 s: the mit drives reply"
+                       r" once a tick \(0.5 ms\), so it must exceed two ticks"):  # fmt: skip
+        preflight(short_build, fast, OPTIONS)
+
+
+def test_motors_that_never_answer_stop_the_run_before_anything_moves(short_build):
+    bus = can.Bus(interface="virtual", channel="mit-nobody")
+    options = replace(OPTIONS, arm_timeout=0.2)
+    words = r"no answer from psi \(node 1\), l \(node 2\) to EXIT_MOTOR_MODE and ZERO_POSITION"
+    with pytest.raises(StreamError, match=words + r" within 0.2 s; nothing was armed"):
+        Streamer(bus, short_build, CONFIG, options).run()
+    bus.shutdown()
+
+
+def test_sim_driver_refuses_what_an_mit_motor_does_not_do(capsys):
+    from hopper_fw.cli import main
+
+    for args, words in (
+        (["--master-id", "1"], "--master-id 1: the motor's own id (--node)"),
+        (["--heartbeat-period", "0.1"], "--heartbeat-period: a mit drive sends no heartbeat"),
+        (["--fd"], "--fd: protocol mit sends classic CAN frames"),
+    ):
+        code = main(["sim-driver", "--protocol", "mit", "--node", "1", "-i", "virtual",
+                     "-c", "mit-refused", "--timeout", "0.1", *args])  # fmt: skip
+        err = capsys.readouterr().err
+        assert code == 2 and words in err and err.count("\n") == 1, err

@@ -215,3 +215,27 @@ def test_the_bus_moteus_section_of_a_profile(tmp_path):
         "  heartbeat_timeout:", "  data_bitrate: 5000000\n  heartbeat_timeout:"))  # fmt: skip
     with pytest.raises(InputError, match=r"bus\.data_bitrate: only for a CAN-FD protocol"):
         load_profile(str(prof))
+
+
+def test_the_stream_s_data_bitrate_is_checked_and_used_by_the_pre_flight(
+    short_build, tmp_path, capsys
+):
+    from hopper_fw.cli import main
+
+    from .conftest import PROFILES
+
+    text = open(f"{PROFILES}/touchdown_prep.yaml").read()
+    prof = tmp_path / "touchdown_prep.yaml"
+    prof.write_text(text.replace("protocol: hopper", "protocol: moteus").replace(
+        "  heartbeat_timeout:", "  moteus: {accel_limit: null}\n  heartbeat_timeout:"))  # fmt: skip
+    build = str(short_build.manifest.directory)
+    log = str(tmp_path / "x.log")
+    base = ["stream", build, "--profile", str(prof), "--dry-run", "--log", log]
+    for extra, code, words in (
+        (["--data-bitrate", "9000000"], 2, "--data-bitrate: must be in [1000000, 8000000]"),
+        (["--data-bitrate", "1000000"], 4, "bus load 301% at 1000000 bit/s, data phase 1000000"),
+        (["--max-bus-load", "100"], 0, ""),
+    ):
+        assert main(base + extra) == code
+        err = capsys.readouterr().err
+        assert words in err and err.count("\n") == (code != 0), err

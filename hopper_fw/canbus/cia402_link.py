@@ -157,6 +157,8 @@ class Cia402Link(DriverLink):
         """The axes whose drive has not answered the probe yet."""
         return [a for a, n in self._answers.items() if n == 0]
 
+    probe_name = "an SDO read"
+
     def probe(self) -> list[can.Message]:
         """An SDO upload of the device type 0x1000 to every drive (a read: nothing
         changes): two drives on one node id both answer it."""

@@ -164,6 +164,25 @@ class MitConfig(ProtocolSettings):
         real("kd", self.kd, 0.0, r.kd_max, open_low=True)
         real("kp", self.kp, 0.0, r.kp_max)
         real("hold_kp", self.hold_kp, 0.0, r.kp_max, open_low=True)
+        for key, name in (("kd", "kd"), ("kp", "kp"), ("hold_kp", "kp")):
+            value = getattr(self, key)
+            lo, hi, bits = r.field(name)
+            step = (hi - lo) / ((1 << bits) - 1)
+            if value > 0 and mit.nearest_code(value, lo, hi, bits) == 0:
+                raise InputError(
+                    f"{value:g} is below half the motor's {bits}-bit {name} step ({step:.4g}):"
+                    f" it would be sent as 0",
+                    key,
+                )
+
+    def gains_sent(self) -> dict[str, float]:
+        """kd, kp and hold_kp as the motor's 12-bit codes carry them."""
+        r = self.ranges()
+        return {
+            key: mit.decode_value(mit.nearest_code(getattr(self, key), *r.field(name)),
+                                  *r.field(name))
+            for key, name in (("kd", "kd"), ("kp", "kp"), ("hold_kp", "kp"))
+        }  # fmt: skip
 
     def ranges(self) -> mit.MitRanges:
         if self.motor != "custom":

@@ -75,6 +75,9 @@ class DriverLink(ABC):
         """The axes whose drive has not answered :meth:`probe` yet."""
         return []
 
+    probe_name = "its probe"
+    """What :meth:`probe` sends, for the error when a drive does not answer it."""
+
     @property
     def listen_period(self) -> float:
         """How long (s) the streamer listens before it arms: enough for two heartbeats of
@@ -487,6 +490,18 @@ def ramp_problem(
                 f"{a}: the table steps at up to {need:.6g} rev/s^2, faster than {setting}"
                 f" {limit:g} rev/s^2: it would not follow ({advice})"
             )
+    return None
+
+
+def reply_timeout_problem(config: BusConfig, manifest: Playback) -> str | None:
+    """For drives whose only reports are the replies to each tick's command: why
+    ``heartbeat_timeout`` could not tell a silent drive from the next tick's reply (None:
+    it can; it must exceed two ticks)."""
+    if config.heartbeat_timeout <= 2.0 * manifest.dt:
+        return (
+            f"heartbeat_timeout {config.heartbeat_timeout:g} s: the {config.protocol} drives"
+            f" reply once a tick ({manifest.dt * 1e3:g} ms), so it must exceed two ticks"
+        )
     return None
 
 

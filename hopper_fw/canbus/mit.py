@@ -191,8 +191,10 @@ def rest_command(r: MitRanges, position: float, kp: float, kd: float) -> Command
         raise InputError(f"a rest needs kp > 0, got {kp!r}", "kp")
     base = command(r, position, 0.0, kp, kd, 0.0)
     vals = base.values(r)
+    if vals["kp"] <= 0:
+        raise InputError(f"kp {kp:g} is sent as code 0: no rest without kp > 0", "kp")
     offset = (vals["kd"] * vals["v"] + vals["t"]) / vals["kp"]  # rad: the rest's offset
-    p = nearest_code(position - offset, r.p_min, r.p_max, P_BITS, "p")
+    p = nearest_code(position - offset, r.p_min, r.p_max, P_BITS, "p_des")
     return Command(p, base.v, base.kp, base.kd, base.t)
 
 
@@ -282,8 +284,13 @@ def stream_commands(
                 f"tick {k}: the plan's position {x:.6g} rad is outside the motor's range"
                 f" [{r.p_min:g}, {r.p_max:g}] (counted from the start, where it is zeroed)"
             )
-    start = rest_command(r, 0.0, hold_kp, kd)
-    end = rest_command(r, pos[-1], hold_kp, kd)
+    rests = []
+    for k, where in ((0, 0.0), (len(v) - 1, pos[-1])):
+        try:
+            rests.append(rest_command(r, where, hold_kp, kd))
+        except InputError as exc:
+            raise InputError(f"tick {k}: the rest frame's {exc.detail}") from None
+    start, end = rests
     middle = command(r, 0.0, 0.0, kp, kd, 0.0)  # the kp, kd and t_ff codes of every tick
     vals = middle.values(r)
     offset = vals["t"] / vals["kd"] if vals["kp"] == 0 else 0.0

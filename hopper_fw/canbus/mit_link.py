@@ -30,7 +30,7 @@ from hopper_fw.axes import AXES
 from hopper_fw.canbus import mit
 from hopper_fw.canbus import protocol as p
 from hopper_fw.canbus.config import BusConfig
-from hopper_fw.canbus.links import DriverLink
+from hopper_fw.canbus.links import DriverLink, reply_timeout_problem
 from hopper_fw.compiler.manifest import Playback
 from hopper_fw.errors import InputError
 
@@ -93,6 +93,8 @@ class MitLink(DriverLink):
     def _watched_ids(self, node: int) -> list[int]:
         return [self.master_id]
 
+    probe_name = "EXIT_MOTOR_MODE and ZERO_POSITION"
+
     def probe(self) -> list[can.Message]:
         self._replies.clear()
         self._probed = 2
@@ -103,12 +105,17 @@ class MitLink(DriverLink):
         return [a for a in AXES if self._replies.get(a, 0) < self._probed]
 
     def preflight_problem(self) -> str | None:
-        return self.problem
+        return self.problem or reply_timeout_problem(self.config, self.manifest)
 
     def preflight_notes(self) -> list[str]:
         if self.problem:
             return []
-        r, lines = self.ranges, []
+        r = self.ranges
+        sent = self.settings.gains_sent()
+        lines = [
+            "gains as the 12-bit codes carry them: "
+            + ", ".join(f"{k} {getattr(self.settings, k):g} -> {v:.6g}" for k, v in sent.items())
+        ]
         half_p = 0.5 * (r.p_max - r.p_min) / ((1 << mit.P_BITS) - 1)
         for a in AXES:
             s, q = self.streams[a], self.streams[a].quantisation

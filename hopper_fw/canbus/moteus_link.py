@@ -28,7 +28,7 @@ from hopper_fw.axes import AXES
 from hopper_fw.canbus import moteus as m
 from hopper_fw.canbus import protocol as p
 from hopper_fw.canbus.config import BusConfig
-from hopper_fw.canbus.links import EFF, DriverLink, ramp_problem
+from hopper_fw.canbus.links import EFF, DriverLink, ramp_problem, reply_timeout_problem
 from hopper_fw.compiler.manifest import Playback
 
 
@@ -95,6 +95,8 @@ class MoteusLink(DriverLink):
     def _stop(self, axis: str) -> can.Message:
         return message(self._controllers[axis].make_stop(query=True))
 
+    probe_name = "a query"
+
     def probe(self) -> list[can.Message]:
         self._replies.clear()
         self._probed = 1
@@ -107,8 +109,8 @@ class MoteusLink(DriverLink):
         """With an acceleration limit, the controller ramps to each velocity at it: a table
         that steps faster would not be played as compiled."""
         if self.accel_limit is None:
-            return None
-        return ramp_problem(
+            return reply_timeout_problem(self.config, self.manifest)
+        return reply_timeout_problem(self.config, self.manifest) or ramp_problem(
             self.manifest, self._scale, self.accel_limit, "bus.moteus.accel_limit",
             "raise accel_limit, or leave it out",
         )  # fmt: skip

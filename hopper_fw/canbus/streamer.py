@@ -562,7 +562,8 @@ class Streamer:
             if pending:
                 nodes = ", ".join(f"{a} (node {self.link.nodes[a]})" for a in pending)
                 raise _AbortError(
-                    f"no answer from {nodes} to an SDO read within {self.options.arm_timeout} s"
+                    f"no answer from {nodes} to {self.link.probe_name} within"
+                    f" {self.options.arm_timeout} s"
                 )
             self._read_for(watch, PROBE_WAIT)
         duplicate = watch.interval_problem()

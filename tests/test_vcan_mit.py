@@ -78,12 +78,15 @@ def test_a_hop_gait_maneuver_streams_to_two_mit_motors(hop, tmp_path):
     man = read_manifest(build)
     bench = Bench(tmp_path, protocol="mit", rate=man.rate_hz,
                   sim_args={n: NO_WATCHDOG for n in (1, 2)})  # fmt: skip
-    s = _stream_mit(build, prof)
-    out, err = s.communicate(timeout=60)
+    try:
+        s = _stream_mit(build, prof)
+        out, err = s.communicate(timeout=60)
+    finally:  # they hold their rest: stopped, they report where it put them (and a failed
+        bench.stop_drivers()  # run leaves no motor on the bus for the next test)
+        results = bench.finish()
     assert s.returncode == 0, err
-    assert out.count("pre-flight      ") == 2 and "v_des codes off by at most" in out
-    bench.stop_drivers()  # they hold their rest: stopped, they report where it put them
-    results = bench.finish()
+    assert out.count("pre-flight      ") == 3 and "v_des codes off by at most" in out
+    assert "gains as the 12-bit codes carry them: kd 1 -> 1, kp 0 -> 0" in out
     sent, replies = _motor_frames(bench)
     dt, n = man.dt, man.ticks
     for node, axis in ((1, "psi"), (2, "l")):
@@ -133,15 +136,16 @@ def test_each_fault_ends_in_the_safe_stop(hop, tmp_path, how):
     elif how == "range":
         args[2] = NO_WATCHDOG + ["--fault-after-ticks", "100", "--reply-fault", "range"]
     bench = Bench(tmp_path, protocol="mit", rate=man.rate_hz, sim_args=args)
-    s = _stream_mit(build, prof)
-    if how == "SIGINT":
-        bench.wait_streaming(setpoint=" 002#")
-        time.sleep(0.1)
-        s.send_signal(signal.SIGINT)
-    _, err = s.communicate(timeout=60)
-    bench.wait_for(" 002#FFFFFFFFFFFFFFFD", why="no EXIT_MOTOR_MODE after the stop")
-    # --once: each motor ends itself once it has left motor mode after the stream
-    results = bench.finish()
+    try:
+        s = _stream_mit(build, prof)
+        if how == "SIGINT":  # once l is in motor mode (" 002#" alone is the probe's EXIT)
+            bench.wait_streaming(setpoint=" 002#FFFFFFFFFFFFFFFC")
+            time.sleep(0.1)
+            s.send_signal(signal.SIGINT)
+        _, err = s.communicate(timeout=60)
+        bench.wait_for(" 002#FFFFFFFFFFFFFFFD", why="no EXIT_MOTOR_MODE after the stop")
+    finally:  # --once: each motor ends itself once it has left motor mode
+        results = bench.finish()  # (one that never does is killed: none is left running)
     words = {
         "silent": "lost heartbeat of psi (node 1)",
         "range": "driver fault on l (node 2): reply with position 12.5 rad at the end",

@@ -80,10 +80,12 @@ def test_a_hop_gait_maneuver_streams_to_two_moteus_controllers(hop, tmp_path):
     prof, build = hop
     man = read_manifest(build)
     bench = Bench(tmp_path, protocol="moteus", rate=man.rate_hz)
-    s = _stream_moteus(build, prof)
-    out, err = s.communicate(timeout=60)
+    try:
+        s = _stream_moteus(build, prof)
+        out, err = s.communicate(timeout=60)
+    finally:  # --once: each ends at its make_stop after the stream (or is killed)
+        results = bench.finish()
     assert s.returncode == 0, err
-    results = bench.finish()  # --once: each ends at its make_stop after the stream
     for node, axis in ((1, "psi"), (2, "l")):
         sent, replies = _decoded(bench, node)
         assert sent[0].query and not sent[0].command
@@ -116,16 +118,20 @@ def test_each_fault_ends_in_the_safe_stop(hop, tmp_path, how):
     man = read_manifest(build)
     args = {1: ["--fault-after-ticks", "100"]} if how == "fault" else None
     bench = Bench(tmp_path, protocol="moteus", rate=man.rate_hz, sim_args=args)
-    s = _stream_moteus(build, prof)
-    if how != "fault":
-        bench.wait_streaming(setpoint=" 00008002##")
-        time.sleep(0.1)
-        if how == "killed":
-            bench.sims[2].kill()
-        else:
-            s.send_signal(signal.SIGINT)
-    _, err = s.communicate(timeout=60)
-    results = bench.finish()
+    try:
+        s = _stream_moteus(build, prof)
+        if how != "fault":
+            # l's first make_position (CAN-FD with BRS, "##5"; mode 10 first): its first
+            # frame, the probe's query, would come before arming
+            bench.wait_streaming(setpoint=" 00008002##501000A")
+            time.sleep(0.1)
+            if how == "killed":
+                bench.sims[2].kill()
+            else:
+                s.send_signal(signal.SIGINT)
+        _, err = s.communicate(timeout=60)
+    finally:  # (a controller that never ends is killed: none is left running)
+        results = bench.finish()
     words = {
         "fault": "driver fault on psi (node 1): mode fault, fault 33",
         "killed": "lost heartbeat of l (node 2)",

@@ -146,6 +146,12 @@ class _Parser(argparse.ArgumentParser):
 
 OUTDIR = {"required": True, "type": _path, "metavar": "OUTDIR", "help": "output directory"}
 SEED = {"type": _index, "metavar": "N", "help": "override planner.pso.seed"}
+MODEL_ERROR = {
+    "type": _percent,
+    "default": 10.0,
+    "metavar": "PCT",
+    "help": "the relative error of I/m and d that the printed theta(T) miss is for (10 %%)",
+}
 
 
 def _commands(sub) -> None:
@@ -173,13 +179,7 @@ def _commands(sub) -> None:
         " evidence in full (an unreachable one: its certified closest point and what would"
         " reach it); writes no file",
     )
-    p.add_argument(
-        "--model-error",
-        type=_percent,
-        default=10.0,
-        metavar="PCT",
-        help="the relative error of I/m and d that the printed theta(T) miss is for (10 %%)",
-    )
+    p.add_argument("--model-error", **MODEL_ERROR)
     p = sub.add_parser(
         "plot",
         help="plot a plan (configuration and controls over time) or a library's grid"
@@ -221,13 +221,7 @@ def _commands(sub) -> None:
         metavar="RAD",
         help="largest accepted theta(T) error of the ZOH re-simulation (1e-5)",
     )
-    p.add_argument(
-        "--model-error",
-        type=_percent,
-        default=10.0,
-        metavar="PCT",
-        help="the relative error of I/m and d that the printed theta(T) miss is for (10 %%)",
-    )
+    p.add_argument("--model-error", **MODEL_ERROR)
     p.add_argument(
         "--no-record",
         dest="record",

@@ -105,6 +105,20 @@ def hop_gait_single(tmp_path_factory):
     return head, str(out / "build")
 
 
+@pytest.fixture(scope="session")
+def hop_gait_on(hop_gait_single, tmp_path_factory):
+    """``hop_gait_on(bus)``: (the path of ``hop_gait_single``'s profile with the bus
+    section ``bus``, its build directory)."""
+    head, build = hop_gait_single
+
+    def on(bus: str) -> tuple[str, str]:
+        prof = tmp_path_factory.mktemp("hop-bus") / "hop_gait.yaml"
+        prof.write_text(head + bus)
+        return str(prof), build
+
+    return on
+
+
 def tool(name: str):
     """The module tools/NAME.py (a script, not a package), loaded once: the tools import
     one another by bare name, so it is registered in sys.modules under it."""

@@ -31,12 +31,9 @@ BUS = """bus:
 
 
 @pytest.fixture(scope="module")
-def hop(hop_gait_single, tmp_path_factory):
+def hop(hop_gait_on):
     """(profile with the MIT bus, build directory)."""
-    head, build = hop_gait_single
-    prof = tmp_path_factory.mktemp("hop-mit") / "hop_gait.yaml"
-    prof.write_text(head + BUS)
-    return str(prof), build
+    return hop_gait_on(BUS)
 
 
 def _motor_frames(bench):
@@ -58,8 +55,9 @@ def _motor_frames(bench):
     return sent, replies
 
 
-def _stream_mit(build, prof):
-    # two commands and two replies per tick at 1.5 kHz: 75 % of 1 Mbit/s, worst case
+def stream_answered(build, prof):
+    """The stream to drives that answer every frame: at 1.5 kHz, mit's two commands and
+    two replies a tick take 75 % of 1 Mbit/s, moteus' 72 % of 1/5 Mbit/s (worst case)."""
     return _stream(build, "--max-bus-load", "80", profile=prof)
 
 
@@ -79,7 +77,7 @@ def test_a_hop_gait_maneuver_streams_to_two_mit_motors(hop, tmp_path):
     bench = Bench(tmp_path, protocol="mit", rate=man.rate_hz,
                   sim_args={n: NO_WATCHDOG for n in (1, 2)})  # fmt: skip
     try:
-        s = _stream_mit(build, prof)
+        s = stream_answered(build, prof)
         out, err = s.communicate(timeout=60)
     finally:  # they hold their rest: stopped, they report where it put them (and a failed
         bench.stop_drivers()  # run leaves no motor on the bus for the next test)
@@ -137,7 +135,7 @@ def test_each_fault_ends_in_the_safe_stop(hop, tmp_path, how):
         args[2] = NO_WATCHDOG + ["--fault-after-ticks", "100", "--reply-fault", "range"]
     bench = Bench(tmp_path, protocol="mit", rate=man.rate_hz, sim_args=args)
     try:
-        s = _stream_mit(build, prof)
+        s = stream_answered(build, prof)
         if how == "SIGINT":  # once l is in motor mode (" 002#" alone is the probe's EXIT)
             bench.wait_streaming(setpoint=" 002#FFFFFFFFFFFFFFFC")
             time.sleep(0.1)

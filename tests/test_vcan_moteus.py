@@ -16,7 +16,8 @@ from hopper_fw.canbus import moteus as m
 from hopper_fw.canbus import protocol as p
 from hopper_fw.compiler.manifest import read_manifest
 
-from .test_vcan import Bench, _stream
+from .test_vcan import Bench
+from .test_vcan_mit import stream_answered
 
 pytestmark = pytest.mark.vcan
 BUS = """bus:
@@ -32,11 +33,9 @@ GEAR, LEAD = 10.0, 0.01
 
 
 @pytest.fixture(scope="module")
-def hop(hop_gait_single, tmp_path_factory):
-    head, build = hop_gait_single
-    prof = tmp_path_factory.mktemp("hop-moteus") / "hop_gait.yaml"
-    prof.write_text(head + BUS)
-    return str(prof), build
+def hop(hop_gait_on):
+    """(profile with the moteus bus, build directory)."""
+    return hop_gait_on(BUS)
 
 
 def _fd_frames(log):
@@ -51,11 +50,6 @@ def _fd_frames(log):
         data = bytes.fromhex(rest[2:] if fd else rest)
         out.append((float(parts[0].strip("()")), int(cid, 16), data, fd))
     return out
-
-
-def _stream_moteus(build, prof):
-    # a command and a reply per controller and tick at 1.5 kHz: 72 % of 1/5 Mbit/s
-    return _stream(build, "--max-bus-load", "80", profile=prof)
 
 
 def _decoded(bench, node):
@@ -81,7 +75,7 @@ def test_a_hop_gait_maneuver_streams_to_two_moteus_controllers(hop, tmp_path):
     man = read_manifest(build)
     bench = Bench(tmp_path, protocol="moteus", rate=man.rate_hz)
     try:
-        s = _stream_moteus(build, prof)
+        s = stream_answered(build, prof)
         out, err = s.communicate(timeout=60)
     finally:  # --once: each ends at its make_stop after the stream (or is killed)
         results = bench.finish()
@@ -119,7 +113,7 @@ def test_each_fault_ends_in_the_safe_stop(hop, tmp_path, how):
     args = {1: ["--fault-after-ticks", "100"]} if how == "fault" else None
     bench = Bench(tmp_path, protocol="moteus", rate=man.rate_hz, sim_args=args)
     try:
-        s = _stream_moteus(build, prof)
+        s = stream_answered(build, prof)
         if how != "fault":
             # l's first make_position (CAN-FD with BRS, "##5"; mode 10 first): its first
             # frame, the probe's query, would come before arming

@@ -476,6 +476,51 @@ class OdriveLink(DriverLink):
         return axis, pos, self._jump(axis, at, pos, self._vmax[axis], slack, "rev in s")
 
 
+class AnsweringLink(DriverLink):
+    """A protocol whose drives send nothing unasked and answer every frame (mit, moteus):
+    the replies are the heartbeats and the position reports, and the probe counts them,
+    so that a second drive on one id shows as more replies than frames sent."""
+
+    reports_position_in_heartbeat = True
+    probe_frames = 1
+    """Frames the probe sends each drive, each answered once."""
+    drives = "drives"
+    """What the protocol's drives are called, for the errors."""
+
+    def reset(self) -> None:
+        super().reset()
+        self._replies: dict[str, int] = {}  # axis: replies since the probe
+        self._probed = 0  # frames sent to each drive by the probe
+
+    @abstractmethod
+    def _probe_frames(self) -> list[can.Message]:
+        """The probe: :attr:`probe_frames` frames to each drive."""
+
+    def probe(self) -> list[can.Message]:
+        self._replies.clear()
+        self._probed = self.probe_frames
+        return self._probe_frames()
+
+    def probe_pending(self) -> list[str]:
+        return [a for a in AXES if self._replies.get(a, 0) < self._probed]
+
+    def _count_reply(self, axis: str) -> tuple[str, str, str] | None:
+        """Counts a reply of ``axis``: the conflict when, before arming, it is one more
+        than the probe's frames (None otherwise)."""
+        count = self._replies[axis] = self._replies.get(axis, 0) + 1
+        if not self.commanded and self._probed and count > self._probed:
+            frames = "frame" if self._probed == 1 else "frames"
+            return axis, "conflict", (
+                f"{count} replies to {self._probed} {frames}: two {self.drives} answer to id"
+                f" {self.nodes[axis]}"
+            )  # fmt: skip
+        return None
+
+    def preflight_problem(self) -> str | None:
+        """A drive that replies once a tick is silent only after more than two."""
+        return reply_timeout_problem(self.config, self.manifest)
+
+
 def ramp_problem(
     manifest: Playback, scale: dict[str, float], limit: float, setting: str, advice: str
 ) -> str | None:

@@ -30,7 +30,7 @@ from hopper_fw.axes import AXES
 from hopper_fw.canbus import mit
 from hopper_fw.canbus import protocol as p
 from hopper_fw.canbus.config import BusConfig
-from hopper_fw.canbus.links import DriverLink, reply_timeout_problem
+from hopper_fw.canbus.links import AnsweringLink
 from hopper_fw.compiler.manifest import Playback
 from hopper_fw.errors import InputError
 
@@ -61,10 +61,11 @@ def plan_streams(config: BusConfig, manifest: Playback) -> dict[str, mit.MitStre
     return out
 
 
-class MitLink(DriverLink):
+class MitLink(AnsweringLink):
     """MIT mode: one command per motor and tick, its reply the motor's only report."""
 
-    reports_position_in_heartbeat = True
+    probe_frames = 2  # EXIT_MOTOR_MODE and ZERO_POSITION
+    drives = "motors"
 
     def __init__(self, config: BusConfig, manifest: Playback) -> None:
         self.settings = config.mit
@@ -83,8 +84,6 @@ class MitLink(DriverLink):
 
     def reset(self) -> None:
         super().reset()
-        self._replies: dict[str, int] = {}  # axis: replies since the probe
-        self._probed = 0  # frames sent to each motor by the probe
         self._done = False
 
     def master_ids(self) -> dict[int, str]:
@@ -95,17 +94,12 @@ class MitLink(DriverLink):
 
     probe_name = "EXIT_MOTOR_MODE and ZERO_POSITION"
 
-    def probe(self) -> list[can.Message]:
-        self._replies.clear()
-        self._probed = 2
+    def _probe_frames(self) -> list[can.Message]:
         return [_frame(n, data) for n in self.nodes.values()
                 for data in (mit.EXIT_MOTOR_MODE, mit.ZERO_POSITION)]  # fmt: skip
 
-    def probe_pending(self) -> list[str]:
-        return [a for a in AXES if self._replies.get(a, 0) < self._probed]
-
     def preflight_problem(self) -> str | None:
-        return self.problem or reply_timeout_problem(self.config, self.manifest)
+        return self.problem or super().preflight_problem()
 
     def preflight_notes(self) -> list[str]:
         if self.problem:
@@ -184,16 +178,9 @@ class MitLink(DriverLink):
         if got is None:
             return None
         axis, reply = got
-        count = self._replies[axis] = self._replies.get(axis, 0) + 1
-        if not self.commanded and self._probed and count > self._probed:
-            return (
-                axis,
-                "conflict",
-                (
-                    f"{count} replies to {self._probed} frames: two motors answer to id"
-                    f" {self.nodes[axis]}"
-                ),
-            )
+        conflict = self._count_reply(axis)
+        if conflict is not None:
+            return conflict
         pos, vel, cur = reply.values(self.ranges)
         if self.commanded:
             ends = []

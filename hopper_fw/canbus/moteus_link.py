@@ -28,7 +28,7 @@ from hopper_fw.axes import AXES
 from hopper_fw.canbus import moteus as m
 from hopper_fw.canbus import protocol as p
 from hopper_fw.canbus.config import BusConfig
-from hopper_fw.canbus.links import EFF, DriverLink, ramp_problem, reply_timeout_problem
+from hopper_fw.canbus.links import EFF, AnsweringLink, ramp_problem
 from hopper_fw.compiler.manifest import Playback
 
 
@@ -46,10 +46,10 @@ def _key(cid: int) -> int:
     return cid | (EFF if cid > 0x7FF else 0)
 
 
-class MoteusLink(DriverLink):
+class MoteusLink(AnsweringLink):
     """moteus: one ``make_position`` per controller and tick, its reply the report."""
 
-    reports_position_in_heartbeat = True
+    drives = "controllers"
 
     def __init__(self, config: BusConfig, manifest: Playback) -> None:
         self._moteus = m.require_moteus()
@@ -66,8 +66,6 @@ class MoteusLink(DriverLink):
 
     def reset(self) -> None:
         super().reset()
-        self._replies: dict[str, int] = {}
-        self._probed = 0
         self._moving: set[str] = set()
         self._finishing = False
         self._parsed: tuple = (None, None)  # (the frame last read, what it was)
@@ -97,20 +95,15 @@ class MoteusLink(DriverLink):
 
     probe_name = "a query"
 
-    def probe(self) -> list[can.Message]:
-        self._replies.clear()
-        self._probed = 1
+    def _probe_frames(self) -> list[can.Message]:
         return [message(self._controllers[a].make_query()) for a in AXES]
-
-    def probe_pending(self) -> list[str]:
-        return [a for a in AXES if self._replies.get(a, 0) < self._probed]
 
     def preflight_problem(self) -> str | None:
         """With an acceleration limit, the controller ramps to each velocity at it: a table
         that steps faster would not be played as compiled."""
         if self.accel_limit is None:
-            return reply_timeout_problem(self.config, self.manifest)
-        return reply_timeout_problem(self.config, self.manifest) or ramp_problem(
+            return super().preflight_problem()
+        return super().preflight_problem() or ramp_problem(
             self.manifest, self._scale, self.accel_limit, "bus.moteus.accel_limit",
             "raise accel_limit, or leave it out",
         )  # fmt: skip
@@ -172,12 +165,9 @@ class MoteusLink(DriverLink):
         if got is None:
             return None
         axis, regs = got
-        count = self._replies[axis] = self._replies.get(axis, 0) + 1
-        if not self.commanded and self._probed and count > self._probed:
-            return axis, "conflict", (
-                f"{count} replies to {self._probed} query: two controllers answer to id"
-                f" {self.nodes[axis]}"
-            )  # fmt: skip
+        conflict = self._count_reply(axis)
+        if conflict is not None:
+            return conflict
         if m.MODE not in regs:
             return axis, "other", "a reply without its mode"
         mode, fault = int(regs[m.MODE]), int(regs.get(m.FAULT, 0))

@@ -29,6 +29,17 @@ class SimRig:
             t.start()
             self.threads.append(t)
 
+    def streamer_sends(self) -> list:
+        """The list every frame the streamer sends on ``bus`` is appended to, from now."""
+        mine, send = [], self.bus.send
+
+        def recording(msg, timeout=None):
+            mine.append(msg)
+            send(msg, timeout)
+
+        self.bus.send = recording
+        return mine
+
     def interrupt(self, streamer, frame_id: int, count: int) -> None:
         """SIGINT's handler, in the streamer's thread between two ticks: the stop is asked
         for as the ``count``-th frame on ``frame_id`` (0: the first) goes out."""

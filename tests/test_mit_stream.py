@@ -319,3 +319,19 @@ def test_sim_driver_refuses_what_an_mit_motor_does_not_do(capsys):
                      "-c", "mit-refused", "--timeout", "0.1", *args])  # fmt: skip
         err = capsys.readouterr().err
         assert code == 2 and words in err and err.count("\n") == 1, err
+
+
+def test_a_second_sender_on_the_motors_ids_is_refused_before_anything_moves(short_build):
+    """Another master's command to a motor, on the bus as the streamer listens: it sends
+    nothing, not even the probe."""
+    rig = MitRig(short_build)
+    mine = rig.streamer_sends()
+    other = can.Bus(interface="virtual", channel=rig.channel)
+    other.send(can.Message(arbitration_id=2, is_extended_id=False,
+                           data=mit.command(R, 0.0, 1.0, 0.0, 1.0, 0.0).pack()))  # fmt: skip
+    with pytest.raises(StreamError, match=r"stopped before arming: another master on the bus:"
+                       r" a frame on 0x002 \(l's command"):  # fmt: skip
+        Streamer(rig.bus, short_build, CONFIG, OPTIONS).run()
+    rig.close()
+    other.shutdown()
+    assert mine == []

@@ -239,3 +239,21 @@ def test_the_stream_s_data_bitrate_is_checked_and_used_by_the_pre_flight(
         assert main(base + extra) == code
         err = capsys.readouterr().err
         assert words in err and err.count("\n") == (code != 0), err
+
+
+def test_a_second_sender_on_the_controllers_ids_is_refused_before_anything_moves(short_build):
+    """Another master's make_position to a controller (a 29-bit CAN-FD ID among the
+    master IDs), on the bus as the streamer listens: it sends nothing."""
+    from hopper_fw.canbus.moteus_link import message
+
+    rig = MoteusRig(short_build)
+    mine = rig.streamer_sends()
+    other = can.Bus(interface="virtual", channel=rig.channel)
+    cmd = moteus.Controller(id=1).make_position(position=math.nan, velocity=1.0, query=True)
+    other.send(message(cmd))
+    with pytest.raises(StreamError, match=r"stopped before arming: another master on the bus:"
+                       r" a frame on 0x8001 \(psi's command"):  # fmt: skip
+        Streamer(rig.bus, short_build, CONFIG, OPTIONS).run()
+    rig.close()
+    other.shutdown()
+    assert mine == []

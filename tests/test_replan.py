@@ -41,6 +41,8 @@ def _states(man, count, seed):
     )
     goal = liftoff.copy()
     for g in man.grid:
+        if g.key == "duration":
+            continue
         key = g.key.split(".")[1]
         k = {"psi": 0, "l": 1, "theta": 2}[key]
         goal[:, k] += rng.uniform(g.start, g.stop, count) - base.start.as_array()[k]

@@ -481,10 +481,12 @@ def _bus(r: _Reader, node) -> BusConfig:
 def _firmware(r: _Reader, node) -> FirmwareConfig:
     if node is None or r.is_null(node):
         return FirmwareConfig()
-    fw = r.mapping(node, "firmware", (), ("rate_hz", "axes"))
+    fw = r.mapping(node, "firmware", (), ("rate_hz", "axes", "replan"))
     kw: dict[str, object] = {}
     if "rate_hz" in fw:
         kw["rate_hz"] = r.integer(fw["rate_hz"], "firmware.rate_hz")
+    if "replan" in fw:
+        kw["replan"] = r.boolean(fw["replan"], "firmware.replan")
     if "axes" in fw:
         ax = r.mapping(fw["axes"], "firmware.axes", (), AXES)
         for name, sub in ax.items():

@@ -11,6 +11,7 @@ from hopper_fw.compiler.replan import (
     AxisScale,
     cumulative_form,
     library_starts,
+    manifest_view,
     newton,
     play_cumulative,
     replan_tables,
@@ -60,11 +61,22 @@ def test_rotated_basis_is_orthonormal_and_only_its_first_function_moves():
     assert np.all(np.abs(ends[1:]) < 1e-10)  # s-monomials cancel: 1e-11 seen
 
 
+def library_arrays(man):
+    """axis -> (COUNT, K) int64 coefficients (gaps 0) and the planned mask of a library."""
+    coefs = {}
+    for name, ax in man.axes.items():
+        coefs[name] = np.zeros((man.count, ax.coefficients.shape[1]), dtype=np.int64)
+        coefs[name][list(man.planned)] = ax.coefficients
+    return coefs, man.planned_mask
+
+
 def _solve(man, dtype, count=60, seed=1):
     liftoff, goal, ticks = _states(man, count, seed)
-    t, x0, delta, dtheta, ok = library_starts(man, liftoff, goal, ticks, dtype)
+    view = manifest_view(man)
+    x0, delta, dtheta, ok = library_starts(view, liftoff, goal, ticks, *library_arrays(man))
     assert ok.all()
-    sol = newton(t, liftoff[:, 1].astype(dtype), dtheta, delta, x0, ticks)
+    t = view.tables(dtype)
+    sol = newton(t, liftoff[:, 1].astype(np.float32), dtheta, delta, x0, ticks)
     return t, sol, liftoff, goal, ticks, delta
 
 
@@ -83,7 +95,7 @@ def test_float32_newton_converges_to_the_float64_optimum(small):
 def test_played_cumulative_form_ends_at_zero_and_reaches_the_goal(small):
     t, sol, liftoff, goal, ticks, delta = _solve(small, np.float32)
     axes = tuple(AxisScale(small.axes[n].lsb, FRAC, small.rate_hz) for n in ("psi", "l"))
-    coefs, ok = cumulative_form(t, sol.x, delta, ticks, axes)
+    coefs, ok, *_ = cumulative_form(t, sol.x, delta, ticks, axes)
     assert ok.all()
     for i in range(len(ticks)):
         n = int(ticks[i])

@@ -14,6 +14,7 @@ from hopper_fw.axes import AXES
 from hopper_fw.checks import c_name, comment_text
 from hopper_fw.compiler.blend import blend_error
 from hopper_fw.compiler.cgen import generate
+from hopper_fw.compiler.cgen_replan import generate_replan
 from hopper_fw.compiler.config import (
     THETA_TOLERANCE,
     FirmwareConfig,
@@ -31,6 +32,7 @@ from hopper_fw.compiler.quantize import (
     ticks_of,
     w_mul,
 )
+from hopper_fw.compiler.replan import build_view
 from hopper_fw.compiler.view import Build
 from hopper_fw.errors import CompileError, InputError
 from hopper_fw.library import grid_constants
@@ -74,6 +76,8 @@ def compile_set(
         raise CompileError("--header-only: a library is one .h and one .c")
     build = _quantized_build(plan, firmware, name, description, profile_sha256, header_only)
     files = generate(build)
+    if build.replan:
+        files.update(generate_replan(build_view(build)))
     files[f"{name}.json"] = dumps_build(build, files)
     return Compiled(build, files)
 
@@ -145,8 +149,28 @@ def _quantized_build(
         crc32=0,  # of what the C stores, just below
         blend=blend,
         profile_sha256=profile_sha256,
+        replan=firmware.replan,
     )
+    if build.replan:
+        _check_replan(build)
     return replace(build, crc32=stored_crc32(build))
+
+
+def _check_replan(build: Build) -> None:
+    """A re-plan starts from the library's blend (int32 coefficients) and varies goals."""
+    if build.is_library and not build.can_blend:
+        raise CompileError(
+            "firmware.replan: the re-plan starts from the library's blend, which needs"
+            " library.storage: coefficients with int32 coefficients"
+        )
+    for g in build.grid:
+        if g.key != "duration" and not g.key.startswith("goal."):
+            raise CompileError(
+                f"firmware.replan: the re-plan shifts the start (liftoff); a library over"
+                f" {g.key} cannot start it"
+            )
+    if build.header_only:
+        raise CompileError("firmware.replan: the re-plan is a .c of its own (not header-only)")
 
 
 def _check_theta(plan: PlanSet, entries, axes: dict[str, Quantized], rate: int, durations):

@@ -93,11 +93,13 @@ class AxisFormat:
 
 @dataclass(frozen=True)
 class FirmwareConfig:
-    """Setpoint ticks per second and the per-axis formats (``psi``, ``l``)."""
+    """Setpoint ticks per second, the per-axis formats (``psi``, ``l``) and whether the
+    build generates the re-plan at liftoff (``replan``)."""
 
     rate_hz: int = 1000
     psi: AxisFormat = field(default_factory=lambda: AxisFormat("int16", None))
     l: AxisFormat = field(default_factory=lambda: AxisFormat("int16", None))
+    replan: bool = False
 
     def __post_init__(self) -> None:
         whole("rate_hz", self.rate_hz, 1, 10**6)

@@ -139,8 +139,26 @@ def _single_document(build: Build, hashes: dict) -> dict:
         "axes": {a: _single_axis(build, build.axes[a]) for a in AXES},
         "sensitivity": sensitivity(entry.trajectory).as_dict(),
         **({} if plan.robust is None else {"robust": plan.robust}),
+        **_replan_doc(build),
         "files": hashes,
         "verification": None,  # hopper-fw verify records its checks here
+    }
+
+
+def _replan_doc(build: Build) -> dict:
+    """The re-plan's record (``firmware.replan``): its files and constants."""
+    if not build.replan:
+        return {}
+    from hopper_fw.compiler import replan as rp
+
+    return {
+        "replan": {
+            "files": [f"{build.name}_replan.h", f"{build.name}_replan.c"],
+            "max_iterations": rp.MAX_ITERATIONS,
+            "nodes": rp.NODES,
+            "coarse_nodes": rp.COARSE,
+            "frac_bits": rp.CUMULATIVE_FRAC,
+        }
     }
 
 
@@ -219,6 +237,7 @@ def _library_document(build: Build, hashes: dict) -> dict:
         "axes": {a: _library_axis(build.axes[a], errors[a]) for a in AXES},
         "maneuvers": [_maneuver_doc(build, i, e, errors) for i, e in enumerate(plan.planned)],
         **({} if plan.robust is None else {"robust": plan.robust}),
+        **_replan_doc(build),
         "dt": build.dt,
         "files": hashes,
         "verification": None,
@@ -341,6 +360,9 @@ class BuildManifest(BuildLayout):
     """The parsed file, kept to rewrite it with a verification record (read attributes)."""
     directory: Path
     path: Path | None = None
+    replan: dict | None = None
+    """The re-plan's record (``NAME_replan.h``/``.c`` generated: ``firmware.replan``), None
+    without one."""
     robust: dict | None = None
     """The box of I/m and d the plan was made robust for (``planner.robust`` as given),
     None for a nominal plan (or a build made before the manifest recorded it)."""
@@ -571,6 +593,9 @@ BLEND_RECORD = {
 ROBUST_BOX = {"inertia_ratio": NUMBER, "upper_leg_length": NUMBER, "relative": [TEXT],
               "mode": TEXT, "tolerance": (NUMBER, None), "weight": (NUMBER, None)}  # fmt: skip
 """A robust build's ``robust``: the plan's ``planner.robust`` (the box as given)."""
+REPLAN_RECORD = {"files": [TEXT], "max_iterations": WHOLE, "nodes": WHOLE,
+                 "coarse_nodes": WHOLE, "frac_bits": WHOLE}  # fmt: skip
+"""A build's ``replan`` (``firmware.replan``): its files and the solver's constants."""
 ENTRY_FIGURES = {"displacement_error": {a: NUMBER for a in AXES},
                  "played_sum": {a: WHOLE for a in AXES},
                  "sensitivity": SENSITIVITY_RECORD}  # fmt: skip
@@ -921,6 +946,9 @@ def _manifest(doc: dict, tag: str, directory: Path | None, path: Path | None) ->
         shaped("verification", record_, VERIFICATION_RECORD)
     files = record("files", at(doc, "files"))
     sources = {f"{name}.h"} | (set() if fields["header_only"] else {f"{name}.c"})
+    replan = shaped("replan", doc.get("replan"), (REPLAN_RECORD, None))
+    if replan is not None:
+        sources |= {f"{name}_replan.h", f"{name}_replan.c"}
     if set(files) != sources:
         raise InputError(f"expected the hashes of {', '.join(sorted(sources))}", "files")
     for key, digest in files.items():
@@ -945,6 +973,7 @@ def _manifest(doc: dict, tag: str, directory: Path | None, path: Path | None) ->
         directory=directory or Path("."),
         path=path,
         robust=None if robust is None else dict(robust),
+        replan=None if replan is None else dict(replan),
         **fields,
     )
 

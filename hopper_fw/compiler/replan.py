@@ -27,15 +27,17 @@ the C, state by state) or float64 (the same algorithm, the host's reference).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from math import comb
 
 import numpy as np
 
-from hopper_fw.planner.basis import ZeroEndBasis
-
-NODES = 32
-"""Gauss-Legendre nodes of phi, its gradient and Hessian on [0, 1]."""
+NODES = 24
+"""Gauss-Legendre nodes on [0, 1] of phi, theta's residual: it decides the goal."""
+COARSE = 10
+"""Gauss-Legendre nodes of phi's gradient and Hessian and of the hold's share.  They only
+set how fast Newton converges and how near the optimum it lands (the energy, second
+order in their error); the goal is met with the residual's :data:`NODES`."""
 MAX_ITERATIONS = 8
 """Newton-KKT steps at most (the stated worst case)."""
 MIN_PIVOT = 1e-3
@@ -47,6 +49,8 @@ THETA_TOL = 2.0**-22
 """... and |e| at the final coefficients at most this (rad) plus :data:`THETA_REL` times
 the sum of |W k v1| (the float32 noise of phi)."""
 THETA_REL = 2.0**-21
+CUMULATIVE_FRAC = 24
+"""Q format of the cumulative form E (LSB ticks)."""
 ELEVATION = 3
 """The limit test's Bernstein form is of degree ELEVATION times the control's."""
 LIMIT_SLACK = 1e-4
@@ -97,9 +101,12 @@ class ReplanTables:
 
     values: np.ndarray
     integrals: np.ndarray
-    slopes: np.ndarray
-    end_slopes: np.ndarray
     weights: np.ndarray
+    cvalues: np.ndarray
+    cintegrals: np.ndarray
+    cslopes: np.ndarray
+    cweights: np.ndarray
+    end_slopes: np.ndarray
     r0: float
     from_s: np.ndarray
     cum_i: np.ndarray
@@ -147,12 +154,16 @@ def _bernstein(mono_tau: np.ndarray, degree: int) -> np.ndarray:
     return out
 
 
-def replan_tables(robot, degree: int, smooth: bool) -> ReplanTables:
+def replan_tables(robot, degree: int, smooth: bool, coarse: int = COARSE) -> ReplanTables:
     """The tables of a build's basis (``degree``, ``smooth`` ends) and robot."""
+    from hopper_fw.planner.basis import ZeroEndBasis  # the compiler loads no solver
+
     basis = ZeroEndBasis(degree, smooth)
     n = basis.size
     x, wq = np.polynomial.legendre.leggauss(NODES)
     tau = 0.5 * (x + 1.0)
+    cx, cwq = np.polynomial.legendre.leggauss(coarse)
+    ctau = 0.5 * (cx + 1.0)
     r = basis.integrals(np.array([1.0]))[0]
     rot = _rotation(r)
     values = basis.values(tau) @ rot.T
@@ -177,9 +188,12 @@ def replan_tables(robot, degree: int, smooth: bool) -> ReplanTables:
     return ReplanTables(
         values=values,
         integrals=integrals,
-        slopes=basis.derivatives(tau) @ rot.T,
-        end_slopes=basis.derivatives(np.array([0.0, 1.0])) @ rot.T,
         weights=0.5 * wq,
+        cvalues=basis.values(ctau) @ rot.T,
+        cintegrals=basis.integrals(ctau) @ rot.T,
+        cslopes=basis.derivatives(ctau) @ rot.T,
+        cweights=0.5 * cwq,
+        end_slopes=basis.derivatives(np.array([0.0, 1.0])) @ rot.T,
         r0=float(rot[0] @ r),
         from_s=np.linalg.inv(to_s),
         cum_i=_in_s(mono_i),
@@ -247,19 +261,31 @@ def _coupling(t: ReplanTables, l):
 
 
 def _nodes(t: ReplanTables, x, l0):
-    """v1, v2, dv2/dtau, k, k', k'' at the nodes, (S, Q) each."""
+    """v1, v2, dv2/dtau, k, k', k'' at the coarse nodes, (S, QC) each."""
     f = t.weights.dtype.type
-    v1 = np.zeros((x.shape[0], NODES), dtype=f)
+    v1 = np.zeros((x.shape[0], len(t.cweights)), dtype=f)
     v2 = np.zeros_like(v1)
     d2 = np.zeros_like(v1)
     big = np.zeros_like(v1)
     for j in range(t.size):
-        v1 = v1 + x[:, 0, j : j + 1] * t.values[None, :, j]
-        v2 = v2 + x[:, 1, j : j + 1] * t.values[None, :, j]
-        d2 = d2 + x[:, 1, j : j + 1] * t.slopes[None, :, j]
-        big = big + x[:, 1, j : j + 1] * t.integrals[None, :, j]
+        v1 = v1 + x[:, 0, j : j + 1] * t.cvalues[None, :, j]
+        v2 = v2 + x[:, 1, j : j + 1] * t.cvalues[None, :, j]
+        d2 = d2 + x[:, 1, j : j + 1] * t.cslopes[None, :, j]
+        big = big + x[:, 1, j : j + 1] * t.cintegrals[None, :, j]
     k, kp, kpp = _coupling(t, l0[:, None] + big)
     return v1, v2, d2, k, kp, kpp
+
+
+def _phi_terms(t: ReplanTables, x, l0):
+    """W k v1 at the fine nodes, (S, Q): phi is their sum."""
+    f = t.weights.dtype.type
+    v1 = np.zeros((x.shape[0], NODES), dtype=f)
+    big = np.zeros_like(v1)
+    for j in range(t.size):
+        v1 = v1 + x[:, 0, j : j + 1] * t.values[None, :, j]
+        big = big + x[:, 1, j : j + 1] * t.integrals[None, :, j]
+    k = _coupling(t, l0[:, None] + big)[0]
+    return (t.weights[None, :] * k) * v1
 
 
 def _zoh(t: ReplanTables, x, l0, l1, inv12n2, v1, v2, d2, kp, kpp):
@@ -267,7 +293,7 @@ def _zoh(t: ReplanTables, x, l0, l1, inv12n2, v1, v2, d2, kp, kpp):
     order in dt (S,): (1 / (12 N^2)) [int v1 k' (v2' - v2'(0)) + v1'(1) k(1) - v1'(0) k(0)
     + int v1 k'' v2^2 / 2] (Euler-Maclaurin on the held sums; the first order cancels)."""
     f = t.weights.dtype.type
-    W = t.weights[None, :]
+    W = t.cweights[None, :]
     ends = np.zeros((x.shape[0], 3), dtype=f)  # v1'(0), v1'(1), v2'(0)
     for j in range(t.size):
         ends[:, 0] = ends[:, 0] + x[:, 0, j] * t.end_slopes[0, j]
@@ -288,7 +314,7 @@ def _sum_q(terms):
     return acc
 
 
-TRUST = 0.5
+TRUST = 0.3
 """A step longer than this times (1 + largest |x|) is shortened to it (with its dlam)."""
 
 
@@ -329,7 +355,7 @@ def newton(
     l1 = l0 + delta[:, 1]
 
     def phi_e(v1, v2, d2, k, kp, kpp):
-        terms = (W * k) * v1
+        terms = _phi_terms(t, x, l0)
         e = _sum_q(terms[:, :, None])[:, 0]
         e = e + _zoh(t, x, l0, l1, inv12n2, v1, v2, d2, kp, kpp)
         return e - dtheta, terms
@@ -337,7 +363,7 @@ def newton(
     active = np.ones(S, dtype=bool)
     status = np.full(S, NOT_CONVERGED, dtype=np.int64)
     steps = np.zeros(S, dtype=np.int64)
-    W = t.weights[None, :]
+    W = t.cweights[None, :]
     for it in range(iterations):
         x[active, :, 0] = _first(t, x, delta, inv12n2)[active]
         v1, v2, d2, k, kp, kpp = _nodes(t, x, l0)
@@ -346,7 +372,7 @@ def newton(
         wkp = W * kp
         wkpv = wkp * v1
         wkppv = (W * kpp) * v1
-        vals, ints = t.values[None, :, 1:], t.integrals[None, :, 1:]
+        vals, ints = t.cvalues[None, :, 1:], t.cintegrals[None, :, 1:]
         g1 = _sum_q(wk[:, :, None] * vals)
         g2 = _sum_q(wkpv[:, :, None] * ints)
         tb = wkp[:, :, None] * ints  # (S, Q, m)
@@ -475,45 +501,131 @@ class AxisScale:
     rate_hz: int
 
 
+ERR = 2.0**-18
+"""A float32 sum of at most 16 rounded products is within this much (relative to the sum
+of their magnitudes) of the exact one: the error bounds use it (64 unit roundoffs)."""
+
+
 def cumulative_form(t: ReplanTables, x, delta, ticks, axes: tuple[AxisScale, AxisScale]):
     """The cumulative form of S plans: per axis E(s) (LSB ticks, Q frac_bits, ascending in
     s, (S, 2, D) int64) = sum of the setpoints before tick k at s = 2 k / N - 1, from the
     coefficients ``x`` (S, 2, n) for ``ticks`` (S,) N; E(-1) = 0 and E(1) = the
     displacement ``delta`` (S, 2) in LSB ticks exactly (the two lowest coefficients set in
-    integers).  Returns (coefficients, ok (S,) bool: every value fits)."""
+    integers).  Returns (coefficients, ok (S,) bool: every value fits, and per axis
+    bounds (S, 2) float32, in units of 2^-frac_bits, on how far the integer E is from the
+    exact E of x: ``value`` (max |E - exact| on [-1, 1]) and ``slope`` (max |d/ds|))."""
     f = t.weights.dtype.type
-    S, n = x.shape[0], t.size
+    S = x.shape[0]
     d = t.cum_i.shape[1]
     nf = np.asarray(ticks).astype(f)
     inv12n = f(1) / (f(12) * nf)
     out = np.zeros((S, 2, d), dtype=np.int64)
     ok = np.ones(S, dtype=bool)
+    value = np.zeros((S, 2), dtype=f)
+    slope = np.zeros((S, 2), dtype=f)
     for a, ax in enumerate(axes):
         inv_t = f(ax.rate_hz) / nf
         scale = f(2.0**ax.frac_bits / ax.lsb) * inv_t
+        err = np.zeros((S, d), dtype=f)
         for k in range(d):
-            acc_i = np.zeros(S, dtype=f)
-            acc_v = np.zeros(S, dtype=f)
-            acc_d = np.zeros(S, dtype=f)
-            for j in range(n):
-                acc_i = acc_i + x[:, a, j] * t.cum_i[j, k]
-                acc_v = acc_v + x[:, a, j] * t.cum_v[j, k]
-                acc_d = acc_d + x[:, a, j] * t.cum_d[j, k]
+            cols = np.stack([t.cum_i[:, k], t.cum_v[:, k], t.cum_d[:, k]])
+            acc_i, acc_v, acc_d = _seq_dots(x[:, a], cols)
+            mag_i, mag_v, mag_d = _seq_dots(np.abs(x[:, a]), np.abs(cols))
             val = ((nf * acc_i) - f(0.5) * acc_v) + acc_d * inv12n
             y = val * scale
-            fits = np.abs(y) < f(2.0**62)
+            mag = (((nf * mag_i) + f(0.5) * mag_v) + mag_d * inv12n) * scale
+            err[:, k] = mag * f(ERR) + f(1)
+            fits = np.abs(y) < f(2.0**58)
             ok &= fits
             out[:, a, k] = np.where(fits, y, f(0)).astype(np.int64)
-        half_y = np.asarray(delta[:, a], dtype=f) * f(
-            2.0 ** (ax.frac_bits - 1) * ax.rate_hz / ax.lsb
-        )
-        fits = np.abs(half_y) < f(2.0**61)
+        k_half = f(2.0 ** (ax.frac_bits - 1) * ax.rate_hz / ax.lsb)
+        half_y = np.asarray(delta[:, a], dtype=f) * k_half
+        fits = np.abs(half_y) < f(2.0**57)
         ok &= fits
         half = np.where(fits, half_y, f(0)).astype(np.int64)
         c = out[:, a]
+        raw1, raw0 = c[:, 1].copy(), c[:, 0].copy()
         c[:, 1] = half - c[:, 3::2].sum(axis=1)
         c[:, 0] = half - c[:, 2::2].sum(axis=1)
-    return out, ok
+        ok &= np.abs(c).sum(axis=1) < 2**60  # Horner's accumulator stays exact
+        err[:, 1] = err[:, 1] + np.abs((c[:, 1] - raw1).astype(f)) * f(1 + 2.0**-20)
+        err[:, 0] = err[:, 0] + np.abs((c[:, 0] - raw0).astype(f)) * f(1 + 2.0**-20)
+        ev = np.zeros(S, dtype=f)
+        es = np.zeros(S, dtype=f)
+        for k in range(d):
+            ev = ev + err[:, k]
+            es = es + f(k) * err[:, k]
+        value[:, a] = ev * f(1 + 2.0**-16)
+        slope[:, a] = es * f(1 + 2.0**-16)
+    return out, ok, value, slope
+
+
+def limit_status(view, t: ReplanTables, x, ticks, l0, value, slope, r1) -> np.ndarray:
+    """The sufficient limit test of S plans (status bits RATE_PSI, RATE_L, L_RANGE and
+    RANGE): the played setpoints, R(k + 1) - R(k), are within 1 LSB of E's steps, and E is
+    the exact E of x (bounded by Bernstein coefficients of v and of int v, and by the
+    peaks of v, v' and v'' for the hold's terms) within ``value`` and ``slope``
+    (:func:`cumulative_form`); ``r1`` (S, 2) R(1) (the played l is l0 + lsb dt (R(k) -
+    R(1)))."""
+    f = t.weights.dtype.type
+    S = x.shape[0]
+    nf = np.asarray(ticks).astype(f)
+    inv2n = f(1) / (f(2) * nf)
+    inv12n2 = (f(1) / (f(12) * nf)) / nf
+    status = np.zeros(S, dtype=np.int64)
+    bmax_v = np.abs(t.bern_v).max(axis=0)
+    bmax_i = np.abs(t.bern_i).max(axis=0)
+    lim = view.limits
+    rates = (lim.psi_rate, lim.l_rate)
+    for a in range(2):
+        inv_t = f(view.rate_hz) / nf
+        peak = np.abs(_seq_dots(x[:, a], t.bern_v)).max(axis=0)
+        rows = np.stack([t.norms[0], t.norms[1], t.norms[2], bmax_v.astype(f)])
+        n0, n1, n2, slack = _seq_dots(np.abs(x[:, a]), rows)
+        si = (((peak + slack * f(ERR)) + n1 * inv2n) + n2 * inv12n2) * inv_t
+        frac = f(2.0**-CUMULATIVE_FRAC)
+        played = (si * f(1 / view.lsb[a]) + (slope[:, a] * (f(2) / nf)) * frac) + f(1)
+        _, hi = INT_RANGE[view.types[a]]
+        status |= np.where(played > f(hi), RANGE, 0)
+        if rates[a] is not None:
+            cap = f(np.floor(rates[a] / view.lsb[a] * (1 + 1e-12)))
+            status |= np.where(played > cap, RATE_PSI if a == 0 else RATE_L, 0)
+        if a == 1 and lim.l_range is not None:
+            sums = _seq_dots(x[:, a], t.bern_i)
+            lo_b, hi_b = sums.min(axis=0), sums.max(axis=0)
+            islack = _seq_dots(np.abs(x[:, a]), bmax_i[None, :].astype(f))[0]
+            corr = (islack * f(ERR) + n0 * inv2n) + n1 * inv12n2
+            q = f(view.lsb[1] / view.rate_hz)
+            held = ((value[:, 1] * frac + f(0.5)) + np.abs(r1[:, 1].astype(f))) * q
+            low = ((l0 + lo_b) - corr) - held
+            high = ((l0 + hi_b) + corr) + held
+            lo, hi_r = lim.l_range
+            margin = f(2.0**-20 * max(1.0, abs(lo), abs(hi_r)))
+            bad = (low < f(lo) + margin) | (high > f(hi_r) - margin)
+            status |= np.where(bad, L_RANGE, 0)
+    return status
+
+
+def _seq_dots(x, rows) -> np.ndarray:
+    """sum_j x[:, j] rows[r, j] from j = 0 up, one rounding per product and per addition,
+    for every row: x (S, n), rows (R, n) -> (R, S)."""
+    acc = np.zeros((rows.shape[0], x.shape[0]), dtype=x.dtype)
+    for j in range(x.shape[1]):
+        acc = acc + x[None, :, j] * rows[:, j, None]
+    return acc
+
+
+INT_RANGE = {"int16": (-32768, 32767), "int32": (-(2**31), 2**31 - 1)}
+
+
+def r_at(e, ticks: int, tick: int) -> np.ndarray:
+    """R(tick) = E(s_tick) rounded to the nearest, of forms ``e`` (M, D) int64, (M,)."""
+    from hopper_fw.compiler.form import horner_head, horner_rest, rshift_round
+    from hopper_fw.compiler.quantize import s_mul
+
+    s = rshift_round(np.array([(2 * tick - ticks) * s_mul(ticks)], dtype=np.int64), 31)
+    c = np.asarray(e, dtype=np.int64)
+    return rshift_round(horner_rest(horner_head(c, s), c[:, :1], s), CUMULATIVE_FRAC)[:, 0]
 
 
 def play_cumulative(coefficients, frac_bits: int, ticks: int) -> np.ndarray:
@@ -532,53 +644,257 @@ def play_cumulative(coefficients, frac_bits: int, ticks: int) -> np.ndarray:
     return out
 
 
-def library_starts(man, liftoff: np.ndarray, goal: np.ndarray, ticks: np.ndarray, dtype):
-    """The starts of S re-plans from a library build ``man`` (a BuildManifest): per state
-    the blend of the library at the goal the library's start would need for the same
-    displacement (clamped to the grid; along a duration axis the nearest to N / rate),
-    converted to a' (its v = T_lib u).  ``liftoff`` and ``goal`` (S, 3) (psi, l, theta),
-    ``ticks`` (S,) N.  Returns (tables in ``dtype``, x0 (S, 2, n), delta (S, 2),
-    dtheta (S,), ok (S,) bool: False where a corner of the blend is a gap)."""
-    from hopper_fw.compiler.blend import blend_coefficients, blend_step
-    from hopper_fw.library import to_micro
+@dataclass(frozen=True)
+class ReplanView:
+    """What the generated re-plan and its mirror are made of (:meth:`of`, from a compiled
+    Build or a read BuildManifest alike): the robot, the basis (``degree``, ``smooth``),
+    ``rate_hz``, per axis (psi, l) its LSB (SI per count), setpoint type and the stored
+    coefficients' Q format ``frac`` (to read the library's blend), the ``limits``; a
+    library's grid (GridConstants), start (psi, l, theta), N per duration step, duration
+    stride and :func:`fallback_table` (None without a gap); a single build's ``start_x``
+    (2, n): its one maneuver as a' (float32), the re-plan's start."""
 
-    f = np.dtype(dtype).type
-    a = man.axes["psi"]
-    zo = 2 if man.smooth_ends else 1
-    degree = a.coefficients.shape[1] - 1 + 2 * zo
-    t = replan_tables(man.robot, degree, man.smooth_ends).as_dtype(f)
+    name: str
+    robot: object
+    degree: int
+    smooth: bool
+    rate_hz: int
+    lsb: tuple[float, float]
+    types: tuple[str, str]
+    frac: tuple[int, int]
+    coefficients: int
+    limits: object
+    grid: tuple
+    start: tuple[float, float, float]
+    ticks: tuple[int, ...]
+    duration_stride: int
+    fallback: tuple[int, ...] | None
+    start_x: tuple | None
+
+    @property
+    def is_library(self) -> bool:
+        return self.start_x is None
+
+    @classmethod
+    def of(cls, b, robot, limits, start, smooth: bool, planned, types) -> ReplanView:
+        """From a build layout ``b`` (Build or BuildManifest: name, rate, ticks, axes with
+        lsb, frac_bits and coefficients, grid, duration stride), its ``robot``, ``limits``,
+        the (base) maneuver's ``start`` State, ``smooth`` ends, ``planned`` (COUNT,) bool
+        and the axes' setpoint ``types``; raises ValueError for a library over starts."""
+        for g in b.grid:
+            if g.key != DURATION_KEY and not g.key.startswith("goal."):
+                raise ValueError(f"re-planning needs a library over goals, not {g.key}")
+        ax = (b.axes["psi"], b.axes["l"])
+        k = ax[0].coefficients.shape[1]
+        degree = k - 1 + 2 * (2 if smooth else 1)
+        view = cls(
+            b.name, robot, degree, smooth, b.rate_hz, (ax[0].lsb, ax[1].lsb), tuple(types),
+            (ax[0].frac_bits, ax[1].frac_bits), k, limits, tuple(b.grid),
+            tuple(start.as_array().tolist()), tuple(b.ticks), b.duration_stride, None, None,
+        )  # fmt: skip
+        if not b.grid:  # a single build: its one maneuver, as a' (v = T u)
+            t = view.tables(np.float64)
+            T = b.ticks[0] / b.rate_hz
+            x = [T * a.lsb * 2.0**-a.frac_bits * (a.coefficients[0] @ t.from_s) for a in ax]
+            return replace(view, start_x=tuple(map(tuple, np.array(x, dtype=np.float32))))
+        planned = np.asarray(planned, dtype=bool)
+        if not planned.all():
+            view = replace(view, fallback=tuple(fallback_table(view, planned).tolist()))
+        return view
+
+    def tables(self, dtype=np.float32) -> ReplanTables:
+        return replan_tables(self.robot, self.degree, self.smooth).as_dtype(dtype)
+
+
+def build_view(b) -> ReplanView:
+    """The view of a compiled :class:`~hopper_fw.compiler.view.Build`."""
+    plan = b.plan
+    return ReplanView.of(
+        b, plan.robot, plan.limits, plan.base.start, plan.smooth_ends, b.planned_mask,
+        tuple(b.axes[a].fmt.type for a in ("psi", "l")),
+    )  # fmt: skip
+
+
+def manifest_view(man) -> ReplanView:
+    """The view of a read :class:`~hopper_fw.compiler.manifest.BuildManifest`."""
+    return ReplanView.of(
+        man, man.robot, man.limits, man.base.start, man.smooth_ends, man.planned_mask,
+        tuple(man.axes[a].type for a in ("psi", "l")),
+    )  # fmt: skip
+
+
+MICRO = 1e6
+"""Micro-units per SI unit of a grid value (urad, um)."""
+
+
+def micro_f32(v) -> np.ndarray:
+    """A float32 value in micro-units, as the C computes it: v * 1e6f, clamped to +-2e9,
+    rounded half away from zero by truncating v +- 0.5f (S,) int64."""
+    f = np.float32
+    y = np.asarray(v, dtype=f) * f(MICRO)
+    y = np.clip(y, f(-2e9), f(2e9))
+    return np.trunc(y + np.where(y >= f(0), f(0.5), f(-0.5))).astype(np.int64)
+
+
+def _start(view: ReplanView, goal_u: list[int], coefficients, planned, table):
+    """(axis -> (K,) int64 coefficients, the library's N they were planned for) of the
+    start for ``goal_u`` (micro-units per grid axis), or None: the library's blend there;
+    where a corner of it is a gap, the blend of the same goal in the other durations'
+    slices, nearest first (v = T u does not depend on T: any duration's maneuver is a
+    start); where every one has a gap, :func:`fallback_table`'s maneuver for the grid
+    point nearest to the goal."""
+    from hopper_fw.compiler.blend import blend_coefficients, blend_step
+    from hopper_fw.library import nearest_index
+
+    grid = view.grid
+    dur = [a for a, g in enumerate(grid) if g.key == DURATION_KEY]
+    order = [blend_step(grid, goal_u)]
+    if dur:
+        g = grid[dur[0]]
+        k0 = order[0]
+        order += sorted((k for k in range(g.steps) if k != k0), key=lambda k: (abs(k - k0), k))
+    for k in order:
+        at = list(goal_u)
+        if dur:
+            g = grid[dur[0]]
+            at[dur[0]] = g.start_u + (k * (g.stop_u - g.start_u) + (g.steps - 1) // 2) // (
+                g.steps - 1
+            )
+        good, c = blend_coefficients(grid, planned, coefficients, at)
+        if good:
+            return c, view.ticks[k]
+    index = int(table[nearest_index(grid, goal_u)])
+    if index < 0:
+        return None
+    n_lib = view.ticks[(index // view.duration_stride) % len(view.ticks)]
+    return {name: coefficients[name][index] for name in ("psi", "l")}, n_lib
+
+
+def view_count(view: ReplanView) -> int:
+    """The number of grid points of a library's view."""
+    return int(np.prod([g.steps for g in view.grid]))
+
+
+def fallback_table(view: ReplanView, planned) -> np.ndarray:
+    """Per grid point the planned maneuver nearest to it over the grid axes but the
+    duration (in whole steps; ties: the nearest duration, then the lower index), itself
+    where it is planned; -1 where nothing is, (COUNT,) int64."""
+    planned = np.asarray(planned, dtype=bool)
+    count = len(planned)
+    steps = np.array(
+        [[(i // g.stride) % g.steps for g in view.grid] for i in range(count)], dtype=np.int64
+    ).reshape(count, len(view.grid))
+    dur = np.array([g.key == DURATION_KEY for g in view.grid], dtype=bool)
+    out = np.where(planned, np.arange(count), -1)
+    cand = np.flatnonzero(planned)
+    if len(cand) == 0:
+        return out
+    for p in np.flatnonzero(~planned):
+        diff = steps[cand] - steps[p]
+        d = (diff[:, ~dur] ** 2).sum(axis=1)
+        dd = np.abs(diff[:, dur]).sum(axis=1)
+        best = np.lexsort((cand, dd, d))[0]
+        out[p] = cand[best]
+    return out
+
+
+DURATION_KEY = "duration"
+
+
+def library_starts(view: ReplanView, liftoff, goal, ticks, coefficients, planned):
+    """The starts of S re-plans, as the generated C makes them (:func:`_start`),
+    converted to a' (its v = T_lib u) in float32.  ``liftoff`` and ``goal`` (S, 3) (psi,
+    l, theta), ``ticks`` (S,) N; ``coefficients`` axis -> (COUNT, K) int64 (gaps 0),
+    ``planned`` (COUNT,) bool.  Returns (x0 (S, 2, n), delta (S, 2), dtheta (S,), ok (S,)
+    bool: False where no start is found)."""
+
+    f = np.float32
+    t = view.tables()
     liftoff, goal = np.asarray(liftoff, dtype=f), np.asarray(goal, dtype=f)
     disp = goal - liftoff
-    K = a.coefficients.shape[1]
-    coef = {}
-    for name, ax in man.axes.items():
-        coef[name] = np.zeros((man.count, K), dtype=np.int64)
-        coef[name][list(man.planned)] = ax.coefficients[:, :K]
-    base = man.base.start.as_array()
+    index = {"psi": 0, "l": 1, "theta": 2}
+    per_axis = []
+    for g in view.grid:
+        if g.key == "duration":
+            n = np.asarray(ticks, dtype=np.int64)
+            per_axis.append((n * 1_000_000 + view.rate_hz // 2) // view.rate_hz)
+        else:
+            k = index[g.key.split(".")[1]]
+            per_axis.append(micro_f32(f(view.start[k]) + disp[:, k]))
     S = len(liftoff)
     x0 = np.zeros((S, 2, t.size), dtype=f)
     ok = np.zeros(S, dtype=bool)
-    index = {"psi": 0, "l": 1, "theta": 2}
+    if not view.is_library:
+        x0[:] = np.array(view.start_x, dtype=f)
+        return x0, disp[:, :2], liftoff[:, 2] - goal[:, 2], np.ones(S, dtype=bool)
+    table = np.arange(view_count(view)) if view.fallback is None else np.array(view.fallback)
     for i in range(S):
-        goal_u = []
-        for g in man.grid:
-            if g.key == "duration":
-                goal_u.append(int(round(int(ticks[i]) * 1e6 / man.rate_hz)))
-            else:
-                which, key = g.key.split(".")
-                if which != "goal":
-                    raise ValueError(f"re-planning needs a library over goals, not {g.key}")
-                goal_u.append(to_micro(float(base[index[key]] + float(disp[i, index[key]]))))
-        good, c = blend_coefficients(man.grid, man.planned_mask, coef, goal_u)
-        if not good:
+        goal_u = [int(v[i]) for v in per_axis]
+        found = _start(view, goal_u, coefficients, planned, table)
+        if found is None:
             continue
+        c, n_lib = found
         ok[i] = True
-        t_lib = f(man.ticks[blend_step(man.grid, goal_u)]) / f(man.rate_hz)
-        for k, name in enumerate(("psi", "l")):
-            ax = man.axes[name]
-            scale = f(ax.lsb * 2.0**-ax.frac_bits) * t_lib
+        t_lib = f(n_lib) / f(view.rate_hz)
+        for a, name in enumerate(("psi", "l")):
+            scale = f(view.lsb[a] * 2.0 ** -view.frac[a]) * t_lib
             acc = np.zeros(t.size, dtype=f)
-            for j in range(K):
-                acc = acc + f(c[name][j]) * t.from_s[j]
-            x0[i, k] = acc * scale
-    return t, x0, disp[:, :2], liftoff[:, 2] - goal[:, 2], ok
+            for k in range(view.coefficients):
+                acc = acc + f(int(c[name][k])) * t.from_s[k]
+            x0[i, a] = acc * scale
+    return x0, disp[:, :2], liftoff[:, 2] - goal[:, 2], ok
+
+
+@dataclass(frozen=True)
+class Replanned:
+    """The mirror's re-plans of S states (the generated ``NAME_replan``'s, bit for bit):
+    ``status`` (S,) bits, ``iterations`` (S,), ``residual`` (S,) float32, ``x`` (S, 2, n)
+    float32, ``e`` (S, 2, D) int64 (the cumulative forms), ``ticks`` (S,) N; a state
+    without a start has status NO_START and zeros."""
+
+    status: np.ndarray
+    iterations: np.ndarray
+    residual: np.ndarray
+    x: np.ndarray
+    e: np.ndarray
+    ticks: np.ndarray
+
+    def setpoints(self, i: int) -> np.ndarray:
+        """State ``i``'s played setpoints, (2, N + 1) int64 LSB."""
+        n = int(self.ticks[i])
+        return np.stack(
+            [play_cumulative(self.e[i, a][None], CUMULATIVE_FRAC, n)[0] for a in (0, 1)]
+        )
+
+
+def replan_states(view: ReplanView, liftoff, goal, ticks, coefficients, planned) -> Replanned:
+    """The generated re-plan, mirrored, for S liftoff states (see :func:`library_starts`)."""
+    f = np.float32
+    ticks = np.asarray(ticks, dtype=np.int64)
+    S = len(ticks)
+    x0, delta, dtheta, ok = library_starts(view, liftoff, goal, ticks, coefficients, planned)
+    t = view.tables(f)
+    sol = newton(t, np.asarray(liftoff, dtype=f)[:, 1], dtheta, delta, x0, ticks)
+    axes = tuple(AxisScale(view.lsb[a], CUMULATIVE_FRAC, view.rate_hz) for a in (0, 1))
+    e, fits, value, slope = cumulative_form(t, sol.x, delta, ticks, axes)
+    r1 = np.zeros((S, 2), dtype=np.int64)
+    for i in range(S):
+        if 2 <= ticks[i] <= 10_000_000:
+            r1[i] = r_at(e[i], int(ticks[i]), 1)
+    limits = limit_status(
+        view, t, sol.x, ticks, np.asarray(liftoff, dtype=f)[:, 1], value, slope, r1
+    )
+    status = sol.status | np.where(fits, 0, RANGE) | np.where(fits, limits, 0)
+    status = np.where(ok, status, NO_START)
+    bad_n = (ticks < 2) | (ticks > 10_000_000)
+    status = np.where(bad_n, RANGE, status)
+    keep = ok & ~bad_n
+    z = lambda a: np.where(keep.reshape((S,) + (1,) * (a.ndim - 1)), a, 0).astype(a.dtype)  # noqa: E731
+    return Replanned(
+        status.astype(np.int64),
+        np.where(keep, sol.iterations, 0),
+        z(sol.residual),
+        z(sol.x),
+        z(e),
+        ticks,
+    )

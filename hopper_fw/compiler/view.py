@@ -62,6 +62,8 @@ class Build(BuildLayout):
     plan: PlanSet
     durations: tuple[float, ...]
     planned_mask: np.ndarray
+    replan: bool = False
+    """Whether ``NAME_replan.h`` and ``.c`` are generated (``firmware.replan``)."""
 
     @property
     def is_library(self) -> bool:

@@ -47,6 +47,9 @@ void hopper_reset(void)
 {
     uint32_t *src = &__data_load;
     uint32_t *dst;
+    /* CP10 and CP11 (the FPU) full access, for code built with -mfloat-abi=hard */
+    *(volatile uint32_t *)0xE000ED88u |= 0xFu << 20;
+    __asm__ volatile("dsb\n\tisb" ::: "memory");
     for (dst = &__data_start; dst < &__data_end; dst++) {
         *dst = *src++;
     }

@@ -32,7 +32,7 @@ from math import comb
 
 import numpy as np
 
-NODES = 24
+NODES = 16
 """Gauss-Legendre nodes on [0, 1] of phi, theta's residual: it decides the goal."""
 COARSE = 10
 """Gauss-Legendre nodes of phi's gradient and Hessian and of the hold's share.  They only
@@ -96,7 +96,7 @@ class ReplanTables:
     ``values`` (Q, n) b'_j(tau_q), ``integrals`` (Q, n) int_0^tau_q b'_j, ``weights`` (Q,)
     the quadrature weights on [0, 1]; ``r0`` int_0^1 b'_0; ``to_s`` (n, K): p's
     ascending coefficients in s = 2 tau - 1 of v = w p for a' = e_j; ``from_s`` (K, n) its
-    inverse; ``bern_v`` (E + 1, n) the Bernstein coefficients of v, ``bern_l`` (E + 2, n)
+    inverse; ``bern_v`` (E + 1, n) the Bernstein coefficients of v, ``bern_i`` (E + 2, n)
     of int_0^tau v2; robot constants ``inertia``, ``mass``, ``upper`` (SI)."""
 
     values: np.ndarray
@@ -115,6 +115,7 @@ class ReplanTables:
     bern_i: np.ndarray
     bern_v: np.ndarray
     norms: np.ndarray
+    rotation: np.ndarray
     inertia: float
     mass: float
     upper: float
@@ -202,6 +203,7 @@ def replan_tables(robot, degree: int, smooth: bool, coarse: int = COARSE) -> Rep
         bern_i=_bernstein(mono_i, e),
         bern_v=_bernstein(mono_v, e),
         norms=np.array([_peak(mono_v), _peak(mono_d), _peak(mono_dd)]) * (1.0 + 1e-6),
+        rotation=rot,
         inertia=robot.body_inertia,
         mass=robot.leg_mass,
         upper=robot.upper_leg_length,

@@ -309,3 +309,18 @@ def mirror_hashes(e: np.ndarray, ticks) -> np.ndarray:
                 h = ((h ^ (val & 0xFFFFFFFF)) * FNV_PRIME) & 0xFFFFFFFFFFFFFFFF
             out[i, a] = h
     return out
+
+
+def flash_bytes(sources: dict[str, str], name: str) -> int:
+    """Bytes of flash (code and constants) of ``NAME_replan.c`` built for the Cortex-M4F
+    (the target's flags, -c), from arm-none-eabi-size."""
+    with tempfile.TemporaryDirectory(prefix="hopper-replan-size-") as tmp:
+        work = Path(tmp)
+        for fname, text in sources.items():
+            (work / fname).write_text(text)
+        obj = work / "replan.o"
+        _compile(["arm-none-eabi-gcc", *TARGET_FLAGS, "-c", "-I", str(work),
+                  str(work / f"{name}_replan.c"), "-o", str(obj)])  # fmt: skip
+        out = subprocess.run(["arm-none-eabi-size", str(obj)], capture_output=True, text=True)
+        text, data = (int(v) for v in out.stdout.splitlines()[1].split()[:2])
+        return text + data

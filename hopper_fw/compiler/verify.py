@@ -74,6 +74,7 @@ class VerifyReport(CheckList):
             "target": self.figures.get("target"),
             "blend": {k[6:]: v for k, v in self.figures.items() if k.startswith("blend_")},
             "sensitivity": self.figures.get("sensitivity"),
+            **({"replan": self.figures["replan"]} if "replan" in self.figures else {}),
         }
 
 
@@ -99,6 +100,7 @@ class Run:
     out: HarnessOutput | None
     tolerance: float
     report: VerifyReport
+    replan_states: int = 1000
     expected: dict[int, list[dict[str, np.ndarray]]] = field(default_factory=dict)
     reference: dict[int, Reference] = field(default_factory=dict)
 
@@ -145,6 +147,7 @@ def verify_build(
     plan: PlanSet | None = None,
     theta_tolerance: float = THETA_TOLERANCE,
     model_error: float = DEFAULT_RELATIVE,
+    replan_states: int = 1000,
 ) -> VerifyReport:
     """Runs every check (:data:`CHECKS`) on a build directory or manifest, a single
     build's or a library's; bad input raises InputError (exit 2).  ``model_error``: the
@@ -159,7 +162,7 @@ def verify_build(
         raise InputError(
             f"the plan holds {plan.count} maneuvers, the build {man.count}: not its plan"
         )
-    run = Run(man, plan, None, theta_tolerance, report)
+    run = Run(man, plan, None, theta_tolerance, report, replan_states)
     for check in CHECKS:
         if check(run) is STOP:
             break
@@ -663,6 +666,89 @@ def _on_target(run: Run):
     check_on_target(run.report, man.name, man.directory, man.is_library, expected)
 
 
+def _replan(run: Run):
+    """The re-plan at liftoff (``firmware.replan``) on random liftoff states: the C on the
+    host and the target against the mirror, and what the passed plans play."""
+    from hopper_fw.compiler import replan as rp
+    from hopper_fw.compiler import replan_check as rc
+    from hopper_fw.compiler import replan_verify as rv
+    from hopper_fw.compiler.target import qemu_available
+
+    man, report = run.man, run.report
+    if man.replan is None:
+        return
+    states = rv.liftoff_states(man, run.replan_states)
+    S = len(states.ticks)
+    m = rv.mirror(man, states)
+    src = rv.sources(man)
+    fig: dict = {"states": S, "seed": rv.SEED}
+    try:
+        host = rc.run_host(src, man.name, states.liftoff, states.goal, states.ticks)
+        same = rv.same_as_mirror(host, m)
+        report.add("re-plan: gcc gives the mirror's plans bit for bit", bool(same.all()),
+                   f"{int(same.sum())} of {S} liftoff states")  # fmt: skip
+    except RuntimeError as exc:
+        report.add("re-plan: gcc gives the mirror's plans bit for bit", False, str(exc))
+    if qemu_available():
+        try:
+            tgt = rc.run_target(src, man.name, states.liftoff, states.goal, states.ticks)
+            same = rv.same_as_mirror(tgt, m)
+            start = m.status != rp.NO_START
+            ins = tgt.instructions[start]
+            fig["instructions"] = {"median": float(np.median(ins)), "worst": int(ins.max())}
+            fig["stack"] = tgt.stack
+            fig["flash"] = rc.flash_bytes(src, man.name)
+            report.add(
+                "re-plan: mps2-an386 (Cortex-M4F) gives the mirror's plans bit for bit",
+                bool(same.all()),
+                f"{int(same.sum())} of {S}; instructions per replan median"
+                f" {fig['instructions']['median']:.0f}, worst {fig['instructions']['worst']}"
+                f" ({fig['instructions']['worst'] / 168e3:.3f} ms at 168 MHz); stack"
+                f" {tgt.stack} B, flash {fig['flash']} B",
+            )
+        except RuntimeError as exc:
+            report.add("re-plan: mps2-an386 gives the mirror's plans bit for bit", False,
+                       str(exc).splitlines()[0])  # fmt: skip
+    else:
+        report.notes.append("re-plan on mps2-an386 not run: QEMU or arm-none-eabi-gcc missing")
+    p = rv.played(man, states, m)
+    ok = m.status == rp.CONVERGED
+    converged = (m.status & (rp.NOT_CONVERGED | rp.SINGULAR | rp.NO_START)) == 0
+    fig.update(
+        converged=float(converged.mean()),
+        passed=float(ok.mean()),
+        iterations=np.bincount(m.iterations[converged], minlength=rp.MAX_ITERATIONS + 1).tolist(),
+        goal_error=float(np.nanmax(p.goal_error)) if ok.any() else None,
+        energy=[float(np.nanmin(p.energy)), float(np.nanmax(p.energy))]
+        if np.isfinite(p.energy).any() else None,
+    )  # fmt: skip
+    words: dict[str, int] = {}
+    for v in m.status[~ok].tolist():
+        words[rp.status_text(int(v))] = words.get(rp.status_text(int(v)), 0) + 1
+    fig["flagged"] = words
+    flagged = ", ".join(f"{n} {w}" for w, n in sorted(words.items())) or "none"
+    detail = (f"{int(ok.sum())} of {S} passed ({100 * converged.mean():.1f} % converged in at"
+              f" most {rp.MAX_ITERATIONS} steps; flagged: {flagged})")  # fmt: skip
+    err = p.goal_error[ok]
+    report.add(f"re-plan: every passed plan reaches the goal within {rv.GOAL_TOLERANCE:g}",
+               bool(np.all(err <= rv.GOAL_TOLERANCE)),
+               detail + (f"; worst {err.max():.3g}" if ok.any() else ""))  # fmt: skip
+    e = p.energy[ok]
+    found = np.isfinite(e)
+    report.add(
+        f"re-plan: energy within {100 * rv.ENERGY_TOLERANCE:g} % of the host planner's optimum",
+        bool(np.all(e[found] <= rv.ENERGY_TOLERANCE)),
+        f"{int(found.sum())} compared"
+        + (f", ratio - 1 from {e[found].min():.2e} to {e[found].max():.2e}" if found.any() else ""),
+    )
+    report.add("re-plan: both ends exactly 0 (ticks 0, N, N + 1)", bool(p.ends_zero.all()),
+               f"{int(ok.sum())} plans")  # fmt: skip
+    report.add("re-plan: the limit test is right whenever it passes a plan",
+               bool(p.limits_held[ok].all()),
+               "rates within their caps, l within l_range, setpoints in their type")  # fmt: skip
+    report.figures["replan"] = fig
+
+
 CHECKS: tuple[Callable[[Run], object], ...] = (
     _sources,
     _plan_matches,
@@ -673,5 +759,6 @@ CHECKS: tuple[Callable[[Run], object], ...] = (
     _library_grid,
     _cortex_m4,
     _on_target,
+    _replan,
 )
 """The checks, in order; each adds its lines to the report (STOP: the rest cannot run)."""

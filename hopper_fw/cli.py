@@ -14,6 +14,7 @@ import math
 import sys
 
 from hopper_fw.checks import escaped
+from hopper_fw.cliargs import STATE_KEYS
 from hopper_fw.errors import HopperError, InputError, PlanningError, VerifyError
 
 EXIT_INTERRUPTED = 130
@@ -408,6 +409,10 @@ def _playback(args):
     if args.clamp and args.goal is None:
         raise InputError("--clamp: only with --goal (it plays a goal outside the grid)")
     man = read_build(args.build)
+    if args.liftoff is not None:
+        return _replanned(args, man)
+    if args.goal is not None and any(k in args.goal for k in STATE_KEYS):
+        raise InputError("--goal psi=..,l=..,theta=..: the goal state is for --liftoff")
     if not man.is_library and (args.maneuver is not None or args.goal is not None):
         raise InputError(f"{args.build}: --maneuver/--goal: not a library build")
     profile = _matching_profile(man, args.profile)
@@ -418,6 +423,46 @@ def _playback(args):
             print(f"{man.name}: --goal: {outside}: clamped to its nearest end (--clamp)")
         print(f"{man.name}: --goal is nearest to maneuver {index}")
     return man, profile, man.playback(index)
+
+
+def _replanned(args, man):
+    """(manifest, profile, playback) of --liftoff: the re-plan's (its mirror's) for the
+    measured state, T and --goal psi=..,l=..,theta=..; a plan the re-plan flags is
+    refused (exit 3, its status in words)."""
+    from hopper_fw.compiler import replan as rp
+
+    if args.maneuver is not None or args.clamp:
+        raise InputError("--liftoff: plays the re-plan (no --maneuver or --clamp)")
+    goal = args.goal or {}
+    wrong = sorted(set(goal) - set(STATE_KEYS))
+    if wrong or not all(k in goal for k in STATE_KEYS):
+        raise InputError(
+            "--liftoff needs --goal psi=..,l=..,theta=.. (the goal state"
+            + (f"; not {', '.join(wrong)}" if wrong else "")
+            + ")"
+        )
+    profile = _matching_profile(man, args.profile)
+    lift = args.liftoff
+    playback, m = man.replanned(
+        (lift["psi0"], lift["l0"], lift["theta0"]), lift["T"], [goal[k] for k in STATE_KEYS]
+    )
+    n = playback.ticks
+    print(
+        f"{man.name}: --liftoff T = {lift['T']:g} s plays N = {n} ticks"
+        f" ({n / man.rate_hz:g} s at {man.rate_hz} Hz)"
+    )
+    status = int(m.status[0])
+    if status != rp.CONVERGED:
+        raise PlanningError(
+            f"{man.name}: the re-plan for this liftoff is flagged ({rp.status_text(status)})"
+            f" after {int(m.iterations[0])} Newton steps: nothing streamed (play the"
+            " library's --goal instead)"
+        )
+    print(
+        f"{man.name}: re-planned in {int(m.iterations[0])} Newton steps"
+        f" (theta residual {float(m.residual[0]):.2g} rad), limits met"
+    )
+    return man, profile, playback
 
 
 def _cmd_stream(args) -> int:

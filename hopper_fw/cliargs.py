@@ -95,29 +95,48 @@ def _seconds_or_off(text: str) -> float | str | None:
     )
 
 
+STATE_KEYS = ("psi", "l", "theta")
+"""--goal's keys with --liftoff: the goal state (rad, m, rad)."""
+LIFTOFF_KEYS = ("psi0", "l0", "theta0", "T")
+"""--liftoff's keys: the measured state (rad, m, rad) and the flight time (s)."""
+
+
 def _goal_values(text: str) -> dict[str, float]:
-    """``KEY=VALUE,...`` (SI; 'deg' allowed on angles) as key -> value."""
+    """``KEY=VALUE,...`` (SI; 'deg' allowed on angles) as key -> value: grid keys, or the
+    goal state's (psi, l, theta) for --liftoff."""
     from hopper_fw.library import ANGLE_KEYS, GRID_KEYS
 
+    return _key_values(text, GRID_KEYS + STATE_KEYS, ANGLE_KEYS + ("psi", "theta"))
+
+
+def _liftoff_values(text: str) -> dict[str, float]:
+    """--liftoff's ``psi0=..,l0=..,theta0=..,T=..`` (SI; 'deg' on angles), all four."""
+    out = _key_values(text, LIFTOFF_KEYS, ("psi0", "theta0"))
+    missing = [k for k in LIFTOFF_KEYS if k not in out]
+    if missing:
+        raise argparse.ArgumentTypeError(
+            f"needs {', '.join(missing)} (of {', '.join(LIFTOFF_KEYS)})"
+        )
+    return out
+
+
+def _key_values(text: str, keys, angles) -> dict[str, float]:
     out = {}
     for part in text.split(","):
         key, sep, value = (s.strip(" ") for s in part.partition("="))
         if not sep or not key:
             raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {part!r}")
-        if key not in GRID_KEYS:
-            raise argparse.ArgumentTypeError(
-                f"expected a key among {', '.join(GRID_KEYS)}, got {key!r}"
-            )
+        if key not in keys:
+            raise argparse.ArgumentTypeError(f"expected a key among {', '.join(keys)}, got {key!r}")
         number = value.removesuffix("deg").rstrip(" ")
         scale = math.pi / 180.0 if number != value else 1.0
-        if scale != 1.0 and key not in ANGLE_KEYS:
+        if scale != 1.0 and key not in angles:
             raise argparse.ArgumentTypeError(f"{key}: 'deg' is for angles, got {value!r}")
         try:
             number = ascii_number(number) * scale  # not 1_0, other scripts' digits, nan
         except ValueError:
             raise argparse.ArgumentTypeError(
-                f"{key}: expected a number (SI{', or deg' if key in ANGLE_KEYS else ''}),"
-                f" got {value!r}"
+                f"{key}: expected a number (SI{', or deg' if key in angles else ''}), got {value!r}"
             ) from None
         if not math.isfinite(number):
             raise argparse.ArgumentTypeError(f"{key}: expected a finite number, got {value!r}")
@@ -342,6 +361,14 @@ def _stream_command(sub) -> None:
         "--clamp",
         action="store_true",
         help="with --goal: play a goal outside the grid at its nearest end (and say so)",
+    )
+    p.add_argument(
+        "--liftoff",
+        type=_liftoff_values,
+        metavar="psi0=..,l0=..,theta0=..,T=..",
+        help="a build with firmware.replan: play the re-plan for this measured liftoff state"
+        " and flight time T (s; played as whole ticks) to --goal psi=..,l=..,theta=.. (the"
+        " goal state; 'deg' allowed on angles)",
     )
     p.add_argument("--estop", action="store_true", help="send Estop (odrive) after an abort")
     p.add_argument(

@@ -17,6 +17,7 @@ planner:
   penalty: 1.0e4
 firmware:
   rate_hz: 1000                       # setpoint ticks per second
+  replan: true                        # hop_library_replan.c: the exact maneuver at liftoff
   axes:
     psi: {type: int16, lsb: auto}     # one LSB for the whole library: the finest
     l:   {type: int16, lsb: auto}     # that fits its fastest maneuver with 10 % headroom

@@ -178,21 +178,11 @@ def test_every_entry_ends_exactly_zero_and_matches_its_plan(example_build):
             assert np.max(np.abs(v - u)) < 1.0
 
 
-def test_the_firmware_example_plays_an_entry_tick_for_tick(example_build, tmp_path):
-    require_qemu()
-    man = read_build(example_build)
-    goal = {"goal.psi": -0.61, "goal.theta": 0.3}
+def _firmware(build, tmp_path, *defines: str) -> list[str]:
+    """tools/firmware/playback.c built against ``build`` and run on mps2-an386: its lines."""
     elf = tmp_path / "fw.elf"
-    subprocess.run(
-        [
-            os.path.join(ROOT, "tools", "firmware", "build"),
-            str(example_build),
-            str(elf),
-            f"-DGOAL_PSI_URAD={round(goal['goal.psi'] * 1e6)}",
-            f"-DGOAL_THETA_URAD={round(goal['goal.theta'] * 1e6)}",
-        ],
-        check=True,
-    )
+    subprocess.run([os.path.join(ROOT, "tools", "firmware", "build"), str(build), str(elf),
+                    *defines], check=True)  # fmt: skip
     out = tmp_path / "fw.out"
     subprocess.run(
         [
@@ -218,17 +208,82 @@ def test_the_firmware_example_plays_an_entry_tick_for_tick(example_build, tmp_pa
     )
     lines = out.read_text().splitlines()
     assert lines[-1] == "END"
+    return lines
+
+
+def _played(lines: list[str]) -> np.ndarray:
+    writes = int(lines[1].split()[3])
+    played = np.array([[int(v) for v in line.split()[1:]] for line in lines[2:-1]])
+    assert len(played) == writes and np.array_equal(played[:, 0], np.arange(writes))
+    return played[:, 1:]
+
+
+def test_the_firmware_example_replans_at_liftoff_tick_for_tick(example_build, tmp_path):
+    """At liftoff the example re-plans for its measured state (0.02 rad, 3 cm, -0.05 rad; 4.6 s
+    where the library has 5 s) to (-0.6 rad, 0.25 m, 0.25 rad): it plays, tick for tick, what
+    `stream --liftoff` plays (the mirror), from 0 to 0, and reaches the goal under ZOH."""
+    require_qemu()
+    from hopper_fw.model import zoh_final_state
+
+    man = read_build(example_build)
+    lines = _firmware(example_build, tmp_path)
+    assert lines[0].split()[:3] == ["REPLAN", "STATUS", "0"]
+    lift, goal = (0.02, 0.03, -0.05), (-0.6, 0.25, 0.25)
+    playback, m = man.replanned(np.float32(lift).astype(float), 4.6, np.float32(goal).astype(float))
+    assert int(m.status[0]) == 0 and int(lines[0].split()[4]) == int(m.iterations[0])
+    played = _played(lines)
+    assert played.shape == (4601, 2)
+    assert np.array_equal(played[:, 0], playback.axes["psi"].table)
+    assert np.array_equal(played[:, 1], playback.axes["l"].table)
+    assert np.all(played[[0, -1]] == 0)
+    u = [played[:-1, a] * man.axes[n].lsb for a, n in enumerate(("psi", "l"))]
+    q = zoh_final_state(man.robot, np.float32(lift).astype(float), u[0], u[1], 1e-3)
+    assert np.max(np.abs(q - np.float32(goal).astype(float))) <= 2e-6
+
+
+def test_the_firmware_example_falls_back_to_the_blend_when_the_replan_is_flagged(
+    example_build, tmp_path
+):
+    """A 3 s flight (the library's are 5 s) is too fast for the int16 setpoints at the
+    library's LSB: the re-plan says so (integer range) and the example plays the library's
+    blend at the same displacement instead, tick for tick the mirror's blend."""
+    require_qemu()
+    from hopper_fw.compiler import replan as rp
+    from hopper_fw.compiler.blend import blend_coefficients
+    from hopper_fw.compiler.form import eval_form
+    from hopper_fw.compiler.replan_verify import library_arrays
+
+    man = read_build(example_build)
+    lines = _firmware(example_build, tmp_path, "-DFLIGHT_TICKS=3000u")
     head = lines[0].split()
-    index, writes = int(head[1]), int(head[3])
-    assert index == man.nearest(goal)
-    expected = man.setpoints(index)
+    assert head[0] == "BLEND" and int(head[2]) & rp.RANGE
+    f = np.float32
+    goal_u = [int((f(-0.6) - f(0.02)) * f(1e6)), int((f(0.25) - f(-0.05)) * f(1e6))]
+    ok, c = blend_coefficients(man.grid, man.planned_mask, library_arrays(man)[0], goal_u)
+    assert ok
+    played = _played(lines)
     n = man.ticks[0]
-    assert writes == n + 1
-    played = np.array([[int(v) for v in line.split()[1:]] for line in lines[1:-1]])
-    assert np.array_equal(played[:, 0], np.arange(n + 1))
-    assert np.array_equal(played[:, 1], expected["psi"])
-    assert np.array_equal(played[:, 2], expected["l"])
-    assert played[0, 1:].tolist() == [0, 0] and played[-1, 1:].tolist() == [0, 0]
+    for a, name in enumerate(("psi", "l")):
+        ax = man.axes[name]
+        v = eval_form(c[name][None], ax.frac_bits, n, man.s_mul[0], man.w_mul[0], False, ax.cap)
+        assert np.array_equal(played[:, a], v[0])
+
+
+def test_the_example_replans_every_random_liftoff_state_it_is_verified_on(example_build):
+    """verify's record of the re-plan on 1000 random liftoff states of library_example (l0
+    within 5 cm, psi0 and theta0 anywhere, T within 20 %): at least 99 % converge, those it
+    passes reach the goal within 2e-6 with the host optimum's energy within 0.1 %, and the
+    worst call takes at most 120,000 instructions on the emulated Cortex-M4."""
+    record = read_build(example_build).document["verification"]
+    replan = record["replan"]
+    assert replan["states"] == 1000 and replan["converged"] >= 0.99
+    assert replan["goal_error"] <= 2e-6
+    assert replan["energy"][1] <= 1e-3
+    for name in ("re-plan: gcc gives the mirror's plans bit for bit",
+                 "re-plan: the limit test is right whenever it passes a plan"):  # fmt: skip
+        assert name in record["checks"]
+    if shutil.which("qemu-system-arm") or os.environ.get("HOPPER_REQUIRE_QEMU") == "1":
+        assert replan["instructions"]["worst"] <= 120_000
 
 
 def test_batched_optima_equal_the_unbatched_ones(small_build):

@@ -836,6 +836,8 @@ def _generate_tables(view: rp.ReplanView, t: rp.ReplanTables) -> str:
     ]
     if view.limits.l_range is None:
         parts = [x for x in parts if x[0] not in ("bern_i", "bmax_i")]
+    if not view.is_library:  # the start is the build's own maneuver, as a'
+        parts = [x for x in parts if x[0] != "from_s"]
     out = []
     for name, values, comment in parts:
         v = np.asarray(values, dtype=np.float32)

@@ -154,10 +154,7 @@ def _replan_doc(build: Build) -> dict:
     return {
         "replan": {
             "files": [f"{build.name}_replan.h", f"{build.name}_replan.c"],
-            "max_iterations": rp.MAX_ITERATIONS,
-            "nodes": rp.NODES,
-            "coarse_nodes": rp.COARSE,
-            "frac_bits": rp.CUMULATIVE_FRAC,
+            **rp.record_constants(),
         }
     }
 
@@ -440,6 +437,31 @@ class BuildManifest(BuildLayout):
         crc = table_crc32([(values[a], self.axes[a].type) for a in AXES])
         name = f"{self.name}[{index}]" if self.is_library else self.name
         return Playback(name, index, self.rate_hz, self.ticks_of(index), crc, axes, self)
+
+    def replanned(self, liftoff, duration: float, goal) -> tuple[Playback, object]:
+        """What the generated re-plan plays (through its mirror) for the liftoff state
+        (psi0 rad, l0 m, theta0 rad), the flight time ``duration`` (s; N = duration *
+        rate rounded to the nearest) and the ``goal`` (psi, l, theta): (the playback, the
+        :class:`~hopper_fw.compiler.replan.Replanned` of the one state).  InputError for a
+        build without the re-plan (``firmware.replan``)."""
+        from hopper_fw.compiler import replan_verify as rv
+
+        if self.replan is None:
+            raise InputError(
+                f"{self.directory}: --liftoff: the build has no re-plan (firmware.replan: true)"
+            )
+        n = max(0, round(duration * self.rate_hz))
+        states = rv.LiftoffStates(
+            np.array([liftoff], dtype=float), np.array([goal], dtype=float), np.array([n])
+        )
+        m = rv.mirror(self, states)
+        values = m.setpoints(0) if m.status[0] == 0 else np.zeros((2, max(n, 1) + 1), np.int64)
+        axes = {
+            a: PlaybackAxis(a, r.type, r.lsb, r.unit, values[i])
+            for i, (a, r) in enumerate(self.axes.items())
+        }
+        crc = table_crc32([(values[i], self.axes[a].type) for i, a in enumerate(AXES)])
+        return Playback(f"{self.name}[re-plan]", -1, self.rate_hz, n, crc, axes, self), m
 
     def nearest(self, goal: dict[str, float], clamp: bool = False) -> int:
         """The index the generated ``index_of`` gives for ``goal`` (key -> SI value, one

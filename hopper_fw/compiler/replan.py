@@ -80,6 +80,17 @@ STATUS_NAMES = {
 }
 
 
+def record_constants() -> dict:
+    """The solver's constants a build's manifest records (``replan``): a build generated
+    with others cannot be mirrored by this version."""
+    return {
+        "max_iterations": MAX_ITERATIONS,
+        "nodes": NODES,
+        "coarse_nodes": COARSE,
+        "frac_bits": CUMULATIVE_FRAC,
+    }
+
+
 def status_text(status: int) -> str:
     """The status bits in words ('converged' for 0)."""
     if status == 0:

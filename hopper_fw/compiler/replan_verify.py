@@ -87,8 +87,26 @@ def library_arrays(man) -> tuple[dict, np.ndarray]:
     return coefs, man.planned_mask
 
 
+def check_record(man) -> None:
+    """InputError unless the build's re-plan was generated with this version's solver
+    constants (the mirror is this version's): a build from another one must be rebuilt."""
+    from hopper_fw.errors import InputError
+
+    record = man.replan or {}
+    ours = rp.record_constants()
+    differ = [f"{k} {record.get(k)} (this version: {v})" for k, v in ours.items()
+              if record.get(k) != v]  # fmt: skip
+    if differ:
+        raise InputError(
+            f"{man.directory}: its re-plan was generated with other constants"
+            f" ({'; '.join(differ)}); rebuild it with this version"
+        )
+
+
 def mirror(man, states: LiftoffStates) -> rp.Replanned:
-    """The mirror's re-plans of ``states`` for a build manifest."""
+    """The mirror's re-plans of ``states`` for a build manifest (InputError for a build
+    whose re-plan another version generated)."""
+    check_record(man)
     view = rp.manifest_view(man)
     return rp.replan_states(view, states.liftoff, states.goal, states.ticks, *library_arrays(man))
 

@@ -109,3 +109,181 @@ def test_played_cumulative_form_ends_at_zero_and_reaches_the_goal(small):
         q = zoh_final_state(small.robot, liftoff[i], u[0], u[1], 1.0 / small.rate_hz)
         # against the goal in float64: float32's rounding of the inputs included
         assert np.max(np.abs(q - goal[i])) <= 2e-6, (i, q - goal[i])
+
+
+# --- the re-plan of a build (firmware.replan), its verification and its stream ---------
+
+import json  # noqa: E402
+import os  # noqa: E402
+import shutil  # noqa: E402
+
+import cantools  # noqa: E402
+
+from hopper_fw.cli import main  # noqa: E402
+from hopper_fw.compiler import replan as rp  # noqa: E402
+from hopper_fw.compiler import replan_check as rc  # noqa: E402
+from hopper_fw.compiler import replan_verify as rv  # noqa: E402
+from hopper_fw.compiler.manifest import LIBRARY_FORMAT, dumps_manifest  # noqa: E402
+
+from .conftest import PAPER_PROFILE, SMALL_LIBRARY  # noqa: E402
+from .test_library_build import require_qemu  # noqa: E402
+
+REPLAN_CHECKS = (
+    "re-plan: gcc gives the mirror's plans bit for bit",
+    "re-plan: mps2-an386 (Cortex-M4F) gives the mirror's plans bit for bit",
+    "re-plan: every passed plan reaches the goal within 2e-06",
+    "re-plan: energy within 0.1 % of the host planner's optimum",
+    "re-plan: both ends exactly 0 (ticks 0, N, N + 1)",
+    "re-plan: the limit test is right whenever it passes a plan",
+)
+
+
+def _with_replan(path: str, tmp, name: str) -> str:
+    prof = tmp / name
+    prof.write_text(open(path).read().replace("firmware:\n", "firmware:\n  replan: true\n", 1))
+    return str(prof)
+
+
+@pytest.fixture(scope="module")
+def replan_lib(tmp_path_factory):
+    """The small library with firmware.replan, built and verified: (profile, build dir)."""
+    tmp = tmp_path_factory.mktemp("replan")
+    prof = _with_replan(SMALL_LIBRARY, tmp, "small_lib.yaml")
+    out = tmp / "lib"
+    assert main(["library", prof, "-o", str(out)]) == 0
+    return prof, out
+
+
+def _checks(record) -> list[str]:
+    names = list(REPLAN_CHECKS)
+    if not shutil.which("qemu-system-arm") and os.environ.get("HOPPER_REQUIRE_QEMU") != "1":
+        names.remove(REPLAN_CHECKS[1])
+    return [n for n in names if n not in record["checks"]]
+
+
+def test_a_library_with_replan_writes_its_sources_and_passes_every_replan_check(replan_lib):
+    _, build = replan_lib
+    man = read_build(build)
+    assert (build / "small_lib_replan.c").is_file() and (build / "small_lib_replan.h").is_file()
+    assert man.replan["max_iterations"] == rp.MAX_ITERATIONS
+    record = man.document["verification"]
+    assert _checks(record) == []
+    fig = record["replan"]
+    assert fig["states"] == rv.STATES and fig["converged"] >= 0.99
+    assert fig["goal_error"] <= rv.GOAL_TOLERANCE and fig["energy"][1] <= rv.ENERGY_TOLERANCE
+    header = (build / "small_lib.h").read_text()
+    assert "int32_t small_lib_coefficients(uint32_t index, small_lib_blend_t *out);" in header
+
+
+def test_a_single_build_generates_its_replan_from_its_one_maneuver(tmp_path):
+    prof = _with_replan(PAPER_PROFILE, tmp_path, "paper.yaml")
+    out = tmp_path / "paper"
+    assert main(["build", prof, "-o", str(out)]) == 0
+    man = read_build(out)
+    assert man.replan is not None and "start_x" in man.replan
+    assert _checks(man.document["verification"]) == []
+
+
+def test_the_mirror_uses_the_tables_the_build_recorded(replan_lib, tmp_path):
+    """A recorded table moved by one float32 step: the C (which holds the original) and the
+    mirror part, and verify says so (exit 4): the check can fail, and the mirror reads the
+    manifest's tables, not its own."""
+    _, build = replan_lib
+    copy = tmp_path / "lib"
+    shutil.copytree(build, copy)
+    path = copy / "small_lib.json"
+    doc = json.loads(path.read_text())
+    w = doc["replan"]["tables"]["weights"]
+    w[3] = float(np.nextafter(np.float32(w[3]), np.float32(1)))
+    doc["verification"] = None
+    doc.pop("checksum")
+    path.write_text(dumps_manifest(doc, LIBRARY_FORMAT))  # a manifest whole, but moved
+    assert main(["verify", str(copy)]) == 4
+
+
+def test_a_build_whose_replan_another_version_made_is_refused(replan_lib, tmp_path, capsys):
+    _, build = replan_lib
+    copy = tmp_path / "lib"
+    shutil.copytree(build, copy)
+    path = copy / "small_lib.json"
+    doc = json.loads(path.read_text())
+    doc["replan"]["max_iterations"] = rp.MAX_ITERATIONS + 1
+    doc.pop("checksum")
+    path.write_text(dumps_manifest(doc, LIBRARY_FORMAT))
+    capsys.readouterr()
+    log = str(tmp_path / "x.log")
+    code = main(["stream", str(copy), "--liftoff", "psi0=0,l0=0,theta0=0,T=1", "--goal",
+                 "psi=-0.5,l=0.1,theta=0.03", "--dry-run", "--log", log])  # fmt: skip
+    err = capsys.readouterr().err
+    assert code == 2 and "rebuild it with this version" in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "x.log").exists()
+
+
+@pytest.mark.parametrize(
+    "args, code, words",
+    [
+        (["--liftoff", "psi0=0,l0=0,theta0=0"], 2, "needs T"),
+        (["--liftoff", "psi0=0,l0=0,theta0=0,T=1", "--goal", "goal.psi=-0.5"], 2, "goal state"),
+        (["--liftoff", "psi0=0,l0=0,theta0=0,T=1", "--goal", "psi=-0.5,l=0.1"], 2, "goal state"),
+        (["--goal", "psi=-0.5,l=0.1,theta=0"], 2, "is for --liftoff"),
+        (["--liftoff", "psi0=0,l0=0,theta0=0,T=1", "--maneuver", "1"], 2, "--maneuver"),
+        # 0.6 s where the library flies 1 s: too fast for its int16 setpoints
+        (["--liftoff", "psi0=0,l0=0,theta0=0,T=0.6", "--goal", "psi=-0.6,l=0.1,theta=0.03"], 3,
+         "integer range exceeded"),
+    ],
+)  # fmt: skip
+def test_stream_liftoff_refuses_bad_or_flagged_input_in_one_line(
+    replan_lib, tmp_path, capsys, args, code, words
+):
+    prof, build = replan_lib
+    log = tmp_path / "x.log"
+    capsys.readouterr()
+    got = main(["stream", str(build), "--profile", prof, *args, "--dry-run", "--log", str(log)])
+    err = capsys.readouterr().err.strip()
+    assert got == code and words in err and len(err.splitlines()) == 1, err
+    assert not log.exists()
+
+
+def test_stream_liftoff_plays_the_mirrors_replan(replan_lib, tmp_path, capsys):
+    prof, build = replan_lib
+    man = read_build(build)
+    log = tmp_path / "x.log"
+    capsys.readouterr()
+    assert main(["stream", str(build), "--profile", prof, "--liftoff",
+                 "psi0=0.1,l0=0.02,theta0=-0.05,T=0.9213", "--goal",
+                 "psi=-0.5,l=0.1,theta=0.0", "--dry-run", "--log", str(log)]) == 0  # fmt: skip
+    out = capsys.readouterr().out
+    assert "plays N = 461 ticks (0.922 s at 500 Hz)" in out
+    playback, m = man.replanned((0.1, 0.02, -0.05), 0.9213, (-0.5, 0.1, 0.0))
+    assert int(m.status[0]) == rp.CONVERGED
+    dbc = tmp_path / "hopper.dbc"
+    assert main(["dbc", "--profile", prof, "--build", str(build), "-o", str(dbc)]) == 0
+    db = cantools.database.load_file(str(dbc))
+    frames = [ln.split()[2].split("#") for ln in log.read_text().splitlines()]
+    for axis in ("psi", "l"):
+        msg = db.get_message_by_name(f"setpoint_{axis}")
+        data = [bytes.fromhex(d) for c, d in frames if int(c, 16) == msg.frame_id]
+        vel = [round(db.decode_message(msg.frame_id, d)["velocity"] / man.axes[axis].lsb)
+               for d in data]  # fmt: skip
+        assert len(vel) == 462 and vel == playback.axes[axis].table.tolist()
+        assert vel[0] == 0 and vel[-1] == 0
+
+
+def test_without_the_contraction_pragma_the_target_fuses_and_parts_from_the_mirror(replan_lib):
+    """The negative control of the bit-for-bit check: built as GNU C (-std=gnu99, whose
+    default contracts a * b + c), the source keeps the mirror's plans; with its fp-contract
+    pragma removed it fuses multiply-adds (vfma) and its plans differ."""
+    require_qemu()
+    _, build = replan_lib
+    man = read_build(build)
+    src = rv.sources(man)
+    src["small_lib_replan.c"] = src["small_lib_replan.c"].replace(
+        '#pragma GCC optimize("fp-contract=off")', ""
+    )
+    states = rv.liftoff_states(man, 40, 7)
+    m = rv.mirror(man, states)
+    gnu = ["-std=gnu99"]
+    kept = rc.run_target(rv.sources(man), man.name, states.liftoff, states.goal, states.ticks, gnu)
+    assert rv.same_as_mirror(kept, m).all()
+    run = rc.run_target(src, man.name, states.liftoff, states.goal, states.ticks, gnu)
+    assert not rv.same_as_mirror(run, m).all()

@@ -76,9 +76,10 @@ def compile_set(
         raise CompileError("--header-only: a library is one .h and one .c")
     build = _quantized_build(plan, firmware, name, description, profile_sha256, header_only)
     files = generate(build)
-    if build.replan:
-        files.update(generate_replan(build_view(build)))
-    files[f"{name}.json"] = dumps_build(build, files)
+    view = build_view(build) if build.replan else None
+    if view is not None:  # one view: the C and the manifest hold the same tables
+        files.update(generate_replan(view))
+    files[f"{name}.json"] = dumps_build(build, files, view)
     return Compiled(build, files)
 
 

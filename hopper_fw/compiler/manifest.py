@@ -106,18 +106,20 @@ def dumps_manifest(doc: dict, fmt: str = FORMAT) -> str:
     return json.dumps(doc, indent=1, allow_nan=False) + "\n"
 
 
-def dumps_build(build: Build, sources: dict[str, str]) -> str:
+def dumps_build(build: Build, sources: dict[str, str], replan=None) -> str:
     """The manifest's text for ``build``, whose C ``sources`` (file name -> text) it
-    records by hash (no timestamps: same input, same bytes)."""
+    records by hash (no timestamps: same input, same bytes); ``replan``: the
+    :class:`~hopper_fw.compiler.replan.ReplanView` its re-plan was generated from."""
     hashes = {
         fn: "sha256:" + hashlib.sha256(text.encode()).hexdigest() for fn, text in sources.items()
     }
     if build.is_library:
-        return dumps_manifest(_library_document(build, hashes), LIBRARY_FORMAT)
-    return dumps_manifest(_single_document(build, hashes), FORMAT)
+        doc = _library_document(build, hashes, replan)
+        return dumps_manifest(doc, LIBRARY_FORMAT)
+    return dumps_manifest(_single_document(build, hashes, replan), FORMAT)
 
 
-def _single_document(build: Build, hashes: dict) -> dict:
+def _single_document(build: Build, hashes: dict, replan=None) -> dict:
     plan, entry = build.plan, build.plan.entry
     m = entry.maneuver
     return {
@@ -139,14 +141,15 @@ def _single_document(build: Build, hashes: dict) -> dict:
         "axes": {a: _single_axis(build, build.axes[a]) for a in AXES},
         "sensitivity": sensitivity(entry.trajectory).as_dict(),
         **({} if plan.robust is None else {"robust": plan.robust}),
-        **_replan_doc(build),
+        **_replan_doc(build, replan),
         "files": hashes,
         "verification": None,  # hopper-fw verify records its checks here
     }
 
 
-def _replan_doc(build: Build) -> dict:
-    """The re-plan's record (``firmware.replan``): its files and constants."""
+def _replan_doc(build: Build, view) -> dict:
+    """The re-plan's record (``firmware.replan``): its files, constants and the float32
+    tables (and a single build's start) its C holds, from its ``view``."""
     if not build.replan:
         return {}
     from hopper_fw.compiler import replan as rp
@@ -155,6 +158,7 @@ def _replan_doc(build: Build) -> dict:
         "replan": {
             "files": [f"{build.name}_replan.h", f"{build.name}_replan.c"],
             **rp.record_constants(),
+            **view.record(),
         }
     }
 
@@ -201,7 +205,7 @@ def _displacement_errors(build: Build, a) -> np.ndarray:
     )
 
 
-def _library_document(build: Build, hashes: dict) -> dict:
+def _library_document(build: Build, hashes: dict, replan=None) -> dict:
     plan = build.plan
     errors = {a: _displacement_errors(build, build.axes[a]) for a in AXES}
     return {
@@ -234,7 +238,7 @@ def _library_document(build: Build, hashes: dict) -> dict:
         "axes": {a: _library_axis(build.axes[a], errors[a]) for a in AXES},
         "maneuvers": [_maneuver_doc(build, i, e, errors) for i, e in enumerate(plan.planned)],
         **({} if plan.robust is None else {"robust": plan.robust}),
-        **_replan_doc(build),
+        **_replan_doc(build, replan),
         "dt": build.dt,
         "files": hashes,
         "verification": None,

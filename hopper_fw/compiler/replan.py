@@ -32,6 +32,8 @@ from math import comb
 
 import numpy as np
 
+from hopper_fw.errors import InputError
+
 NODES = 16
 """Gauss-Legendre nodes on [0, 1] of phi, theta's residual: it decides the goal."""
 COARSE = 10
@@ -185,7 +187,10 @@ def replan_tables(robot, degree: int, smooth: bool, coarse: int = COARSE) -> Rep
     wpoly = np.array([0.0, 1.0, -1.0])
     if smooth:
         wpoly = np.polynomial.polynomial.polymul(wpoly, wpoly)
-    p_tau = np.array([np.polynomial.polynomial.polydiv(m, wpoly)[0][:n] for m in mono])
+    p_tau = np.zeros((n, n))  # polydiv trims a zero top coefficient: padded back
+    for i, m in enumerate(mono):
+        q = np.polynomial.polynomial.polydiv(m, wpoly)[0][:n]
+        p_tau[i, : len(q)] = q
     to_s = _in_s(p_tau)
     P = np.polynomial.polynomial
     mono_i = np.zeros((n, degree + 2))  # int_0^tau v, ascending in tau
@@ -193,9 +198,10 @@ def replan_tables(robot, degree: int, smooth: bool, coarse: int = COARSE) -> Rep
     mono_v = np.zeros((n, degree + 2))
     mono_v[:, : degree + 1] = mono
     mono_d = np.zeros((n, degree + 2))
-    mono_d[:, :degree] = np.array([P.polyder(m) for m in mono])
     mono_dd = np.zeros((n, degree + 2))
-    mono_dd[:, : degree - 1] = np.array([P.polyder(m, 2) for m in mono])
+    for i, m in enumerate(mono):  # polyder keeps the length (degree, degree - 1)
+        mono_d[i, :degree] = P.polyder(m)
+        mono_dd[i, : degree - 1] = P.polyder(m, 2)
     e = ELEVATION * (degree + 1)
     return ReplanTables(
         values=values,
@@ -683,6 +689,10 @@ class ReplanView:
     duration_stride: int
     fallback: tuple[int, ...] | None
     start_x: tuple | None
+    recorded: ReplanTables | None = None
+    """The float32 tables the build's C holds, as its manifest records them (a read
+    manifest's view): the mirror uses these, not its own recomputation, whose last bits
+    may differ between machines (LAPACK)."""
 
     @property
     def is_library(self) -> bool:
@@ -716,7 +726,19 @@ class ReplanView:
         return view
 
     def tables(self, dtype=np.float32) -> ReplanTables:
+        """The tables in ``dtype``: float32 the recorded ones where there are."""
+        if self.recorded is not None and np.dtype(dtype) == np.float32:
+            return self.recorded
         return replan_tables(self.robot, self.degree, self.smooth).as_dtype(dtype)
+
+    def record(self) -> dict:
+        """What a manifest records of the view: the float32 tables and a single build's
+        start (float32 values, exact in JSON)."""
+        t = self.tables(np.float32)
+        out = {"tables": {k: np.asarray(v, dtype=float).tolist() for k, v in vars(t).items()}}
+        if self.start_x is not None:
+            out["start_x"] = np.asarray(self.start_x, dtype=float).tolist()
+        return out
 
 
 def build_view(b) -> ReplanView:
@@ -729,11 +751,41 @@ def build_view(b) -> ReplanView:
 
 
 def manifest_view(man) -> ReplanView:
-    """The view of a read :class:`~hopper_fw.compiler.manifest.BuildManifest`."""
-    return ReplanView.of(
+    """The view of a read :class:`~hopper_fw.compiler.manifest.BuildManifest`, with the
+    tables (and a single build's start) its re-plan record holds."""
+    view = ReplanView.of(
         man, man.robot, man.limits, man.base.start, man.smooth_ends, man.planned_mask,
         tuple(man.axes[a].type for a in ("psi", "l")),
     )  # fmt: skip
+    if man.replan is None:  # a build without its re-plan: the tables computed here
+        return view
+    record = man.replan
+    fresh = view.tables(np.float64)
+    doc = record.get("tables")
+    if not isinstance(doc, dict) or set(doc) != set(vars(fresh)):
+        raise InputError("expected the re-plan's tables", "replan.tables")
+    values = {}
+    for k, v in doc.items():
+        shape = np.shape(getattr(fresh, k))
+        values[k] = _recorded(v, shape, f"replan.tables.{k}")
+    view = replace(view, recorded=ReplanTables(**values))
+    if view.start_x is not None:
+        start = _recorded(record.get("start_x"), np.shape(view.start_x), "replan.start_x")
+        view = replace(view, start_x=tuple(map(tuple, start)))
+    return view
+
+
+def _recorded(value, shape: tuple, key: str):
+    """A recorded float32 array (or scalar) of ``shape``; InputError naming ``key``."""
+    try:
+        out = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        out = None
+    if out is None or out.shape != shape or not np.all(np.isfinite(out)):
+        raise InputError(f"expected finite numbers of shape {shape}", key)
+    if np.any(out != out.astype(np.float32)):
+        raise InputError("expected float32 values (the C's)", key)
+    return out.astype(np.float32) if shape else np.float32(out)
 
 
 MICRO = 1e6

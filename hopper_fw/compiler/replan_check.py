@@ -266,9 +266,10 @@ def run_host(sources: dict[str, str], name: str, liftoff, goal, ticks, cc: str =
         return parse(out.stdout, *_sizes(sources, name))
 
 
-def run_target(sources: dict[str, str], name: str, liftoff, goal, ticks) -> CRun:
+def run_target(sources: dict[str, str], name: str, liftoff, goal, ticks, flags=()) -> CRun:
     """The same on QEMU's mps2-an386 (Cortex-M4F, hard float), with SysTick's counts and
-    the painted stack's depth."""
+    the painted stack's depth; ``flags`` after the target's (e.g. -std=gnu99, whose
+    default is to contract a * b + c)."""
     from hopper_fw.compiler.target import platform_files, run_qemu
 
     with tempfile.TemporaryDirectory(prefix="hopper-replan-target-") as tmp:
@@ -281,7 +282,7 @@ def run_target(sources: dict[str, str], name: str, liftoff, goal, ticks) -> CRun
         )
         (work / "main.c").write_text(main)
         elf = work / "target.elf"
-        _compile(["arm-none-eabi-gcc", *TARGET_FLAGS, "-I", str(work), "-T",
+        _compile(["arm-none-eabi-gcc", *TARGET_FLAGS, *flags, "-I", str(work), "-T",
                   str(work / "mps2.ld"), str(work / "hopper_rt.c"), str(work / "main.c"),
                   str(work / f"{name}.c"), str(work / f"{name}_replan.c"), "-lgcc", "-o",
                   str(elf)])  # fmt: skip

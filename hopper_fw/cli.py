@@ -425,38 +425,65 @@ def _playback(args):
     return man, profile, man.playback(index)
 
 
+ANGLE_SPAN = 2 * math.pi
+"""--liftoff's angles (and the goal's) within +-this: float32 keeps them to 5e-7 rad."""
+LENGTH_SPAN = 10.0
+"""--liftoff's l0 and the goal's l within +-this (m)."""
+
+
 def _replanned(args, man):
     """(manifest, profile, playback) of --liftoff: the re-plan's (its mirror's) for the
     measured state, T and --goal psi=..,l=..,theta=..; a plan the re-plan flags is
     refused (exit 3, its status in words)."""
+    from hopper_fw.canbus.streamer import check_verified
     from hopper_fw.compiler import replan as rp
 
     if args.maneuver is not None or args.clamp:
         raise InputError("--liftoff: plays the re-plan (no --maneuver or --clamp)")
     goal = args.goal or {}
     wrong = sorted(set(goal) - set(STATE_KEYS))
-    if wrong or not all(k in goal for k in STATE_KEYS):
+    missing = [k for k in STATE_KEYS if k not in goal]
+    if wrong or missing:
         raise InputError(
-            "--liftoff needs --goal psi=..,l=..,theta=.. (the goal state"
-            + (f"; not {', '.join(wrong)}" if wrong else "")
+            "--liftoff needs --goal psi=..,l=..,theta=.. (the goal state; "
+            + (f"not {', '.join(wrong)}" if wrong else f"{', '.join(missing)} missing")
             + ")"
         )
-    profile = _matching_profile(man, args.profile)
     lift = args.liftoff
-    playback, m = man.replanned(
-        (lift["psi0"], lift["l0"], lift["theta0"]), lift["T"], [goal[k] for k in STATE_KEYS]
-    )
-    n = playback.ticks
+    for key, value in (*((k, lift[k]) for k in ("psi0", "l0", "theta0")), *goal.items()):
+        span, unit = (LENGTH_SPAN, "m") if key in ("l0", "l") else (ANGLE_SPAN, "rad")
+        if abs(value) > span:
+            what = "--liftoff" if key.endswith("0") else "--goal"
+            raise InputError(
+                f"{what}: {key} = {value:g} {unit} is beyond +-{span:g} {unit}"
+                + (" (wrap the angle: float32 keeps 5e-7 rad within it)" if unit == "rad" else "")
+            )
+    if man.replan is None:
+        raise InputError(
+            f"{man.directory}: --liftoff: the build has no re-plan (firmware.replan: true)"
+        )
+    T = lift["T"]
+    n = math.floor(T * man.rate_hz + 0.5) if 0 < T < 1e9 else 0
+    if not 2 <= n <= rp.MAX_TICKS:
+        raise InputError(
+            f"--liftoff: T = {T!r} s is {n} ticks at {man.rate_hz} Hz: the re-plan plays 2 to"
+            f" {rp.MAX_TICKS} ticks"
+        )
+    check_verified(man)  # before anything of the build is used
+    profile = _matching_profile(man, args.profile)
+    playback, m = man.replanned((lift["psi0"], lift["l0"], lift["theta0"]), n,
+                                [goal[k] for k in STATE_KEYS])  # fmt: skip
     print(
-        f"{man.name}: --liftoff T = {lift['T']:g} s plays N = {n} ticks"
-        f" ({n / man.rate_hz:g} s at {man.rate_hz} Hz)"
+        f"{man.name}: --liftoff T = {T!r} s plays N = {n} ticks (T * rate rounded to the"
+        f" nearest, halves up: {n / man.rate_hz!r} s at {man.rate_hz} Hz; setpoints at ticks"
+        f" 0..N)"
     )
     status = int(m.status[0])
     if status != rp.CONVERGED:
         raise PlanningError(
             f"{man.name}: the re-plan for this liftoff is flagged ({rp.status_text(status)})"
-            f" after {int(m.iterations[0])} Newton steps: nothing streamed (play the"
-            " library's --goal instead)"
+            f" after {int(m.iterations[0])} Newton steps: nothing streamed (the library's"
+            " own maneuvers: --goal goal.KEY=..)"
         )
     print(
         f"{man.name}: re-planned in {int(m.iterations[0])} Newton steps"

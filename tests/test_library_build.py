@@ -229,7 +229,9 @@ def test_the_firmware_example_replans_at_liftoff_tick_for_tick(example_build, tm
     lines = _firmware(example_build, tmp_path)
     assert lines[0].split()[:3] == ["REPLAN", "STATUS", "0"]
     lift, goal = (0.02, 0.03, -0.05), (-0.6, 0.25, 0.25)
-    playback, m = man.replanned(np.float32(lift).astype(float), 4.6, np.float32(goal).astype(float))
+    playback, m = man.replanned(
+        np.float32(lift).astype(float), 4600, np.float32(goal).astype(float)
+    )
     assert int(m.status[0]) == 0 and int(lines[0].split()[4]) == int(m.iterations[0])
     played = _played(lines)
     assert played.shape == (4601, 2)

@@ -202,6 +202,7 @@ def test_the_mirror_uses_the_tables_the_build_recorded(replan_lib, tmp_path):
 
 
 def test_a_build_whose_replan_another_version_made_is_refused(replan_lib, tmp_path, capsys):
+    """verify (the stream stops earlier: the record no longer vouches for the manifest)."""
     _, build = replan_lib
     copy = tmp_path / "lib"
     shutil.copytree(build, copy)
@@ -211,12 +212,9 @@ def test_a_build_whose_replan_another_version_made_is_refused(replan_lib, tmp_pa
     doc.pop("checksum")
     path.write_text(dumps_manifest(doc, LIBRARY_FORMAT))
     capsys.readouterr()
-    log = str(tmp_path / "x.log")
-    code = main(["stream", str(copy), "--liftoff", "psi0=0,l0=0,theta0=0,T=1", "--goal",
-                 "psi=-0.5,l=0.1,theta=0.03", "--dry-run", "--log", log])  # fmt: skip
-    err = capsys.readouterr().err
+    code = main(["verify", str(copy)])
+    err = capsys.readouterr().err.strip()
     assert code == 2 and "rebuild it with this version" in err and len(err.splitlines()) == 1
-    assert not (tmp_path / "x.log").exists()
 
 
 @pytest.mark.parametrize(
@@ -253,8 +251,11 @@ def test_stream_liftoff_plays_the_mirrors_replan(replan_lib, tmp_path, capsys):
                  "psi0=0.1,l0=0.02,theta0=-0.05,T=0.9213", "--goal",
                  "psi=-0.5,l=0.1,theta=0.0", "--dry-run", "--log", str(log)]) == 0  # fmt: skip
     out = capsys.readouterr().out
-    assert "plays N = 461 ticks (0.922 s at 500 Hz)" in out
-    playback, m = man.replanned((0.1, 0.02, -0.05), 0.9213, (-0.5, 0.1, 0.0))
+    assert (
+        "T = 0.9213 s plays N = 461 ticks (T * rate rounded to the nearest, halves up: 0.922 s"
+        in out
+    )
+    playback, m = man.replanned((0.1, 0.02, -0.05), 461, (-0.5, 0.1, 0.0))
     assert int(m.status[0]) == rp.CONVERGED
     dbc = tmp_path / "hopper.dbc"
     assert main(["dbc", "--profile", prof, "--build", str(build), "-o", str(dbc)]) == 0
@@ -287,3 +288,82 @@ def test_without_the_contraction_pragma_the_target_fuses_and_parts_from_the_mirr
     assert rv.same_as_mirror(kept, m).all()
     run = rc.run_target(src, man.name, states.liftoff, states.goal, states.ticks, gnu)
     assert not rv.same_as_mirror(run, m).all()
+
+
+@pytest.mark.parametrize(
+    "liftoff, goal, words",
+    [
+        ("psi0=0,l0=0,theta0=0,T=0", "psi=-0.5,l=0.1,theta=0.03", "0 ticks"),
+        ("psi0=0,l0=0,theta0=0,T=-1", "psi=-0.5,l=0.1,theta=0.03", "0 ticks"),
+        ("psi0=0,l0=0,theta0=0,T=0.002", "psi=-0.5,l=0.1,theta=0.03", "1 ticks"),
+        ("psi0=0,l0=0,theta0=0,T=1e300", "psi=-0.5,l=0.1,theta=0.03", "2 to 10000000"),
+        ("psi0=0,l0=0,theta0=0,T=20001", "psi=-0.5,l=0.1,theta=0.03", "2 to 10000000"),
+        ("psi0=1e300,l0=0,theta0=0,T=1", "psi=-0.5,l=0.1,theta=0.03", "wrap the angle"),
+        ("psi0=100,l0=0,theta0=0,T=1", "psi=99.5,l=0.1,theta=0.03", "wrap the angle"),
+        ("psi0=0,l0=1e300,theta0=0,T=1", "psi=-0.5,l=0.1,theta=0.03", "l0 = 1e+300 m"),
+        ("psi0=0,l0=0,theta0=0,T=1", "psi=-0.5,l=0.1,theta=1e300", "theta = 1e+300"),
+        ("psi0=0,l0=0,theta0=0,T=1", "psi=-0.5,l=0.1", "theta missing"),
+    ],
+)
+def test_stream_liftoff_refuses_values_it_cannot_play_exactly(
+    replan_lib, tmp_path, capsys, liftoff, goal, words
+):
+    """A flight time outside 2..10^7 ticks, an angle beyond +-2 pi (float32 would round the
+    goal off: 2.3e-6 rad at 100 rad) or an extension beyond +-10 m: exit 2 in one line."""
+    prof, build = replan_lib
+    log = tmp_path / "x.log"
+    capsys.readouterr()
+    got = main(["stream", str(build), "--profile", prof, "--liftoff", liftoff, "--goal", goal,
+                "--dry-run", "--log", str(log)])  # fmt: skip
+    err = capsys.readouterr().err.strip()
+    assert got == 2 and words in err and len(err.splitlines()) == 1, err
+    assert not log.exists()
+
+
+@pytest.mark.parametrize(
+    "edit, code, words",
+    [
+        (lambda r: r["tables"].pop("weights"), 2, "lacks its tables"),
+        (lambda r: r["tables"].__setitem__("mass", "0.5"), 2, "expected finite numbers"),
+        (lambda r: r["tables"].__setitem__("mass", True), 2, "expected finite numbers"),
+        (lambda r: r["tables"]["values"][0].__setitem__(0, 1e39), 2, "float32"),
+        (lambda r: r.pop("max_iterations"), 2, "max_iterations missing"),
+    ],
+)
+def test_a_damaged_replan_record_is_refused_in_one_line(
+    replan_lib, tmp_path, capsys, edit, code, words
+):
+    prof, build = replan_lib
+    copy = tmp_path / "lib"
+    shutil.copytree(build, copy)
+    path = copy / "small_lib.json"
+    doc = json.loads(path.read_text())
+    edit(doc["replan"])
+    doc.pop("checksum")
+    path.write_text(dumps_manifest(doc, LIBRARY_FORMAT))
+    capsys.readouterr()
+    got = main(["verify", str(copy)])  # the stream stops earlier: the record does not vouch
+    err = capsys.readouterr().err.strip()
+    assert got == code and words in err and len(err.splitlines()) == 1, err
+
+
+def test_a_tampered_but_whole_manifest_is_refused_before_the_replan_runs(
+    replan_lib, tmp_path, capsys
+):
+    """A table changed (the manifest's checksum redone, its verification record kept): the
+    record no longer vouches for it, and the stream stops there (exit 4) without a word of
+    the re-plan."""
+    prof, build = replan_lib
+    copy = tmp_path / "lib"
+    shutil.copytree(build, copy)
+    path = copy / "small_lib.json"
+    doc = json.loads(path.read_text())
+    doc["replan"]["tables"]["mass"] = 0.0
+    doc.pop("checksum")
+    path.write_text(dumps_manifest(doc, LIBRARY_FORMAT))
+    capsys.readouterr()
+    got = main(["stream", str(copy), "--profile", prof, "--liftoff",
+                "psi0=0,l0=0,theta0=0,T=1", "--goal", "psi=-0.5,l=0.1,theta=0.03",
+                "--dry-run", "--log", str(tmp_path / "x.log")])  # fmt: skip
+    captured = capsys.readouterr()
+    assert got == 4 and "other contents" in captured.err and "re-planned" not in captured.out

@@ -70,7 +70,7 @@ def lib(tmp_path_factory):
 def _expected(build):
     man = read_build(build)
     lift = (0.1, 0.02, -0.05)
-    playback, m = man.replanned(lift, 0.92, (-0.5, 0.1, 0.0))
+    playback, m = man.replanned(lift, 460, (-0.5, 0.1, 0.0))
     assert int(m.status[0]) == 0
     return man, {a: playback.axes[a].table for a in ("psi", "l")}
 

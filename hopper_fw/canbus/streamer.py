@@ -171,26 +171,32 @@ class _NominalClock(_TickClock):
         return 1e9 + now - self.t0
 
 
+def check_verified(build) -> None:
+    """A build (BuildManifest) whose verification record vouches for exactly its content
+    and files, or InputError (exit 2: never verified) or VerifyError (exit 4)."""
+    unverified = verification_problem(build)
+    if unverified == NEVER_VERIFIED:
+        raise InputError(
+            f"{build.directory}: refusing to stream: {unverified}; run `hopper-fw"
+            f" verify {build.directory}` first (or make it with `hopper-fw build`)"
+        )
+    if unverified:
+        raise VerifyError(f"pre-flight: {unverified}: verify it again")
+    edited = source_mismatches(build)
+    if edited:
+        raise VerifyError(
+            f"pre-flight: the build's files changed since it was made ({', '.join(edited)}):"
+            f" rebuild it"
+        )
+
+
 def preflight(manifest: Playback, config: BusConfig, options: StreamOptions) -> float:
     """Checks the artifact (CRC, zero ends) and the bus load; returns the load (fraction).
 
     Raises :class:`InputError` (exit 2) for a build that was never verified and
     :class:`VerifyError` (exit 4) when something does not check.
     """
-    unverified = verification_problem(manifest.manifest)
-    if unverified == NEVER_VERIFIED:
-        raise InputError(
-            f"{manifest.manifest.directory}: refusing to stream: {unverified}; run `hopper-fw"
-            f" verify {manifest.manifest.directory}` first (or make it with `hopper-fw build`)"
-        )
-    if unverified:
-        raise VerifyError(f"pre-flight: {unverified}: verify it again")
-    edited = source_mismatches(manifest.manifest)
-    if edited:
-        raise VerifyError(
-            f"pre-flight: the build's files changed since it was made ({', '.join(edited)}):"
-            f" rebuild it"
-        )
+    check_verified(manifest.manifest)
     crc = table_crc32([(manifest.axes[a].table, manifest.axes[a].type) for a in AXES])
     if crc != manifest.crc32:
         raise VerifyError(

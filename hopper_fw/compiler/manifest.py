@@ -442,19 +442,22 @@ class BuildManifest(BuildLayout):
         name = f"{self.name}[{index}]" if self.is_library else self.name
         return Playback(name, index, self.rate_hz, self.ticks_of(index), crc, axes, self)
 
-    def replanned(self, liftoff, duration: float, goal) -> tuple[Playback, object]:
+    def replanned(self, liftoff, ticks: int, goal) -> tuple[Playback, object]:
         """What the generated re-plan plays (through its mirror) for the liftoff state
-        (psi0 rad, l0 m, theta0 rad), the flight time ``duration`` (s; N = duration *
-        rate rounded to the nearest) and the ``goal`` (psi, l, theta): (the playback, the
-        :class:`~hopper_fw.compiler.replan.Replanned` of the one state).  InputError for a
-        build without the re-plan (``firmware.replan``)."""
+        (psi0 rad, l0 m, theta0 rad), N = ``ticks`` (2..replan.MAX_TICKS) and the ``goal``
+        (psi, l, theta): (the playback, the :class:`~hopper_fw.compiler.replan.Replanned`
+        of the one state).  InputError for a build without the re-plan
+        (``firmware.replan``) or N out of range."""
+        from hopper_fw.compiler import replan as rp
         from hopper_fw.compiler import replan_verify as rv
 
         if self.replan is None:
             raise InputError(
                 f"{self.directory}: --liftoff: the build has no re-plan (firmware.replan: true)"
             )
-        n = max(0, round(duration * self.rate_hz))
+        n = int(ticks)
+        if not 2 <= n <= rp.MAX_TICKS:
+            raise InputError(f"the re-plan plays 2 to {rp.MAX_TICKS} ticks, got {n}")
         states = rv.LiftoffStates(
             np.array([liftoff], dtype=float), np.array([goal], dtype=float), np.array([n])
         )

@@ -40,6 +40,8 @@ COARSE = 10
 """Gauss-Legendre nodes of phi's gradient and Hessian and of the hold's share.  They only
 set how fast Newton converges and how near the optimum it lands (the energy, second
 order in their error); the goal is met with the residual's :data:`NODES`."""
+MAX_TICKS = 10_000_000
+"""The re-plan plays 2 to this many ticks (N)."""
 MAX_ITERATIONS = 8
 """Newton-KKT steps at most (the stated worst case)."""
 MIN_PIVOT = 1e-3
@@ -763,7 +765,10 @@ def manifest_view(man) -> ReplanView:
     fresh = view.tables(np.float64)
     doc = record.get("tables")
     if not isinstance(doc, dict) or set(doc) != set(vars(fresh)):
-        raise InputError("expected the re-plan's tables", "replan.tables")
+        raise InputError(
+            f"{man.directory}: its re-plan record lacks its tables (or holds others): rebuild"
+            " it with this version"
+        )
     values = {}
     for k, v in doc.items():
         shape = np.shape(getattr(fresh, k))
@@ -777,15 +782,25 @@ def manifest_view(man) -> ReplanView:
 
 def _recorded(value, shape: tuple, key: str):
     """A recorded float32 array (or scalar) of ``shape``; InputError naming ``key``."""
-    try:
-        out = np.array(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        out = None
+    out = None
+    if _numbers_only(value):
+        try:
+            out = np.array(value, dtype=np.float64)
+        except (TypeError, ValueError):
+            out = None
     if out is None or out.shape != shape or not np.all(np.isfinite(out)):
         raise InputError(f"expected finite numbers of shape {shape}", key)
-    if np.any(out != out.astype(np.float32)):
+    big = float(np.finfo(np.float32).max)
+    if np.any(np.abs(out) > big) or np.any(out != out.astype(np.float32)):
         raise InputError("expected float32 values (the C's)", key)
     return out.astype(np.float32) if shape else np.float32(out)
+
+
+def _numbers_only(value) -> bool:
+    """Whether ``value`` is a number or nested lists of numbers (no text, no booleans)."""
+    if isinstance(value, list):
+        return all(_numbers_only(v) for v in value)
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
 MICRO = 1e6
@@ -944,14 +959,14 @@ def replan_states(view: ReplanView, liftoff, goal, ticks, coefficients, planned)
     e, fits, value, slope = cumulative_form(t, sol.x, delta, ticks, axes)
     r1 = np.zeros((S, 2), dtype=np.int64)
     for i in range(S):
-        if 2 <= ticks[i] <= 10_000_000:
+        if 2 <= ticks[i] <= MAX_TICKS:
             r1[i] = r_at(e[i], int(ticks[i]), 1)
     limits = limit_status(
         view, t, sol.x, ticks, np.asarray(liftoff, dtype=f)[:, 1], value, slope, r1
     )
     status = sol.status | np.where(fits, 0, RANGE) | np.where(fits, limits, 0)
     status = np.where(ok, status, NO_START)
-    bad_n = (ticks < 2) | (ticks > 10_000_000)
+    bad_n = (ticks < 2) | (ticks > MAX_TICKS)
     status = np.where(bad_n, RANGE, status)
     keep = ok & ~bad_n
     z = lambda a: np.where(keep.reshape((S,) + (1,) * (a.ndim - 1)), a, 0).astype(a.dtype)  # noqa: E731

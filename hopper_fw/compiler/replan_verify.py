@@ -94,8 +94,8 @@ def check_record(man) -> None:
 
     record = man.replan or {}
     ours = rp.record_constants()
-    differ = [f"{k} {record.get(k)} (this version: {v})" for k, v in ours.items()
-              if record.get(k) != v]  # fmt: skip
+    differ = [(f"{k} missing" if k not in record else f"{k} {record[k]}")
+              + f" (this version: {v})" for k, v in ours.items() if record.get(k) != v]  # fmt: skip
     if differ:
         raise InputError(
             f"{man.directory}: its re-plan was generated with other constants"

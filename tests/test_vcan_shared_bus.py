@@ -183,10 +183,29 @@ def test_a_second_streamer_refuses_to_arm_and_sends_nothing(build, tmp_path, pro
 # --- two drivers on one node ------------------------------------------------------------
 
 
+def _wait_doubled(bench, twice: int, once: int, window: float = 0.6, timeout: float = 30.0):
+    """Until candump shows both drivers of one node beating: in the last ``window`` s of
+    the log, ``twice``'s heartbeats (the node with two drivers) at least 3 more than
+    ``once``'s, and ``once``'s at least 3 (one driver per id beats at the same period, so
+    a single driver on ``twice`` stays within about one frame of ``once``).  The drivers
+    are separate processes: on a loaded host the second may start a second late, and a
+    streamer started before it hears one sender only."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        frames = bench.frames()
+        if frames:
+            last = frames[-1][0]
+            recent = [cid for t, cid, _d in frames if t >= last - window]
+            if recent.count(once) >= 3 and recent.count(twice) >= recent.count(once) + 3:
+                return
+        time.sleep(0.05)
+    raise AssertionError(f"the two drivers of 0x{twice:03x} did not both beat")
+
+
 @pytest.mark.parametrize("protocol", PROTOCOLS)
 def test_two_drivers_on_one_node_id_are_refused_before_arming(build, tmp_path, protocol):
     bench = Bench(tmp_path, protocol=protocol, duplicates=(1,))
-    bench.wait_for(*(" 701#", " 702#") if protocol != "odrive" else (" 021#", " 041#"))
+    _wait_doubled(bench, *((0x701, 0x702) if protocol != "odrive" else (0x021, 0x041)))
     t0 = time.time()
     s = _stream(build, profile=_profile(protocol, tmp_path))
     _, err = s.communicate(timeout=60)

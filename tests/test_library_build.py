@@ -253,7 +253,6 @@ def test_the_firmware_example_falls_back_to_the_blend_when_the_replan_is_flagged
     from hopper_fw.compiler import replan as rp
     from hopper_fw.compiler.blend import blend_coefficients
     from hopper_fw.compiler.form import eval_form
-    from hopper_fw.compiler.replan_verify import library_arrays
 
     man = read_build(example_build)
     lines = _firmware(example_build, tmp_path, "-DFLIGHT_TICKS=3000u")
@@ -261,7 +260,7 @@ def test_the_firmware_example_falls_back_to_the_blend_when_the_replan_is_flagged
     assert head[0] == "BLEND" and int(head[2]) & rp.RANGE
     f = np.float32
     goal_u = [int((f(-0.6) - f(0.02)) * f(1e6)), int((f(0.25) - f(-0.05)) * f(1e6))]
-    ok, c = blend_coefficients(man.grid, man.planned_mask, library_arrays(man)[0], goal_u)
+    ok, c = blend_coefficients(man.grid, man.planned_mask, rp.coefficient_arrays(man)[0], goal_u)
     assert ok
     played = _played(lines)
     n = man.ticks[0]

@@ -2,6 +2,8 @@
 against float64, the cumulative form's exact ends and sums, and the played goal under an
 independent zero-order-hold integration."""
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -10,11 +12,11 @@ from hopper_fw.compiler.replan import (
     CONVERGED,
     AxisScale,
     cumulative_form,
-    library_starts,
     manifest_view,
     newton,
     play_cumulative,
     replan_tables,
+    table_starts,
 )
 from hopper_fw.model import Robot, zoh_final_state
 
@@ -22,8 +24,9 @@ FRAC = 24
 
 
 @pytest.fixture(scope="module")
-def small(small_build):
-    return read_build(small_build)
+def small(replan_lib):
+    """The small library built with its re-plan (its start table)."""
+    return read_build(replan_lib[1])
 
 
 def _states(man, count, seed):
@@ -61,22 +64,14 @@ def test_rotated_basis_is_orthonormal_and_only_its_first_function_moves():
     assert np.all(np.abs(ends[1:]) < 1e-10)  # s-monomials cancel: 1e-11 seen
 
 
-def library_arrays(man):
-    """axis -> (COUNT, K) int64 coefficients (gaps 0) and the planned mask of a library."""
-    coefs = {}
-    for name, ax in man.axes.items():
-        coefs[name] = np.zeros((man.count, ax.coefficients.shape[1]), dtype=np.int64)
-        coefs[name][list(man.planned)] = ax.coefficients
-    return coefs, man.planned_mask
-
-
 def _solve(man, dtype, count=60, seed=1):
     liftoff, goal, ticks = _states(man, count, seed)
     view = manifest_view(man)
-    x0, delta, dtheta, ok = library_starts(view, liftoff, goal, ticks, *library_arrays(man))
-    assert ok.all()
+    f = np.float32
+    x0 = table_starts(view, liftoff, goal)
+    delta, dtheta = (goal - liftoff)[:, :2].astype(f), (liftoff[:, 2] - goal[:, 2]).astype(f)
     t = view.tables(dtype)
-    sol = newton(t, liftoff[:, 1].astype(np.float32), dtheta, delta, x0, ticks)
+    sol = newton(t, liftoff[:, 1].astype(f), dtheta, delta, x0, ticks)
     return t, sol, liftoff, goal, ticks, delta
 
 
@@ -90,6 +85,53 @@ def test_float32_newton_converges_to_the_float64_optimum(small):
     e32 = (s32.x.astype(float) ** 2).sum(axis=(1, 2))
     assert np.max(np.abs(e32 / e64 - 1)) < 1e-5
     assert np.max(np.abs(s32.x - ref.x)) < 1e-5
+
+
+def _table_points(view):
+    """The start table's grid goals: (liftoff, goal) (E, 3) each, the base start as the
+    liftoff."""
+    axes = rp.start_axes(view)
+    count = rp.start_entries(view)
+    pts = np.array(list(itertools.product(*[range(a.count) for a in axes]))).reshape(count, -1)
+    liftoff = np.tile(np.array(view.start), (count, 1))
+    goal = np.tile(np.array(view.goal), (count, 1))
+    for j, a in enumerate(axes):
+        goal[:, a.k] = a.first + pts[:, j] * a.step
+    return liftoff, goal
+
+
+def test_the_start_table_holds_the_replans_own_optima_and_its_blend_meets_them(small):
+    """At the table's own grid goals the blend gives each entry (within float32's rounding
+    of the coordinates), and Newton from there, in float64, converges in one step: every
+    entry is the optimum the re-plan solves there."""
+    view = manifest_view(small)
+    table = np.asarray(view.start_table)
+    assert view.start_solved == len(table) == rp.start_entries(view) > 1
+    liftoff, goal = _table_points(view)
+    x0 = table_starts(view, liftoff, goal)
+    assert np.max(np.abs(x0 - table)) <= 1e-6 * np.abs(table).max()
+    ticks = np.full(len(table), view.ticks[len(view.ticks) // 2])
+    sol = newton(view.tables(np.float64), liftoff[:, 1], liftoff[:, 2] - goal[:, 2],
+                 (goal - liftoff)[:, :2], table.astype(float), ticks)  # fmt: skip
+    assert np.all(sol.status == CONVERGED) and sol.iterations.max() == 1
+
+
+def test_an_entry_no_start_solves_holds_its_nearest_solved_neighbours(small, monkeypatch):
+    """Entry 0 made to fail: it holds entry 1's (the nearest solved, lowest index of the
+    ties), and the count of solved entries says one is not."""
+    view = manifest_view(small)
+    real = rp.newton
+
+    def failing_first(*args, **kw):
+        sol = real(*args, **kw)
+        status = sol.status.copy()
+        status[0] = rp.NOT_CONVERGED
+        return rp.Solution(sol.x, sol.lam, status, sol.iterations, sol.residual)
+
+    monkeypatch.setattr(rp, "newton", failing_first)
+    values, solved = rp.solve_start_table(view, *rp.coefficient_arrays(small))
+    assert solved == len(values) - 1
+    assert np.array_equal(values[0], values[1]) and not np.array_equal(values[1], values[2])
 
 
 def test_played_cumulative_form_ends_at_zero_and_reaches_the_goal(small):
@@ -171,8 +213,10 @@ def test_a_library_with_replan_writes_its_sources_and_passes_every_replan_check(
     fig = record["replan"]
     assert fig["states"] == rv.STATES and fig["converged"] >= 0.99
     assert fig["goal_error"] <= rv.GOAL_TOLERANCE and fig["energy"][1] <= rv.ENERGY_TOLERANCE
-    header = (build / "small_lib.h").read_text()
-    assert "int32_t small_lib_coefficients(uint32_t index, small_lib_blend_t *out);" in header
+    view = rp.manifest_view(man)
+    assert view.start_solved == rp.start_entries(view) == len(view.start_table)
+    source = (build / "small_lib_replan.c").read_text()
+    assert f"small_lib_rp_start_table_[{len(view.start_table)}][2][RP_N]" in source
 
 
 def test_a_single_build_generates_its_replan_from_its_one_maneuver(tmp_path):
@@ -180,7 +224,8 @@ def test_a_single_build_generates_its_replan_from_its_one_maneuver(tmp_path):
     out = tmp_path / "paper"
     assert main(["build", prof, "-o", str(out)]) == 0
     man = read_build(out)
-    assert man.replan is not None and "start_x" in man.replan
+    assert man.replan is not None and man.replan["start_solved"] == 1
+    assert np.shape(man.replan["start_table"]) == (1, 2, rp.manifest_view(man).tables().size)
     assert _checks(man.document["verification"]) == []
 
 
@@ -328,6 +373,11 @@ def test_stream_liftoff_refuses_values_it_cannot_play_exactly(
         (lambda r: r["tables"].__setitem__("mass", True), 2, "expected finite numbers"),
         (lambda r: r["tables"]["values"][0].__setitem__(0, 1e39), 2, "float32"),
         (lambda r: r.pop("max_iterations"), 2, "max_iterations missing"),
+        (lambda r: r.pop("start_steps"), 2, "start_steps missing"),
+        (lambda r: r.pop("start_table"), 2, "replan.start_table"),
+        (lambda r: r["start_table"].pop(), 2, "replan.start_table"),
+        (lambda r: r["start_table"][0][0].__setitem__(0, 0.1), 2, "float32"),
+        (lambda r: r.__setitem__("start_solved", 1e9), 2, "replan.start_solved"),
     ],
 )
 def test_a_damaged_replan_record_is_refused_in_one_line(

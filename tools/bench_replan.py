@@ -62,10 +62,9 @@ def _library_errors(man, states) -> tuple[np.ndarray, np.ndarray]:
     from hopper_fw.compiler import replan as rp
     from hopper_fw.compiler.blend import blend_coefficients, blend_step
     from hopper_fw.compiler.form import eval_form
-    from hopper_fw.compiler.replan_verify import library_arrays
     from hopper_fw.library import nearest_index
 
-    coefs, planned = library_arrays(man)
+    coefs, planned = rp.coefficient_arrays(man)
     view = rp.manifest_view(man)
     S = len(states.ticks)
     blend, nearest = np.full(S, np.nan), np.full(S, np.nan)
@@ -95,6 +94,37 @@ def _library_errors(man, states) -> tuple[np.ndarray, np.ndarray]:
     return blend, nearest
 
 
+def _library_start_convergence(man, states) -> np.ndarray:
+    """(S,) bool: the mirror's Newton steps converge from the library's own maneuver, the
+    re-plan's start before the start table: its blend at the displacement (in any
+    duration's slice), else the planned maneuver nearest to it over the goal axes (in grid
+    steps; ties: the lower index)."""
+    from hopper_fw.compiler import replan as rp
+
+    f = np.float32
+    view = rp.manifest_view(man)
+    t = view.tables(f)
+    coefs, planned = rp.coefficient_arrays(man)
+    liftoff, goal = states.liftoff.astype(f), states.goal.astype(f)
+    x0, ok = rp.library_starts(view, liftoff, goal, states.ticks, coefs, planned)
+    index = {"psi": 0, "l": 1, "theta": 2}
+    goals = [(a, g) for a, g in enumerate(man.grid) if g.key != rp.DURATION_KEY]
+    steps = np.array([[(i // g.stride) % g.steps for _, g in goals] for i in range(man.count)])
+    cand = np.flatnonzero(planned)
+    for i in np.flatnonzero(~ok):
+        at = [(view.start[index[g.key.split(".")[1]]] + states.goal[i, index[g.key.split(".")[1]]]
+               - states.liftoff[i, index[g.key.split(".")[1]]] - g.start)
+              / (g.stop - g.start) * (g.steps - 1) for _, g in goals]  # fmt: skip
+        j = cand[np.argmin(((steps[cand] - np.array(at)) ** 2).sum(axis=1))]
+        t_lib = f(man.ticks_of(int(j))) / f(view.rate_hz)
+        for a, name in enumerate(("psi", "l")):
+            scale = f(view.lsb[a] * 2.0 ** -view.frac[a]) * t_lib
+            x0[i, a] = (coefs[name][j].astype(f) @ t.from_s) * scale
+    sol = rp.newton(t, liftoff[:, 1], liftoff[:, 2] - goal[:, 2], (goal - liftoff)[:, :2], x0,
+                    states.ticks)  # fmt: skip
+    return (sol.status & (rp.NOT_CONVERGED | rp.SINGULAR)) == 0
+
+
 def bench(build: Path, count: int, seed: int) -> None:
     from hopper_fw.compiler import replan as rp
     from hopper_fw.compiler import replan_check as rc
@@ -111,10 +141,9 @@ def bench(build: Path, count: int, seed: int) -> None:
     same = rv.same_as_mirror(tgt, m)
     p = rv.played(man, states, m)
     ok = m.status == rp.CONVERGED
-    conv = (m.status & (rp.NOT_CONVERGED | rp.SINGULAR | rp.NO_START)) == 0
+    conv = (m.status & (rp.NOT_CONVERGED | rp.SINGULAR)) == 0
     blend, nearest = _library_errors(man, states)
-    start = m.status != rp.NO_START
-    ins = tgt.instructions[start]
+    ins = tgt.instructions
     print(f"\n== {man.name}: {count} liftoff states (seed {seed}), {man.rate_hz} Hz")
     print(f"  mps2-an386 equals the mirror bit for bit: {int(same.sum())} of {count}")
     print(f"  converged within {rp.MAX_ITERATIONS} steps: {100 * conv.mean():.2f} %;"
@@ -127,6 +156,12 @@ def bench(build: Path, count: int, seed: int) -> None:
         print(f"    {n:5d}  {w}")
     hist = np.bincount(m.iterations[conv], minlength=rp.MAX_ITERATIONS + 1)
     print("  Newton steps (converged): " + ", ".join(f"{k}: {v}" for k, v in enumerate(hist) if v))
+    lib = _library_start_convergence(man, states)
+    print(f"  the same Newton steps from the library's own maneuver (its blend, else its nearest"
+          f" planned; the start before the start table): converged {100 * lib.mean():.2f} %;"
+          f" start table ({rp.start_entries(rp.manifest_view(man))} entries,"
+          f" {man.replan['start_solved']} solved) / library start:"
+          f" {conv.mean() / max(lib.mean(), 1e-9):.4f}")  # fmt: skip
     if ok.any():
         e = p.energy[ok]
         print(f"  goal error of the passed plans (ZOH, rad or m):"

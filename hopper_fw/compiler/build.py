@@ -158,11 +158,12 @@ def _quantized_build(
 
 
 def _check_replan(build: Build) -> None:
-    """A re-plan starts from the library's blend (int32 coefficients) and varies goals."""
+    """A re-plan's start table is solved from the library's blend (int32 coefficients) and
+    varies goals."""
     if build.is_library and not build.can_blend:
         raise CompileError(
-            "firmware.replan: the re-plan starts from the library's blend, which needs"
-            " library.storage: coefficients with int32 coefficients"
+            "firmware.replan: the re-plan's start table is solved from the library's blend,"
+            " which needs library.storage: coefficients with int32 coefficients"
         )
     for g in build.grid:
         if g.key != "duration" and not g.key.startswith("goal."):

@@ -896,8 +896,7 @@ def _generate_library(b: Build) -> tuple[str, str]:
             " 0 after tick N, for a gap, and for an index or axis out of range."
         )
         + " */",
-        blend_decl=(_generate_blend_decl(b) if b.can_blend else "")
-        + (COEFFICIENTS_DECL.format(**_names(b)) if b.replan else ""),
+        blend_decl=_generate_blend_decl(b) if b.can_blend else "",
     )
     source = LIBRARY_BODY.format(
         checks=CHECKS.format(prefix=p, lines=""),
@@ -911,8 +910,7 @@ def _generate_library(b: Build) -> tuple[str, str]:
         axis_eval="\n".join(_generate_axis_eval(b, a) for a in AXES),
         sw=_generate_sw(b),
         api=_generate_api(b),
-        blend=(_generate_blend(b) if b.can_blend else "")
-        + (_generate_coefficients(b) if b.replan else ""),
+        blend=_generate_blend(b) if b.can_blend else "",
     )
     return body, source
 
@@ -1111,44 +1109,6 @@ def _generate_blend_decl(b: Build) -> str:
     members = BLEND_MEMBERS if _has_duration(b) else ""
     return BLEND_DECL.format(
         **_names(b), comment=_comment_lines(text, "/* ", " * ") + " */", members=members
-    )
-
-
-COEFFICIENTS_DECL = """
-/* Maneuver `index`'s own coefficients in the blend's form (for the re-plan's start where a
- * blend has a gap): fills `out` and returns 0, or -1 (out plays 0) for a gap or an index out
- * of range. */
-int32_t {prefix}_coefficients(uint32_t index, {prefix}_blend_t *out);
-"""
-
-COEFFICIENTS = """
-int32_t {prefix}_coefficients(uint32_t index, {prefix}_blend_t *out)
-{{
-    unsigned i;
-    int32_t ok = (index < {PREFIX}_COUNT && {prefix}_planned(index) != 0u) ? 1 : 0;
-    out->ok = (uint32_t)ok;
-{reset}    for (i = 0u; i < {PREFIX}_PSI_COEFFICIENTS; i++) {{
-        out->psi[i] = ok ? {prefix}_psi_p_[index][i] : 0;
-    }}
-    for (i = 0u; i < {PREFIX}_L_COEFFICIENTS; i++) {{
-        out->l[i] = ok ? {prefix}_l_p_[index][i] : 0;
-    }}
-{record}    return ok ? 0 : -1;
-}}
-"""
-
-
-def _generate_coefficients(b: Build) -> str:
-    d = _has_duration(b)
-    return COEFFICIENTS.format(
-        **_names(b),
-        reset="    out->dstep = 0u;\n    out->ticks = 0u;\n" if d else "",
-        record=(
-            f"    if (ok) {{\n        out->dstep = {b.name}_dstep_(index);\n"
-            f"        out->ticks = {b.name}_ticks_[out->dstep];\n    }}\n"
-        )
-        if d
-        else "",
     )
 
 

@@ -1,5 +1,5 @@
 """C99 sources of the re-plan at liftoff (:mod:`hopper_fw.compiler.replan`): ``NAME_replan.h``
-and ``NAME_replan.c`` beside a library's own sources, whose blend they start from.
+and ``NAME_replan.c`` beside a build's own sources, with the start table they start from.
 
 As :mod:`~hopper_fw.compiler.cgen`: module-level templates, one ``_generate_*() -> str``
 helper per section, over a typed view (:class:`~hopper_fw.compiler.replan.ReplanView`);
@@ -40,7 +40,6 @@ extern "C" {{
 /* status bits (0: converged) */
 #define {PREFIX}_REPLAN_NOT_CONVERGED            {not_converged}u
 #define {PREFIX}_REPLAN_SINGULAR                 {singular}u
-#define {PREFIX}_REPLAN_NO_START                 {no_start}u
 #define {PREFIX}_REPLAN_RATE_PSI                 {rate_psi}u
 #define {PREFIX}_REPLAN_RATE_L                   {rate_l}u
 #define {PREFIX}_REPLAN_L_RANGE                  {l_range_bit}u
@@ -61,10 +60,11 @@ typedef struct {{
 }} {prefix}_plan_t;
 
 /* Re-plans for the liftoff state (psi0 rad, l0 m, theta0 rad), N ticks and the goal (psi rad,
- * l m, theta rad): starts from the library's blend at the same displacement and takes at most
- * MAX_ITERATIONS Newton-KKT steps on the exact goal, the zero-order hold of the setpoints
- * included.  Fills `plan` and returns its status (0: converged; else status bits: play the
- * blend instead).  float32 and integer arithmetic only; no heap. */
+ * l m, theta rad): starts from the start table's blend at the same displacement (the re-plan's
+ * own optima at grid goals, solved on the host) and takes at most MAX_ITERATIONS Newton-KKT
+ * steps on the exact goal, the zero-order hold of the setpoints included.  Fills `plan` and
+ * returns its status (0: converged; else status bits: play the blend instead).  float32 and
+ * integer arithmetic only; no heap. */
 uint32_t {prefix}_replan(const float liftoff[3], uint32_t ticks, const float goal[3],
                         {prefix}_plan_t *plan);
 
@@ -626,10 +626,7 @@ uint32_t {prefix}_replan(const float liftoff[3], uint32_t ticks, const float goa
         plan->status = {PREFIX}_REPLAN_RANGE;
         return plan->status;
     }}
-    if ({prefix}_rp_start_(disp, ticks, x) != 0) {{
-        plan->status = {PREFIX}_REPLAN_NO_START;
-        return plan->status;
-    }}
+    {prefix}_rp_start_(disp, x);
     status = {prefix}_rp_newton_(x, liftoff[1], liftoff[2] - goal[2], delta, ticks, plan);
     {{
         float value[2], slope[2];
@@ -705,104 +702,78 @@ L_RANGE = """\
         }}
 """
 
-START_LIBRARY = """\
-/* The start: the library's blend at the goal its own start would need for the same
- * displacement{duration_note}{gap_note}; as a' (v = T_lib u). */
-static int {prefix}_rp_start_(const float disp[3], uint32_t ticks, float x[2][RP_N])
+START_TABLE = """\
+/* The start table: the re-plan's own optima (a', v = T u) at the goals of a {shape} grid
+ * over the library's ({solved} of {entries} solved on the host, the others their nearest
+ * solved neighbour's), [entry][axis][j], the first grid axis slowest. */
+static const float {prefix}_rp_start_table_[{entries}][2][RP_N] = {{
+{rows}
+}};
+
+/* The start: the start table's multilinear blend at the library's start plus the
+ * displacement, each axis clamped to the table (NaN: its first point). */
+static void {prefix}_rp_start_(const float disp[3], float x[2][RP_N])
 {{
-    static const float k_lib[2] = {{{k_lib}}};
-    {prefix}_blend_t b;
-    int32_t goal_u[{PREFIX}_GRID_AXES];
-    float t_lib;
-    int found;
-    unsigned a, j, k;
-    (void)ticks;
-{goal_u}    found = {prefix}_blend(goal_u, &b) == 0;
-{other_durations}{fallback}    if (!found) {{
-        return -1;
+    static const unsigned comp[{axes}] = {{{comp}}};
+    static const unsigned last[{axes}] = {{{last}}};
+    static const unsigned stride[{axes}] = {{{stride}}};
+    static const float origin[{axes}] = {{{origin}}};
+    static const float first[{axes}] = {{{first}}};
+    static const float inv_step[{axes}] = {{{inv_step}}};
+    static const float top[{axes}] = {{{top}}};
+    float frac[{axes}];
+    unsigned base = 0u, corner, a, j;
+    for (a = 0u; a < {axes}u; a++) {{
+        float u = ((origin[a] + disp[comp[a]]) - first[a]) * inv_step[a];
+        unsigned i;
+        u = u > 0.0f ? u : 0.0f;
+        u = u < top[a] ? u : top[a];
+        i = (unsigned)u;
+        i = i > last[a] ? last[a] : i;
+        frac[a] = u - (float)i;
+        base += i * stride[a];
     }}
-    t_lib = (float){lib_ticks} / {rate};
-    for (a = 0u; a < 2u; a++) {{
-        float scale = k_lib[a] * t_lib;
-        const int32_t *c = a == 0u ? b.psi : b.l;
-        for (j = 0u; j < RP_N; j++) {{
-            float acc = 0.0f;
-            RP_UNROLL
-            for (k = 0u; k < RP_K; k++) {{
-                acc = acc + (float)c[k] * {prefix}_rp_from_s_[k][j];
+    for (corner = 0u; corner < (1u << {axes}u); corner++) {{ /* corner 0 sets x (no memset) */
+        float w = 1.0f;
+        unsigned index = base, b;
+        for (a = 0u; a < {axes}u; a++) {{
+            if (((corner >> a) & 1u) != 0u) {{
+                w = w * frac[a];
+                index += stride[a];
+            }} else {{
+                w = w * (1.0f - frac[a]);
             }}
-            x[a][j] = acc * scale;
+        }}
+        for (b = 0u; b < 2u; b++) {{
+            RP_UNROLL
+            for (j = 0u; j < RP_N; j++) {{
+                float y = w * {prefix}_rp_start_table_[index][b][j];
+                x[b][j] = corner == 0u ? y : x[b][j] + y;
+            }}
         }}
     }}
-    return 0;
 }}
 """
 
-OTHER_DURATIONS = """\
-    if (!found) {{ /* v does not depend on T: the other durations' blends, nearest first */
-        static const int32_t dur_u[{steps}] = {{{values}}};
-        int32_t keep = goal_u[{P}_GRID_DURATION];
-        int64_t xd = keep < INT32_C({lo}) ? INT32_C({lo})
-                                         : (keep > INT32_C({hi}) ? INT32_C({hi}) : keep);
-        uint32_t k0 = (uint32_t)(((xd - INT32_C({lo})) * {m2} + {span}) / {span2});
-        uint32_t d;
-        for (d = 1u; d < {steps}u && !found; d++) {{
-            if (k0 >= d) {{
-                goal_u[{P}_GRID_DURATION] = dur_u[k0 - d];
-                found = {prefix}_blend(goal_u, &b) == 0;
-            }}
-            if (!found && k0 + d < {steps}u) {{
-                goal_u[{P}_GRID_DURATION] = dur_u[k0 + d];
-                found = {prefix}_blend(goal_u, &b) == 0;
-            }}
-        }}
-        goal_u[{P}_GRID_DURATION] = keep;
-    }}
-"""
-
-FALLBACK = """\
-    if (!found) {{ /* the planned maneuver nearest to the grid point nearest to the goal */
-        static const {ctype} fallback[{P}_COUNT] = {{
-{rows}
-        }};
-        uint32_t index = {prefix}_index_of(goal_u);
-        found = fallback[index] != {none} && {prefix}_coefficients(fallback[index], &b) == 0;
-    }}
-"""
-
 START_SINGLE = """\
-/* The start: the build's own maneuver, as a' (v = T u). */
-static int {prefix}_rp_start_(const float disp[3], uint32_t ticks, float x[2][RP_N])
+/* The start: the re-plan's own optimum for the build's one maneuver ({solved}), as a'
+ * (v = T u). */
+static void {prefix}_rp_start_(const float disp[3], float x[2][RP_N])
 {{
     static const float start[2][RP_N] = {{
 {rows}
     }};
     unsigned a, j;
     (void)disp;
-    (void)ticks;
     for (a = 0u; a < 2u; a++) {{
         for (j = 0u; j < RP_N; j++) {{
             x[a][j] = start[a][j];
         }}
     }}
-    return 0;
 }}
 """
 
 UNUSED_L = "    (void)l0;\n    (void)value;\n    (void)r1;\n"
-
-GOAL_U = """\
-    {{
-        float y = ({start} + disp[{k}]) * 1.0e6f;
-        y = y < -2.0e9f ? -2.0e9f : (y > 2.0e9f ? 2.0e9f : y);
-        goal_u[{P}_GRID_{KEY}] = (int32_t)(y + (y >= 0.0f ? 0.5f : -0.5f));
-    }}
-"""
-
-GOAL_DURATION = (
-    "    goal_u[{P}_GRID_DURATION] = (int32_t)(((uint64_t)ticks * UINT64_C(1000000)"
-    " + {half}u) / {rate_u}u);\n"
-)
 
 
 def _f(v) -> str:
@@ -824,7 +795,6 @@ def _generate_tables(view: rp.ReplanView, t: rp.ReplanTables) -> str:
         ("cweights", t.cweights, "Gauss-Legendre weights of the coarse nodes on [0, 1]"),
         ("end_slopes", t.end_slopes, "d b'_j / dtau at tau = 0 and 1, [end][j]"),
         ("jump", jump, "d b'_j / dtau at 1 minus at 0"),
-        ("from_s", t.from_s, "a' of p's coefficient k in s, [k][j]"),
         ("cum_i", t.cum_i, "int_0^tau b'_j in s, [j][k]"),
         ("cum_v", t.cum_v, "b'_j in s, [j][k]"),
         ("cum_d", t.cum_d, "d b'_j / dtau in s, [j][k]"),
@@ -836,8 +806,6 @@ def _generate_tables(view: rp.ReplanView, t: rp.ReplanTables) -> str:
     ]
     if view.limits.l_range is None:
         parts = [x for x in parts if x[0] not in ("bern_i", "bmax_i")]
-    if not view.is_library:  # the start is the build's own maneuver, as a'
-        parts = [x for x in parts if x[0] != "from_s"]
     out = []
     for name, values, comment in parts:
         v = np.asarray(values, dtype=np.float32)
@@ -851,60 +819,33 @@ def _generate_tables(view: rp.ReplanView, t: rp.ReplanTables) -> str:
     return "\n".join(out)
 
 
-def _generate_start(view: rp.ReplanView, t: rp.ReplanTables, fields: dict) -> str:
-    p, P = view.name, view.name.upper()
+def _generate_start(view: rp.ReplanView) -> str:
+    p = view.name
+    table = np.asarray(view.start_table, dtype=np.float32)
     if not view.is_library:
-        rows = ",\n".join(
-            "        {" + ", ".join(_f(v) for v in axis) + "}" for axis in view.start_x
-        )
-        return START_SINGLE.format(prefix=p, rows=rows)
-    index = {"psi": 0, "l": 1, "theta": 2}
-    goal_u, other = [], ""
-    for g in view.grid:
-        if g.key == rp.DURATION_KEY:
-            goal_u.append(GOAL_DURATION.format(P=P, half=view.rate_hz // 2, rate_u=view.rate_hz))
-            span, m = g.stop_u - g.start_u, g.steps - 1
-            values = [g.start_u + (k * span + m // 2) // m for k in range(g.steps)]
-            other = OTHER_DURATIONS.format(
-                prefix=p, P=P, steps=g.steps, values=", ".join(f"INT32_C({v})" for v in values),
-                lo=g.start_u, hi=g.stop_u, m2=2 * m, span=span, span2=2 * span,
-            )  # fmt: skip
-        else:
-            key = g.key.split(".")[1]
-            goal_u.append(
-                GOAL_U.format(
-                    start=_f(view.start[index[key]]),
-                    k=index[key],
-                    P=P,
-                    KEY=g.key.replace(".", "_").upper(),
-                )
-            )
-    fallback = ""
-    if view.fallback is not None:
-        count = len(view.fallback)
-        ctype, none = (
-            ("uint16_t", "UINT16_C(0xFFFF)")
-            if count < 0xFFFF
-            else ("uint32_t", "UINT32_C(0xFFFFFFFF)")
-        )
-        vals = [none if v < 0 else f"{v}u" for v in view.fallback]
-        rows = ",\n".join("            " + ", ".join(vals[i : i + 10]) for i in range(0, count, 10))
-        fallback = FALLBACK.format(prefix=p, P=P, ctype=ctype, none=none, rows=rows)
-    has_duration = any(g.key == rp.DURATION_KEY for g in view.grid)
-    return START_LIBRARY.format(
-        prefix=p, PREFIX=P,
-        k_lib=", ".join(_f(lsb * 2.0**-fr) for lsb, fr in zip(view.lsb, view.frac, strict=True)),
-        goal_u="".join(goal_u),
-        other_durations=other,
-        fallback=fallback,
-        lib_ticks="b.ticks" if has_duration else f"{P}_TICKS",
-        rate=_f(view.rate_hz),
-        duration_note=(
-            " (along the duration the nearest; where a corner of it is a gap, the other"
-            " durations' blends)" if has_duration else ""
-        ),
-        gap_note=", else the fallback table's maneuver" if view.fallback is not None else "",
-    )  # fmt: skip
+        rows = ",\n".join("        {" + ", ".join(_f(v) for v in axis) + "}" for axis in table[0])
+        solved = "solved on the host" if view.start_solved else "not solved: its own maneuver"
+        return START_SINGLE.format(prefix=p, rows=rows, solved=solved)
+    axes = rp.start_axes(view)
+    rows = ",\n".join(
+        "    {" + ", ".join("{" + ", ".join(_f(v) for v in axis) + "}" for axis in entry) + "}"
+        for entry in table
+    )
+    return START_TABLE.format(
+        prefix=p,
+        shape=" x ".join(str(a.count) for a in axes),
+        solved=view.start_solved,
+        entries=len(table),
+        rows=rows,
+        axes=len(axes),
+        comp=", ".join(f"{a.k}u" for a in axes),
+        last=", ".join(f"{a.count - 2}u" for a in axes),
+        stride=", ".join(f"{a.stride}u" for a in axes),
+        origin=", ".join(_f(view.start[a.k]) for a in axes),
+        first=", ".join(_f(a.first) for a in axes),
+        inv_step=", ".join(_f(1.0 / a.step) for a in axes),
+        top=", ".join(_f(a.count - 1) for a in axes),
+    )
 
 
 def generate_replan(view: rp.ReplanView, frac_bits: int = rp.CUMULATIVE_FRAC) -> dict[str, str]:
@@ -928,7 +869,6 @@ def generate_replan(view: rp.ReplanView, frac_bits: int = rp.CUMULATIVE_FRAC) ->
         "iterations": rp.MAX_ITERATIONS,
         "not_converged": rp.NOT_CONVERGED,
         "singular": rp.SINGULAR,
-        "no_start": rp.NO_START,
         "range": rp.RANGE,
         "rate_psi": rp.RATE_PSI,
         "rate_l": rp.RATE_L,
@@ -936,7 +876,7 @@ def generate_replan(view: rp.ReplanView, frac_bits: int = rp.CUMULATIVE_FRAC) ->
         "bv": t.bern_v.shape[0],
         "bi": t.bern_i.shape[0],
     }
-    start = _generate_start(view, t, fields)
+    start = _generate_start(view)
     lim = view.limits
     rates = (lim.psi_rate, lim.l_rate)
     frac_scale = _f(2.0**-frac_bits)

@@ -12,21 +12,29 @@ has a non-zero integral: a'_0 = (goal - start) / |r| fixes psi(T) and l(T) exact
 ``2 (n - 1)`` others x (n = the basis size, 8 at degree 9) meet one constraint,
 e(x) = phi(x) - (theta0 - theta_goal) = 0.  Newton's method on the KKT conditions
 x + lam grad e = 0, e = 0 solves [I + lam H, g; g^T, 0] [dx; dlam] = -[x + lam g; e]
-(H, g: the Hessian and gradient of phi by :data:`NODES`-point Gauss-Legendre
-quadrature); with lam = 0 the first step is the minimal-energy Gauss-Newton step.  The
+(H, g: the Hessian and gradient of phi by :data:`COARSE`-point Gauss-Legendre
+quadrature, e by :data:`NODES` points), the first multiplier the start's least-squares
+one.  The
 block [I, lam H12; lam H12^T, I + lam H22] (phi is linear in v1) is solved through its
 (n - 1) x (n - 1) Schur complement S = I + lam H22 - lam^2 H12^T H12, factored
 S = L D L^T without pivoting: a pivot below :data:`MIN_PIVOT` is status SINGULAR.
 
+**The start.**  The re-plan's own optima at the goals of a grid over the library's
+(:func:`solve_start_table`, on the host in float64), blended at the displacement
+(:func:`table_starts`): the library's maneuvers, optimal under its limits, start the
+equality-constrained re-plan too far from its optimum where those limits bind.
+
 **Bit-faithful.**  Every operation is one IEEE single-precision operation in a fixed
 order: the sums run over their index from 0 up, a product is rounded before it is
 added (the generated C turns floating-point contraction off), division is IEEE's.
-:func:`replan` is written once over numpy arrays of S states in float32 (the mirror of
-the C, state by state) or float64 (the same algorithm, the host's reference).
+:func:`newton` is written once over numpy arrays of S states in float32 (the mirror of
+the C, state by state) or float64 (the same algorithm, the host's reference);
+:func:`replan_states` is the whole mirror.
 """
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, replace
 from math import comb
 
@@ -62,15 +70,13 @@ LIMIT_SLACK = 1e-4
 of the Bernstein coefficients (<= 1e-6 relative)."""
 
 CONVERGED = 0
-"""Status bits: 0 is converged with every limit met.  (The limit test and its bits, the
-generated C and its QEMU check are not written yet: see issue 24's note.)"""
+"""Status bits: 0 is converged with every limit met (32 is no longer used: every re-plan
+has its start table's start)."""
 NOT_CONVERGED = 1
 SINGULAR = 2
 RATE_PSI = 4
 RATE_L = 8
 L_RANGE = 16
-NO_START = 32
-"""No blended or nearest entry of the library to start from (a gap)."""
 RANGE = 64
 """A coefficient or setpoint would not fit its integer type."""
 STATUS_NAMES = {
@@ -79,7 +85,6 @@ STATUS_NAMES = {
     RATE_PSI: "psi_rate exceeded",
     RATE_L: "l_rate exceeded",
     L_RANGE: "l_range left",
-    NO_START: "no library entry to start from",
     RANGE: "integer range exceeded",
 }
 
@@ -92,6 +97,7 @@ def record_constants() -> dict:
         "nodes": NODES,
         "coarse_nodes": COARSE,
         "frac_bits": CUMULATIVE_FRAC,
+        "start_steps": START_STEPS,
     }
 
 
@@ -109,9 +115,9 @@ class ReplanTables:
     Bernstein coefficients.
 
     ``values`` (Q, n) b'_j(tau_q), ``integrals`` (Q, n) int_0^tau_q b'_j, ``weights`` (Q,)
-    the quadrature weights on [0, 1]; ``r0`` int_0^1 b'_0; ``to_s`` (n, K): p's
-    ascending coefficients in s = 2 tau - 1 of v = w p for a' = e_j; ``from_s`` (K, n) its
-    inverse; ``bern_v`` (E + 1, n) the Bernstein coefficients of v, ``bern_i`` (E + 2, n)
+    the quadrature weights on [0, 1]; ``r0`` int_0^1 b'_0; ``from_s`` (K, n): the a' of
+    v = w p for p's ascending coefficient k in s = 2 tau - 1 (reads the library's stored
+    coefficients); ``bern_v`` (E + 1, n) the Bernstein coefficients of v, ``bern_i`` (E + 2, n)
     of int_0^tau v2; robot constants ``inertia``, ``mass``, ``upper`` (SI)."""
 
     values: np.ndarray
@@ -670,10 +676,10 @@ class ReplanView:
     """What the generated re-plan and its mirror are made of (:meth:`of`, from a compiled
     Build or a read BuildManifest alike): the robot, the basis (``degree``, ``smooth``),
     ``rate_hz``, per axis (psi, l) its LSB (SI per count), setpoint type and the stored
-    coefficients' Q format ``frac`` (to read the library's blend), the ``limits``; a
-    library's grid (GridConstants), start (psi, l, theta), N per duration step, duration
-    stride and :func:`fallback_table` (None without a gap); a single build's ``start_x``
-    (2, n): its one maneuver as a' (float32), the re-plan's start."""
+    coefficients' Q format ``frac`` (to read the library's maneuvers), the ``limits``; a
+    library's grid (GridConstants), the (base) maneuver's start and goal (psi, l, theta),
+    N per duration step and duration stride; and the ``start_table`` (E, 2, n) float32:
+    the re-plan's start (:func:`solve_start_table`; None until solved or read)."""
 
     name: str
     robot: object
@@ -687,10 +693,13 @@ class ReplanView:
     limits: object
     grid: tuple
     start: tuple[float, float, float]
+    goal: tuple[float, float, float]
     ticks: tuple[int, ...]
     duration_stride: int
-    fallback: tuple[int, ...] | None
-    start_x: tuple | None
+    start_table: np.ndarray | None = None
+    start_solved: int = 0
+    """How many of the start table's entries the host's Newton solved (the others hold
+    the nearest solved entry's, or where none was, the library's own maneuver)."""
     recorded: ReplanTables | None = None
     """The float32 tables the build's C holds, as its manifest records them (a read
     manifest's view): the mirror uses these, not its own recomputation, whose last bits
@@ -698,34 +707,26 @@ class ReplanView:
 
     @property
     def is_library(self) -> bool:
-        return self.start_x is None
+        return bool(self.grid)
 
     @classmethod
-    def of(cls, b, robot, limits, start, smooth: bool, planned, types) -> ReplanView:
+    def of(cls, b, robot, limits, base, smooth: bool, types) -> ReplanView:
         """From a build layout ``b`` (Build or BuildManifest: name, rate, ticks, axes with
         lsb, frac_bits and coefficients, grid, duration stride), its ``robot``, ``limits``,
-        the (base) maneuver's ``start`` State, ``smooth`` ends, ``planned`` (COUNT,) bool
-        and the axes' setpoint ``types``; raises ValueError for a library over starts."""
+        the (base) Maneuver ``base``, ``smooth`` ends and the axes' setpoint ``types``;
+        raises ValueError for a library over starts."""
         for g in b.grid:
             if g.key != DURATION_KEY and not g.key.startswith("goal."):
                 raise ValueError(f"re-planning needs a library over goals, not {g.key}")
         ax = (b.axes["psi"], b.axes["l"])
         k = ax[0].coefficients.shape[1]
         degree = k - 1 + 2 * (2 if smooth else 1)
-        view = cls(
+        return cls(
             b.name, robot, degree, smooth, b.rate_hz, (ax[0].lsb, ax[1].lsb), tuple(types),
             (ax[0].frac_bits, ax[1].frac_bits), k, limits, tuple(b.grid),
-            tuple(start.as_array().tolist()), tuple(b.ticks), b.duration_stride, None, None,
+            tuple(base.start.as_array().tolist()), tuple(base.goal.as_array().tolist()),
+            tuple(b.ticks), b.duration_stride,
         )  # fmt: skip
-        if not b.grid:  # a single build: its one maneuver, as a' (v = T u)
-            t = view.tables(np.float64)
-            T = b.ticks[0] / b.rate_hz
-            x = [T * a.lsb * 2.0**-a.frac_bits * (a.coefficients[0] @ t.from_s) for a in ax]
-            return replace(view, start_x=tuple(map(tuple, np.array(x, dtype=np.float32))))
-        planned = np.asarray(planned, dtype=bool)
-        if not planned.all():
-            view = replace(view, fallback=tuple(fallback_table(view, planned).tolist()))
-        return view
 
     def tables(self, dtype=np.float32) -> ReplanTables:
         """The tables in ``dtype``: float32 the recorded ones where there are."""
@@ -734,34 +735,38 @@ class ReplanView:
         return replan_tables(self.robot, self.degree, self.smooth).as_dtype(dtype)
 
     def record(self) -> dict:
-        """What a manifest records of the view: the float32 tables and a single build's
-        start (float32 values, exact in JSON)."""
+        """What a manifest records of the view: the float32 tables and the start table
+        (float32 values, exact in JSON)."""
         t = self.tables(np.float32)
         out = {"tables": {k: np.asarray(v, dtype=float).tolist() for k, v in vars(t).items()}}
-        if self.start_x is not None:
-            out["start_x"] = np.asarray(self.start_x, dtype=float).tolist()
+        out["start_table"] = np.asarray(self.start_table, dtype=float).tolist()
+        out["start_solved"] = int(self.start_solved)
         return out
 
 
 def build_view(b) -> ReplanView:
-    """The view of a compiled :class:`~hopper_fw.compiler.view.Build`."""
+    """The view of a compiled :class:`~hopper_fw.compiler.view.Build`, its start table
+    solved (:func:`solve_start_table`)."""
     plan = b.plan
-    return ReplanView.of(
-        b, plan.robot, plan.limits, plan.base.start, plan.smooth_ends, b.planned_mask,
+    view = ReplanView.of(
+        b, plan.robot, plan.limits, plan.base, plan.smooth_ends,
         tuple(b.axes[a].fmt.type for a in ("psi", "l")),
     )  # fmt: skip
+    values, solved = solve_start_table(view, *coefficient_arrays(b))
+    return replace(view, start_table=values, start_solved=solved)
 
 
 def manifest_view(man) -> ReplanView:
     """The view of a read :class:`~hopper_fw.compiler.manifest.BuildManifest`, with the
-    tables (and a single build's start) its re-plan record holds."""
+    tables and the start table its re-plan record holds (InputError for a build without
+    a re-plan record)."""
     view = ReplanView.of(
-        man, man.robot, man.limits, man.base.start, man.smooth_ends, man.planned_mask,
+        man, man.robot, man.limits, man.base, man.smooth_ends,
         tuple(man.axes[a].type for a in ("psi", "l")),
     )  # fmt: skip
-    if man.replan is None:  # a build without its re-plan: the tables computed here
-        return view
     record = man.replan
+    if record is None:
+        raise InputError(f"{man.directory}: the build has no re-plan (firmware.replan: true)")
     fresh = view.tables(np.float64)
     doc = record.get("tables")
     if not isinstance(doc, dict) or set(doc) != set(vars(fresh)):
@@ -773,11 +778,12 @@ def manifest_view(man) -> ReplanView:
     for k, v in doc.items():
         shape = np.shape(getattr(fresh, k))
         values[k] = _recorded(v, shape, f"replan.tables.{k}")
-    view = replace(view, recorded=ReplanTables(**values))
-    if view.start_x is not None:
-        start = _recorded(record.get("start_x"), np.shape(view.start_x), "replan.start_x")
-        view = replace(view, start_x=tuple(map(tuple, start)))
-    return view
+    shape = (start_entries(view), 2, fresh.size)
+    table = _recorded(record.get("start_table"), shape, "replan.start_table")
+    solved = record.get("start_solved")
+    if isinstance(solved, bool) or not isinstance(solved, int) or not 0 <= solved <= shape[0]:
+        raise InputError(f"expected a whole number 0..{shape[0]}", "replan.start_solved")
+    return replace(view, recorded=ReplanTables(**values), start_table=table, start_solved=solved)
 
 
 def _recorded(value, shape: tuple, key: str):
@@ -816,15 +822,150 @@ def micro_f32(v) -> np.ndarray:
     return np.trunc(y + np.where(y >= f(0), f(0.5), f(-0.5))).astype(np.int64)
 
 
-def _start(view: ReplanView, goal_u: list[int], coefficients, planned, table):
+DURATION_KEY = "duration"
+START_STEPS = 9
+"""Points per goal axis of the start table at most (the library grid's own count where
+it has fewer), evenly over the grid's range, both ends included."""
+START_ITERATIONS = 60
+"""The host's float64 Newton steps per start-table entry and per neighbour's re-solve."""
+START_SWEEPS = 8
+"""Passes at most over the start table re-solving each entry from its neighbours'."""
+
+
+@dataclass(frozen=True)
+class StartAxis:
+    """An axis of the start table: the goal's component ``k`` (0 psi, 1 l, 2 theta) at
+    ``count`` points from ``first`` by ``step`` (rad or m), ``stride`` entries apart."""
+
+    k: int
+    first: float
+    step: float
+    count: int
+    stride: int
+
+
+def start_axes(view: ReplanView) -> tuple[StartAxis, ...]:
+    """The start table's axes: the library grid's goal axes in its order (the first
+    varies slowest), none for a single build; the duration is none of them (v = T u)."""
+    index = {"psi": 0, "l": 1, "theta": 2}
+    goals = [g for g in view.grid if g.key != DURATION_KEY]
+    counts = [min(g.steps, START_STEPS) for g in goals]
+    strides = [int(np.prod(counts[i + 1 :])) for i in range(len(counts))]
+    return tuple(
+        StartAxis(index[g.key.split(".")[1]], g.start, (g.stop - g.start) / (c - 1), c, st)
+        for g, c, st in zip(goals, counts, strides, strict=True)
+    )
+
+
+def start_entries(view: ReplanView) -> int:
+    """The start table's entries (1 for a single build)."""
+    return int(np.prod([a.count for a in start_axes(view)]))
+
+
+def coefficient_arrays(b) -> tuple[dict, np.ndarray]:
+    """Of a Build or a BuildManifest: axis -> (COUNT, K) int64 stored coefficients (gaps
+    0) and the planned mask (COUNT,) bool."""
+    mask = np.asarray(b.planned_mask, dtype=bool)
+    coefs = {}
+    for name, ax in b.axes.items():
+        coefs[name] = np.zeros((len(mask), ax.coefficients.shape[1]), dtype=np.int64)
+        coefs[name][np.flatnonzero(mask)] = ax.coefficients
+    return coefs, mask
+
+
+def solve_start_table(view: ReplanView, coefficients, planned) -> tuple[np.ndarray, int]:
+    """The re-plan's start table, solved on the host: at every point of
+    :func:`start_axes`' grid (the base goal with the grid's values there, the base start
+    as the liftoff, N of the middle duration) the minimum-energy maneuver the re-plan
+    converges to, in float64 (:func:`newton`, :data:`START_ITERATIONS` steps) from the
+    library's own
+    maneuver there (:func:`library_starts`); then, pass by pass, every entry re-solved
+    from each neighbour's and the lowest energy kept (one branch of optima across the
+    table, where the library's limited maneuvers would start the re-plan off its
+    optimum).  An entry no start solves holds its nearest solved one's (its library
+    maneuver where none is).  ``coefficients``, ``planned``: :func:`coefficient_arrays`.
+    Returns ((E, 2, n) float32 a', the entries solved)."""
+    axes = start_axes(view)
+    count = int(np.prod([a.count for a in axes]))
+    points = np.array(list(itertools.product(*[range(a.count) for a in axes])), dtype=np.int64)
+    points = points.reshape(count, len(axes))
+    liftoff = np.tile(np.array(view.start, dtype=float), (count, 1))
+    goal = np.tile(np.array(view.goal, dtype=float), (count, 1))
+    for j, a in enumerate(axes):
+        goal[:, a.k] = a.first + points[:, j] * a.step
+    ticks = np.full(count, view.ticks[len(view.ticks) // 2], dtype=np.int64)
+    x0 = library_starts(view, liftoff, goal, ticks, coefficients, planned)[0]
+    t = view.tables(np.float64)
+    l0, dtheta, delta = liftoff[:, 1], liftoff[:, 2] - goal[:, 2], goal[:, :2] - liftoff[:, :2]
+
+    def solve(x):
+        s = newton(t, l0, dtheta, delta, x, ticks, START_ITERATIONS)
+        return s.x, np.where(s.status == CONVERGED, (s.x**2).sum(axis=(1, 2)), np.inf)
+
+    x, energy = solve(x0.astype(float))
+    neighbours = []
+    for j, a in enumerate(axes):
+        for d in (-1, 1):
+            at = points[:, j] + d
+            inside = (at >= 0) & (at < a.count)
+            neighbours.append(np.where(inside, np.arange(count) + d * a.stride, np.arange(count)))
+    for _ in range(START_SWEEPS if neighbours else 0):
+        improved = False
+        for src in neighbours:
+            xs, es = solve(x[src])
+            better = es < energy * (1 - 1e-9)
+            x[better], energy[better] = xs[better], es[better]
+            improved |= bool(better.any())
+        if not improved:
+            break
+    solved = np.isfinite(energy)
+    x = np.where(solved[:, None, None], x, x0)
+    if solved.any():
+        cand = np.flatnonzero(solved)
+        for i in np.flatnonzero(~solved):
+            x[i] = x[cand[np.argmin(((points[cand] - points[i]) ** 2).sum(axis=1))]]
+    return x.astype(np.float32), int(solved.sum())
+
+
+def table_starts(view: ReplanView, liftoff, goal) -> np.ndarray:
+    """The starts of S re-plans, as the generated C makes them: the start table's
+    multilinear blend at the library's start plus the displacement (each axis clamped to
+    the table; NaN as its first point), float32 (S, 2, n)."""
+    f = np.float32
+    axes = start_axes(view)
+    table = np.asarray(view.start_table, dtype=f)
+    disp = np.asarray(goal, dtype=f) - np.asarray(liftoff, dtype=f)
+    S = disp.shape[0]
+    base = np.zeros(S, dtype=np.int64)
+    frac = []
+    for a in axes:
+        u = ((f(view.start[a.k]) + disp[:, a.k]) - f(a.first)) * f(1.0 / a.step)
+        u = np.where(u > f(0), u, f(0))
+        u = np.where(u < f(a.count - 1), u, f(a.count - 1))
+        i = np.minimum(u.astype(np.int64), a.count - 2)
+        frac.append(u - i.astype(f))
+        base += i * a.stride
+    x0 = None
+    for corner in range(1 << len(axes)):
+        w = np.ones(S, dtype=f)
+        index = base.copy()
+        for j, a in enumerate(axes):
+            if corner >> j & 1:
+                w = w * frac[j]
+                index += a.stride
+            else:
+                w = w * (f(1) - frac[j])
+        y = w[:, None, None] * table[index]
+        x0 = y if x0 is None else x0 + y  # corner 0 sets x0, as the C does
+    return x0
+
+
+def _start(view: ReplanView, goal_u: list[int], coefficients, planned):
     """(axis -> (K,) int64 coefficients, the library's N they were planned for) of the
-    start for ``goal_u`` (micro-units per grid axis), or None: the library's blend there;
-    where a corner of it is a gap, the blend of the same goal in the other durations'
-    slices, nearest first (v = T u does not depend on T: any duration's maneuver is a
-    start); where every one has a gap, :func:`fallback_table`'s maneuver for the grid
-    point nearest to the goal."""
+    library's maneuver for ``goal_u`` (micro-units per grid axis), or None: its blend
+    there; where a corner of it is a gap, the blend of the same goal in the other
+    durations' slices, nearest first (v = T u does not depend on T)."""
     from hopper_fw.compiler.blend import blend_coefficients, blend_step
-    from hopper_fw.library import nearest_index
 
     grid = view.grid
     dur = [a for a, g in enumerate(grid) if g.key == DURATION_KEY]
@@ -843,51 +984,15 @@ def _start(view: ReplanView, goal_u: list[int], coefficients, planned, table):
         good, c = blend_coefficients(grid, planned, coefficients, at)
         if good:
             return c, view.ticks[k]
-    index = int(table[nearest_index(grid, goal_u)])
-    if index < 0:
-        return None
-    n_lib = view.ticks[(index // view.duration_stride) % len(view.ticks)]
-    return {name: coefficients[name][index] for name in ("psi", "l")}, n_lib
-
-
-def view_count(view: ReplanView) -> int:
-    """The number of grid points of a library's view."""
-    return int(np.prod([g.steps for g in view.grid]))
-
-
-def fallback_table(view: ReplanView, planned) -> np.ndarray:
-    """Per grid point the planned maneuver nearest to it over the grid axes but the
-    duration (in whole steps; ties: the nearest duration, then the lower index), itself
-    where it is planned; -1 where nothing is, (COUNT,) int64."""
-    planned = np.asarray(planned, dtype=bool)
-    count = len(planned)
-    steps = np.array(
-        [[(i // g.stride) % g.steps for g in view.grid] for i in range(count)], dtype=np.int64
-    ).reshape(count, len(view.grid))
-    dur = np.array([g.key == DURATION_KEY for g in view.grid], dtype=bool)
-    out = np.where(planned, np.arange(count), -1)
-    cand = np.flatnonzero(planned)
-    if len(cand) == 0:
-        return out
-    for p in np.flatnonzero(~planned):
-        diff = steps[cand] - steps[p]
-        d = (diff[:, ~dur] ** 2).sum(axis=1)
-        dd = np.abs(diff[:, dur]).sum(axis=1)
-        best = np.lexsort((cand, dd, d))[0]
-        out[p] = cand[best]
-    return out
-
-
-DURATION_KEY = "duration"
+    return None
 
 
 def library_starts(view: ReplanView, liftoff, goal, ticks, coefficients, planned):
-    """The starts of S re-plans, as the generated C makes them (:func:`_start`),
-    converted to a' (its v = T_lib u) in float32.  ``liftoff`` and ``goal`` (S, 3) (psi,
-    l, theta), ``ticks`` (S,) N; ``coefficients`` axis -> (COUNT, K) int64 (gaps 0),
-    ``planned`` (COUNT,) bool.  Returns (x0 (S, 2, n), delta (S, 2), dtheta (S,), ok (S,)
-    bool: False where no start is found)."""
-
+    """The library's own maneuvers for S re-plans (:func:`_start`; a single build's one),
+    as a' (v = T_lib u) in float32: the start table's seeds.  ``liftoff`` and ``goal``
+    (S, 3) (psi, l, theta), ``ticks`` (S,) N; ``coefficients`` axis -> (COUNT, K) int64
+    (gaps 0), ``planned`` (COUNT,) bool.  Returns (x0 (S, 2, n), ok (S,) bool: False
+    where the library has none, x0 zeros)."""
     f = np.float32
     t = view.tables()
     liftoff, goal = np.asarray(liftoff, dtype=f), np.asarray(goal, dtype=f)
@@ -895,7 +1000,7 @@ def library_starts(view: ReplanView, liftoff, goal, ticks, coefficients, planned
     index = {"psi": 0, "l": 1, "theta": 2}
     per_axis = []
     for g in view.grid:
-        if g.key == "duration":
+        if g.key == DURATION_KEY:
             n = np.asarray(ticks, dtype=np.int64)
             per_axis.append((n * 1_000_000 + view.rate_hz // 2) // view.rate_hz)
         else:
@@ -904,13 +1009,11 @@ def library_starts(view: ReplanView, liftoff, goal, ticks, coefficients, planned
     S = len(liftoff)
     x0 = np.zeros((S, 2, t.size), dtype=f)
     ok = np.zeros(S, dtype=bool)
-    if not view.is_library:
-        x0[:] = np.array(view.start_x, dtype=f)
-        return x0, disp[:, :2], liftoff[:, 2] - goal[:, 2], np.ones(S, dtype=bool)
-    table = np.arange(view_count(view)) if view.fallback is None else np.array(view.fallback)
     for i in range(S):
-        goal_u = [int(v[i]) for v in per_axis]
-        found = _start(view, goal_u, coefficients, planned, table)
+        if view.is_library:
+            found = _start(view, [int(v[i]) for v in per_axis], coefficients, planned)
+        else:
+            found = {n: coefficients[n][0] for n in ("psi", "l")}, view.ticks[0]
         if found is None:
             continue
         c, n_lib = found
@@ -922,7 +1025,7 @@ def library_starts(view: ReplanView, liftoff, goal, ticks, coefficients, planned
             for k in range(view.coefficients):
                 acc = acc + f(int(c[name][k])) * t.from_s[k]
             x0[i, a] = acc * scale
-    return x0, disp[:, :2], liftoff[:, 2] - goal[:, 2], ok
+    return x0, ok
 
 
 @dataclass(frozen=True)
@@ -930,7 +1033,7 @@ class Replanned:
     """The mirror's re-plans of S states (the generated ``NAME_replan``'s, bit for bit):
     ``status`` (S,) bits, ``iterations`` (S,), ``residual`` (S,) float32, ``x`` (S, 2, n)
     float32, ``e`` (S, 2, D) int64 (the cumulative forms), ``ticks`` (S,) N; a state
-    without a start has status NO_START and zeros."""
+    whose N is out of range has status RANGE and zeros."""
 
     status: np.ndarray
     iterations: np.ndarray
@@ -947,12 +1050,15 @@ class Replanned:
         )
 
 
-def replan_states(view: ReplanView, liftoff, goal, ticks, coefficients, planned) -> Replanned:
-    """The generated re-plan, mirrored, for S liftoff states (see :func:`library_starts`)."""
+def replan_states(view: ReplanView, liftoff, goal, ticks) -> Replanned:
+    """The generated re-plan, mirrored, for S liftoff states: ``liftoff`` and ``goal``
+    (S, 3) (psi rad, l m, theta rad), ``ticks`` (S,) N; from :func:`table_starts`."""
     f = np.float32
     ticks = np.asarray(ticks, dtype=np.int64)
     S = len(ticks)
-    x0, delta, dtheta, ok = library_starts(view, liftoff, goal, ticks, coefficients, planned)
+    liftoff, goal = np.asarray(liftoff, dtype=f), np.asarray(goal, dtype=f)
+    x0 = table_starts(view, liftoff, goal)
+    delta, dtheta = (goal - liftoff)[:, :2], liftoff[:, 2] - goal[:, 2]
     t = view.tables(f)
     sol = newton(t, np.asarray(liftoff, dtype=f)[:, 1], dtheta, delta, x0, ticks)
     axes = tuple(AxisScale(view.lsb[a], CUMULATIVE_FRAC, view.rate_hz) for a in (0, 1))
@@ -965,10 +1071,9 @@ def replan_states(view: ReplanView, liftoff, goal, ticks, coefficients, planned)
         view, t, sol.x, ticks, np.asarray(liftoff, dtype=f)[:, 1], value, slope, r1
     )
     status = sol.status | np.where(fits, 0, RANGE) | np.where(fits, limits, 0)
-    status = np.where(ok, status, NO_START)
     bad_n = (ticks < 2) | (ticks > MAX_TICKS)
     status = np.where(bad_n, RANGE, status)
-    keep = ok & ~bad_n
+    keep = ~bad_n
     z = lambda a: np.where(keep.reshape((S,) + (1,) * (a.ndim - 1)), a, 0).astype(a.dtype)  # noqa: E731
     return Replanned(
         status.astype(np.int64),

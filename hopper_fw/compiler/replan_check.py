@@ -240,7 +240,8 @@ def parse(text: str, size: int, terms: int) -> CRun:
 def _compile(cmd: list[str]) -> None:
     res = subprocess.run(cmd, capture_output=True, text=True)
     if res.returncode != 0:
-        raise RuntimeError((res.stderr.strip().splitlines() or [f"{cmd[0]} failed"])[0])
+        lines = res.stderr.strip().splitlines() or [f"{cmd[0]} failed"]
+        raise RuntimeError(" ".join(lines[:2]))
 
 
 def run_host(sources: dict[str, str], name: str, liftoff, goal, ticks, cc: str = "gcc") -> CRun:

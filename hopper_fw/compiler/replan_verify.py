@@ -78,15 +78,6 @@ def liftoff_states(man, count: int = STATES, seed: int = SEED) -> LiftoffStates:
     return LiftoffStates(liftoff, goal, ticks)
 
 
-def library_arrays(man) -> tuple[dict, np.ndarray]:
-    """axis -> (COUNT, K) int64 stored coefficients (gaps 0) and the planned mask."""
-    coefs = {}
-    for name, ax in man.axes.items():
-        coefs[name] = np.zeros((man.count, ax.coefficients.shape[1]), dtype=np.int64)
-        coefs[name][list(man.planned)] = ax.coefficients
-    return coefs, man.planned_mask
-
-
 def check_record(man) -> None:
     """InputError unless the build's re-plan was generated with this version's solver
     constants (the mirror is this version's): a build from another one must be rebuilt."""
@@ -108,7 +99,7 @@ def mirror(man, states: LiftoffStates) -> rp.Replanned:
     whose re-plan another version generated)."""
     check_record(man)
     view = rp.manifest_view(man)
-    return rp.replan_states(view, states.liftoff, states.goal, states.ticks, *library_arrays(man))
+    return rp.replan_states(view, states.liftoff, states.goal, states.ticks)
 
 
 def sources(man) -> dict[str, str]:
@@ -118,14 +109,12 @@ def sources(man) -> dict[str, str]:
 
 
 def same_as_mirror(run, m: rp.Replanned) -> np.ndarray:
-    """(S,) bool: a C run's plan is the mirror's bit for bit (a state without a start: its
-    status)."""
+    """(S,) bool: a C run's plan is the mirror's bit for bit."""
     from hopper_fw.compiler.replan_check import mirror_hashes
 
     hashes = mirror_hashes(m.e, m.ticks)
     same = (run.status == m.status) & (run.iterations == m.iterations)
-    start = m.status != rp.NO_START
-    for i in np.flatnonzero(start & same):
+    for i in np.flatnonzero(same):
         same[i] = (
             np.array_equal(run.x[i].view(np.uint32), m.x[i].view(np.uint32))
             and np.array_equal(run.e[i], m.e[i])

@@ -693,8 +693,7 @@ def _replan(run: Run):
         try:
             tgt = rc.run_target(src, man.name, states.liftoff, states.goal, states.ticks)
             same = rv.same_as_mirror(tgt, m)
-            start = m.status != rp.NO_START
-            ins = tgt.instructions[start]
+            ins = tgt.instructions
             fig["instructions"] = {"median": float(np.median(ins)), "worst": int(ins.max())}
             fig["stack"] = tgt.stack
             fig["flash"] = rc.flash_bytes(src, man.name)
@@ -713,7 +712,7 @@ def _replan(run: Run):
         report.notes.append("re-plan on mps2-an386 not run: QEMU or arm-none-eabi-gcc missing")
     p = rv.played(man, states, m)
     ok = m.status == rp.CONVERGED
-    converged = (m.status & (rp.NOT_CONVERGED | rp.SINGULAR | rp.NO_START)) == 0
+    converged = (m.status & (rp.NOT_CONVERGED | rp.SINGULAR)) == 0
     fig.update(
         converged=float(converged.mean()),
         passed=float(ok.mean()),

@@ -229,6 +229,32 @@ def test_a_single_build_generates_its_replan_from_its_one_maneuver(tmp_path):
     assert _checks(man.document["verification"]) == []
 
 
+def test_a_library_over_three_goals_and_a_duration_replans_as_its_mirror(tmp_path):
+    """The start table over three goal axes (8 corners, strides 4, 2, 1; goal.l among
+    them) of a library whose grid also varies the duration (none of the table's axes):
+    the generated C gives the mirror's plans and every re-plan check passes."""
+    text = open(SMALL_LIBRARY).read().replace("firmware:\n", "firmware:\n  replan: true\n", 1)
+    text = text.replace(
+        "    goal.theta: {from: 1 deg, to: 3 deg, steps: 2}",
+        "    goal.l:     {from: 0.08, to: 0.12, steps: 2}\n"
+        "    goal.theta: {from: 1 deg, to: 3 deg, steps: 2}\n"
+        "    duration:   {from: 0.9, to: 1.1, steps: 2}",
+    )
+    prof = tmp_path / "three.yaml"
+    prof.write_text(text)
+    out = tmp_path / "three"
+    assert main(["library", str(prof), "-o", str(out)]) == 0
+    man = read_build(out)
+    view = rp.manifest_view(man)
+    assert [(a.k, a.count, a.stride) for a in rp.start_axes(view)] == [
+        (0, 3, 4),
+        (1, 2, 2),
+        (2, 2, 1),
+    ]
+    assert view.start_solved == 12
+    assert _checks(man.document["verification"]) == []
+
+
 def test_the_mirror_uses_the_tables_the_build_recorded(replan_lib, tmp_path):
     """A recorded table moved by one float32 step: the C (which holds the original) and the
     mirror part, and verify says so (exit 4): the check can fail, and the mirror reads the

@@ -2,8 +2,6 @@
 against float64, the cumulative form's exact ends and sums, and the played goal under an
 independent zero-order-hold integration."""
 
-import itertools
-
 import numpy as np
 import pytest
 
@@ -87,19 +85,6 @@ def test_float32_newton_converges_to_the_float64_optimum(small):
     assert np.max(np.abs(s32.x - ref.x)) < 1e-5
 
 
-def _table_points(view):
-    """The start table's grid goals: (liftoff, goal) (E, 3) each, the base start as the
-    liftoff."""
-    axes = rp.start_axes(view)
-    count = rp.start_entries(view)
-    pts = np.array(list(itertools.product(*[range(a.count) for a in axes]))).reshape(count, -1)
-    liftoff = np.tile(np.array(view.start), (count, 1))
-    goal = np.tile(np.array(view.goal), (count, 1))
-    for j, a in enumerate(axes):
-        goal[:, a.k] = a.first + pts[:, j] * a.step
-    return liftoff, goal
-
-
 def test_the_start_table_holds_the_replans_own_optima_and_its_blend_meets_them(small):
     """At the table's own grid goals the blend gives each entry (within float32's rounding
     of the coordinates), and Newton from there, in float64, converges in one step: every
@@ -107,7 +92,7 @@ def test_the_start_table_holds_the_replans_own_optima_and_its_blend_meets_them(s
     view = manifest_view(small)
     table = np.asarray(view.start_table)
     assert view.start_solved == len(table) == rp.start_entries(view) > 1
-    liftoff, goal = _table_points(view)
+    _, liftoff, goal = rp.start_points(view)
     x0 = table_starts(view, liftoff, goal)
     assert np.max(np.abs(x0 - table)) <= 1e-6 * np.abs(table).max()
     ticks = np.full(len(table), view.ticks[len(view.ticks) // 2])

@@ -108,13 +108,13 @@ def _library_start_convergence(man, states) -> np.ndarray:
     liftoff, goal = states.liftoff.astype(f), states.goal.astype(f)
     x0, ok = rp.library_starts(view, liftoff, goal, states.ticks, coefs, planned)
     index = {"psi": 0, "l": 1, "theta": 2}
-    goals = [(a, g) for a, g in enumerate(man.grid) if g.key != rp.DURATION_KEY]
+    goals = [(index[g.key.split(".")[1]], g) for g in man.grid if g.key != rp.DURATION_KEY]
     steps = np.array([[(i // g.stride) % g.steps for _, g in goals] for i in range(man.count)])
     cand = np.flatnonzero(planned)
     for i in np.flatnonzero(~ok):
-        at = [(view.start[index[g.key.split(".")[1]]] + states.goal[i, index[g.key.split(".")[1]]]
-               - states.liftoff[i, index[g.key.split(".")[1]]] - g.start)
-              / (g.stop - g.start) * (g.steps - 1) for _, g in goals]  # fmt: skip
+        disp = states.goal[i] - states.liftoff[i]
+        at = [(view.start[k] + disp[k] - g.start) / (g.stop - g.start) * (g.steps - 1)
+              for k, g in goals]  # fmt: skip
         j = cand[np.argmin(((steps[cand] - np.array(at)) ** 2).sum(axis=1))]
         t_lib = f(man.ticks_of(int(j))) / f(view.rate_hz)
         for a, name in enumerate(("psi", "l")):

@@ -678,8 +678,8 @@ class ReplanView:
     ``rate_hz``, per axis (psi, l) its LSB (SI per count), setpoint type and the stored
     coefficients' Q format ``frac`` (to read the library's maneuvers), the ``limits``; a
     library's grid (GridConstants), the (base) maneuver's start and goal (psi, l, theta),
-    N per duration step and duration stride; and the ``start_table`` (E, 2, n) float32:
-    the re-plan's start (:func:`solve_start_table`; None until solved or read)."""
+    N per duration step; and the ``start_table`` (E, 2, n) float32, the re-plan's start
+    (:func:`solve_start_table`; None until solved or read)."""
 
     name: str
     robot: object
@@ -695,7 +695,6 @@ class ReplanView:
     start: tuple[float, float, float]
     goal: tuple[float, float, float]
     ticks: tuple[int, ...]
-    duration_stride: int
     start_table: np.ndarray | None = None
     start_solved: int = 0
     """How many of the start table's entries the host's Newton solved (the others hold
@@ -712,7 +711,7 @@ class ReplanView:
     @classmethod
     def of(cls, b, robot, limits, base, smooth: bool, types) -> ReplanView:
         """From a build layout ``b`` (Build or BuildManifest: name, rate, ticks, axes with
-        lsb, frac_bits and coefficients, grid, duration stride), its ``robot``, ``limits``,
+        lsb, frac_bits and coefficients, grid), its ``robot``, ``limits``,
         the (base) Maneuver ``base``, ``smooth`` ends and the axes' setpoint ``types``;
         raises ValueError for a library over starts."""
         for g in b.grid:
@@ -725,7 +724,7 @@ class ReplanView:
             b.name, robot, degree, smooth, b.rate_hz, (ax[0].lsb, ax[1].lsb), tuple(types),
             (ax[0].frac_bits, ax[1].frac_bits), k, limits, tuple(b.grid),
             tuple(base.start.as_array().tolist()), tuple(base.goal.as_array().tolist()),
-            tuple(b.ticks), b.duration_stride,
+            tuple(b.ticks),
         )  # fmt: skip
 
     def tables(self, dtype=np.float32) -> ReplanTables:
@@ -862,6 +861,20 @@ def start_entries(view: ReplanView) -> int:
     return int(np.prod([a.count for a in start_axes(view)]))
 
 
+def start_points(view: ReplanView) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The start table's points: (steps (E, A) int64 per axis, liftoff (E, 3) the base
+    start, goal (E, 3) the base goal with the table's values), the first axis slowest."""
+    axes = start_axes(view)
+    count = start_entries(view)
+    points = np.array(list(itertools.product(*[range(a.count) for a in axes])), dtype=np.int64)
+    points = points.reshape(count, len(axes))
+    liftoff = np.tile(np.array(view.start, dtype=float), (count, 1))
+    goal = np.tile(np.array(view.goal, dtype=float), (count, 1))
+    for j, a in enumerate(axes):
+        goal[:, a.k] = a.first + points[:, j] * a.step
+    return points, liftoff, goal
+
+
 def coefficient_arrays(b) -> tuple[dict, np.ndarray]:
     """Of a Build or a BuildManifest: axis -> (COUNT, K) int64 stored coefficients (gaps
     0) and the planned mask (COUNT,) bool."""
@@ -878,21 +891,15 @@ def solve_start_table(view: ReplanView, coefficients, planned) -> tuple[np.ndarr
     :func:`start_axes`' grid (the base goal with the grid's values there, the base start
     as the liftoff, N of the middle duration) the minimum-energy maneuver the re-plan
     converges to, in float64 (:func:`newton`, :data:`START_ITERATIONS` steps) from the
-    library's own
-    maneuver there (:func:`library_starts`); then, pass by pass, every entry re-solved
-    from each neighbour's and the lowest energy kept (one branch of optima across the
-    table, where the library's limited maneuvers would start the re-plan off its
-    optimum).  An entry no start solves holds its nearest solved one's (its library
+    library's own maneuver there (:func:`library_starts`); then, pass by pass, every entry
+    re-solved from each neighbour's and the lowest energy kept (one branch of optima
+    across the table, where the library's limited maneuvers would start the re-plan off
+    its optimum).  An entry no start solves holds its nearest solved one's (its library
     maneuver where none is).  ``coefficients``, ``planned``: :func:`coefficient_arrays`.
     Returns ((E, 2, n) float32 a', the entries solved)."""
     axes = start_axes(view)
-    count = int(np.prod([a.count for a in axes]))
-    points = np.array(list(itertools.product(*[range(a.count) for a in axes])), dtype=np.int64)
-    points = points.reshape(count, len(axes))
-    liftoff = np.tile(np.array(view.start, dtype=float), (count, 1))
-    goal = np.tile(np.array(view.goal, dtype=float), (count, 1))
-    for j, a in enumerate(axes):
-        goal[:, a.k] = a.first + points[:, j] * a.step
+    points, liftoff, goal = start_points(view)
+    count = len(points)
     ticks = np.full(count, view.ticks[len(view.ticks) // 2], dtype=np.int64)
     x0 = library_starts(view, liftoff, goal, ticks, coefficients, planned)[0]
     t = view.tables(np.float64)
